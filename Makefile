@@ -1,0 +1,32 @@
+# Two commands do everything on a fresh machine:
+#   make run    create .venv if missing, install, fly the default scenario with the shipped policy
+#   make test   create .venv if missing, install, run the test suite
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test bench lint clean
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[test]"
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/sitl-bridge run
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_loop.py
+	-$(BIN)/python benchmarks/bench_mavlink.py
+	-$(BIN)/python benchmarks/bench_rl.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check sitl_bridge tests benchmarks
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,310 @@
+"""Scenario files: TOML -> frozen dataclasses, validated at load time.
+
+Degrees appear only here, at the edge (``from_deg``, ``amplitude_deg``, step angles) and are
+converted to radians once. Every error names the file and the key, as one line
+(:class:`ScenarioError`); an unknown key, a wrong type or a bad value is an error.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sitl_bridge.core.controller import PAPER_B, PAPER_WC_RAD_S
+from sitl_bridge.core.params import NOMINAL
+from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
+from sitl_bridge.paths import scenarios_dir
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+AXIS_INDEX = {"roll": 0, "pitch": 1, "yaw": 2}
+TURBULENCE = ("none", "light", "moderate", "severe")
+CONTROLLERS = ("adrc", "pid", "ddpg-adrc")
+
+
+class ScenarioError(ValueError):
+    """A scenario file is malformed; the message is one line naming file and key."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Rates (Hz, integers; physics a multiple of control), start height (m), rotor lag (s)."""
+
+    physics_rate_hz: int = 1000
+    control_rate_hz: int = 1000
+    initial_altitude_m: float = 10.0
+    rotor_time_constant_s: float = NOMINAL.rotor_time_constant_s
+    divergence_deg: float = 60.0
+
+    @property
+    def control_dt_s(self) -> float:
+        """Control step, s."""
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control step."""
+        return self.physics_rate_hz // self.control_rate_hz
+
+
+@dataclass(frozen=True)
+class PayloadConfig:
+    """k_m, k_J and CG offset (m, FRD) of the payload."""
+
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    cg_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """Steady wind (m/s, blowing from ``from_rad``, rad from north) and turbulence level."""
+
+    speed_m_s: float = 0.0
+    from_rad: float = 0.0
+    turbulence: str = "none"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Controller choice and fixed gains (b in (rad/s^2)/N, w_c in rad/s)."""
+
+    name: str = "adrc"
+    wc: float = PAPER_WC_RAD_S
+    b: float = PAPER_B
+    wc_yaw: float = 10.0
+    b_yaw: float = NOMINAL.b_yaw
+    td_wn: float = 20.0
+    policy: str | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete scenario. ``commands`` are per-axis profiles; ``thrust`` steps are 0..1."""
+
+    name: str
+    description: str = ""
+    duration_s: float = 5.0
+    seed: int = 0
+    sim: SimConfig = field(default_factory=SimConfig)
+    payload: PayloadConfig = field(default_factory=PayloadConfig)
+    disturbances: tuple[TorqueWindow, ...] = ()
+    wind: WindConfig = field(default_factory=WindConfig)
+    commands: tuple[StepsCommand | SweepCommand, ...] = ()
+    thrust_steps: tuple[tuple[float, float], ...] | None = None
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    source: str = "<memory>"
+
+    @property
+    def commanded_axes(self) -> tuple[int, ...]:
+        """Indices (0 roll, 1 pitch, 2 yaw) of the axes with a command, sorted."""
+        return tuple(sorted({c.axis for c in self.commands}))
+
+    @property
+    def n_control_steps(self) -> int:
+        """Number of control steps in the scenario."""
+        return int(round(self.duration_s * self.sim.control_rate_hz))
+
+
+class _Section:
+    """Typed access to one TOML table that records which keys were read."""
+
+    def __init__(self, data: Any, where: str, src: str) -> None:
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{src}: {where or 'top level'}: expected a table, got {type(data).__name__}")
+        self.data = data
+        self.where = where
+        self.src = src
+        self.used: set[str] = set()
+
+    def err(self, key: str, msg: str) -> ScenarioError:
+        loc = f"{self.where}.{key}" if self.where else key
+        return ScenarioError(f"{self.src}: {loc}: {msg}")
+
+    def get(self, key: str, kind: type | tuple, default: Any = ..., check=None, msg: str = "") -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                raise self.err(key, "required key is missing")
+            return default
+        v = self.data[key]
+        if kind is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not isinstance(v, kind) or (isinstance(v, bool) and kind is not bool):
+            want = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            raise self.err(key, f"expected {want}, got {type(v).__name__} {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise self.err(key, f"must be finite, got {v!r}")
+        if check is not None and not check(v):
+            raise self.err(key, f"{msg} (got {v!r})")
+        return v
+
+    def vector3(self, key: str, default: Any = ...) -> tuple[float, float, float]:
+        v = self.get(key, list, default)
+        if not (isinstance(v, (list, tuple)) and len(v) == 3 and all(_is_num(x) for x in v)):
+            raise self.err(key, f"expected 3 numbers, got {v!r}")
+        return (float(v[0]), float(v[1]), float(v[2]))
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise self.err(unknown[0], "unknown key")
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _positive(x: float) -> bool:
+    return x > 0
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A path to a TOML file, or the name of a shipped scenario (``paper-step``)."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"{p}: no such scenario file")
+        return p
+    shipped = scenarios_dir() / f"{name_or_path}.toml"
+    if shipped.is_file():
+        return shipped
+    names = ", ".join(sorted(x.stem for x in scenarios_dir().glob("*.toml")))
+    raise ScenarioError(f"{name_or_path}: not a file and not a shipped scenario ({names})")
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load and validate a scenario file or shipped scenario name."""
+    path = resolve_scenario_path(name_or_path)
+    src = str(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{src}: cannot read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{src}: invalid TOML: {exc}") from None
+    return scenario_from_dict(data, src)
+
+
+def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
+    """Validate a parsed TOML document (see :func:`load_scenario`)."""
+    top = _Section(data, "", src)
+    name = top.get("name", str, check=lambda s: bool(s.strip()), msg="must not be empty")
+    description = top.get("description", str, "")
+    duration_s = top.get("duration_s", float, 5.0, _positive, "must be > 0")
+    seed = top.get("seed", int, 0, lambda s: s >= 0, "must be >= 0")
+
+    s = _Section(top.get("sim", dict, {}), "sim", src)
+    phys = s.get("physics_rate_hz", int, 1000, lambda v: 50 <= v <= 10000, "must be in 50..10000")
+    ctrl = s.get("control_rate_hz", int, phys, lambda v: 10 <= v <= phys, f"must be in 10..physics_rate_hz ({phys})")
+    if phys % ctrl:
+        raise s.err("control_rate_hz", f"physics_rate_hz ({phys}) must be a multiple of it (got {ctrl})")
+    sim = SimConfig(
+        physics_rate_hz=phys,
+        control_rate_hz=ctrl,
+        initial_altitude_m=s.get("initial_altitude_m", float, 10.0, lambda v: 0.0 <= v <= 10000.0, "must be in 0..10000"),
+        rotor_time_constant_s=s.get("rotor_time_constant_s", float, NOMINAL.rotor_time_constant_s, lambda v: 0.0 < v <= 1.0, "must be in (0, 1]"),
+        divergence_deg=s.get("divergence_deg", float, 60.0, lambda v: 0.0 < v <= 180.0, "must be in (0, 180]"),
+    )
+    s.finish()
+
+    p = _Section(top.get("payload", dict, {}), "payload", src)
+    payload = PayloadConfig(
+        mass_scale=p.get("mass_scale", float, 1.0, lambda v: 0.2 <= v <= 2.2, "must be in 0.2..2.2 (the rotors lift 2.29 x nominal)"),
+        inertia_scale=p.get("inertia_scale", float, 1.0, lambda v: 0.2 <= v <= 5.0, "must be in 0.2..5"),
+        cg_offset_m=p.vector3("cg_offset_m", [0.0, 0.0, 0.0]),
+    )
+    if max(abs(x) for x in payload.cg_offset_m) > 0.2:
+        raise p.err("cg_offset_m", "each component must be within 0.2 m")
+    p.finish()
+
+    dists = []
+    for i, d in enumerate(top.get("disturbance", list, [])):
+        ds = _Section(d, f"disturbance[{i}]", src)
+        start = ds.get("start_s", float, check=lambda v: v >= 0, msg="must be >= 0")
+        end = ds.get("end_s", float, check=lambda v: v > start, msg=f"must be > start_s ({start})")
+        shape = ds.get("shape", str, "step", lambda v: v in ("step", "one-minus-cosine"), msg="must be 'step' or 'one-minus-cosine'")
+        torque = ds.vector3("torque_nm")
+        if max(abs(x) for x in torque) > 5.0:
+            raise ds.err("torque_nm", "each component must be within 5 N m")
+        ds.finish()
+        dists.append(TorqueWindow(start, end, shape, torque))
+
+    w = _Section(top.get("wind", dict, {}), "wind", src)
+    wind = WindConfig(
+        speed_m_s=w.get("speed_m_s", float, 0.0, lambda v: 0.0 <= v <= 40.0, "must be in 0..40"),
+        from_rad=math.radians(w.get("from_deg", float, 0.0, lambda v: -360.0 <= v <= 360.0, "must be in -360..360")),
+        turbulence=w.get("turbulence", str, "none", lambda v: v in TURBULENCE, f"must be one of {', '.join(TURBULENCE)}"),
+    )
+    w.finish()
+
+    commands: list = []
+    thrust_steps = None
+    for i, c in enumerate(top.get("command", list, [])):
+        cs = _Section(c, f"command[{i}]", src)
+        axis = cs.get("axis", str, check=lambda v: v in (*AXIS_INDEX, "thrust"), msg="must be roll, pitch, yaw or thrust")
+        kind = cs.get("kind", str, "steps", lambda v: v in ("steps", "sweep"), msg="must be 'steps' or 'sweep'")
+        if kind == "steps":
+            raw = cs.get("steps", list)
+            pairs = []
+            for j, pair in enumerate(raw):
+                if not (isinstance(pair, list) and len(pair) == 2 and all(_is_num(x) for x in pair)):
+                    raise cs.err("steps", f"item {j} must be a [t_s, value] pair of numbers, got {pair!r}")
+                pairs.append((float(pair[0]), float(pair[1])))
+            if not pairs:
+                raise cs.err("steps", "needs at least one [t_s, value] pair")
+            if any(b[0] < a[0] for a, b in zip(pairs, pairs[1:])):
+                raise cs.err("steps", "times must be non-decreasing")
+            if axis == "thrust":
+                if thrust_steps is not None:
+                    raise cs.err("axis", "thrust is commanded twice")
+                if not all(0.0 <= v <= 1.0 for _, v in pairs):
+                    raise cs.err("steps", "thrust values are fractions in 0..1")
+                thrust_steps = tuple(pairs)
+            else:
+                if not all(abs(v) <= 90.0 for _, v in pairs):
+                    raise cs.err("steps", "angles must be within +-90 deg")
+                commands.append(StepsCommand(AXIS_INDEX[axis], tuple((t, math.radians(v)) for t, v in pairs)))
+        else:
+            if axis == "thrust":
+                raise cs.err("kind", "thrust takes only 'steps'")
+            start = cs.get("start_s", float, 0.0, lambda v: v >= 0, "must be >= 0")
+            dur = cs.get("duration_s", float, check=_positive, msg="must be > 0")
+            f0 = cs.get("f0_hz", float, check=lambda v: v >= 0, msg="must be >= 0")
+            f1 = cs.get("f1_hz", float, check=lambda v: 0 <= v <= 100, msg="must be in 0..100")
+            amp = cs.get("amplitude_deg", float, check=lambda v: 0 < v <= 45, msg="must be in (0, 45]")
+            commands.append(SweepCommand(AXIS_INDEX[axis], start, dur, f0, f1, math.radians(amp)))
+        cs.finish()
+
+    cc = _Section(top.get("controller", dict, {}), "controller", src)
+    controller = ControllerConfig(
+        name=cc.get("name", str, "adrc", lambda v: v in CONTROLLERS, f"must be one of {', '.join(CONTROLLERS)}"),
+        wc=cc.get("wc", float, PAPER_WC_RAD_S, lambda v: 0.5 <= v <= 200, "must be in 0.5..200 rad/s"),
+        b=cc.get("b", float, PAPER_B, lambda v: 0.1 <= v <= 1000, "must be in 0.1..1000"),
+        wc_yaw=cc.get("wc_yaw", float, 10.0, lambda v: 0.5 <= v <= 200, "must be in 0.5..200 rad/s"),
+        b_yaw=cc.get("b_yaw", float, NOMINAL.b_yaw, lambda v: 0.1 <= v <= 1000, "must be in 0.1..1000"),
+        td_wn=cc.get("td_wn", float, 20.0, lambda v: 0.5 <= v <= 500, "must be in 0.5..500 rad/s"),
+        policy=cc.get("policy", str, None),
+    )
+    cc.finish()
+    top.finish()
+    return Scenario(
+        name=name,
+        description=description,
+        duration_s=duration_s,
+        seed=seed,
+        sim=sim,
+        payload=payload,
+        disturbances=tuple(dists),
+        wind=wind,
+        commands=tuple(commands),
+        thrust_steps=thrust_steps,
+        controller=controller,
+        source=src,
+    )

@@ -1,0 +1,59 @@
+"""Altitude hold: collective thrust from a PID on height, with tilt compensation.
+
+Used whenever the setpoint does not command thrust, so attitude scenarios fly level at
+their altitude. Gains are accelerations per metre (ω = 2 rad/s, ζ = 1 plus a slow integral
+that absorbs a payload the nominal mass does not know about).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sitl_bridge.core.params import G_M_S2
+
+
+@dataclass(frozen=True)
+class AltitudeGains:
+    """PID gains of the altitude hold: kp (1/s^2), kd (1/s), ki (1/s^3), integral limit (m/s^2)."""
+
+    kp: float = 4.0
+    kd: float = 4.0
+    ki: float = 2.0
+    i_limit_m_s2: float = 6.0
+    max_tilt_comp: float = 2.0
+
+
+class AltitudeHold:
+    """Collective thrust (N) that holds height ``alt_ref_m``.
+
+    Parameters
+    ----------
+    mass_kg : float
+        Nominal mass the controller assumes, kg.
+    dt_s : float
+        Control sample time, s.
+    gains : AltitudeGains
+    """
+
+    def __init__(self, mass_kg: float, dt_s: float, gains: AltitudeGains = AltitudeGains()) -> None:
+        self.mass_kg = mass_kg
+        self.dt_s = dt_s
+        self.gains = gains
+        self.alt_ref_m = 0.0
+        self.integral_m_s2 = 0.0
+
+    def reset(self, alt_ref_m: float) -> None:
+        """Hold ``alt_ref_m`` from now on, integral cleared."""
+        self.alt_ref_m = alt_ref_m
+        self.integral_m_s2 = 0.0
+
+    def update(self, alt_m: float, climb_m_s: float, roll_rad: float, pitch_rad: float) -> float:
+        """Thrust command, N, from height (m), climb rate (m/s, up positive) and tilt."""
+        g = self.gains
+        err = self.alt_ref_m - alt_m
+        self.integral_m_s2 = max(-g.i_limit_m_s2, min(g.i_limit_m_s2, self.integral_m_s2 + g.ki * err * self.dt_s))
+        acc = g.kp * err - g.kd * climb_m_s + self.integral_m_s2
+        tilt = math.cos(roll_rad) * math.cos(pitch_rad)
+        comp = min(g.max_tilt_comp, 1.0 / tilt) if tilt > 0.0 else g.max_tilt_comp
+        return max(0.0, self.mass_kg * (G_M_S2 + acc) * comp)

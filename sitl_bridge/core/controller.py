@@ -1,0 +1,181 @@
+"""The attitude controller: three axis controllers, altitude hold and the mixer.
+
+``AttitudeController.update(state, setpoint)`` is the whole flight-control step used by the
+in-process loop, the MAVLink controller process and the gymnasium environment alike.
+An optional :class:`GainScheduler` (the DDPG policy) sets each ADRC axis's b and w_c
+before every step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from sitl_bridge.core.adrc import AdrcAxis
+from sitl_bridge.core.altitude import AltitudeGains, AltitudeHold
+from sitl_bridge.core.frames import wrap_pi
+from sitl_bridge.core.mixer import Mixer
+from sitl_bridge.core.params import NOMINAL, QuadrotorParams
+from sitl_bridge.core.pid import PidAxis, PidGains
+from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
+
+#: Fixed-gain ADRC of the paper (w_c = 22.2 rad/s; b 12..15 for roll/pitch).
+PAPER_WC_RAD_S = 22.2
+PAPER_B = 12.0
+
+
+class GainScheduler(Protocol):
+    """Chooses (b, w_c) per axis every control step (the DDPG policy implements this)."""
+
+    def gains(
+        self, commands_rad: tuple[float, float, float], errors_rad: tuple[float, float, float]
+    ) -> tuple[tuple[float, float] | None, tuple[float, float] | None, tuple[float, float] | None]:
+        """Return (b, w_c) for roll, pitch, yaw, or None to keep an axis's gains."""
+        ...
+
+
+@dataclass(frozen=True)
+class AdrcGains:
+    """Fixed ADRC gains per axis. Yaw's u is a torque (N m), so its b is 1/Jzz-sized."""
+
+    b_roll: float = PAPER_B
+    b_pitch: float = PAPER_B
+    b_yaw: float = NOMINAL.b_yaw
+    wc_roll_rad_s: float = PAPER_WC_RAD_S
+    wc_pitch_rad_s: float = PAPER_WC_RAD_S
+    wc_yaw_rad_s: float = 10.0
+    wo_ratio: float = 5.0
+    td_wn_rad_s: float = 20.0
+    td_zeta: float = 1.0
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """Which controller and its gains.
+
+    Attributes
+    ----------
+    name : str
+        ``"adrc"`` (fixed gains), ``"pid"`` or ``"ddpg-adrc"`` (ADRC + a gain scheduler).
+    adrc : AdrcGains
+    pid : PidGains
+    pid_yaw : PidGains
+    altitude : AltitudeGains
+    """
+
+    name: str = "adrc"
+    adrc: AdrcGains = field(default_factory=AdrcGains)
+    pid: PidGains = field(default_factory=PidGains)
+    pid_yaw: PidGains = field(default_factory=lambda: PidGains(k_angle=2.8, kp_rate=12.0, ki_rate=5.0, kd_rate=0.0))
+    altitude: AltitudeGains = field(default_factory=AltitudeGains)
+
+
+class AttitudeController:
+    """Full control step: axis controllers -> mixer, with altitude hold or commanded thrust.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+    dt_s : float
+        Control sample time, s.
+    params : QuadrotorParams
+        Nominal model the controller assumes.
+    scheduler : GainScheduler, optional
+        Sets ADRC gains every step (``ddpg-adrc``).
+    """
+
+    def __init__(
+        self,
+        spec: ControllerSpec,
+        dt_s: float,
+        params: QuadrotorParams = NOMINAL,
+        scheduler: GainScheduler | None = None,
+    ) -> None:
+        self.spec = spec
+        self.params = params
+        self.dt_s = dt_s
+        self.scheduler = scheduler
+        if spec.name in ("adrc", "ddpg-adrc"):
+            a = spec.adrc
+            self.axes = [
+                AdrcAxis(a.b_roll, a.wc_roll_rad_s, dt_s, a.wo_ratio, a.td_wn_rad_s, a.td_zeta),
+                AdrcAxis(a.b_pitch, a.wc_pitch_rad_s, dt_s, a.wo_ratio, a.td_wn_rad_s, a.td_zeta),
+                AdrcAxis(a.b_yaw, a.wc_yaw_rad_s, dt_s, a.wo_ratio, a.td_wn_rad_s, a.td_zeta, wrap=True),
+            ]
+            self.fixed_gains = [(a.b_roll, a.wc_roll_rad_s), (a.b_pitch, a.wc_pitch_rad_s), (a.b_yaw, a.wc_yaw_rad_s)]
+            self.is_adrc = True
+        elif spec.name == "pid":
+            self.axes = [
+                PidAxis(params.b_roll, dt_s, spec.pid),
+                PidAxis(params.b_pitch, dt_s, spec.pid),
+                PidAxis(params.b_yaw, dt_s, spec.pid_yaw, wrap=True),
+            ]
+            self.fixed_gains = [(ax.b, math.nan) for ax in self.axes]
+            self.is_adrc = False
+        else:
+            raise ValueError(f"unknown controller {spec.name!r} (adrc, pid, ddpg-adrc)")
+        if spec.name == "ddpg-adrc" and scheduler is None:
+            raise ValueError("controller 'ddpg-adrc' needs a gain scheduler (a policy)")
+        self.mixer = Mixer(params)
+        self.altitude = AltitudeHold(params.mass_kg, dt_s, spec.altitude)
+        self.saturation_count = 0
+
+    @property
+    def name(self) -> str:
+        """Controller name as in scenarios and on the command line."""
+        return self.spec.name
+
+    def reset(self, state: VehicleState, alt_ref_m: float | None = None) -> None:
+        """Initialise at ``state``; hold ``alt_ref_m`` (default: the current height)."""
+        ys = (state.roll_rad, state.pitch_rad, state.yaw_rad)
+        for ax, y in zip(self.axes, ys):
+            ax.reset(y)
+        for ax, (b, wc) in zip(self.axes, self.fixed_gains):
+            if self.is_adrc:
+                ax.set_gains(b, wc)
+        self.altitude.reset(state.alt_m if alt_ref_m is None else alt_ref_m)
+        self.saturation_count = 0
+
+    def set_gains(self, axis: int, b: float, wc_rad_s: float) -> None:
+        """Set one axis's gains now (0 roll, 1 pitch, 2 yaw), e.g. from a PARAM_SET."""
+        self.axes[axis].set_gains(b, wc_rad_s)
+        self.fixed_gains[axis] = (b, wc_rad_s)
+
+    def update(self, state: VehicleState, sp: AttitudeSetpoint) -> ControlOutput:
+        """One control step from the measured state and the setpoint."""
+        ax_r, ax_p, ax_y = self.axes
+        if self.scheduler is not None:
+            cmds = (sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
+            errs = (sp.roll_rad - state.roll_rad, sp.pitch_rad - state.pitch_rad, wrap_pi(sp.yaw_rad - state.yaw_rad))
+            for ax, g in zip(self.axes, self.scheduler.gains(cmds, errs)):
+                if g is not None:
+                    ax.set_gains(g[0], g[1])
+        if self.is_adrc:
+            ur = ax_r.update(sp.roll_rad, state.roll_rad)
+            up = ax_p.update(sp.pitch_rad, state.pitch_rad)
+            uy = ax_y.update(sp.yaw_rad, state.yaw_rad)
+        else:
+            ur = ax_r.update(sp.roll_rad, state.roll_rad, state.p_rad_s)
+            up = ax_p.update(sp.pitch_rad, state.pitch_rad, state.q_rad_s)
+            uy = ax_y.update(sp.yaw_rad, state.yaw_rad, state.r_rad_s)
+        if sp.thrust is None:
+            thrust = self.altitude.update(state.alt_m, -state.vd_m_s, state.roll_rad, state.pitch_rad)
+        else:
+            thrust = 4.0 * self.mixer.f_max_n * min(1.0, max(0.0, sp.thrust))
+        m = self.mixer.mix(thrust, ur, up, uy)
+        if m.saturated:
+            self.saturation_count += 1
+        ax_r.set_applied(m.u_roll)
+        ax_p.set_applied(m.u_pitch)
+        ax_y.set_applied(m.u_yaw)
+        return ControlOutput(
+            m.motor_rad_s,
+            m.thrust_n,
+            m.u_roll,
+            m.u_pitch,
+            m.u_yaw,
+            (ax_r.b, ax_p.b, ax_y.b),
+            (ax_r.wc_rad_s, ax_p.wc_rad_s, ax_y.wc_rad_s),
+            (ax_r.z3, ax_p.z3, ax_y.z3),
+        )
