@@ -1,0 +1,522 @@
+"""JSBSim flight dynamics of the X quadrotor, in SI units.
+
+This is the only module of the project that imports :mod:`jsbsim`, knows JSBSim property
+names, feet, lbf and slugs. Everything it hands out is SI and radians, world frame NED, body
+frame FRD (see :mod:`sitl_bridge.core.types`).
+
+The plant is ``aircraft/quadrotor/quadrotor.xml`` (see :func:`sitl_bridge.paths.aircraft_dir`).
+A bare ``fdm.run()`` of that model already contains the rotor model: command clip to
+[0, 800] rad/s, first-order rotor lag (exact discrete solution, time constant settable at run
+time), thrust ``C_T w^2`` at each rotor, yaw reaction torque ``C_M (w2^2 + w4^2 - w1^2 -
+w3^2)``, the rotors' gyroscopic moment ``[J_r q Omega, -J_r p Omega, 0]`` and an external
+disturbance torque. Per step Python only writes the four rotor commands (and the
+disturbance torque when it changes) and reads the state.
+
+JSBSim properties used as the model's interface (all defined in the XML):
+
+``fcs/rotorN-cmd-rad_sec`` (N = 1..4)
+    Rotor speed command, rad/s.
+``propulsion/rotorN-rad_sec``
+    Rotor speed after clip and lag, rad/s; it is also the lag's state.
+``fcs/rotor-tau-sec``
+    Rotor time constant, s.
+``fcs/dist-moment-{x,y,z}-nm``
+    Disturbance torque, N m, body FRD.
+``model/ct-n-per-rad2_s2``, ``model/cm-nm-per-rad2_s2``, ``model/jr-kg_m2``, ``model/arm-m``,
+``model/rotor-max-rad_sec``, ``model/drag-n-per-m_s``
+    The plant's constants (read-only by convention).
+
+Payload scenarios (mass scale, inertia scale, CG offset) cannot be applied through JSBSim
+1.3.3 properties (the mass properties are read-only and the model has no point masses), so
+for a non-nominal payload the model XML is rewritten with the scaled mass balance into a
+temporary folder at construction, which :meth:`QuadrotorFDM.close` removes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import shutil
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import jsbsim
+
+from sitl_bridge.core.params import NOMINAL, QuadrotorParams
+from sitl_bridge.core.types import VehicleState
+from sitl_bridge.paths import aircraft_dir
+
+__all__ = [
+    "FDMConfig",
+    "QuadrotorFDM",
+    "FT_TO_M",
+    "N_TO_LBF",
+    "NM_TO_LBFFT",
+    "SLUG_TO_KG",
+    "SLUGFT2_TO_KGM2",
+    "KT_TO_M_S",
+    "TURBULENCE_LEVELS",
+]
+
+_LOG = logging.getLogger(__name__)
+
+#: Feet to metres (exact).
+FT_TO_M = 0.3048
+#: Newtons to pounds-force.
+N_TO_LBF = 0.224808943
+#: Newton metres to pound-force feet.
+NM_TO_LBFFT = 0.737562149
+#: Slugs to kilograms.
+SLUG_TO_KG = 14.5939029
+#: Slug square feet to kilogram square metres.
+SLUGFT2_TO_KGM2 = 1.35581795
+#: Knots to metres per second (exact).
+KT_TO_M_S = 1852.0 / 3600.0
+
+MODEL_NAME = "quadrotor"
+
+#: Turbulence level -> (JSBSim Milspec severity index, wind speed at 20 ft AGL in knots).
+#: MIL-F-8785C low-altitude model: light = probability of exceedance 1e-2 with W20 = 15 kt,
+#: moderate = 1e-3 with 30 kt, severe = 1e-5 with 45 kt.
+TURBULENCE_LEVELS: dict[str, tuple[int, float]] = {
+    "none": (0, 0.0),
+    "light": (3, 15.0),
+    "moderate": (4, 30.0),
+    "severe": (6, 45.0),
+}
+#: JSBSim's ``atmosphere/turb-type`` value of the Milspec (Dryden) turbulence model.
+_TURB_TYPE_MILSPEC = 3
+
+_ROTOR_CMD = tuple(f"fcs/rotor{i}-cmd-rad_sec" for i in range(1, 5))
+_ROTOR_SPEED = tuple(f"propulsion/rotor{i}-rad_sec" for i in range(1, 5))
+_DIST = ("fcs/dist-moment-x-nm", "fcs/dist-moment-y-nm", "fcs/dist-moment-z-nm")
+
+# State properties, read in this order by QuadrotorFDM.state().
+_STATE_PROPS = (
+    "simulation/sim-time-sec",
+    "position/from-start-neu-n-ft",
+    "position/from-start-neu-e-ft",
+    "position/h-agl-ft",
+    "velocities/v-north-fps",
+    "velocities/v-east-fps",
+    "velocities/v-down-fps",
+    "attitude/phi-rad",
+    "attitude/theta-rad",
+    "attitude/psi-rad",
+    "velocities/p-rad_sec",
+    "velocities/q-rad_sec",
+    "velocities/r-rad_sec",
+    "accelerations/a-pilot-x-ft_sec2",
+    "accelerations/a-pilot-y-ft_sec2",
+    "accelerations/a-pilot-z-ft_sec2",
+    *_ROTOR_SPEED,
+)
+
+
+@dataclass(frozen=True)
+class FDMConfig:
+    """Configuration of one simulated flight.
+
+    Attributes
+    ----------
+    physics_rate_hz : int
+        Physics steps per second (JSBSim ``dt = 1 / physics_rate_hz``).
+    initial_altitude_m : float
+        Initial height of the CG above the ground, m.
+    initial_rotor_rad_s : float or None
+        Initial speed (and command) of all four rotors, rad/s; ``None`` means the hover
+        speed for the scaled mass and JSBSim's local gravity.
+    mass_scale : float
+        Payload mass scale k_m (plant mass = k_m * 1.4 kg).
+    inertia_scale : float
+        Payload inertia scale k_J applied to Jxx, Jyy, Jzz.
+    cg_offset_m : tuple of 3 float
+        CG position relative to the geometric centre (rotor plane centre), m, body FRD.
+    rotor_time_constant_s : float
+        First-order rotor lag time constant, s (> 0).
+    wind_speed_m_s : float
+        Steady horizontal wind speed, m/s.
+    wind_from_rad : float
+        Direction the wind blows FROM, rad clockwise from north (0: from the north, so it
+        pushes the vehicle south).
+    turbulence : str
+        ``"none"``, ``"light"``, ``"moderate"`` or ``"severe"`` (Milspec/Dryden, see
+        :data:`TURBULENCE_LEVELS`).
+    seed : int
+        Seed of JSBSim's random generator (turbulence); same seed, same trace.
+    """
+
+    physics_rate_hz: int = 1000
+    initial_altitude_m: float = 10.0
+    initial_rotor_rad_s: float | None = None
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    cg_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotor_time_constant_s: float = 0.0125
+    wind_speed_m_s: float = 0.0
+    wind_from_rad: float = 0.0
+    turbulence: str = "none"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.physics_rate_hz <= 0:
+            raise ValueError("physics_rate_hz must be positive")
+        if self.mass_scale <= 0.0 or self.inertia_scale <= 0.0:
+            raise ValueError("mass_scale and inertia_scale must be positive")
+        if self.rotor_time_constant_s <= 0.0:
+            raise ValueError("rotor_time_constant_s must be positive")
+        if self.turbulence not in TURBULENCE_LEVELS:
+            raise ValueError(f"turbulence must be one of {sorted(TURBULENCE_LEVELS)}")
+        if len(self.cg_offset_m) != 3:
+            raise ValueError("cg_offset_m must have three components")
+
+    @property
+    def is_nominal_payload(self) -> bool:
+        """True when the mass balance of the XML model is used unchanged."""
+        return (
+            self.mass_scale == 1.0
+            and self.inertia_scale == 1.0
+            and tuple(self.cg_offset_m) == (0.0, 0.0, 0.0)
+        )
+
+
+def _euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """ZYX Euler angles (rad) to the scalar-first quaternion of FRD body relative to NED."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def _write_scaled_model(src: Path, dst_aircraft_dir: Path, config: FDMConfig) -> None:
+    """Write a copy of the model with the payload's mass balance.
+
+    Parameters
+    ----------
+    src : pathlib.Path
+        The nominal ``quadrotor.xml``.
+    dst_aircraft_dir : pathlib.Path
+        Aircraft folder to write ``quadrotor/quadrotor.xml`` into.
+    config : FDMConfig
+        Supplies mass scale, inertia scale and CG offset (m, FRD).
+    """
+    tree = ET.parse(src)
+    mb = tree.getroot().find("mass_balance")
+    if mb is None:
+        raise ValueError(f"{src} has no <mass_balance>")
+    for tag in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz"):
+        el = mb.find(tag)
+        if el is not None and el.text is not None:
+            el.text = repr(float(el.text) * config.inertia_scale)
+    wt = mb.find("emptywt")
+    if wt is None or wt.text is None:
+        raise ValueError(f"{src} has no <emptywt>")
+    wt.text = repr(float(wt.text) * config.mass_scale)
+    cg = mb.find("location")
+    if cg is None or cg.get("unit", "IN").upper() != "M":
+        raise ValueError(f"{src}: the CG <location> must be given in M")
+    fx, fy, fz = (float(c) for c in config.cg_offset_m)
+    # FRD body -> JSBSim structural frame (X aft, Y right, Z up).
+    for axis, value in (("x", -fx), ("y", fy), ("z", -fz)):
+        el = cg.find(axis)
+        if el is None:
+            raise ValueError(f"{src}: CG location lacks <{axis}>")
+        el.text = repr(float(el.text or 0.0) + value)
+    out = dst_aircraft_dir / MODEL_NAME
+    out.mkdir(parents=True, exist_ok=True)
+    tree.write(out / f"{MODEL_NAME}.xml", encoding="utf-8", xml_declaration=True)
+
+
+class QuadrotorFDM:
+    """The quadrotor plant: JSBSim stepping with SI inputs and outputs.
+
+    Parameters
+    ----------
+    config : FDMConfig
+        Rates, initial conditions, payload, rotor time constant, wind and turbulence.
+    params : QuadrotorParams
+        The nominal parameters (the controller's model). The plant's constants live in the
+        XML; they are compared with ``params`` at construction and a difference is logged as
+        a warning (payload scales excepted). ``params`` does not change the plant.
+
+    Notes
+    -----
+    Rotor numbering (FRD): 1 rear-right, 2 rear-left, 3 front-left, 4 front-right; 2 and 4
+    spin counter-clockwise seen from above. A JSBSim ``run()`` advances ``1 /
+    physics_rate_hz`` s. The wind only acts through a linear in-plane drag of 0.2 N/(m/s)
+    through the CG: it pushes the vehicle but applies no attitude torque.
+    """
+
+    def __init__(self, config: FDMConfig = FDMConfig(), params: QuadrotorParams = NOMINAL) -> None:
+        self._config = config
+        self._params = params
+        self._tmpdir: Path | None = None
+        src_dir = aircraft_dir()
+        src = src_dir / MODEL_NAME / f"{MODEL_NAME}.xml"
+        if not src.is_file():
+            raise FileNotFoundError(f"JSBSim model not found: {src}")
+        if config.is_nominal_payload:
+            model_dir = src_dir
+        else:
+            self._tmpdir = Path(tempfile.mkdtemp(prefix="sitl_bridge_fdm_"))
+            model_dir = self._tmpdir / "aircraft"
+            _write_scaled_model(src, model_dir, config)
+            _LOG.debug("scaled model written to %s", model_dir)
+
+        jsbsim.FGJSBBase().debug_lvl = 0
+        fdm = jsbsim.FGFDMExec(str(model_dir), None)
+        fdm.set_debug_level(0)
+        # The model needs no engine or system files: point those paths at the model folder.
+        fdm.set_aircraft_path(str(model_dir))
+        fdm.set_engine_path(str(model_dir))
+        fdm.set_systems_path(str(model_dir))
+        fdm.disable_output()
+        self._dt = 1.0 / config.physics_rate_hz
+        fdm.set_dt(self._dt)  # before load_model, so FCS components use this step
+        if not fdm.load_model(MODEL_NAME):
+            raise RuntimeError(f"JSBSim could not load {src}")
+        self._fdm = fdm
+
+        pm = fdm.get_property_manager()
+        self._state_nodes = tuple(pm.get_node(p, False) for p in _STATE_PROPS)
+        self._cmd_nodes = tuple(pm.get_node(p, False) for p in _ROTOR_CMD)
+        self._speed_nodes = tuple(pm.get_node(p, False) for p in _ROTOR_SPEED)
+        self._dist_nodes = tuple(pm.get_node(p, False) for p in _DIST)
+        if any(n is None for n in (*self._state_nodes, *self._cmd_nodes, *self._dist_nodes)):
+            raise RuntimeError("JSBSim model lacks an interface property")
+
+        # First initialisation with the rotors off: JSBSim's mass properties are valid only
+        # after it, and it measures the local effective gravity (gravitation + centrifugal)
+        # at the initial point; the hover speed follows from it.
+        self._initialise(0.0)
+        self._ct_n = float(fdm["model/ct-n-per-rad2_s2"])
+        self._mass_kg = float(fdm["inertia/mass-slugs"]) * SLUG_TO_KG
+        self._inertia = (
+            float(fdm["inertia/ixx-slugs_ft2"]) * SLUGFT2_TO_KGM2,
+            float(fdm["inertia/iyy-slugs_ft2"]) * SLUGFT2_TO_KGM2,
+            float(fdm["inertia/izz-slugs_ft2"]) * SLUGFT2_TO_KGM2,
+        )
+        self._check_params()
+        udot = float(fdm["accelerations/udot-ft_sec2"]) - float(fdm["accelerations/a-pilot-x-ft_sec2"])
+        vdot = float(fdm["accelerations/vdot-ft_sec2"]) - float(fdm["accelerations/a-pilot-y-ft_sec2"])
+        wdot = float(fdm["accelerations/wdot-ft_sec2"]) - float(fdm["accelerations/a-pilot-z-ft_sec2"])
+        self._gravity = math.sqrt(udot * udot + vdot * vdot + wdot * wdot) * FT_TO_M
+        self._hover = math.sqrt(self._mass_kg * self._gravity / (4.0 * self._ct_n))
+        self.reset()
+
+    # ----------------------------------------------------------------------------- setup
+    def _check_params(self) -> None:
+        """Log a warning where the plant's constants differ from the nominal ``params``."""
+        p, c, f = self._params, self._config, self._fdm
+        pairs = {
+            "mass_kg": (self._mass_kg, p.mass_kg * c.mass_scale),
+            "jxx_kg_m2": (self._inertia[0], p.jxx_kg_m2 * c.inertia_scale),
+            "jyy_kg_m2": (self._inertia[1], p.jyy_kg_m2 * c.inertia_scale),
+            "jzz_kg_m2": (self._inertia[2], p.jzz_kg_m2 * c.inertia_scale),
+            "ct_n_per_rad2_s2": (self._ct_n, p.ct_n_per_rad2_s2),
+            "cm_nm_per_rad2_s2": (float(f["model/cm-nm-per-rad2_s2"]), p.cm_nm_per_rad2_s2),
+            "jr_kg_m2": (float(f["model/jr-kg_m2"]), p.jr_kg_m2),
+            "arm_m": (float(f["model/arm-m"]), p.arm_m),
+            "rotor_max_rad_s": (float(f["model/rotor-max-rad_sec"]), p.rotor_max_rad_s),
+        }
+        for name, (plant, nominal) in pairs.items():
+            if not math.isclose(plant, nominal, rel_tol=1e-6):
+                _LOG.warning("plant %s = %.6g differs from params %.6g", name, plant, nominal)
+
+    def _initialise(self, rotor_rad_s: float) -> None:
+        """Load initial conditions, atmosphere and rotor state, and run JSBSim's IC."""
+        c, f = self._config, self._fdm
+        f["ic/lat-geod-deg"] = 0.0
+        f["ic/long-gc-deg"] = 0.0
+        f["ic/terrain-elevation-ft"] = 0.0
+        f["ic/h-agl-ft"] = c.initial_altitude_m / FT_TO_M
+        for name in ("phi", "theta", "psi"):
+            f[f"ic/{name}-rad"] = 0.0
+        for name in ("u-fps", "v-fps", "w-fps", "p-rad_sec", "q-rad_sec", "r-rad_sec"):
+            f[f"ic/{name}"] = 0.0
+        # Wind: NED components of the air velocity; "from north" blows towards the south.
+        wind_fps = c.wind_speed_m_s / FT_TO_M
+        f["atmosphere/wind-north-fps"] = -wind_fps * math.cos(c.wind_from_rad)
+        f["atmosphere/wind-east-fps"] = -wind_fps * math.sin(c.wind_from_rad)
+        f["atmosphere/wind-down-fps"] = 0.0
+        severity, w20_kt = TURBULENCE_LEVELS[c.turbulence]
+        f["atmosphere/turb-type"] = _TURB_TYPE_MILSPEC if severity else 0
+        f["atmosphere/turbulence/milspec/severity"] = severity
+        f["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = w20_kt * KT_TO_M_S / FT_TO_M
+        f["simulation/randomseed"] = c.seed
+        f["atmosphere/randomseed"] = c.seed
+        f["fcs/rotor-tau-sec"] = c.rotor_time_constant_s
+        self._write_rotors(rotor_rad_s)
+        for node in self._dist_nodes:
+            node.set_double_value(0.0)
+        if not f.run_ic():
+            raise RuntimeError("JSBSim rejected the initial conditions")
+        f.set_sim_time(0.0)
+
+    def _write_rotors(self, rotor_rad_s: float) -> None:
+        """Set commands and lag states of all rotors to one speed, rad/s."""
+        w = min(max(rotor_rad_s, 0.0), self._params.rotor_max_rad_s)
+        for cmd, speed in zip(self._cmd_nodes, self._speed_nodes):
+            cmd.set_double_value(w)
+            speed.set_double_value(w)
+
+    # ------------------------------------------------------------------------ public API
+    def reset(self) -> VehicleState:
+        """Go back to the initial conditions: level, at rest, rotors at the initial speed.
+
+        Returns
+        -------
+        VehicleState
+            The initial state.
+        """
+        w0 = self._config.initial_rotor_rad_s
+        self._initialise(self._hover if w0 is None else float(w0))
+        return self.state()
+
+    def set_rotor_commands(self, w1: float, w2: float, w3: float, w4: float) -> None:
+        """Set the four rotor speed commands (JSBSim clips them to [0, 800]).
+
+        Parameters
+        ----------
+        w1, w2, w3, w4 : float
+            Rotor speed commands, rad/s, rotors 1..4.
+        """
+        n1, n2, n3, n4 = self._cmd_nodes
+        n1.set_double_value(w1)
+        n2.set_double_value(w2)
+        n3.set_double_value(w3)
+        n4.set_double_value(w4)
+
+    def set_rotor_speeds(self, w1: float, w2: float, w3: float, w4: float) -> None:
+        """Set rotor speeds and commands at once, skipping the lag (e.g. for tests).
+
+        Parameters
+        ----------
+        w1, w2, w3, w4 : float
+            Rotor speeds, rad/s; written both as command and as lag state.
+        """
+        self.set_rotor_commands(w1, w2, w3, w4)
+        for node, w in zip(self._speed_nodes, (w1, w2, w3, w4)):
+            node.set_double_value(min(max(w, 0.0), self._params.rotor_max_rad_s))
+
+    def set_rotor_time_constant(self, tau_s: float) -> None:
+        """Change the rotor lag time constant at run time.
+
+        Parameters
+        ----------
+        tau_s : float
+            Time constant, s (> 0). ``reset()`` restores the configured value.
+        """
+        if tau_s <= 0.0:
+            raise ValueError("tau_s must be positive")
+        self._fdm["fcs/rotor-tau-sec"] = tau_s
+
+    def set_disturbance_torque(self, mx_nm: float, my_nm: float, mz_nm: float) -> None:
+        """Set the external disturbance torque M_e, held until changed.
+
+        Parameters
+        ----------
+        mx_nm, my_nm, mz_nm : float
+            Torque about body FRD x, y, z, N m.
+        """
+        nx, ny, nz = self._dist_nodes
+        nx.set_double_value(mx_nm)
+        ny.set_double_value(my_nm)
+        nz.set_double_value(mz_nm)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps of ``dt_s`` each.
+
+        Parameters
+        ----------
+        n : int
+            Number of steps.
+        """
+        run = self._fdm.run
+        for _ in range(n):
+            run()
+
+    def state(self) -> VehicleState:
+        """Read the vehicle state, SI units (see :class:`~sitl_bridge.core.types.VehicleState`).
+
+        Returns
+        -------
+        VehicleState
+            Current state.
+        """
+        (t, n_ft, e_ft, h_ft, vn, ve, vd, phi, theta, psi, p, q, r, ax, ay, az,
+         w1, w2, w3, w4) = [node.get_double_value() for node in self._state_nodes]  # fmt: skip
+        if psi > math.pi:
+            psi -= 2.0 * math.pi
+        qw, qx, qy, qz = _euler_to_quaternion(phi, theta, psi)
+        alt = h_ft * FT_TO_M
+        return VehicleState(
+            t, n_ft * FT_TO_M, e_ft * FT_TO_M, -alt,
+            vn * FT_TO_M, ve * FT_TO_M, vd * FT_TO_M,
+            qw, qx, qy, qz, phi, theta, psi, p, q, r,
+            ax * FT_TO_M, ay * FT_TO_M, az * FT_TO_M,
+            w1, w2, w3, w4, alt,
+        )  # fmt: skip
+
+    @property
+    def config(self) -> FDMConfig:
+        """The configuration this plant was built with."""
+        return self._config
+
+    @property
+    def t_s(self) -> float:
+        """Simulation time, s."""
+        return float(self._state_nodes[0].get_double_value())
+
+    @property
+    def dt_s(self) -> float:
+        """Physics step, s."""
+        return self._dt
+
+    @property
+    def hover_rotor_rad_s(self) -> float:
+        """Rotor speed at which the four rotors carry the plant's weight, rad/s.
+
+        Uses the (scaled) plant mass and JSBSim's local effective gravity at the start point.
+        """
+        return self._hover
+
+    @property
+    def mass_kg(self) -> float:
+        """Plant mass as JSBSim has it, kg."""
+        return self._mass_kg
+
+    @property
+    def inertia_kg_m2(self) -> tuple[float, float, float]:
+        """Plant principal inertias (Jxx, Jyy, Jzz) as JSBSim has them, kg m^2."""
+        return self._inertia
+
+    @property
+    def gravity_m_s2(self) -> float:
+        """JSBSim's effective gravity (gravitation + centrifugal) at the start point, m/s^2."""
+        return self._gravity
+
+    @property
+    def jsbsim_exec(self) -> jsbsim.FGFDMExec:
+        """The underlying ``FGFDMExec`` (for diagnostics; units are JSBSim's)."""
+        return self._fdm
+
+    def close(self) -> None:
+        """Release JSBSim and remove the temporary scaled model, if any."""
+        self._fdm = None  # type: ignore[assignment]
+        if self._tmpdir is not None:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._tmpdir = None
+
+    def __enter__(self) -> QuadrotorFDM:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
