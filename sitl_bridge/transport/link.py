@@ -1,0 +1,236 @@
+"""MAVLink links: a thin, never-crashing wrapper around ``mavutil.mavlink_connection``.
+
+* Connection strings ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT`` (and the rest
+  of what pymavlink accepts); a missing host means 127.0.0.1 (``udpin::4560`` or
+  ``udpin:4560``).
+* :meth:`Link.poll` is non-blocking (or waits up to a timeout with ``select``), reads every
+  pending datagram and returns the good messages. Garbage, bad CRC, unknown message ids and
+  messages addressed to another system/component are counted in :attr:`Link.stats` and
+  dropped. Socket errors are logged and counted, never raised.
+* Optional telemetry log (``.tlog``): each packet, sent or received, preceded by an 8-byte
+  big-endian wall-clock timestamp in microseconds, which ``mavutil.mavlink_connection(path)``
+  reads back.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pymavlink import mavutil
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOST = "127.0.0.1"
+_TLOG_TS = struct.Struct(">Q")
+
+
+def normalize_url(url: str) -> str:
+    """Fill in 127.0.0.1 where a connection string has no host (``udpin::4560``, ``udpin:4560``)."""
+    for scheme in ("udpin", "udpout", "udp", "tcp", "tcpin", "udpbcast"):
+        prefix = scheme + ":"
+        if url.startswith(prefix):
+            rest = url[len(prefix):]
+            parts = rest.split(":")
+            if len(parts) == 1 and parts[0].isdigit():
+                return f"{prefix}{DEFAULT_HOST}:{parts[0]}"
+            if len(parts) == 2 and parts[0] == "":
+                return f"{prefix}{DEFAULT_HOST}:{parts[1]}"
+            return url
+    return url
+
+
+@dataclass
+class LinkStats:
+    """Counters of one link.
+
+    Attributes
+    ----------
+    rx_messages, tx_messages : int
+        Good messages received and messages sent.
+    bad_data : int
+        Garbage / bad CRC / truncated frames (pymavlink ``BAD_DATA``).
+    unknown_id : int
+        Frames with a message id this dialect does not know.
+    wrong_target : int
+        Messages addressed to another system or component.
+    errors : int
+        Socket or parser exceptions.
+    """
+
+    rx_messages: int = 0
+    tx_messages: int = 0
+    bad_data: int = 0
+    unknown_id: int = 0
+    wrong_target: int = 0
+    errors: int = 0
+
+    @property
+    def dropped(self) -> int:
+        """All received data thrown away."""
+        return self.bad_data + self.unknown_id + self.wrong_target + self.errors
+
+
+class Link:
+    """One MAVLink endpoint.
+
+    Parameters
+    ----------
+    url : str
+        pymavlink connection string, e.g. ``udpin:127.0.0.1:4560``.
+    source_system, source_component : int
+        Our ids, written into every packet sent.
+    tlog_path : path, optional
+        Write a telemetry log of this link (both directions) there.
+    accept_targets : bool
+        Drop messages whose ``target_system``/``target_component`` is neither 0 nor ours.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        source_system: int = 1,
+        source_component: int = 1,
+        tlog_path: str | os.PathLike[str] | None = None,
+        accept_targets: bool = True,
+    ) -> None:
+        self.url = normalize_url(url)
+        self.conn = mavutil.mavlink_connection(
+            self.url, source_system=source_system, source_component=source_component, autoreconnect=True
+        )
+        self.mav = self.conn.mav
+        self.mav.robust_parsing = True
+        self.source_system = source_system
+        self.source_component = source_component
+        self.filter_targets = accept_targets
+        self.stats = LinkStats()
+        self._tlog = open(tlog_path, "wb") if tlog_path is not None else None  # noqa: SIM115
+        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self._closed = False
+
+    # ------------------------------------------------------------ I/O
+
+    def fileno(self) -> int:
+        """File descriptor for ``select``."""
+        return self.conn.port.fileno()
+
+    def send(self, msg: Any) -> None:
+        """Pack and send one message (errors are logged and counted, not raised)."""
+        try:
+            buf = msg.pack(self.mav)
+            self.conn.write(buf)
+        except Exception as exc:  # noqa: BLE001 - a link must never take the process down
+            self.stats.errors += 1
+            log.debug("send failed on %s: %s", self.url, exc)
+            return
+        self.stats.tx_messages += 1
+        if self._tlog is not None:
+            self._tlog.write(_TLOG_TS.pack(int(time.time() * 1e6)) + buf)
+
+    def send_bytes(self, buf: bytes) -> None:
+        """Send raw bytes (tests and loss injection); not logged."""
+        try:
+            self.conn.write(buf)
+        except Exception as exc:  # noqa: BLE001
+            self.stats.errors += 1
+            log.debug("send failed on %s: %s", self.url, exc)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait until data is readable or ``timeout_s`` passes; True if readable."""
+        try:
+            r, _, _ = select.select([self.conn.port], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            return False
+        return bool(r)
+
+    def poll(self, timeout_s: float = 0.0) -> list[Any]:
+        """Return all good messages pending now (waiting up to ``timeout_s`` for the first)."""
+        if timeout_s > 0.0 and not self.wait(timeout_s):
+            return []
+        out: list[Any] = []
+        for _ in range(1000):
+            try:
+                data = self.conn.recv(65535) if not hasattr(self.conn, "udp_server") else self.conn.recv()
+            except Exception as exc:  # noqa: BLE001
+                self.stats.errors += 1
+                log.debug("recv failed on %s: %s", self.url, exc)
+                break
+            if not data:
+                break
+            if isinstance(data, str):
+                data = data.encode("latin-1")
+            self._parse(data, out)
+        return out
+
+    def _parse(self, data: bytes, out: list[Any]) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data)
+        except Exception as exc:  # noqa: BLE001
+            self.stats.errors += 1
+            log.debug("parse error on %s: %s", self.url, exc)
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            return
+        if not msgs:
+            return
+        for m in msgs:
+            mtype = m.get_type()
+            if mtype == "BAD_DATA":
+                if "unknown MAVLink message ID" in str(getattr(m, "reason", "")):
+                    self.stats.unknown_id += 1
+                else:
+                    self.stats.bad_data += 1
+                continue
+            if mtype == "UNKNOWN" or mtype.startswith("UNKNOWN"):
+                self.stats.unknown_id += 1
+                continue
+            if self.filter_targets:
+                ts = getattr(m, "target_system", 0)
+                tc = getattr(m, "target_component", 0)
+                if (ts not in (0, self.source_system)) or (tc not in (0, self.source_component)):
+                    self.stats.wrong_target += 1
+                    continue
+            self.stats.rx_messages += 1
+            if self._tlog is not None:
+                try:
+                    self._tlog.write(_TLOG_TS.pack(int(time.time() * 1e6)) + bytes(m.get_msgbuf()))
+                except Exception:  # noqa: BLE001
+                    pass
+            out.append(m)
+
+    def close(self) -> None:
+        """Close the socket and the tlog (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.conn.close()
+        except Exception:  # noqa: BLE001
+            pass
+        if self._tlog is not None:
+            self._tlog.flush()
+            self._tlog.close()
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def free_udp_port(host: str = DEFAULT_HOST) -> int:
+    """An ephemeral UDP port that is free right now (for tests and ``up``)."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+    finally:
+        s.close()

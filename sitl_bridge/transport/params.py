@@ -1,0 +1,180 @@
+"""Parameter table of the autopilot and the MAVLink parameter protocol.
+
+PARAM_REQUEST_LIST streams every PARAM_VALUE (with count and index); PARAM_REQUEST_READ works
+by name or by index; PARAM_SET is always answered with PARAM_VALUE carrying the value now in
+force (the old one when the new one is rejected). INT32 parameters travel in the float field
+by C cast (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST``, as ArduPilot and MAVProxy do).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+log = logging.getLogger(__name__)
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+#: CTRL_TYPE values.
+CONTROLLER_IDS = {"adrc": 0, "pid": 1, "ddpg-adrc": 2}
+CONTROLLER_NAMES = {v: k for k, v in CONTROLLER_IDS.items()}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter.
+
+    Attributes
+    ----------
+    name : str
+        At most 16 characters.
+    default : float
+    param_type : int
+        ``MAV_PARAM_TYPE_REAL32`` or ``MAV_PARAM_TYPE_INT32``.
+    min_value, max_value : float
+        Accepted range (inclusive).
+    description : str
+    """
+
+    name: str
+    default: float
+    param_type: int
+    min_value: float
+    max_value: float
+    description: str
+
+
+def default_specs() -> tuple[ParamSpec, ...]:
+    """The autopilot's parameters (ADRC gains default to the paper's fixed-gain baseline)."""
+    from sitl_bridge.core.controller import AdrcGains
+
+    g = AdrcGains()
+    return (
+        ParamSpec("ADRC_R_B", g.b_roll, REAL32, 0.01, 1000.0, "roll ADRC gain estimate b, (rad/s^2)/N"),
+        ParamSpec("ADRC_R_WC", g.wc_roll_rad_s, REAL32, 0.1, 200.0, "roll controller bandwidth w_c, rad/s"),
+        ParamSpec("ADRC_P_B", g.b_pitch, REAL32, 0.01, 1000.0, "pitch ADRC gain estimate b, (rad/s^2)/N"),
+        ParamSpec("ADRC_P_WC", g.wc_pitch_rad_s, REAL32, 0.1, 200.0, "pitch controller bandwidth w_c, rad/s"),
+        ParamSpec("ADRC_Y_B", g.b_yaw, REAL32, 0.01, 1000.0, "yaw ADRC gain estimate b, (rad/s^2)/(N m)"),
+        ParamSpec("ADRC_Y_WC", g.wc_yaw_rad_s, REAL32, 0.1, 200.0, "yaw controller bandwidth w_c, rad/s"),
+        ParamSpec("TD_WN", g.td_wn_rad_s, REAL32, 0.5, 500.0, "tracking differentiator w_n, rad/s"),
+        ParamSpec("CTRL_TYPE", 0, INT32, 0, 2, "controller: 0 adrc, 1 pid, 2 ddpg-adrc (read at start)"),
+        ParamSpec("COM_SP_LOSS_T", 0.5, REAL32, 0.05, 60.0, "setpoint loss timeout (sim time), s"),
+        ParamSpec("SR_ATT_HZ", 50, INT32, 0, 1000, "ATTITUDE, ATTITUDE_QUATERNION, ATTITUDE_TARGET rate, Hz"),
+        ParamSpec("SR_POS_HZ", 10, INT32, 0, 1000, "GLOBAL_POSITION_INT, LOCAL_POSITION_NED rate, Hz"),
+        ParamSpec("SR_SERVO_HZ", 10, INT32, 0, 1000, "SERVO_OUTPUT_RAW rate, Hz"),
+        ParamSpec("SR_GAINS_HZ", 10, INT32, 0, 1000, "NAMED_VALUE_FLOAT b/wc/z3 rate, Hz"),
+        ParamSpec("SR_STATUS_HZ", 1, INT32, 0, 100, "SYS_STATUS rate, Hz"),
+        ParamSpec("SYSID_THISMAV", 1, INT32, 1, 254, "MAVLink system id (read at start)"),
+    )
+
+
+class ParamTable:
+    """Values by name, in a fixed order, with change callbacks.
+
+    Parameters
+    ----------
+    specs : iterable of ParamSpec
+    overrides : dict, optional
+        Initial values that differ from the defaults (e.g. a scenario's gains).
+    """
+
+    def __init__(self, specs: Iterable[ParamSpec] | None = None, overrides: dict[str, float] | None = None) -> None:
+        self.specs = tuple(specs if specs is not None else default_specs())
+        for s in self.specs:
+            if len(s.name) > 16:
+                raise ValueError(f"parameter name {s.name!r} longer than 16 characters")
+        self._index = {s.name: i for i, s in enumerate(self.specs)}
+        self.values: dict[str, float] = {s.name: self._coerce(s, s.default) for s in self.specs}
+        self._callbacks: list[Callable[[str, float], bool]] = []
+        for name, value in (overrides or {}).items():
+            self.values[name] = self._coerce(self.spec(name), value)
+
+    @staticmethod
+    def _coerce(spec: ParamSpec, value: float) -> float:
+        return float(round(value)) if spec.param_type == INT32 else float(value)
+
+    def spec(self, name: str) -> ParamSpec:
+        """The spec of ``name`` (KeyError if unknown)."""
+        return self.specs[self._index[name]]
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def on_change(self, callback: Callable[[str, float], bool]) -> None:
+        """Register ``callback(name, value) -> accepted``; any False rejects the change."""
+        self._callbacks.append(callback)
+
+    def set(self, name: str, value: float) -> bool:
+        """Set a value if known, finite, in range and accepted by every callback."""
+        if name not in self._index:
+            return False
+        spec = self.spec(name)
+        if not math.isfinite(value) or value < spec.min_value or value > spec.max_value:
+            log.info("PARAM_SET %s=%r rejected (range %g..%g)", name, value, spec.min_value, spec.max_value)
+            return False
+        value = self._coerce(spec, value)
+        old = self.values[name]
+        self.values[name] = value
+        for cb in self._callbacks:
+            try:
+                ok = cb(name, value)
+            except Exception as exc:  # noqa: BLE001 - a bad value must not crash the autopilot
+                log.warning("PARAM_SET %s=%r failed: %s", name, value, exc)
+                ok = False
+            if not ok:
+                self.values[name] = old
+                for cb2 in self._callbacks:
+                    try:
+                        cb2(name, old)
+                    except Exception:  # noqa: BLE001
+                        pass
+                return False
+        return True
+
+    # ------------------------------------------------------------ protocol
+
+    def value_message(self, name: str) -> Any:
+        """PARAM_VALUE of one parameter."""
+        i = self._index[name]
+        s = self.specs[i]
+        return mavlink.MAVLink_param_value_message(
+            s.name.encode("ascii"), float(self.values[name]), s.param_type, len(self.specs), i
+        )
+
+    def handle(self, msg: Any) -> tuple[list[Any], list[str]]:
+        """Answer a PARAM_* message: (PARAM_VALUE replies, names changed)."""
+        mtype = msg.get_type()
+        if mtype == "PARAM_REQUEST_LIST":
+            return [self.value_message(s.name) for s in self.specs], []
+        if mtype == "PARAM_REQUEST_READ":
+            name = _name(msg.param_id)
+            if msg.param_index >= 0:
+                if msg.param_index < len(self.specs):
+                    return [self.value_message(self.specs[msg.param_index].name)], []
+                return [], []
+            if name in self._index:
+                return [self.value_message(name)], []
+            return [], []
+        if mtype == "PARAM_SET":
+            name = _name(msg.param_id)
+            if name not in self._index:
+                log.info("PARAM_SET of unknown parameter %r ignored", name)
+                return [], []
+            changed = self.set(name, float(msg.param_value))
+            return [self.value_message(name)], [name] if changed else []
+        return [], []
+
+
+def _name(param_id: Any) -> str:
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", errors="replace")
+    return str(param_id).rstrip("\x00").strip()
