@@ -175,11 +175,7 @@ class FDMConfig:
     @property
     def is_nominal_payload(self) -> bool:
         """True when the mass balance of the XML model is used unchanged."""
-        return (
-            self.mass_scale == 1.0
-            and self.inertia_scale == 1.0
-            and tuple(self.cg_offset_m) == (0.0, 0.0, 0.0)
-        )
+        return self.mass_scale == 1.0 and self.inertia_scale == 1.0 and tuple(self.cg_offset_m) == (0.0, 0.0, 0.0)
 
 
 def _euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -341,6 +337,18 @@ class QuadrotorFDM:
             f[f"ic/{name}-rad"] = 0.0
         for name in ("u-fps", "v-fps", "w-fps", "p-rad_sec", "q-rad_sec", "r-rad_sec"):
             f[f"ic/{name}"] = 0.0
+        # Re-initialise every JSBSim model (this also clears the turbulence filter states,
+        # which run_ic alone keeps), then set the rotor state and run the IC again.
+        f.reset_to_initial_conditions(0)
+        f["fcs/rotor-tau-sec"] = c.rotor_time_constant_s
+        self._write_rotors(rotor_rad_s)
+        for node in self._dist_nodes:
+            node.set_double_value(0.0)
+        if not f.run_ic():
+            raise RuntimeError("JSBSim rejected the initial conditions")
+        f.set_sim_time(0.0)
+        # Atmosphere after run_ic (JSBSim's IC clears the winds), so the vehicle starts at
+        # rest relative to the ground and the random generator restarts from the seed.
         # Wind: NED components of the air velocity; "from north" blows towards the south.
         wind_fps = c.wind_speed_m_s / FT_TO_M
         f["atmosphere/wind-north-fps"] = -wind_fps * math.cos(c.wind_from_rad)
@@ -352,18 +360,11 @@ class QuadrotorFDM:
         f["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = w20_kt * KT_TO_M_S / FT_TO_M
         f["simulation/randomseed"] = c.seed
         f["atmosphere/randomseed"] = c.seed
-        f["fcs/rotor-tau-sec"] = c.rotor_time_constant_s
-        self._write_rotors(rotor_rad_s)
-        for node in self._dist_nodes:
-            node.set_double_value(0.0)
-        if not f.run_ic():
-            raise RuntimeError("JSBSim rejected the initial conditions")
-        f.set_sim_time(0.0)
 
     def _write_rotors(self, rotor_rad_s: float) -> None:
         """Set commands and lag states of all rotors to one speed, rad/s."""
         w = min(max(rotor_rad_s, 0.0), self._params.rotor_max_rad_s)
-        for cmd, speed in zip(self._cmd_nodes, self._speed_nodes):
+        for cmd, speed in zip(self._cmd_nodes, self._speed_nodes, strict=True):
             cmd.set_double_value(w)
             speed.set_double_value(w)
 
@@ -403,7 +404,7 @@ class QuadrotorFDM:
             Rotor speeds, rad/s; written both as command and as lag state.
         """
         self.set_rotor_commands(w1, w2, w3, w4)
-        for node, w in zip(self._speed_nodes, (w1, w2, w3, w4)):
+        for node, w in zip(self._speed_nodes, (w1, w2, w3, w4), strict=True):
             node.set_double_value(min(max(w, 0.0), self._params.rotor_max_rad_s))
 
     def set_rotor_time_constant(self, tau_s: float) -> None:
