@@ -38,6 +38,7 @@ import logging
 import math
 import shutil
 import tempfile
+import weakref
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -248,6 +249,14 @@ class QuadrotorFDM:
     spin counter-clockwise seen from above. A JSBSim ``run()`` advances ``1 /
     physics_rate_hz`` s. The wind only acts through a linear in-plane drag of 0.2 N/(m/s)
     through the CG: it pushes the vehicle but applies no attitude torque.
+
+    JSBSim's ``run()`` integrates first the accelerations of the previous frame, so an input
+    written before step k shows in the state read after step k + 1. The specific force
+    (``ax/ay/az``) is JSBSim's ``accelerations/a-pilot-*`` at the EYEPOINT, the geometric
+    centre (with a CG offset the accelerometer stays at the frame centre). The quaternion is
+    computed from JSBSim's Euler angles (1.3.3 exposes no quaternion property). Positions
+    are JSBSim's ``position/from-start-neu-*`` (north, east) and ``-h-agl`` (down).
+    The initial point is latitude 0, longitude 0, ground at sea level, heading north.
     """
 
     def __init__(self, config: FDMConfig = FDMConfig(), params: QuadrotorParams = NOMINAL) -> None:
@@ -262,6 +271,8 @@ class QuadrotorFDM:
             model_dir = src_dir
         else:
             self._tmpdir = Path(tempfile.mkdtemp(prefix="sitl_bridge_fdm_"))
+            # Removed by close(), or when the object is collected, or at interpreter exit.
+            self._cleanup = weakref.finalize(self, shutil.rmtree, self._tmpdir, True)
             model_dir = self._tmpdir / "aircraft"
             _write_scaled_model(src, model_dir, config)
             _LOG.debug("scaled model written to %s", model_dir)
@@ -513,7 +524,7 @@ class QuadrotorFDM:
         """Release JSBSim and remove the temporary scaled model, if any."""
         self._fdm = None  # type: ignore[assignment]
         if self._tmpdir is not None:
-            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._cleanup()
             self._tmpdir = None
 
     def __enter__(self) -> QuadrotorFDM:
