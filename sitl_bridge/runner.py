@@ -15,16 +15,15 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.controller import AdrcGains, AttitudeController, ControllerSpec, GainScheduler
-from sitl_bridge.core.frames import wrap_pi
-from sitl_bridge.core.metrics import TrackingMetrics, paper_metrics, rewards, tracking_metrics, TERMINATION_PENALTY
+from sitl_bridge.core.metrics import TERMINATION_PENALTY, TrackingMetrics, paper_metrics, rewards, tracking_metrics
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import command_table, torque_table
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
@@ -244,6 +243,92 @@ def diverged_reason(s: VehicleState, limit_rad: float) -> str:
     return ""
 
 
+class ScenarioLoop:
+    """The scenario stepped one control step at a time: shared by ``run``, the gymnasium
+    environment and the benchmarks, so they all fly exactly the same loop.
+
+    Parameters
+    ----------
+    sc : Scenario
+    controller : AttitudeController
+    observe : callable, optional
+        What the controller sees of the true state; default the MAVLink codec's round trip.
+    actuate : callable, optional
+        What the FDM receives of the rotor commands; default the codec's round trip.
+    tables : ScenarioTables, optional
+        Inputs on the control grid (default: evaluated from ``sc``).
+    fdm : QuadrotorFDM, optional
+        Reuse an FDM (it is reset); default a new one from ``sc``.
+    """
+
+    def __init__(
+        self,
+        sc: Scenario,
+        controller: AttitudeController,
+        observe: Callable[[VehicleState], VehicleState] | None = None,
+        actuate: Callable[[tuple], tuple] | None = None,
+        tables: ScenarioTables | None = None,
+        fdm: QuadrotorFDM | None = None,
+    ) -> None:
+        self.sc = sc
+        self.controller = controller
+        self.observe = observe or _default_observe()
+        self.actuate = actuate or _default_actuate()
+        self.tables = tables if tables is not None else ScenarioTables.from_scenario(sc)
+        self.fdm = fdm if fdm is not None else QuadrotorFDM(fdm_config(sc))
+        self.limit_rad = math.radians(sc.sim.divergence_deg)
+        self.n_steps = min(sc.n_control_steps, len(self.tables.t_s))
+        self.k = 0
+        self.state: VehicleState | None = None
+        self._last_torque = (0.0, 0.0, 0.0)
+
+    def reset(self) -> VehicleState:
+        """Back to the scenario's start; returns the true initial state."""
+        self.fdm.set_disturbance_torque(0.0, 0.0, 0.0)
+        self._last_torque = (0.0, 0.0, 0.0)
+        self.state = self.fdm.reset()
+        self.controller.reset(self.observe(self.state), alt_ref_m=self.sc.sim.initial_altitude_m)
+        self.k = 0
+        return self.state
+
+    def step(self, recorder: Recorder | None = None) -> str:
+        """Fly control step k: control from the state at t_k, then physics to t_{k+1}.
+
+        Returns an empty string, or the reason the run must stop (divergence); the row of
+        step k (state at t_k, its command and control) goes to ``recorder``.
+        """
+        k = self.k
+        state = self.state
+        sp = self.tables.setpoint(k)
+        out = self.controller.update(self.observe(state), sp)
+        motors = self.actuate(out.motor_rad_s)
+        tq = self.tables.torques_nm[k]
+        if recorder is not None:
+            recorder.record(state, sp, out, motors, tq)
+        reason = diverged_reason(state, self.limit_rad)
+        if reason:
+            return reason
+        fdm = self.fdm
+        tq_t = (float(tq[0]), float(tq[1]), float(tq[2]))
+        if tq_t != self._last_torque:
+            fdm.set_disturbance_torque(*tq_t)
+            self._last_torque = tq_t
+        fdm.set_rotor_commands(*motors)
+        fdm.step(self.sc.sim.substeps)
+        self.state = fdm.state()
+        self.k = k + 1
+        return ""
+
+    @property
+    def done(self) -> bool:
+        """True when the scenario's duration has been flown."""
+        return self.k >= self.n_steps
+
+    def close(self) -> None:
+        """Release the FDM."""
+        self.fdm.close()
+
+
 def run_inprocess(
     sc: Scenario,
     controller: AttitudeController | None = None,
@@ -257,59 +342,42 @@ def run_inprocess(
     sc : Scenario
     controller : AttitudeController, optional
         Default: :func:`make_controller` of the scenario.
-    observe : callable, optional
-        What the controller sees of the true state; default the MAVLink codec's round trip.
-    actuate : callable, optional
-        What the FDM receives of the rotor commands; default the codec's round trip.
+    observe, actuate : callable, optional
+        See :class:`ScenarioLoop`.
     """
     ctrl = controller if controller is not None else make_controller(sc)
-    observe = observe or _default_observe()
-    actuate = actuate or _default_actuate()
-    tables = ScenarioTables.from_scenario(sc)
-    fdm = QuadrotorFDM(fdm_config(sc))
-    limit = math.radians(sc.sim.divergence_deg)
+    loop = ScenarioLoop(sc, ctrl, observe, actuate)
     rec = Recorder()
     reason = ""
     wall0 = time.perf_counter()
     try:
-        state = fdm.reset()
-        ctrl.reset(observe(state), alt_ref_m=sc.sim.initial_altitude_m)
-        n_sub = sc.sim.substeps
-        torques = tables.torques_nm
-        last_torque = (0.0, 0.0, 0.0)
-        for k in range(sc.n_control_steps):
-            sp = tables.setpoint(k)
-            out = ctrl.update(observe(state), sp)
-            motors = actuate(out.motor_rad_s)
-            tq = torques[k]
-            rec.record(state, sp, out, motors, tq)
-            reason = diverged_reason(state, limit)
+        loop.reset()
+        while not loop.done:
+            reason = loop.step(rec)
             if reason:
                 break
-            tq_t = (float(tq[0]), float(tq[1]), float(tq[2]))
-            if tq_t != last_torque:
-                fdm.set_disturbance_torque(*tq_t)
-                last_torque = tq_t
-            fdm.set_rotor_commands(*motors)
-            fdm.step(n_sub)
-            state = fdm.state()
     finally:
-        fdm.close()
+        loop.close()
     wall = time.perf_counter() - wall0
-    trace = rec.arrays()
-    n = len(trace["t_s"])
+    return result_from_trace(sc, ctrl, rec.arrays(), wall, reason)
+
+
+def result_from_trace(sc: Scenario, ctrl: AttitudeController, trace: dict, wall_s: float, reason: str, transport: str = "inprocess") -> RunResult:
+    """Wrap a finished trace into a :class:`RunResult`."""
     if reason:
         log.warning("%s diverged: %s", sc.name, reason)
+    n = len(trace["t_s"])
     return RunResult(
         scenario=sc.name,
         controller=ctrl.name,
         dt_s=sc.sim.control_dt_s,
         trace=trace,
         sim_time_s=n * sc.sim.control_dt_s,
-        wall_time_s=wall,
+        wall_time_s=wall_s,
         diverged=bool(reason),
         reason=reason,
         commanded_axes=sc.commanded_axes,
+        transport=transport,
         extra={"saturated_steps": ctrl.saturation_count},
     )
 

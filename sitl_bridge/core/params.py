@@ -35,8 +35,11 @@ class QuadrotorParams:
     ct_n_per_rad2_s2: float = 1.227e-5  # thrust coefficient, N/(rad/s)^2
     cm_nm_per_rad2_s2: float = 2.215e-7  # reaction-torque coefficient, N m/(rad/s)^2
     jr_kg_m2: float = 2.13e-4  # rotor + propeller inertia, kg m^2
-    # PX4 SITL Gazebo iris motor model: timeConstantUp 0.0125 s, maxRotVelocity 800 rad/s.
-    rotor_time_constant_s: float = 0.0125
+    # Rotor lag: the paper's model (Formula 1) has none. 5 ms keeps the fixed-gain ADRC of the
+    # paper (w_o = 111 rad/s) close to the paper's figures; PX4's SITL Gazebo iris uses
+    # 12.5 ms (timeConstantUp), with which that ADRC rings at about 10 Hz (see the
+    # slow-rotors scenario). Speed limit: the iris's maxRotVelocity, 800 rad/s (T/W 2.29).
+    rotor_time_constant_s: float = 0.005
     rotor_min_rad_s: float = 0.0
     rotor_max_rad_s: float = 800.0
 
