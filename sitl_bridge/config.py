@@ -209,14 +209,18 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         physics_rate_hz=phys,
         control_rate_hz=ctrl,
         initial_altitude_m=s.get("initial_altitude_m", float, 10.0, lambda v: 0.0 <= v <= 10000.0, "must be in 0..10000"),
-        rotor_time_constant_s=s.get("rotor_time_constant_s", float, NOMINAL.rotor_time_constant_s, lambda v: 0.0 < v <= 1.0, "must be in (0, 1]"),
+        rotor_time_constant_s=s.get(
+            "rotor_time_constant_s", float, NOMINAL.rotor_time_constant_s, lambda v: 0.0 < v <= 1.0, "must be in (0, 1]"
+        ),
         divergence_deg=s.get("divergence_deg", float, 60.0, lambda v: 0.0 < v <= 180.0, "must be in (0, 180]"),
     )
     s.finish()
 
     p = _Section(top.get("payload", dict, {}), "payload", src)
     payload = PayloadConfig(
-        mass_scale=p.get("mass_scale", float, 1.0, lambda v: 0.2 <= v <= 2.2, "must be in 0.2..2.2 (the rotors lift 2.29 x nominal)"),
+        mass_scale=p.get(
+            "mass_scale", float, 1.0, lambda v: 0.2 <= v <= 2.2, "must be in 0.2..2.2 (the rotors lift 2.29 x nominal)"
+        ),
         inertia_scale=p.get("inertia_scale", float, 1.0, lambda v: 0.2 <= v <= 5.0, "must be in 0.2..5"),
         cg_offset_m=p.vector3("cg_offset_m", [0.0, 0.0, 0.0]),
     )
@@ -228,8 +232,10 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     for i, d in enumerate(top.get("disturbance", list, [])):
         ds = _Section(d, f"disturbance[{i}]", src)
         start = ds.get("start_s", float, check=lambda v: v >= 0, msg="must be >= 0")
-        end = ds.get("end_s", float, check=lambda v: v > start, msg=f"must be > start_s ({start})")
-        shape = ds.get("shape", str, "step", lambda v: v in ("step", "one-minus-cosine"), msg="must be 'step' or 'one-minus-cosine'")
+        end = ds.get("end_s", float, check=lambda v, s0=start: v > s0, msg=f"must be > start_s ({start})")
+        shape = ds.get(
+            "shape", str, "step", lambda v: v in ("step", "one-minus-cosine"), msg="must be 'step' or 'one-minus-cosine'"
+        )
         torque = ds.vector3("torque_nm")
         if max(abs(x) for x in torque) > 5.0:
             raise ds.err("torque_nm", "each component must be within 5 N m")

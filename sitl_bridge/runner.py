@@ -36,7 +36,7 @@ TRACE_COLUMNS = (
     "roll_rad", "pitch_rad", "yaw_rad",
     "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad",
     "p_rad_s", "q_rad_s", "r_rad_s",
-    "alt_m", "vd_m_s",
+    "north_m", "east_m", "alt_m", "vd_m_s",
     "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s",
     "motor1_cmd_rad_s", "motor2_cmd_rad_s", "motor3_cmd_rad_s", "motor4_cmd_rad_s",
     "thrust_n",
@@ -215,7 +215,7 @@ class Recorder:
         b, wc, z3 = out.b, out.wc, out.z3
         self.rows.append((
             s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, sp.roll_rad, sp.pitch_rad, sp.yaw_rad,
-            s.p_rad_s, s.q_rad_s, s.r_rad_s, s.alt_m, s.vd_m_s,
+            s.p_rad_s, s.q_rad_s, s.r_rad_s, s.north_m, s.east_m, s.alt_m, s.vd_m_s,
             s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s, *motors, out.thrust_n,
             b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
             float(dist[0]), float(dist[1]), float(dist[2]),
@@ -362,7 +362,9 @@ def run_inprocess(
     return result_from_trace(sc, ctrl, rec.arrays(), wall, reason)
 
 
-def result_from_trace(sc: Scenario, ctrl: AttitudeController, trace: dict, wall_s: float, reason: str, transport: str = "inprocess") -> RunResult:
+def result_from_trace(
+    sc: Scenario, ctrl: AttitudeController, trace: dict, wall_s: float, reason: str, transport: str = "inprocess"
+) -> RunResult:
     """Wrap a finished trace into a :class:`RunResult`."""
     if reason:
         log.warning("%s diverged: %s", sc.name, reason)
@@ -385,5 +387,3 @@ def result_from_trace(sc: Scenario, ctrl: AttitudeController, trace: dict, wall_
 def default_out_dir(sc: Scenario, controller_name: str) -> Path:
     """``runs/<scenario>-<controller>/``."""
     return Path("runs") / f"{sc.name}-{controller_name}"
-
-

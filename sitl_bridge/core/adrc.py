@@ -72,7 +72,7 @@ class TrackingDifferentiator:
             raise ValueError("TD needs wn_rad_s > 0, zeta > 0, dt_s > 0")
         self.wn_rad_s = wn_rad_s
         self.zeta = zeta
-        a = np.array([[0.0, 1.0], [-wn_rad_s**2, -2.0 * zeta * wn_rad_s]])
+        a = np.array([[0.0, 1.0], [-(wn_rad_s**2), -2.0 * zeta * wn_rad_s]])
         bvec = np.array([0.0, wn_rad_s**2])
         # exp(A h) by eigen-free series on the augmented matrix (small, exact to 1e-15).
         aug = np.zeros((3, 3))

@@ -134,7 +134,10 @@ class AttitudeController:
         for ax, (b, wc) in zip(self.axes, self.fixed_gains):
             if self.is_adrc:
                 ax.set_gains(b, wc)
-        self.altitude.reset(state.alt_m if alt_ref_m is None else alt_ref_m)
+        ct = self.params.ct_n_per_rad2_s2
+        thrust_now = ct * (state.motor1_rad_s**2 + state.motor2_rad_s**2 + state.motor3_rad_s**2 + state.motor4_rad_s**2)
+        # Rotor speeds are unknown (NaN) when the state came over MAVLink: no seeding then.
+        self.altitude.reset(state.alt_m if alt_ref_m is None else alt_ref_m, thrust_now if math.isfinite(thrust_now) else None)
         self.saturation_count = 0
 
     def set_gains(self, axis: int, b: float, wc_rad_s: float) -> None:
