@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import random
 import select
 import struct
 import time
@@ -77,6 +78,36 @@ class LinkStats:
         return self.bad_data + self.unknown_id + self.wrong_target + self.errors
 
 
+class TlogWriter:
+    """A ``.tlog`` file: each packet preceded by its wall-clock time, 8-byte big-endian us."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+        self.packets = 0
+
+    def write(self, packet: bytes | bytearray) -> None:
+        """Append one packet (never raises)."""
+        if self._f.closed:
+            return
+        try:
+            self._f.write(_TLOG_TS.pack(int(time.time() * 1e6)) + bytes(packet))
+            self.packets += 1
+        except (OSError, ValueError) as exc:
+            log.warning("tlog write failed: %s", exc)
+
+    def flush(self) -> None:
+        """Flush to disk."""
+        if not self._f.closed:
+            self._f.flush()
+
+    def close(self) -> None:
+        """Close (idempotent)."""
+        if not self._f.closed:
+            self._f.close()
+
+
 class Link:
     """One MAVLink endpoint.
 
@@ -90,6 +121,12 @@ class Link:
         Write a telemetry log of this link (both directions) there.
     accept_targets : bool
         Drop messages whose ``target_system``/``target_component`` is neither 0 nor ours.
+    tlog : TlogWriter, optional
+        Shared telemetry log (instead of ``tlog_path``), e.g. for several GCS links.
+    tx_loss : float
+        Probability of silently dropping each outgoing datagram (loss injection for tests).
+    loss_seed : int
+        Seed of the loss injection.
     """
 
     def __init__(
@@ -99,6 +136,9 @@ class Link:
         source_component: int = 1,
         tlog_path: str | os.PathLike[str] | None = None,
         accept_targets: bool = True,
+        tlog: TlogWriter | None = None,
+        tx_loss: float = 0.0,
+        loss_seed: int = 0,
     ) -> None:
         self.url = normalize_url(url)
         self.conn = mavutil.mavlink_connection(
@@ -110,8 +150,11 @@ class Link:
         self.source_component = source_component
         self.filter_targets = accept_targets
         self.stats = LinkStats()
-        self._tlog = open(tlog_path, "wb") if tlog_path is not None else None  # noqa: SIM115
-        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self._own_tlog = tlog_path is not None
+        self._tlog = TlogWriter(tlog_path) if tlog_path is not None else tlog
+        self.tx_loss = tx_loss
+        self._loss_rng = random.Random(loss_seed)
+        self.tx_injected_losses = 0
         self._closed = False
 
     # ------------------------------------------------------------ I/O
@@ -122,16 +165,28 @@ class Link:
 
     def send(self, msg: Any) -> None:
         """Pack and send one message (errors are logged and counted, not raised)."""
+        self.send_many((msg,))
+
+    def send_many(self, msgs: Any) -> None:
+        """Pack several messages into one datagram (MAVLink allows several packets per datagram)."""
         try:
-            buf = msg.pack(self.mav)
-            self.conn.write(buf)
+            bufs = [m.pack(self.mav) for m in msgs]
         except Exception as exc:  # noqa: BLE001 - a link must never take the process down
             self.stats.errors += 1
-            log.debug("send failed on %s: %s", self.url, exc)
+            log.warning("cannot pack a message on %s: %s", self.url, exc)
             return
-        self.stats.tx_messages += 1
+        self.stats.tx_messages += len(bufs)
         if self._tlog is not None:
-            self._tlog.write(_TLOG_TS.pack(int(time.time() * 1e6)) + buf)
+            for b in bufs:
+                self._tlog.write(b)
+        if self.tx_loss > 0.0 and self._loss_rng.random() < self.tx_loss:
+            self.tx_injected_losses += 1
+            return
+        try:
+            self.conn.write(bufs[0] if len(bufs) == 1 else b"".join(bufs))
+        except Exception as exc:  # noqa: BLE001
+            self.stats.errors += 1
+            log.debug("send failed on %s: %s", self.url, exc)
 
     def send_bytes(self, buf: bytes) -> None:
         """Send raw bytes (tests and loss injection); not logged."""
@@ -198,10 +253,7 @@ class Link:
                     continue
             self.stats.rx_messages += 1
             if self._tlog is not None:
-                try:
-                    self._tlog.write(_TLOG_TS.pack(int(time.time() * 1e6)) + bytes(m.get_msgbuf()))
-                except Exception:  # noqa: BLE001
-                    pass
+                self._tlog.write(m.get_msgbuf())
             out.append(m)
 
     def close(self) -> None:
@@ -213,8 +265,7 @@ class Link:
             self.conn.close()
         except Exception:  # noqa: BLE001
             pass
-        if self._tlog is not None:
-            self._tlog.flush()
+        if self._tlog is not None and self._own_tlog:
             self._tlog.close()
 
     def __enter__(self) -> Link:

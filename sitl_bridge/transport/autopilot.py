@@ -1,0 +1,429 @@
+"""The autopilot behind MAVLink: controller core, ground-station protocol, setpoint failsafe.
+
+:class:`Autopilot` is transport-agnostic about *when* it runs: the controller process calls
+:meth:`Autopilot.on_state` for every new simulator state and :meth:`Autopilot.handle_gcs` for
+every ground-station message, and :meth:`Autopilot.service` regularly for the wall-clock
+timers (heartbeat, SYS_STATUS). Every failsafe and telemetry timer runs on *simulation*
+time, so a lockstep run behaves the same at any speed.
+
+Setpoint sources
+----------------
+``"scenario"``
+    The scenario's command profile, evaluated at the step index of the state's time stamp
+    (the lockstep ``run``: identical to the in-process loop).
+``"gcs"``
+    SET_ATTITUDE_TARGET from a ground station or the pilot component. Before the first one
+    the vehicle holds level attitude and the start height; when they stop for
+    ``COM_SP_LOSS_T`` s of sim time the failsafe levels the vehicle and holds altitude.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_bridge import __version__
+from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
+from sitl_bridge.transport import codec
+from sitl_bridge.transport.link import Link
+from sitl_bridge.transport.params import CONTROLLER_IDS, ParamTable
+from sitl_bridge.transport.stepping import ControlHalf, step_index
+
+log = logging.getLogger(__name__)
+
+#: custom_mode values of our HEARTBEAT (no PX4/ArduPilot emulation: MAV_AUTOPILOT_GENERIC).
+MODE_HOLD = 0  # no setpoint yet: level, hold start height
+MODE_ATTITUDE = 1  # following SET_ATTITUDE_TARGET
+MODE_FAILSAFE = 2  # setpoints lost: level, hold altitude
+MODE_MISSION = 3  # flying the scenario's own command profile
+MODE_NAMES = {MODE_HOLD: "HOLD", MODE_ATTITUDE: "ATTITUDE", MODE_FAILSAFE: "FAILSAFE", MODE_MISSION: "MISSION"}
+
+#: Magic param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
+FORCE_DISARM_MAGIC = 21196
+#: Above this height the vehicle counts as in the air, m.
+IN_AIR_ALT_M = 0.3
+
+MSG_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+MSG_ATTITUDE_QUATERNION = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+MSG_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET
+MSG_GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_SERVO_OUTPUT_RAW = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+MSG_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+MSG_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+MSG_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+MSG_AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+
+#: Sim-time streams and the parameter that sets their rate.
+STREAM_PARAMS = {
+    MSG_ATTITUDE: "SR_ATT_HZ",
+    MSG_ATTITUDE_QUATERNION: "SR_ATT_HZ",
+    MSG_ATTITUDE_TARGET: "SR_ATT_HZ",
+    MSG_GLOBAL_POSITION_INT: "SR_POS_HZ",
+    MSG_LOCAL_POSITION_NED: "SR_POS_HZ",
+    MSG_SERVO_OUTPUT_RAW: "SR_SERVO_HZ",
+    MSG_NAMED_VALUE_FLOAT: "SR_GAINS_HZ",
+}
+_AXIS_PARAMS = {"ADRC_R_B": (0, 0), "ADRC_R_WC": (0, 1), "ADRC_P_B": (1, 0), "ADRC_P_WC": (1, 1), "ADRC_Y_B": (2, 0), "ADRC_Y_WC": (2, 1)}
+
+
+def _hz_to_interval_us(hz: float) -> int:
+    return 0 if hz <= 0 else max(1, round(1e6 / hz))
+
+
+class Autopilot:
+    """Controller core plus everything a ground station talks to.
+
+    Parameters
+    ----------
+    half : ControlHalf
+        The controller half of the shared step (controller, scenario tables).
+    gcs_links : sequence of Link
+        Ground-station links (telemetry goes to all; answers to the asker).
+    setpoint_source : {"scenario", "gcs"}
+    armed : bool
+        Armed at start (the scenarios start in the air).
+    sysid, compid : int
+        Our MAVLink ids.
+    """
+
+    def __init__(
+        self,
+        half: ControlHalf,
+        gcs_links: Sequence[Link] = (),
+        setpoint_source: str = "scenario",
+        armed: bool = True,
+        sysid: int = 1,
+        compid: int = 1,
+    ) -> None:
+        if setpoint_source not in ("scenario", "gcs"):
+            raise ValueError(f"setpoint_source must be 'scenario' or 'gcs', got {setpoint_source!r}")
+        self.half = half
+        self.gcs_links = list(gcs_links)
+        self.setpoint_source = setpoint_source
+        self.armed = armed
+        self.sysid = sysid
+        self.compid = compid
+        ctrl = half.ctrl
+        overrides: dict[str, float] = {"CTRL_TYPE": CONTROLLER_IDS.get(ctrl.name, 0), "SYSID_THISMAV": sysid}
+        names = (("ADRC_R_B", "ADRC_R_WC"), ("ADRC_P_B", "ADRC_P_WC"), ("ADRC_Y_B", "ADRC_Y_WC"))
+        for (nb, nw), (b, wc) in zip(names, ctrl.fixed_gains):
+            if math.isfinite(b):
+                overrides[nb] = b
+            if math.isfinite(wc):
+                overrides[nw] = wc
+        overrides["TD_WN"] = ctrl.spec.adrc.td_wn_rad_s
+        self.params = ParamTable(overrides=overrides)
+        self.params.on_change(self._param_changed)
+        self.intervals_us: dict[int, int] = {}
+        self._next_due_us: dict[int, int] = {}
+        for msgid, pname in STREAM_PARAMS.items():
+            self.intervals_us[msgid] = _hz_to_interval_us(self.params[pname])
+        # State of the flight.
+        self.initialised = False
+        self.t_us = 0
+        self.observed: VehicleState | None = None
+        self.last_output: ControlOutput | None = None
+        self.setpoint_in_use = AttitudeSetpoint()
+        self.gcs_setpoint: AttitudeSetpoint | None = None
+        self.last_setpoint_us: int | None = None
+        self.mode = MODE_MISSION if setpoint_source == "scenario" else MODE_HOLD
+        self.failsafe_count = 0
+        self.setpoints_rejected = 0
+        self.setpoints_received = 0
+        self.records: list[tuple[int, AttitudeSetpoint, ControlOutput]] = []
+        self.record_enabled = True
+        self._hold_yaw_rad = 0.0
+        self._wall_next_hb = 0.0
+        self._wall_next_status = 0.0
+        self.extra_dropped = 0
+        self.statustexts: list[str] = []
+
+    # ------------------------------------------------------------ control
+
+    def on_state(self, time_usec: int, observed: VehicleState) -> ControlOutput:
+        """One control step for a new simulator state; returns the controller output."""
+        half = self.half
+        if not self.initialised:
+            half.reset(observed)
+            self.initialised = True
+            self._hold_yaw_rad = observed.yaw_rad
+            self.setpoint_in_use = AttitudeSetpoint(0.0, 0.0, observed.yaw_rad, None)
+            self.statustext(mavlink.MAV_SEVERITY_INFO, f"autopilot: controller {half.ctrl.name} started")
+        self.t_us = time_usec
+        self.observed = observed
+        k = step_index(codec.us_to_s(time_usec), half.dt_s)
+        sp = self._choose_setpoint(k, observed)
+        sp, out = half.control(k, observed, sp)
+        self.setpoint_in_use = sp
+        if not self.armed:
+            out = out._replace(motor_rad_s=(0.0, 0.0, 0.0, 0.0))
+        self.last_output = out
+        if self.record_enabled:
+            self.records.append((k, sp, out))
+        if self.gcs_links:
+            self._send_streams(time_usec, observed, out)
+        return out
+
+    def _choose_setpoint(self, k: int, observed: VehicleState) -> AttitudeSetpoint:
+        if self.setpoint_source == "scenario":
+            return self.half.setpoint(k)
+        if self.gcs_setpoint is None:
+            return AttitudeSetpoint(0.0, 0.0, self._hold_yaw_rad, None)
+        timeout_us = round(self.params["COM_SP_LOSS_T"] * 1e6)
+        assert self.last_setpoint_us is not None
+        if self.t_us - self.last_setpoint_us > timeout_us:
+            if self.mode != MODE_FAILSAFE:
+                self.mode = MODE_FAILSAFE
+                self.failsafe_count += 1
+                if self.gcs_setpoint.thrust is not None:
+                    # Collective was commanded: hold the height we are at now.
+                    self.half.ctrl.altitude.reset(observed.alt_m)
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, "failsafe: setpoint lost, level and hold altitude")
+            return AttitudeSetpoint(0.0, 0.0, self.gcs_setpoint.yaw_rad, None)
+        return self.gcs_setpoint
+
+    # ------------------------------------------------------------ parameters
+
+    def _param_changed(self, name: str, value: float) -> bool:
+        ctrl = self.half.ctrl
+        if name in _AXIS_PARAMS:
+            axis, which = _AXIS_PARAMS[name]
+            b, wc = ctrl.fixed_gains[axis]
+            if not ctrl.is_adrc and which == 1:
+                return False  # PID has no w_c
+            if which == 0:
+                b = value
+            else:
+                wc = value
+            ctrl.set_gains(axis, b, wc)
+            return True
+        if name == "TD_WN":
+            if not ctrl.is_adrc:
+                return False
+            for ax in ctrl.axes:
+                ax.set_td_bandwidth(value)
+            return True
+        if name in ("CTRL_TYPE", "SYSID_THISMAV"):
+            return value == self.params.values.get(name)  # read at start only
+        if name.startswith("SR_"):
+            for msgid, pname in STREAM_PARAMS.items():
+                if pname == name:
+                    self.intervals_us[msgid] = _hz_to_interval_us(value)
+                    self._next_due_us.pop(msgid, None)
+            return True
+        return True
+
+    # ------------------------------------------------------------ ground station
+
+    def handle_gcs(self, link: Link, msg: Any) -> None:
+        """React to one message from a ground station."""
+        mtype = msg.get_type()
+        if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            replies, changed = self.params.handle(msg)
+            for r in replies:
+                link.send(r)
+            for name in changed:
+                log.info("parameter %s = %g", name, self.params[name])
+        elif mtype == "COMMAND_LONG":
+            self._handle_command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7])
+        elif mtype == "COMMAND_INT":
+            self._handle_command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z])
+        elif mtype == "SET_ATTITUDE_TARGET":
+            self._handle_setpoint(msg)
+
+    def _handle_setpoint(self, msg: Any) -> None:
+        sp = codec.decode_attitude_target_set(msg, self.gcs_setpoint)
+        if sp is None:
+            self.setpoints_rejected += 1
+            if self.setpoints_rejected <= 3 or self.setpoints_rejected % 100 == 0:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, f"SET_ATTITUDE_TARGET rejected ({self.setpoints_rejected})")
+            return
+        self.setpoints_received += 1
+        if self.setpoint_source != "gcs":
+            return
+        self.gcs_setpoint = sp
+        self.last_setpoint_us = self.t_us
+        if self.mode != MODE_ATTITUDE:
+            if self.mode == MODE_FAILSAFE:
+                self.statustext(mavlink.MAV_SEVERITY_NOTICE, "setpoints resumed")
+            self.mode = MODE_ATTITUDE
+
+    def _ack(self, link: Link, command: int, result: int) -> None:
+        link.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
+
+    def _handle_command(self, link: Link, msg: Any, command: int, p: list[float]) -> None:
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] >= 0.5:
+                if not self.armed:
+                    self.armed = True
+                    if self.observed is not None and self.initialised:
+                        self.half.ctrl.reset(self.observed, alt_ref_m=max(self.observed.alt_m, self.half.sc.sim.initial_altitude_m))
+                    self.statustext(mavlink.MAV_SEVERITY_INFO, "armed")
+                self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
+            else:
+                in_air = self.observed is not None and self.observed.alt_m > IN_AIR_ALT_M
+                if in_air and round(p[1]) != FORCE_DISARM_MAGIC:
+                    self.statustext(mavlink.MAV_SEVERITY_WARNING, "disarm refused: in the air (force: param2 21196)")
+                    self._ack(link, command, mavlink.MAV_RESULT_DENIED)
+                else:
+                    if self.armed:
+                        self.armed = False
+                        self.statustext(mavlink.MAV_SEVERITY_WARNING, "disarmed" + (" (forced in the air)" if in_air else ""))
+                    self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
+        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msgid, interval = int(p[0]), p[1]
+            if msgid not in STREAM_PARAMS and msgid not in (MSG_HEARTBEAT, MSG_SYS_STATUS):
+                self._ack(link, command, mavlink.MAV_RESULT_UNSUPPORTED)
+                return
+            if msgid in (MSG_HEARTBEAT, MSG_SYS_STATUS):
+                self._ack(link, command, mavlink.MAV_RESULT_DENIED if interval not in (0, -1) else mavlink.MAV_RESULT_ACCEPTED)
+                return
+            if interval == 0:
+                self.intervals_us[msgid] = _hz_to_interval_us(self.params[STREAM_PARAMS[msgid]])
+            elif interval < 0:
+                self.intervals_us[msgid] = 0
+            else:
+                self.intervals_us[msgid] = int(interval)
+            self._next_due_us.pop(msgid, None)
+            self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
+        elif command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            msgid = MSG_AUTOPILOT_VERSION if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(p[0])
+            reply = self._message_by_id(msgid)
+            if reply is None:
+                self._ack(link, command, mavlink.MAV_RESULT_UNSUPPORTED)
+                return
+            self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
+            for r in reply:
+                link.send(r)
+        else:
+            self._ack(link, command, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _message_by_id(self, msgid: int) -> list[Any] | None:
+        if msgid == MSG_AUTOPILOT_VERSION:
+            return [self.autopilot_version()]
+        if msgid == MSG_HEARTBEAT:
+            return [self.heartbeat()]
+        if msgid == MSG_SYS_STATUS:
+            return [self.sys_status()]
+        if msgid in STREAM_PARAMS and self.observed is not None and self.last_output is not None:
+            return self._stream_messages(msgid, self.t_us, self.observed, self.last_output)
+        return None
+
+    # ------------------------------------------------------------ outgoing
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Log ``text`` and send it as STATUSTEXT to every ground station."""
+        log.info("STATUSTEXT %s", text)
+        self.statustexts.append(text)
+        msg = mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", errors="replace"), 0, 0)
+        for link in self.gcs_links:
+            link.send(msg)
+
+    def heartbeat(self) -> Any:
+        """Our HEARTBEAT."""
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if self.mode == MODE_FAILSAFE:
+            status = mavlink.MAV_STATE_CRITICAL
+        elif self.armed:
+            status = mavlink.MAV_STATE_ACTIVE
+        else:
+            status = mavlink.MAV_STATE_STANDBY
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base, self.mode, status, 3
+        )
+
+    def dropped_count(self) -> int:
+        """Everything received and thrown away, on every link (plus rejected setpoints)."""
+        return sum(link.stats.dropped for link in self.gcs_links) + self.setpoints_rejected + self.extra_dropped
+
+    def sys_status(self) -> Any:
+        """SYS_STATUS with the drop count in errors_comm and drop_rate_comm (c%)."""
+        dropped = self.dropped_count()
+        total = dropped + sum(link.stats.rx_messages for link in self.gcs_links)
+        rate = round(10000 * dropped / total) if total else 0
+        sensors = (
+            mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        )
+        return mavlink.MAVLink_sys_status_message(
+            sensors, sensors, sensors, 0, 12600, -1, -1, min(rate, 10000), min(dropped, 65535), 0, 0, 0, 0
+        )
+
+    def autopilot_version(self) -> Any:
+        """AUTOPILOT_VERSION (capabilities: MAVLink 2, C-cast param encoding, attitude target)."""
+        major, minor, patch = (int(x) for x in (__version__.split(".") + ["0", "0"])[:3])
+        sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
+        caps = (
+            mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        )
+        return mavlink.MAVLink_autopilot_version_message(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5175616441524343, [0] * 18)
+
+    def service(self, wall_now: float | None = None) -> None:
+        """Wall-clock timers: HEARTBEAT at 1 Hz, SYS_STATUS at SR_STATUS_HZ."""
+        now = time.monotonic() if wall_now is None else wall_now
+        if not self.gcs_links:
+            return
+        if now >= self._wall_next_hb:
+            self._wall_next_hb = now + 1.0
+            hb = self.heartbeat()
+            for link in self.gcs_links:
+                link.send(hb)
+        hz = self.params["SR_STATUS_HZ"]
+        if hz > 0 and now >= self._wall_next_status:
+            self._wall_next_status = now + 1.0 / hz
+            st = self.sys_status()
+            for link in self.gcs_links:
+                link.send(st)
+
+    def _stream_messages(self, msgid: int, t_us: int, s: VehicleState, out: ControlOutput) -> list[Any]:
+        ms = t_us // 1000
+        if msgid == MSG_ATTITUDE:
+            return [codec.encode_attitude(s, ms)]
+        if msgid == MSG_ATTITUDE_QUATERNION:
+            return [codec.encode_attitude_quaternion(s, ms)]
+        if msgid == MSG_ATTITUDE_TARGET:
+            return [codec.encode_attitude_target(self.setpoint_in_use, ms)]
+        if msgid == MSG_GLOBAL_POSITION_INT:
+            return [codec.encode_global_position(s, ms)]
+        if msgid == MSG_LOCAL_POSITION_NED:
+            return [codec.encode_local_position(s, ms)]
+        if msgid == MSG_SERVO_OUTPUT_RAW:
+            return [codec.encode_servo_output(out.motor_rad_s, t_us)]
+        if msgid == MSG_NAMED_VALUE_FLOAT:
+            msgs = []
+            for i, axis in enumerate(AXES):
+                for prefix, vals in (("b", out.b), ("wc", out.wc), ("z3", out.z3)):
+                    name = f"{prefix}_{axis}"[:10]
+                    msgs.append(mavlink.MAVLink_named_value_float_message(ms & 0xFFFFFFFF, name.encode("ascii"), vals[i]))
+            return msgs
+        return []
+
+    def _send_streams(self, t_us: int, s: VehicleState, out: ControlOutput) -> None:
+        due = self._next_due_us
+        for msgid, interval in self.intervals_us.items():
+            if interval <= 0:
+                continue
+            nxt = due.get(msgid)
+            if nxt is not None and t_us < nxt and t_us >= nxt - 2 * interval:
+                continue
+            due[msgid] = t_us + interval
+            for m in self._stream_messages(msgid, t_us, s, out):
+                for link in self.gcs_links:
+                    link.send(m)
