@@ -1,0 +1,355 @@
+"""Trained gain policies: loading a policy folder and numpy inference (no torch).
+
+A policy folder (``policies/NAME/``) holds
+
+* ``actor.npz`` -- the exported actor: ``w0, b0, w1, b1, ...`` (layer ``i`` maps
+  ``x -> act(x @ w_i + b_i)``, ReLU between layers, tanh on the output), the observation
+  normalisation ``obs_mean``, ``obs_var``, ``obs_clip``, ``obs_epsilon`` (VecNormalize's
+  ``clip((obs - mean) / sqrt(var + eps), -clip, clip)``), the action bounds ``action_low``
+  and ``action_high`` (b, w_c in rad/s) and a JSON string ``meta``;
+* ``card.json`` / ``card.md`` -- the policy card (training configuration, evaluation table);
+* ``model.zip`` -- the stable-baselines3 model (only needed to continue training).
+
+The ``meta`` document says which observation the actor expects (``"command_error"``: the
+paper's (command, tracking error) in rad of one axis, or ``"command_error_rate"`` with the
+error rate in rad/s added), for how long an action is held (``action_period_s``) and which
+axes it drives (``axes``: ``{"roll": "policy", "pitch": "policy", "yaw": "fixed"}`` for the
+shipped policy: trained on pitch, shared by roll because Jxx = Jyy and the mixer is
+symmetric; yaw keeps the scenario's fixed gains).
+
+:class:`PolicyScheduler` implements :class:`sitl_bridge.core.controller.GainScheduler`. The
+axes it drives are batched into one matrix product per layer. A non-finite output (for
+example from a corrupted state) falls back to the axis's fixed gains for that step and is
+counted in :attr:`PolicyScheduler.fallback_count`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sitl_bridge.paths import policies_dir
+
+log = logging.getLogger(__name__)
+
+DEFAULT_POLICY_NAME = "ddpg-adrc"
+ACTOR_FILE = "actor.npz"
+CARD_JSON = "card.json"
+CARD_MD = "card.md"
+OBSERVATIONS = {"command_error": 2, "command_error_rate": 3}
+AXIS_NAMES = ("roll", "pitch", "yaw")
+
+
+class PolicyError(Exception):
+    """A policy folder is missing, incomplete or corrupt (one-line message)."""
+
+
+def default_policy_dir() -> Path:
+    """The shipped policy folder, ``policies/ddpg-adrc`` (it may not exist)."""
+    return policies_dir() / DEFAULT_POLICY_NAME
+
+
+def resolve_policy_dir(policy: str | Path | None) -> Path:
+    """A policy folder from a path or a name under ``policies/`` (None: the shipped one)."""
+    if policy is None:
+        return default_policy_dir()
+    p = Path(policy)
+    if p.is_dir() or p.is_absolute() or len(p.parts) > 1:
+        return p
+    return policies_dir() / p
+
+
+@dataclass(frozen=True)
+class ActorNetwork:
+    """An exported actor: MLP weights, observation normalisation and action bounds.
+
+    Attributes
+    ----------
+    weights : tuple of ndarray
+        Layer matrices, shape (n_in, n_out) each.
+    biases : tuple of ndarray
+        Layer biases, shape (n_out,) each.
+    obs_mean, obs_var : ndarray, shape (n_obs,)
+        Observation normalisation statistics.
+    obs_clip : float
+        Clip of the normalised observation.
+    obs_epsilon : float
+        Added to the variance before the square root.
+    action_low, action_high : ndarray, shape (2,)
+        Bounds of (b, w_c in rad/s) that tanh's [-1, 1] maps onto.
+    meta : dict
+        ``observation``, ``action_period_s``, ``axes``, ``trained_axis`` ...
+    """
+
+    weights: tuple[np.ndarray, ...]
+    biases: tuple[np.ndarray, ...]
+    obs_mean: np.ndarray
+    obs_var: np.ndarray
+    obs_clip: float
+    obs_epsilon: float
+    action_low: np.ndarray
+    action_high: np.ndarray
+    meta: dict
+
+    @property
+    def n_obs(self) -> int:
+        """Observation size."""
+        return int(self.weights[0].shape[0])
+
+    def normalise(self, obs: np.ndarray) -> np.ndarray:
+        """VecNormalize's observation transform, obs shape (..., n_obs)."""
+        z = (obs - self.obs_mean) / np.sqrt(self.obs_var + self.obs_epsilon)
+        return np.clip(z, -self.obs_clip, self.obs_clip)
+
+    def forward_normalised(self, z: np.ndarray) -> np.ndarray:
+        """Actor output in [-1, 1] for normalised observations, shape (..., 2)."""
+        x = z
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = x @ w + b
+            if i < last:
+                np.maximum(x, 0.0, out=x)
+        return np.tanh(x)
+
+    def scale_action(self, a: np.ndarray) -> np.ndarray:
+        """Map [-1, 1] actions to (b, w_c)."""
+        return self.action_low + 0.5 * (a + 1.0) * (self.action_high - self.action_low)
+
+    def gains(self, obs: np.ndarray) -> np.ndarray:
+        """(b, w_c) for raw observations of shape (..., n_obs)."""
+        return self.scale_action(self.forward_normalised(self.normalise(obs)))
+
+    def save(self, path: Path) -> None:
+        """Write ``actor.npz``."""
+        arrays = {f"w{i}": w for i, w in enumerate(self.weights)}
+        arrays.update({f"b{i}": b for i, b in enumerate(self.biases)})
+        np.savez(
+            path,
+            obs_mean=self.obs_mean,
+            obs_var=self.obs_var,
+            obs_clip=np.float64(self.obs_clip),
+            obs_epsilon=np.float64(self.obs_epsilon),
+            action_low=self.action_low,
+            action_high=self.action_high,
+            meta=np.array(json.dumps(self.meta)),
+            **arrays,
+        )
+
+
+def load_actor(path: str | Path) -> ActorNetwork:
+    """Read an ``actor.npz`` (or the one in a policy folder) and check its consistency.
+
+    Raises
+    ------
+    PolicyError
+        Missing file, unreadable archive, missing arrays or inconsistent shapes.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / ACTOR_FILE
+    if not p.is_file():
+        raise PolicyError(f"policy actor {p} not found")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as exc:  # noqa: BLE001 - any unreadable archive is a corrupt policy
+        raise PolicyError(f"policy actor {p} is unreadable: {type(exc).__name__}: {exc}") from None
+    try:
+        n_layers = sum(1 for k in data if k.startswith("w") and k[1:].isdigit())
+        if n_layers < 1:
+            raise KeyError("w0")
+        weights = tuple(np.asarray(data[f"w{i}"], dtype=np.float64) for i in range(n_layers))
+        biases = tuple(np.asarray(data[f"b{i}"], dtype=np.float64) for i in range(n_layers))
+        meta = json.loads(str(data["meta"]))
+        actor = ActorNetwork(
+            weights,
+            biases,
+            np.asarray(data["obs_mean"], dtype=np.float64),
+            np.asarray(data["obs_var"], dtype=np.float64),
+            float(data["obs_clip"]),
+            float(data["obs_epsilon"]),
+            np.asarray(data["action_low"], dtype=np.float64),
+            np.asarray(data["action_high"], dtype=np.float64),
+            meta,
+        )
+    except KeyError as exc:
+        raise PolicyError(f"policy actor {p} lacks {exc.args[0]!r}") from None
+    except (ValueError, TypeError) as exc:
+        raise PolicyError(f"policy actor {p} is corrupt: {exc}") from None
+    _check_actor(actor, p)
+    return actor
+
+
+def _check_actor(a: ActorNetwork, p: Path) -> None:
+    n = a.n_obs
+    for i, (w, b) in enumerate(zip(a.weights, a.biases)):
+        if w.ndim != 2 or b.shape != (w.shape[1],):
+            raise PolicyError(f"policy actor {p}: layer {i} has shapes {w.shape} and {b.shape}")
+        if i > 0 and w.shape[0] != a.weights[i - 1].shape[1]:
+            raise PolicyError(f"policy actor {p}: layer {i} does not follow layer {i - 1}")
+        if not (np.isfinite(w).all() and np.isfinite(b).all()):
+            raise PolicyError(f"policy actor {p}: layer {i} has non-finite weights")
+    if a.weights[-1].shape[1] != 2:
+        raise PolicyError(f"policy actor {p}: output size {a.weights[-1].shape[1]}, expected 2 (b, w_c)")
+    if a.obs_mean.shape != (n,) or a.obs_var.shape != (n,):
+        raise PolicyError(f"policy actor {p}: normalisation shapes do not match {n} observations")
+    if a.action_low.shape != (2,) or a.action_high.shape != (2,) or not (a.action_low > 0).all() or not (a.action_high >= a.action_low).all():
+        raise PolicyError(f"policy actor {p}: action bounds must be 0 < low <= high for (b, w_c)")
+    obs_kind = a.meta.get("observation", "command_error")
+    if OBSERVATIONS.get(obs_kind) != n:
+        raise PolicyError(f"policy actor {p}: observation {obs_kind!r} does not fit {n} inputs")
+
+
+def load_card(policy_dir: str | Path) -> dict:
+    """The policy card (``card.json``) of a folder; PolicyError when missing or corrupt."""
+    p = Path(policy_dir) / CARD_JSON
+    if not p.is_file():
+        raise PolicyError(f"policy card {p} not found")
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise PolicyError(f"policy card {p} is corrupt: {exc}") from None
+
+
+class PolicyScheduler:
+    """GainScheduler running an exported actor in numpy, one batched pass per decision.
+
+    Parameters
+    ----------
+    actor : ActorNetwork
+    fixed_gains : sequence of (b, w_c) per axis
+        Fallback gains (and the gains of axes the policy does not drive).
+    dt_s : float
+        Control sample time, s (the action is held for ``action_period_s`` of the actor,
+        rounded to whole control steps, as in training; the error rate is a finite
+        difference over dt_s).
+    axes : sequence of int, optional
+        Axes the policy drives (default from the actor's ``meta["axes"]``, else roll and
+        pitch).
+
+    Attributes
+    ----------
+    fallback_count : int
+        Axis decisions replaced by the fixed gains because the output was not finite.
+    decisions : int
+        Number of forward passes.
+    """
+
+    def __init__(
+        self,
+        actor: ActorNetwork,
+        fixed_gains: tuple[tuple[float, float], ...],
+        dt_s: float,
+        axes: tuple[int, ...] | None = None,
+    ) -> None:
+        self.actor = actor
+        self.fixed_gains = tuple((float(b), float(wc)) for b, wc in fixed_gains)
+        self.dt_s = float(dt_s)
+        if axes is None:
+            spec = actor.meta.get("axes", {"roll": "policy", "pitch": "policy", "yaw": "fixed"})
+            axes = tuple(i for i, n in enumerate(AXIS_NAMES) if spec.get(n) == "policy")
+        self.axes = tuple(axes)
+        self.observation = actor.meta.get("observation", "command_error")
+        period_s = float(actor.meta.get("action_period_s", self.dt_s))
+        self.repeat = max(1, int(round(period_s / self.dt_s)))
+        self.fallback_count = 0
+        self.decisions = 0
+        # Pre-normalisation folded in: z = clip(obs * scale + shift).
+        self._scale = 1.0 / np.sqrt(actor.obs_var + actor.obs_epsilon)
+        self._shift = -actor.obs_mean * self._scale
+        self._clip = actor.obs_clip
+        self._low = actor.action_low
+        self._span = 0.5 * (actor.action_high - actor.action_low)
+        self._layers = [(w.copy(), b.copy()) for w, b in zip(actor.weights, actor.biases)]
+        self._obs = np.zeros((len(self.axes), actor.n_obs))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the held action and the previous error (start of a run)."""
+        self._k = 0
+        self._held: list[tuple[float, float] | None] = [None, None, None]
+        self._prev_err = [0.0, 0.0, 0.0]
+
+    def infer(self, obs: np.ndarray) -> np.ndarray:
+        """(b, w_c) for raw observations of shape (n, n_obs): shape (n, 2)."""
+        z = obs * self._scale + self._shift
+        np.clip(z, -self._clip, self._clip, out=z)
+        layers = self._layers
+        last = len(layers) - 1
+        for i, (w, b) in enumerate(layers):
+            z = z @ w
+            z += b
+            if i < last:
+                np.maximum(z, 0.0, out=z)
+        np.tanh(z, out=z)
+        z += 1.0
+        z *= self._span
+        z += self._low
+        return z
+
+    def gains(self, commands_rad, errors_rad):
+        """Per axis (b, w_c) or None (axes the policy does not drive keep their gains)."""
+        k = self._k
+        self._k = k + 1
+        rate = self.observation == "command_error_rate"
+        if k % self.repeat == 0:
+            obs = self._obs
+            for j, ax in enumerate(self.axes):
+                obs[j, 0] = commands_rad[ax]
+                obs[j, 1] = errors_rad[ax]
+                if rate:
+                    obs[j, 2] = (errors_rad[ax] - self._prev_err[ax]) / self.dt_s if k > 0 else 0.0
+            out = self.infer(obs)
+            self.decisions += 1
+            held = [None, None, None]
+            for j, ax in enumerate(self.axes):
+                b = float(out[j, 0])
+                wc = float(out[j, 1])
+                if math.isfinite(b) and math.isfinite(wc) and b > 0.0 and wc > 0.0:
+                    held[ax] = (b, wc)
+                else:
+                    self.fallback_count += 1
+                    held[ax] = self.fixed_gains[ax]
+            self._held = held
+        if rate:
+            self._prev_err = [float(e) for e in errors_rad]
+        h = self._held
+        return (h[0], h[1], h[2])
+
+
+def load_policy(policy: str | Path | None) -> tuple[Path, ActorNetwork, dict]:
+    """Folder, actor and card of a policy (None: the shipped one); PolicyError if unusable."""
+    d = resolve_policy_dir(policy)
+    if not d.is_dir():
+        raise PolicyError(f"policy folder {d} not found")
+    actor = load_actor(d)
+    card = load_card(d)
+    return d, actor, card
+
+
+def load_scheduler(policy: str | Path | None, scenario) -> PolicyScheduler:
+    """A :class:`PolicyScheduler` for ``scenario`` from a policy folder or name.
+
+    Parameters
+    ----------
+    policy : str or Path or None
+        Folder, or a name under ``policies/``; None means ``policies/ddpg-adrc``.
+    scenario : sitl_bridge.config.Scenario
+        Supplies the control sample time and the fixed (fallback) gains.
+
+    Raises
+    ------
+    PolicyError
+        The folder, its actor or its card is missing or corrupt.
+    """
+    d, actor, _card = load_policy(policy)
+    c = scenario.controller
+    fixed = ((c.b, c.wc), (c.b, c.wc), (c.b_yaw, c.wc_yaw))
+    sched = PolicyScheduler(actor, fixed, scenario.sim.control_dt_s)
+    log.debug("policy %s: axes %s, held %d steps", d, sched.axes, sched.repeat)
+    return sched

@@ -1,0 +1,301 @@
+"""Gymnasium environment: the ADRC gains (b, w_c) of one attitude axis chosen by an agent.
+
+The environment flies the very loop of ``sitl-bridge run`` (:class:`sitl_bridge.runner.
+ScenarioLoop`: JSBSim plant, MAVLink-codec quantisation, ADRC, mixer, 5 ms rotor lag); the
+agent's action sets the trained axis's (b, w_c) through a gain scheduler, exactly where the
+deployed :class:`sitl_bridge.policy.PolicyScheduler` sets them.
+
+Default (the paper's configuration, Section 3.3)
+------------------------------------------------
+* Observation: (command, tracking error) of the trained axis (pitch), rad, as the controller
+  sees them at control step k. ``observation="command_error_rate"`` adds the error rate
+  (rad/s, finite difference over one control step).
+* Action: two numbers in [-1, 1] rescaled linearly to b in ``b_bounds`` and w_c in
+  ``wc_bounds_rad_s``, held for ``action_repeat`` control steps.
+* Reward: eqs. 9-11 per control step on the true attitude after the step (R1 = -||e||
+  in rad, +5 / +3 when every axis is within 0.5 / 1 deg), summed over the held steps and
+  multiplied by ``reward_scale``; -1000 (times ``reward_scale``) and termination when an
+  axis error exceeds ``termination_deg`` or the loop diverges. Truncation at the end of the
+  episode (``episode_s``).
+* Episodes: the command (steps or a sine sweep), the payload (k_m, k_J) and a pitch torque
+  gust window are drawn from the environment's own seeded generator (``EnvConfig``). With
+  ``randomize=False`` an episode is exactly the base scenario (evaluation).
+
+Bounds: the discrete ESO is stable for every w_c > 0, but with the 5 ms rotor lag the loop
+rings into rotor saturation (a limit cycle) once the effective gain w_c b_true / b is too
+high: measured on paper-step, b = 12 rings at w_c >= 50 rad/s, b = 14 at 55, b = 16 not at
+55. ``b in [12, 20]``, ``w_c in [10, 45]`` keeps every corner of the box free of rotor
+saturation on the nominal plant and on heavier payloads (k_J >= 1 lowers b_true), and
+contains the paper's fixed gains (b 12..15, w_c 22.2) and the true b = l / Jyy = 13.92.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sitl_bridge.config import PayloadConfig, Scenario, load_scenario
+from sitl_bridge.core.frames import wrap_pi
+from sitl_bridge.core.metrics import TERMINATION_PENALTY, step_reward
+from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
+from sitl_bridge.runner import ScenarioLoop, ScenarioTables, fdm_config, make_controller
+from sitl_bridge.sim.fdm import QuadrotorFDM
+
+OBSERVATIONS = ("command_error", "command_error_rate")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Configuration of :class:`QuadAttitudeEnv` (all angles in the unit of the name).
+
+    Attributes
+    ----------
+    base_scenario : str
+        Shipped scenario name or file giving rates, initial state and fixed gains.
+    axis : int
+        Trained axis (0 roll, 1 pitch).
+    episode_s : float
+        Episode length, s (truncation); ignored with ``randomize=False`` (scenario length).
+    action_repeat : int
+        Control steps per agent step (the action is held).
+    b_bounds : (float, float)
+        Range of b, (rad/s^2)/N.
+    wc_bounds_rad_s : (float, float)
+        Range of w_c, rad/s.
+    reward_scale : float
+        Multiplies the summed per-step reward (1 = the paper's).
+    termination_deg : float
+        Attitude error that ends an episode with the penalty.
+    observation : str
+        ``"command_error"`` (paper) or ``"command_error_rate"``.
+    randomize : bool
+        Draw command, payload and gust per episode; False flies the base scenario.
+    sweep_probability : float
+        Probability of a sine sweep instead of steps.
+    step_deg : (float, float)
+        Magnitude range of each step, deg (sign random).
+    second_step_s : (float, float)
+        Time range of the second step, s.
+    sweep_amplitude_deg, sweep_f0_hz, sweep_f1_hz : (float, float)
+        Ranges of the chirp.
+    payloads : tuple of (k_m, k_J)
+        Payloads drawn uniformly (each needs its own JSBSim model, cached).
+    gust_probability : float
+        Probability of a torque window on the trained axis.
+    gust_torque_nm : (float, float)
+        Magnitude range, N m (sign random).
+    gust_duration_s : (float, float)
+        Duration range, s.
+    """
+
+    base_scenario: str = "paper-step"
+    axis: int = 1
+    episode_s: float = 4.0
+    action_repeat: int = 10
+    b_bounds: tuple[float, float] = (12.0, 20.0)
+    wc_bounds_rad_s: tuple[float, float] = (10.0, 45.0)
+    reward_scale: float = 1.0
+    termination_deg: float = 30.0
+    observation: str = "command_error"
+    randomize: bool = True
+    sweep_probability: float = 0.35
+    step_deg: tuple[float, float] = (2.0, 15.0)
+    second_step_s: tuple[float, float] = (1.0, 3.0)
+    sweep_amplitude_deg: tuple[float, float] = (5.0, 15.0)
+    sweep_f0_hz: tuple[float, float] = (0.05, 0.3)
+    sweep_f1_hz: tuple[float, float] = (0.5, 1.5)
+    payloads: tuple[tuple[float, float], ...] = field(default=((1.0, 1.0), (1.0, 1.0), (1.2, 1.2), (1.0, 1.3), (0.9, 0.95)))
+    gust_probability: float = 0.5
+    gust_torque_nm: tuple[float, float] = (0.02, 0.15)
+    gust_duration_s: tuple[float, float] = (0.2, 0.8)
+
+    def __post_init__(self) -> None:
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
+        if self.axis not in (0, 1):
+            raise ValueError("axis must be 0 (roll) or 1 (pitch)")
+        if self.action_repeat < 1:
+            raise ValueError("action_repeat must be >= 1")
+        for name in ("b_bounds", "wc_bounds_rad_s"):
+            lo, hi = getattr(self, name)
+            if not (0.0 < lo <= hi):
+                raise ValueError(f"{name} must satisfy 0 < low <= high")
+        if self.episode_s <= 0 or self.termination_deg <= 0 or self.reward_scale <= 0:
+            raise ValueError("episode_s, termination_deg and reward_scale must be > 0")
+        if not self.payloads:
+            raise ValueError("payloads must not be empty")
+
+
+class _HeldGains:
+    """GainScheduler returning the agent's current (b, w_c) for one axis."""
+
+    def __init__(self, axis: int, gains: tuple[float, float]) -> None:
+        self.axis = axis
+        self.value = gains
+
+    def gains(self, commands_rad, errors_rad):
+        out = [None, None, None]
+        out[self.axis] = self.value
+        return tuple(out)
+
+
+class QuadAttitudeEnv(gym.Env):
+    """ADRC gain scheduling of one attitude axis on the JSBSim quadrotor.
+
+    Parameters
+    ----------
+    config : EnvConfig, optional
+    scenario : Scenario, optional
+        Overrides ``config.base_scenario`` (e.g. a shipped paper scenario for evaluation).
+    render_mode : None
+        No rendering.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: EnvConfig | None = None, scenario: Scenario | None = None, render_mode: str | None = None) -> None:
+        self.config = config or EnvConfig()
+        self.base = scenario if scenario is not None else load_scenario(self.config.base_scenario)
+        self.render_mode = render_mode
+        c = self.config
+        n_obs = 2 if c.observation == "command_error" else 3
+        high = np.array([math.pi, math.pi, 1e3][:n_obs], dtype=np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self._low = np.array([c.b_bounds[0], c.wc_bounds_rad_s[0]])
+        self._high = np.array([c.b_bounds[1], c.wc_bounds_rad_s[1]])
+        self._fdms: dict = {}
+        self._sched = _HeldGains(c.axis, (self.base.controller.b, self.base.controller.wc))
+        self.controller = make_controller(self.base, "ddpg-adrc", self._sched)
+        self._term_rad = math.radians(c.termination_deg)
+        self.loop: ScenarioLoop | None = None
+        self.scenario = self.base
+        self._prev_err = 0.0
+
+    # -- episode generation ------------------------------------------------------------------
+    def _u(self, r: tuple[float, float]) -> float:
+        return float(self.np_random.uniform(r[0], r[1]))
+
+    def _sign(self) -> float:
+        return 1.0 if self.np_random.random() < 0.5 else -1.0
+
+    def sample_scenario(self) -> Scenario:
+        """A randomised episode scenario drawn from the environment's generator."""
+        c = self.config
+        base = self.base
+        ax = c.axis
+        rng = self.np_random
+        if rng.random() < c.sweep_probability:
+            cmd = SweepCommand(
+                ax, 0.0, c.episode_s, self._u(c.sweep_f0_hz), self._u(c.sweep_f1_hz),
+                self._sign() * math.radians(self._u(c.sweep_amplitude_deg)),
+            )  # fmt: skip
+        else:
+            a1 = self._sign() * math.radians(self._u(c.step_deg))
+            a2 = self._sign() * math.radians(self._u(c.step_deg)) if rng.random() < 0.5 else a1 * float(rng.uniform(0.5, 1.0))
+            cmd = StepsCommand(ax, ((0.0, a1), (self._u(c.second_step_s), a2)))
+        km, kj = c.payloads[int(rng.integers(len(c.payloads)))]
+        dist: tuple[TorqueWindow, ...] = ()
+        if rng.random() < c.gust_probability:
+            dur = self._u(c.gust_duration_s)
+            t0 = float(rng.uniform(0.3, max(0.31, c.episode_s - dur)))
+            tq = [0.0, 0.0, 0.0]
+            tq[ax] = self._sign() * self._u(c.gust_torque_nm)
+            dist = (TorqueWindow(t0, t0 + dur, "step" if rng.random() < 0.5 else "one-minus-cosine", tuple(tq)),)
+        payload = PayloadConfig(mass_scale=km, inertia_scale=kj, cg_offset_m=base.payload.cg_offset_m)
+        return dataclasses.replace(
+            base, name=f"{base.name}-random", duration_s=c.episode_s, commands=(cmd,), disturbances=dist, payload=payload
+        )
+
+    def _fdm(self, sc: Scenario) -> QuadrotorFDM:
+        cfg = fdm_config(sc)
+        fdm = self._fdms.get(cfg)
+        if fdm is None:
+            fdm = QuadrotorFDM(cfg)
+            self._fdms[cfg] = fdm
+        return fdm
+
+    # -- gymnasium API -----------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode (randomised unless ``config.randomize`` is False)."""
+        super().reset(seed=seed)
+        sc = self.sample_scenario() if self.config.randomize else self.base
+        self.scenario = sc
+        self.loop = ScenarioLoop(sc, self.controller, tables=ScenarioTables.from_scenario(sc), fdm=self._fdm(sc))
+        self._sched.value = (sc.controller.b, sc.controller.wc)
+        self.loop.reset()
+        self._prev_err = self._observed_error()
+        return self._obs(), {"scenario": sc.name, "payload": (sc.payload.mass_scale, sc.payload.inertia_scale)}
+
+    def _observed_error(self) -> float:
+        loop = self.loop
+        s = loop.observe(loop.state)
+        ax = self.config.axis
+        cmd = float(loop.tables.commands_rad[min(loop.k, loop.n_steps - 1), ax])
+        y = s.roll_rad if ax == 0 else s.pitch_rad
+        return cmd - y
+
+    def _obs(self) -> np.ndarray:
+        loop = self.loop
+        ax = self.config.axis
+        cmd = float(loop.tables.commands_rad[min(loop.k, loop.n_steps - 1), ax])
+        err = self._observed_error()
+        if self.config.observation == "command_error":
+            o = np.array([cmd, err], dtype=np.float64)
+        else:
+            o = np.array([cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s])
+        hi = self.observation_space.high
+        return np.clip(np.nan_to_num(o), -hi, hi).astype(np.float32)
+
+    def gains_from_action(self, action: np.ndarray) -> tuple[float, float]:
+        """(b, w_c) for an action in [-1, 1]^2 (clipped)."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        g = self._low + 0.5 * (a + 1.0) * (self._high - self._low)
+        return float(g[0]), float(g[1])
+
+    def step(self, action):
+        """Hold the action for ``action_repeat`` control steps; reward eqs. 9-11."""
+        loop = self.loop
+        if loop is None:
+            raise RuntimeError("call reset() before step()")
+        self._sched.value = self.gains_from_action(action)
+        c = self.config
+        cmds = loop.tables.commands_rad
+        total = 0.0
+        terminated = False
+        reason = ""
+        rate = c.observation == "command_error_rate"
+        for _ in range(c.action_repeat):
+            if loop.done:
+                break
+            if rate:
+                self._prev_err = self._observed_error()
+            reason = loop.step()
+            s = loop.state
+            kc = min(loop.k, loop.n_steps - 1)
+            e = cmds[kc]
+            er, ep, ey = float(e[0]) - s.roll_rad, float(e[1]) - s.pitch_rad, wrap_pi(float(e[2]) - s.yaw_rad)
+            worst = max(abs(er), abs(ep), abs(ey))
+            if reason or not (worst <= self._term_rad):
+                terminated = True
+                reason = reason or f"attitude error beyond {c.termination_deg:g} deg at t = {s.t_s:.3f} s"
+                total += step_reward(er, ep, ey, True) if math.isfinite(worst) else TERMINATION_PENALTY - math.pi
+                break
+            total += step_reward(er, ep, ey)
+        truncated = (not terminated) and loop.done
+        info = {"b": self._sched.value[0], "wc_rad_s": self._sched.value[1]}
+        if reason:
+            info["reason"] = reason
+        return self._obs(), float(total * c.reward_scale), terminated, truncated, info
+
+    def close(self) -> None:
+        """Release the cached FDMs."""
+        for fdm in self._fdms.values():
+            fdm.close()
+        self._fdms.clear()
+        self.loop = None
