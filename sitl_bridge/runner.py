@@ -78,10 +78,21 @@ class ScenarioTables:
                 thrust[t >= t0 - 1e-12] = v
         return cls(t, command_table(sc.commands, t), torque_table(sc.disturbances, t), thrust)
 
+    def __post_init__(self) -> None:
+        # Per-step Python objects built once: indexing numpy scalars in the loop is slow.
+        c = self.commands_rad.tolist()
+        th = [None] * len(c) if self.thrust is None else self.thrust.tolist()
+        sps = tuple(AttitudeSetpoint(r, p, y, t) for (r, p, y), t in zip(c, th))
+        object.__setattr__(self, "_setpoints", sps)
+        object.__setattr__(self, "_torques", tuple(tuple(x) for x in self.torques_nm.tolist()))
+
     def setpoint(self, k: int) -> AttitudeSetpoint:
         """The setpoint at control step k."""
-        c = self.commands_rad[k]
-        return AttitudeSetpoint(float(c[0]), float(c[1]), float(c[2]), None if self.thrust is None else float(self.thrust[k]))
+        return self._setpoints[k]
+
+    def torque(self, k: int) -> tuple[float, float, float]:
+        """The disturbance torque at control step k, N m."""
+        return self._torques[k]
 
 
 @dataclass
@@ -210,7 +221,7 @@ class Recorder:
     def __init__(self) -> None:
         self.rows: list[tuple] = []
 
-    def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: np.ndarray) -> None:
+    def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: tuple) -> None:
         """Append the row of one control step."""
         b, wc, z3 = out.b, out.wc, out.z3
         self.rows.append((
@@ -218,7 +229,7 @@ class Recorder:
             s.p_rad_s, s.q_rad_s, s.r_rad_s, s.north_m, s.east_m, s.alt_m, s.vd_m_s,
             s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s, *motors, out.thrust_n,
             b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
-            float(dist[0]), float(dist[1]), float(dist[2]),
+            dist[0], dist[1], dist[2],
         ))  # fmt: skip
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -299,20 +310,22 @@ class ScenarioLoop:
         """
         k = self.k
         state = self.state
-        sp = self.tables.setpoint(k)
+        tables = self.tables
+        sp = tables._setpoints[k]
         out = self.controller.update(self.observe(state), sp)
         motors = self.actuate(out.motor_rad_s)
-        tq = self.tables.torques_nm[k]
+        tq = tables._torques[k]
         if recorder is not None:
             recorder.record(state, sp, out, motors, tq)
-        reason = diverged_reason(state, self.limit_rad)
-        if reason:
-            return reason
+        lim = self.limit_rad
+        if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim) or state.alt_m != state.alt_m:
+            reason = diverged_reason(state, lim)
+            if reason:
+                return reason
         fdm = self.fdm
-        tq_t = (float(tq[0]), float(tq[1]), float(tq[2]))
-        if tq_t != self._last_torque:
-            fdm.set_disturbance_torque(*tq_t)
-            self._last_torque = tq_t
+        if tq != self._last_torque:
+            fdm.set_disturbance_torque(*tq)
+            self._last_torque = tq
         fdm.set_rotor_commands(*motors)
         fdm.step(self.sc.sim.substeps)
         self.state = fdm.state()

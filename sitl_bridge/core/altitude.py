@@ -43,6 +43,8 @@ class AltitudeHold:
         self.gains = gains
         self.alt_ref_m = 0.0
         self.integral_m_s2 = 0.0
+        self._kp, self._kd, self._ki_dt = gains.kp, gains.kd, gains.ki * dt_s
+        self._i_lim, self._max_comp = gains.i_limit_m_s2, gains.max_tilt_comp
 
     def reset(self, alt_ref_m: float, thrust_now_n: float | None = None) -> None:
         """Hold ``alt_ref_m`` from now on.
@@ -59,10 +61,16 @@ class AltitudeHold:
 
     def update(self, alt_m: float, climb_m_s: float, roll_rad: float, pitch_rad: float) -> float:
         """Thrust command, N, from height (m), climb rate (m/s, up positive) and tilt."""
-        g = self.gains
         err = self.alt_ref_m - alt_m
-        self.integral_m_s2 = max(-g.i_limit_m_s2, min(g.i_limit_m_s2, self.integral_m_s2 + g.ki * err * self.dt_s))
-        acc = g.kp * err - g.kd * climb_m_s + self.integral_m_s2
+        i = self.integral_m_s2 + self._ki_dt * err
+        lim = self._i_lim
+        if i > lim:
+            i = lim
+        elif i < -lim:
+            i = -lim
+        self.integral_m_s2 = i
+        acc = self._kp * err - self._kd * climb_m_s + i
         tilt = math.cos(roll_rad) * math.cos(pitch_rad)
-        comp = min(g.max_tilt_comp, 1.0 / tilt) if tilt > 0.0 else g.max_tilt_comp
-        return max(0.0, self.mass_kg * (G_M_S2 + acc) * comp)
+        comp = 1.0 / tilt if tilt * self._max_comp > 1.0 else self._max_comp
+        thrust = self.mass_kg * (G_M_S2 + acc) * comp
+        return thrust if thrust > 0.0 else 0.0

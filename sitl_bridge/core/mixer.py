@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 from sitl_bridge.core.params import QuadrotorParams
 
-# Sign of (u_r, u_p, yaw) in each rotor's force, rotors 1..4.
+# Sign of (u_r, u_p, yaw) in each rotor's force, rotors 1..4 (documentation; unrolled in mix).
 _SR = (-1.0, 1.0, 1.0, -1.0)
 _SP = (-1.0, -1.0, 1.0, 1.0)
 _SY = (-1.0, 1.0, -1.0, 1.0)
@@ -51,46 +51,58 @@ class Mixer:
         self.cm = params.cm_nm_per_rad2_s2
         self.f_min_n = self.ct * params.rotor_min_rad_s**2
         self.f_max_n = self.ct * params.rotor_max_rad_s**2
+        self._inv_ct = 1.0 / self.ct
+        self._ct_over_cm = self.ct / self.cm
+        self._cm_over_ct = self.cm / self.ct
 
     def mix(self, thrust_n: float, u_roll_n: float, u_pitch_n: float, u_yaw_nm: float) -> MixerOutput:
-        """Allocate; all inputs finite. Returns the rotor commands and what they apply."""
+        """Allocate; all inputs finite. Returns the rotor commands and what they apply.
+
+        Written out per rotor (signs as in ``_SR``, ``_SP``, ``_SY``): this runs every step.
+        """
         fmin, fmax = self.f_min_n, self.f_max_n
-        span = fmax - fmin
-        att = [0.25 * (_SR[i] * u_roll_n + _SP[i] * u_pitch_n) for i in range(4)]
+        qr, qp = 0.25 * u_roll_n, 0.25 * u_pitch_n
+        # roll/pitch part per rotor: a1 = -a3, a2 = -a4
+        a3 = qr + qp
+        a4 = qp - qr
+        half = 0.5 * (fmax - fmin)
+        m = abs(a3) if abs(a3) > abs(a4) else abs(a4)  # spread is 2 m
         saturated = False
-        lo, hi = min(att), max(att)
-        if hi - lo > span:
-            k = span / (hi - lo)
-            att = [a * k for a in att]
-            lo, hi = lo * k, hi * k
+        if m > half:
+            k = half / m
+            a3 *= k
+            a4 *= k
+            m = half
             saturated = True
         c = 0.25 * thrust_n
-        c_lo, c_hi = fmin - lo, fmax - hi
-        if c < c_lo:
-            c, saturated = c_lo, True
-        elif c > c_hi:
-            c, saturated = c_hi, True
-        dfy = 0.25 * u_yaw_nm * self.ct / self.cm
-        k_yaw = 1.0
-        for i in range(4):
-            y = _SY[i] * dfy
-            base = c + att[i]
-            if y > 0.0 and base + y > fmax:
-                k_yaw = min(k_yaw, (fmax - base) / y)
-            elif y < 0.0 and base + y < fmin:
-                k_yaw = min(k_yaw, (fmin - base) / y)
-        if k_yaw < 1.0:
-            saturated = True
-            k_yaw = max(k_yaw, 0.0)
-        forces = [min(fmax, max(fmin, c + att[i] + k_yaw * _SY[i] * dfy)) for i in range(4)]
-        f1, f2, f3, f4 = forces
-        ct = self.ct
-        motors = (math.sqrt(f1 / ct), math.sqrt(f2 / ct), math.sqrt(f3 / ct), math.sqrt(f4 / ct))
+        if c < fmin + m:
+            c, saturated = fmin + m, True
+        elif c > fmax - m:
+            c, saturated = fmax - m, True
+        b1, b2, b3, b4 = c - a3, c - a4, c + a3, c + a4
+        y = 0.25 * u_yaw_nm * self._ct_over_cm
+        if y != 0.0:
+            # rotors 2, 4 get +y, rotors 1, 3 get -y; keep every rotor inside [fmin, fmax]
+            if y > 0.0:
+                room = min(fmax - b2, fmax - b4, b1 - fmin, b3 - fmin)
+            else:
+                room = min(b2 - fmin, b4 - fmin, fmax - b1, fmax - b3)
+            ay = abs(y)
+            if ay > room:
+                y = (room if room > 0.0 else 0.0) * (1.0 if y > 0.0 else -1.0)
+                saturated = True
+        f1, f2, f3, f4 = b1 - y, b2 + y, b3 - y, b4 + y
+        # clip rounding residue (a few ulp) so the square roots stay real and in range
+        f1 = fmin if f1 < fmin else (fmax if f1 > fmax else f1)
+        f2 = fmin if f2 < fmin else (fmax if f2 > fmax else f2)
+        f3 = fmin if f3 < fmin else (fmax if f3 > fmax else f3)
+        f4 = fmin if f4 < fmin else (fmax if f4 > fmax else f4)
+        ict = self._inv_ct
         return MixerOutput(
-            motors,
+            (math.sqrt(f1 * ict), math.sqrt(f2 * ict), math.sqrt(f3 * ict), math.sqrt(f4 * ict)),
             f1 + f2 + f3 + f4,
             (f2 + f3) - (f1 + f4),
             (f3 + f4) - (f1 + f2),
-            (self.cm / ct) * (f2 + f4 - f1 - f3),
+            self._cm_over_ct * (f2 + f4 - f1 - f3),
             saturated,
         )
