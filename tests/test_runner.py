@@ -81,8 +81,8 @@ def test_cli_run_writes_summary_trace_and_plot(tmp_path):
     assert len(tr["t_s"]) == 5000
     for col in ("t_s", "roll_rad", "pitch_cmd_rad", "motor4_rad_s", "b_pitch", "wc_pitch", "z3_pitch", "u_pitch"):
         assert col in tr
-    # the gust (0.1 N m on pitch, 1.0-1.5 s) is seen by the observer: z3 jumps by about M / Jyy
+    # the gust (0.25 N m on pitch, 1.0-1.5 s) is seen by the observer: z3 jumps by about M / Jyy
     t = tr["t_s"]
     dz3 = tr["z3_pitch"][np.searchsorted(t, 1.4)] - tr["z3_pitch"][np.searchsorted(t, 0.9)]
-    assert dz3 == pytest.approx(0.1 / 0.01724, rel=0.15)
+    assert dz3 == pytest.approx(0.25 / 0.01724, rel=0.15)
     assert (out / "response.png").stat().st_size > 10_000
