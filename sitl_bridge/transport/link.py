@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +128,9 @@ class Link:
         Probability of silently dropping each outgoing datagram (loss injection for tests).
     loss_seed : int
         Seed of the loss injection.
+    spin_s : float
+        Before blocking in :meth:`poll`, busy-poll this long, s (keeps a lockstep partner's
+        wake-up latency low: a blocked process on an idle vCPU can take ~100 us to wake).
     """
 
     def __init__(
@@ -137,6 +141,7 @@ class Link:
         tlog_path: str | os.PathLike[str] | None = None,
         accept_targets: bool = True,
         tlog: TlogWriter | None = None,
+        spin_s: float = 0.0,
         tx_loss: float = 0.0,
         loss_seed: int = 0,
     ) -> None:
@@ -144,8 +149,10 @@ class Link:
         self.conn = mavutil.mavlink_connection(
             self.url, source_system=source_system, source_component=source_component, autoreconnect=True
         )
-        self.mav = self.conn.mav
+        # Our own MAVLink 2 codec object (common dialect), whatever dialect mavutil defaulted to.
+        self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
+        self.conn.mav = self.mav
         self.source_system = source_system
         self.source_component = source_component
         self.filter_targets = accept_targets
@@ -155,6 +162,8 @@ class Link:
         self.tx_loss = tx_loss
         self._loss_rng = random.Random(loss_seed)
         self.tx_injected_losses = 0
+        self.spin_s = spin_s
+        self._datagrams = hasattr(self.conn, "udp_server")
         self._closed = False
 
     # ------------------------------------------------------------ I/O
@@ -206,12 +215,29 @@ class Link:
 
     def poll(self, timeout_s: float = 0.0) -> list[Any]:
         """Return all good messages pending now (waiting up to ``timeout_s`` for the first)."""
-        if timeout_s > 0.0 and not self.wait(timeout_s):
-            return []
         out: list[Any] = []
+        if timeout_s > 0.0:
+            if self.spin_s > 0.0:
+                t_end = time.perf_counter() + min(self.spin_s, timeout_s)
+                while True:
+                    self._read_all(out)
+                    if out:
+                        return out
+                    now = time.perf_counter()
+                    if now >= t_end:
+                        break
+                timeout_s -= self.spin_s
+                if timeout_s <= 0.0:
+                    return out
+            if not self.wait(timeout_s):
+                return out
+        self._read_all(out)
+        return out
+
+    def _read_all(self, out: list[Any]) -> None:
         for _ in range(1000):
             try:
-                data = self.conn.recv(65535) if not hasattr(self.conn, "udp_server") else self.conn.recv()
+                data = self.conn.recv()
             except Exception as exc:  # noqa: BLE001
                 self.stats.errors += 1
                 log.debug("recv failed on %s: %s", self.url, exc)
@@ -221,9 +247,16 @@ class Link:
             if isinstance(data, str):
                 data = data.encode("latin-1")
             self._parse(data, out)
-        return out
 
     def _parse(self, data: bytes, out: list[Any]) -> None:
+        mav = self.mav
+        if self._datagrams and mav.buf_len() > 0:
+            # A datagram holds whole frames: a partial frame left over from the last one is garbage.
+            self.stats.bad_data += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            mav.have_prefix_error = False
         try:
             msgs = self.mav.parse_buffer(data)
         except Exception as exc:  # noqa: BLE001

@@ -60,7 +60,7 @@ PILOT_SYSID = 255
 PILOT_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 
-class LockstepStall(RuntimeError):
+class LockstepStallError(RuntimeError):
     """No answer from the autopilot for longer than the stall limit."""
 
 
@@ -89,6 +89,8 @@ class SimOptions:
     loss_seed : int
     duration_s : float or None
         Override of the scenario duration, s.
+    spin_s : float
+        Busy-poll this long for an answer before blocking, s.
     """
 
     url: str = DEFAULT_SIM_LISTEN
@@ -101,6 +103,7 @@ class SimOptions:
     tx_loss: float = 0.0
     loss_seed: int = 1
     duration_s: float | None = None
+    spin_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,8 @@ class ControllerOptions:
     tx_loss : float
     loss_seed : int
     sysid : int
+    spin_s : float
+        Busy-poll the simulator link this long before blocking, s.
     """
 
     sim_url: str = DEFAULT_SIM_CONNECT
@@ -135,6 +140,7 @@ class ControllerOptions:
     tx_loss: float = 0.0
     loss_seed: int = 2
     sysid: int = 1
+    spin_s: float = 0.0
 
 
 # ---------------------------------------------------------------- stop flag
@@ -173,7 +179,8 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
 
     sc = _scenario_with_duration(sc, opts.duration_s)
     half = SimHalf(sc)
-    link = Link(opts.url, source_system=1, source_component=SIM_COMPID, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed)
+    link = Link(opts.url, source_system=1, source_component=SIM_COMPID, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed,
+                spin_s=opts.spin_s)  # fmt: skip
     states: list[VehicleState] = []
     motors_rec: list[tuple] = []
     torques: list[np.ndarray] = []
@@ -186,7 +193,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
             if _Stop.flag:
                 raise KeyboardInterrupt
             if time.monotonic() - t0 > opts.startup_timeout_s:
-                raise LockstepStall(f"no autopilot connected to {link.url} within {opts.startup_timeout_s:g} s")
+                raise LockstepStallError(f"no autopilot connected to {link.url} within {opts.startup_timeout_s:g} s")
             link.poll(0.05)
         log.info("sim: autopilot connected on %s", link.url)
         state = half.reset()
@@ -225,7 +232,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
                     report["late_answers"] += 1
                     break
                 if now >= stall_at:
-                    raise LockstepStall(
+                    raise LockstepStallError(
                         f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
                     )
                 if now >= resend_at:
@@ -259,7 +266,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
         end = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, END_TEXT.encode(), 0, 0)
         for _ in range(3):
             link.send_bytes(end.pack(link.mav))
-    except LockstepStall as exc:
+    except LockstepStallError as exc:
         report["error"] = str(exc)
         report["reason"] = str(exc)
         log.error("%s", exc)
@@ -318,8 +325,8 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
     hello = mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
     )
-    sock_to_link = {sim_link.conn.port: sim_link, **{lk.conn.port: lk for lk in gcs_links}}
-    socks = list(sock_to_link)
+    gcs_socks = {lk.conn.port: lk for lk in gcs_links}
+    all_socks = [sim_link.conn.port, *gcs_socks]
     ended = False
     try:
         while not _Stop.flag and not ended:
@@ -328,18 +335,24 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
                 sim_link.send(hello)
                 next_hello = now + (1.0 if got_state else 0.05)
             ap.service(now)
+            # Lockstep partner waiting: spin briefly on the sim link, then block on everything.
+            msgs = sim_link.poll(opts.spin_s) if got_state and opts.spin_s > 0 else []
             try:
-                ready, _, _ = select.select(socks, [], [], 0.05)
+                if msgs:
+                    ready = select.select(list(gcs_socks), [], [], 0.0)[0] if gcs_socks else []
+                else:
+                    ready = select.select(all_socks, [], [], 0.05)[0]
             except InterruptedError:
                 continue
             for sock in ready:
-                link = sock_to_link[sock]
-                msgs = link.poll(0.0)
-                if link is not sim_link:
-                    for m in msgs:
-                        if m.get_type() != "HEARTBEAT":
-                            ap.handle_gcs(link, m)
+                link = gcs_socks.get(sock)
+                if link is None:
+                    msgs.extend(sim_link.poll(0.0))
                     continue
+                for m in link.poll(0.0):
+                    if m.get_type() != "HEARTBEAT":
+                        ap.handle_gcs(link, m)
+            if msgs:
                 for m in msgs:
                     mtype = m.get_type()
                     if mtype == "HIL_STATE_QUATERNION" or mtype == "HIL_SENSOR":

@@ -1,0 +1,144 @@
+"""MAVLink lockstep throughput against a bare UDP ping-pong, measured in the same run.
+
+Three figures, each between two real processes over UDP on 127.0.0.1:
+
+1. bare ping-pong: one small datagram each way, blocking receive (the floor of any
+   two-process lockstep step);
+2. transport lockstep: the simulator's and autopilot's MAVLink work only (encode
+   HIL_STATE_QUATERNION + HIL_SENSOR, parse, decode, encode HIL_ACTUATOR_CONTROLS, parse,
+   decode), fixed state, no physics, no controller;
+3. full lockstep: ``run_lockstep`` of a scenario at 1 kHz (JSBSim + ADRC in their processes).
+
+Prints steps/s, the real-time factor at 1 kHz, and each lockstep's ratio to the ping-pong.
+Usage: ``python benchmarks/bench_mavlink.py [--steps N] [--scenario NAME]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import socket
+import time
+
+from sitl_bridge.transport.link import Link, free_udp_port
+
+
+def _pong(port: int, n: int) -> None:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    for _ in range(n + 1):
+        data, addr = s.recvfrom(2048)
+        s.sendto(data, addr)
+    s.close()
+
+
+def ping_pong(n: int) -> float:
+    """Round trips per second of a 64-byte datagram between two processes."""
+    port = free_udp_port()
+    ctx = mp.get_context("spawn")
+    p = ctx.Process(target=_pong, args=(port, n))
+    p.start()
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(10.0)
+    payload = b"x" * 64
+    while True:  # wait until the echo side is up
+        s.sendto(payload, ("127.0.0.1", port))
+        try:
+            s.recvfrom(2048)
+            break
+        except TimeoutError:
+            continue
+    t0 = time.perf_counter()
+    for _ in range(n):
+        s.sendto(payload, ("127.0.0.1", port))
+        s.recvfrom(2048)
+    dt = time.perf_counter() - t0
+    p.join(5)
+    s.close()
+    return n / dt
+
+
+def _autopilot_echo(port: int, n: int) -> None:
+    from sitl_bridge.transport import codec
+
+    link = Link(f"udpout:127.0.0.1:{port}", 1, 1, spin_s=0.002)
+    link.send(codec.encode_actuators(0, (0.0,) * 4, True))  # hello
+    pending: dict[int, list] = {}
+    answered = 0
+    while answered < n:
+        for m in link.poll(1.0):
+            t = m.get_type()
+            if t in ("HIL_STATE_QUATERNION", "HIL_SENSOR"):
+                slot = pending.setdefault(m.time_usec, [None, None])
+                slot[0 if t == "HIL_STATE_QUATERNION" else 1] = m
+                if slot[0] is not None and slot[1] is not None:
+                    del pending[m.time_usec]
+                    st = codec.decode_state(slot[0], slot[1])
+                    link.send(codec.encode_actuators(m.time_usec, (st.qw * 500.0,) * 4, True))
+                    answered += 1
+    link.close()
+
+
+def transport_lockstep(n: int) -> float:
+    """Steps/s of the MAVLink HIL exchange alone (codec + pymavlink + UDP, no physics)."""
+    from sitl_bridge.core.types import VehicleState
+    from sitl_bridge.transport import codec
+
+    port = free_udp_port()
+    link = Link(f"udpin:127.0.0.1:{port}", 1, 51, spin_s=0.002)
+    ctx = mp.get_context("spawn")
+    p = ctx.Process(target=_autopilot_echo, args=(port, n))
+    p.start()
+    while not link.conn.clients:
+        link.poll(0.1)
+    base = VehicleState(0.0, 1.0, 2.0, -10.0, 0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03,
+                        0.0, 0.0, -9.8, 528.0, 528.0, 528.0, 528.0, 10.0)  # fmt: skip
+    t0 = time.perf_counter()
+    for k in range(n):
+        st = base._replace(t_s=k * 1e-3)
+        t_us = codec.s_to_us(st.t_s)
+        link.send_many(codec.encode_state(st))
+        got = False
+        while not got:
+            for m in link.poll(1.0):
+                if m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_us:
+                    codec.decode_actuators(m)
+                    got = True
+    dt = time.perf_counter() - t0
+    p.join(5)
+    link.close()
+    return n / dt
+
+
+def full_lockstep(scenario: str, n: int) -> tuple[float, float]:
+    """(steps/s, real-time factor) of ``run_lockstep`` over ``n`` control steps."""
+    import dataclasses
+
+    from sitl_bridge.config import load_scenario
+    from sitl_bridge.transport.processes import run_lockstep
+
+    sc = load_scenario(scenario)
+    sc = dataclasses.replace(sc, duration_s=n / sc.sim.control_rate_hz)
+    res = run_lockstep(sc, "adrc")
+    steps = len(res.trace["t_s"])
+    return steps / res.wall_time_s, res.realtime_factor
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--scenario", default="paper-step")
+    args = ap.parse_args()
+    pp = ping_pong(args.steps)
+    tl = transport_lockstep(args.steps)
+    fl, rtf = full_lockstep(args.scenario, args.steps)
+    print(f"bare UDP ping-pong          {pp:9.0f} round trips/s  ({1e6 / pp:6.1f} us)")
+    print(f"transport lockstep (HIL)    {tl:9.0f} steps/s        ({1e6 / tl:6.1f} us)  real-time x{tl / 1000:5.1f} at 1 kHz"
+          f"  ratio to ping-pong {tl / pp:4.2f}")  # fmt: skip
+    print(f"full lockstep ({args.scenario}) {fl:9.0f} steps/s        ({1e6 / fl:6.1f} us)  real-time x{rtf:5.1f} at 1 kHz"
+          f"  ratio to ping-pong {fl / pp:4.2f}")  # fmt: skip
+    print("targets: >= 10x real time, >= 0.6 of ping-pong")
+
+
+if __name__ == "__main__":
+    main()

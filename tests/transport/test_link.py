@@ -1,0 +1,82 @@
+"""Links over real UDP sockets on 127.0.0.1: garbage dropped and counted, targets, tlog."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_bridge.transport.link import Link, free_udp_port, normalize_url
+
+
+def _poll_until(link: Link, n: int, timeout_s: float = 2.0) -> list:
+    out: list = []
+    t_end = time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < t_end:
+        out.extend(link.poll(0.05))
+    return out
+
+
+def test_normalize_url() -> None:
+    assert normalize_url("udpin::4560") == "udpin:127.0.0.1:4560"
+    assert normalize_url("udpout:14550") == "udpout:127.0.0.1:14550"
+    assert normalize_url("tcp:10.0.0.1:5760") == "tcp:10.0.0.1:5760"
+
+
+def test_garbage_bad_crc_unknown_id_and_wrong_target_are_dropped(tmp_path) -> None:
+    port = free_udp_port()
+    with Link(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1, tlog_path=tmp_path / "x.tlog") as rx:
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        good = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(tx)
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0xFF
+        unknown = bytearray(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(tx))
+        unknown[7:10] = (60001).to_bytes(3, "little")  # msgid no dialect knows
+        other = mavlink.MAVLink_param_request_list_message(42, 1).pack(tx)
+        for d in (b"\x00garbage\xff" * 5, bytes(bad_crc), bytes(unknown), other, b"\xfd", good):
+            raw.sendto(d, ("127.0.0.1", port))
+        msgs = _poll_until(rx, 1)
+        time.sleep(0.05)
+        msgs += rx.poll(0.05)
+        raw.close()
+        assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+        assert rx.stats.wrong_target == 1
+        assert rx.stats.bad_data >= 2
+        assert rx.stats.unknown_id + rx.stats.bad_data >= 3
+        assert rx.stats.dropped >= 4
+
+
+def test_two_links_talk_and_tlog_reads_back(tmp_path) -> None:
+    port = free_udp_port()
+    tlog = tmp_path / "flight.tlog"
+    server = Link(f"udpin:127.0.0.1:{port}", 1, 1, tlog_path=tlog)
+    client = Link(f"udpout:127.0.0.1:{port}", 255, 190)
+    try:
+        client.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+        assert [m.get_type() for m in _poll_until(server, 1)] == ["HEARTBEAT"]
+        server.send(mavlink.MAVLink_heartbeat_message(2, 0, 128, 0, 4, 3))
+        server.send(mavlink.MAVLink_statustext_message(6, b"hello", 0, 0))
+        got = _poll_until(client, 2)
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "STATUSTEXT"]
+    finally:
+        server.close()
+        client.close()
+    log = mavutil.mavlink_connection(str(tlog))
+    types = []
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        types.append(m.get_type())
+    assert types == ["HEARTBEAT", "HEARTBEAT", "STATUSTEXT"]
+
+
+def test_poll_without_peer_never_raises() -> None:
+    port = free_udp_port()
+    with Link(f"udpout:127.0.0.1:{port}", 1, 1) as lk:
+        lk.send(mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3))  # nobody listens: ICMP refused
+        assert lk.poll(0.05) == []
+        assert lk.poll(0.0) == []
