@@ -198,7 +198,8 @@ def _check_actor(a: ActorNetwork, p: Path) -> None:
         raise PolicyError(f"policy actor {p}: output size {a.weights[-1].shape[1]}, expected 2 (b, w_c)")
     if a.obs_mean.shape != (n,) or a.obs_var.shape != (n,):
         raise PolicyError(f"policy actor {p}: normalisation shapes do not match {n} observations")
-    if a.action_low.shape != (2,) or a.action_high.shape != (2,) or not (a.action_low > 0).all() or not (a.action_high >= a.action_low).all():
+    lo, hi = a.action_low, a.action_high
+    if lo.shape != (2,) or hi.shape != (2,) or not (lo > 0).all() or not (hi >= lo).all():
         raise PolicyError(f"policy actor {p}: action bounds must be 0 < low <= high for (b, w_c)")
     obs_kind = a.meta.get("observation", "command_error")
     if OBSERVATIONS.get(obs_kind) != n:

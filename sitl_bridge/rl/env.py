@@ -69,6 +69,9 @@ class EnvConfig:
         Range of w_c, rad/s.
     reward_scale : float
         Multiplies the summed per-step reward (1 = the paper's).
+    r1_weight : float
+        Weight of the error term R1 = -||e|| (rad) against the +5/+3 bonuses (1 = the
+        paper's eqs. 9-11; larger values make the error, not only the bonus count, matter).
     termination_deg : float
         Attitude error that ends an episode with the penalty.
     observation : str
@@ -100,6 +103,7 @@ class EnvConfig:
     b_bounds: tuple[float, float] = (12.0, 20.0)
     wc_bounds_rad_s: tuple[float, float] = (10.0, 45.0)
     reward_scale: float = 1.0
+    r1_weight: float = 1.0
     termination_deg: float = 30.0
     observation: str = "command_error"
     randomize: bool = True
@@ -125,8 +129,8 @@ class EnvConfig:
             lo, hi = getattr(self, name)
             if not (0.0 < lo <= hi):
                 raise ValueError(f"{name} must satisfy 0 < low <= high")
-        if self.episode_s <= 0 or self.termination_deg <= 0 or self.reward_scale <= 0:
-            raise ValueError("episode_s, termination_deg and reward_scale must be > 0")
+        if self.episode_s <= 0 or self.termination_deg <= 0 or self.reward_scale <= 0 or self.r1_weight < 0:
+            raise ValueError("episode_s, termination_deg and reward_scale must be > 0, r1_weight >= 0")
         if not self.payloads:
             raise ValueError("payloads must not be empty")
 
@@ -287,6 +291,8 @@ class QuadAttitudeEnv(gym.Env):
                 total += step_reward(er, ep, ey, True) if math.isfinite(worst) else TERMINATION_PENALTY - math.pi
                 break
             total += step_reward(er, ep, ey)
+            if c.r1_weight != 1.0:
+                total -= (c.r1_weight - 1.0) * math.sqrt(er * er + ep * ep + ey * ey)
         truncated = (not terminated) and loop.done
         info = {"b": self._sched.value[0], "wc_rad_s": self._sched.value[1]}
         if reason:

@@ -1,0 +1,73 @@
+"""``sitl-bridge train`` and ``sitl-bridge evaluate`` (registered by sitl_bridge.cli)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def _usage(msg: str) -> Exception:
+    from sitl_bridge.cli import UsageError
+
+    return UsageError(msg)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train a policy and write its folder; prints the evaluation table."""
+    from sitl_bridge.paths import policies_dir
+    from sitl_bridge.rl.train import TrainConfigError, format_table, load_train_config, train
+
+    try:
+        cfg = load_train_config(args.config, timesteps=args.timesteps, seed=args.seed, algo=args.algo)
+    except TrainConfigError as exc:
+        raise _usage(str(exc)) from None
+    if args.no_progress:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, progress_bar=False)
+    out = Path(args.out) if args.out else policies_dir() / f"{cfg.algo}-adrc-s{cfg.seed}"
+    card = train(cfg, out)
+    print(format_table(card["evaluation"]))
+    print(f"wrote {out} ({card['wall_time_s']:.0f} s wall, {card['timesteps']} steps)")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Evaluate a policy folder against the fixed-gain ADRC and print the table."""
+    from sitl_bridge.config import ScenarioError
+    from sitl_bridge.policy import PolicyError, load_policy
+    from sitl_bridge.rl.train import PAPER_SCENARIOS, evaluate, format_table
+
+    try:
+        d, actor, _ = load_policy(args.policy)
+    except PolicyError as exc:
+        raise _usage(str(exc)) from None
+    scenarios = tuple(args.scenarios) if args.scenarios else PAPER_SCENARIOS
+    try:
+        ev = evaluate(actor, scenarios)
+    except ScenarioError:
+        raise
+    print(f"policy {d}")
+    print(format_table(ev))
+    return 0
+
+
+def add_subcommands(sub) -> None:
+    """Register ``train`` and ``evaluate`` on the top-level subparsers."""
+    t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
+    t.add_argument("--config", default=None, help="TOML training configuration (unknown keys rejected)")
+    t.add_argument("--timesteps", type=int, default=None, help="agent steps (default from the config: 30000)")
+    t.add_argument("--seed", type=int, default=None)
+    t.add_argument("--algo", choices=("ddpg", "td3"), default=None)
+    t.add_argument("--out", default=None, help="policy folder (default policies/<algo>-adrc-s<seed>)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+    e = sub.add_parser("evaluate", help="compare a policy with fixed-gain ADRC on the paper scenarios")
+    e.add_argument("--policy", default=None, help="policy folder or name (default policies/ddpg-adrc)")
+    e.add_argument(
+        "--scenarios", nargs="+", default=None, help="scenario names or files (default paper-step paper-gust paper-sweep)"
+    )
+    e.set_defaults(func=cmd_evaluate)

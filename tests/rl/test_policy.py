@@ -1,0 +1,115 @@
+"""Policy folders: numpy inference, loading errors, fallback, the shipped policy."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from sitl_bridge.policy import (
+    ActorNetwork,
+    PolicyError,
+    PolicyScheduler,
+    default_policy_dir,
+    load_actor,
+    load_policy,
+    load_scheduler,
+)
+
+
+def make_actor(seed: int = 0, n_obs: int = 2, hidden: int = 8, meta: dict | None = None) -> ActorNetwork:
+    rng = np.random.default_rng(seed)
+    sizes = [n_obs, hidden, hidden, 2]
+    ws = tuple(rng.normal(0, 0.5, (a, b)) for a, b in zip(sizes[:-1], sizes[1:]))
+    bs = tuple(rng.normal(0, 0.1, b) for b in sizes[1:])
+    m = {"observation": "command_error", "action_period_s": 0.01, "axes": {"roll": "policy", "pitch": "policy", "yaw": "fixed"}}
+    m.update(meta or {})
+    return ActorNetwork(ws, bs, np.zeros(n_obs), np.ones(n_obs), 10.0, 1e-8, np.array([12.0, 10.0]), np.array([20.0, 45.0]), m)
+
+
+def write_policy(d, actor: ActorNetwork) -> None:
+    d.mkdir(parents=True, exist_ok=True)
+    actor.save(d / "actor.npz")
+    (d / "card.json").write_text(json.dumps({"name": d.name}))
+    (d / "card.md").write_text("# card\n")
+
+
+FIXED = ((12.0, 22.2), (12.0, 22.2), (2.0, 10.0))
+
+
+def test_round_trip_and_scheduler_matches_reference(tmp_path):
+    actor = make_actor()
+    write_policy(tmp_path / "p", actor)
+    _, loaded, card = load_policy(tmp_path / "p")
+    assert card["name"] == "p"
+    obs = np.array([[0.1, 0.02], [0.0, -0.01]])
+    sched = PolicyScheduler(loaded, FIXED, 1e-3)
+    assert np.allclose(sched.infer(obs.copy()), actor.gains(obs), atol=1e-12)
+    g = sched.gains((0.0, 0.1, 0.0), (-0.01, 0.02, 0.0))
+    assert g[2] is None
+    assert g[1] == pytest.approx(tuple(actor.gains(obs[0])))
+    assert 12.0 <= g[0][0] <= 20.0 and 10.0 <= g[0][1] <= 45.0
+    # held for action_period_s = 10 control steps
+    assert sched.repeat == 10
+    for _ in range(9):
+        assert sched.gains((0.0, 0.5, 0.0), (0.0, 0.3, 0.0)) == g
+    assert sched.gains((0.0, 0.5, 0.0), (0.0, 0.3, 0.0)) != g
+
+
+def test_non_finite_action_falls_back_and_is_counted():
+    sched = PolicyScheduler(make_actor(), FIXED, 1e-3)
+    g = sched.gains((0.0, math.nan, 0.0), (0.0, 0.0, 0.0))
+    assert g[1] == FIXED[1] and g[0] != FIXED[0]
+    assert sched.fallback_count == 1
+
+
+@pytest.mark.parametrize(
+    "damage", ["missing_dir", "missing_actor", "garbage", "missing_key", "bad_shape", "missing_card", "bad_card"]
+)
+def test_corrupt_or_missing_policy_raises_policy_error(tmp_path, damage):
+    d = tmp_path / "p"
+    actor = make_actor()
+    if damage != "missing_dir":
+        write_policy(d, actor)
+    if damage == "missing_actor":
+        (d / "actor.npz").unlink()
+    elif damage == "garbage":
+        (d / "actor.npz").write_bytes(b"not a zip at all")
+    elif damage == "missing_key":
+        with np.load(d / "actor.npz") as z:
+            data = {k: z[k] for k in z.files if k != "obs_var"}
+        np.savez(d / "actor.npz", **data)
+    elif damage == "bad_shape":
+        with np.load(d / "actor.npz") as z:
+            data = {k: z[k] for k in z.files}
+        data["w1"] = data["w1"][:3]
+        np.savez(d / "actor.npz", **data)
+    elif damage == "missing_card":
+        (d / "card.json").unlink()
+    elif damage == "bad_card":
+        (d / "card.json").write_text("{not json")
+    with pytest.raises(PolicyError) as info:
+        load_policy(d)
+    assert "\n" not in str(info.value)
+
+
+def test_shipped_policy_gives_finite_in_bounds_actions():
+    d = default_policy_dir()
+    if not d.is_dir():
+        pytest.skip("no shipped policy")
+    from sitl_bridge.config import load_scenario
+
+    sched = load_scheduler(None, load_scenario("paper-step"))
+    lo, hi = sched.actor.action_low, sched.actor.action_high
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        sched.reset()
+        c = rng.uniform(-0.5, 0.5, 3)
+        e = rng.uniform(-0.5, 0.5, 3)
+        g = sched.gains(tuple(c), tuple(e))
+        for ax in sched.axes:
+            assert np.all(np.isfinite(g[ax])) and lo[0] <= g[ax][0] <= hi[0] and lo[1] <= g[ax][1] <= hi[1]
+    assert sched.fallback_count == 0
+    assert load_actor(d).n_obs in (2, 3)
