@@ -250,6 +250,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
             reason = half.diverged(state)
             if reason:
                 report["reason"] = reason
+                report["diverged"] = True
                 break
             state = half.advance(k, motors)
             if opts.realtime:
@@ -269,6 +270,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
     except LockstepStallError as exc:
         report["error"] = str(exc)
         report["reason"] = str(exc)
+        report["diverged"] = True  # a failed run: reported like a divergence (exit status 1)
         log.error("%s", exc)
     except KeyboardInterrupt:
         report["reason"] = "stopped by signal"
@@ -522,7 +524,8 @@ def merge_records(sc: Scenario, sim_npz: Path, ctrl_npz: Path | None, wall_s: fl
         "controller_report": {k: v for k, v in ctrl_rep.items() if k != "statustexts"},
         "missing_controller_rows": missing,
     }
-    result = make_result(sc, None, rec, float(sim_rep.get("wall_s", wall_s or 0.0)), reason, transport, extra)
+    diverged = bool(sim_rep.get("diverged", False))
+    result = make_result(sc, None, rec, float(sim_rep.get("wall_s", wall_s or 0.0)), reason, transport, extra, diverged)
     if ctrl_rep.get("controller"):
         result.controller = ctrl_rep["controller"]
     return result

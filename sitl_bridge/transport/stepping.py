@@ -149,7 +149,14 @@ def run_split_inprocess(sc: Scenario, controller: AttitudeController | None = No
 
 
 def make_result(
-    sc: Scenario, ctrl: Any, rec: Recorder, wall_s: float, reason: str, transport: str, extra: dict | None = None
+    sc: Scenario,
+    ctrl: Any,
+    rec: Recorder,
+    wall_s: float,
+    reason: str,
+    transport: str,
+    extra: dict | None = None,
+    diverged: bool | None = None,
 ) -> RunResult:
     """Wrap a recorded trace as a :class:`RunResult`."""
     trace = rec.arrays()
@@ -163,7 +170,7 @@ def make_result(
         trace=trace,
         sim_time_s=n * sc.sim.control_dt_s,
         wall_time_s=wall_s,
-        diverged=bool(reason),
+        diverged=bool(reason) if diverged is None else diverged,
         reason=reason,
         commanded_axes=sc.commanded_axes,
         transport=transport,

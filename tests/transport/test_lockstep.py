@@ -1,0 +1,61 @@
+"""Lockstep MAVLink runs (real processes, real UDP) against the in-process loop."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sitl_bridge.config import load_scenario
+from sitl_bridge.runner import make_controller, run_inprocess
+from sitl_bridge.transport.processes import SimOptions, run_lockstep
+
+DURATION_S = 1.5
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return dataclasses.replace(load_scenario("paper-gust"), duration_s=DURATION_S)
+
+
+@pytest.fixture(scope="module")
+def reference(scenario):
+    return run_inprocess(scenario, make_controller(scenario, "adrc"))
+
+
+def _max_diff(a, b) -> float:
+    assert len(a.trace["t_s"]) == len(b.trace["t_s"])
+    return max(float(np.nanmax(np.abs(a.trace[c] - b.trace[c]))) if len(a.trace[c]) else 0.0 for c in a.trace)
+
+
+def test_lockstep_equals_inprocess(scenario, reference) -> None:
+    res = run_lockstep(scenario, "adrc")
+    assert res.transport == "mavlink-lockstep"
+    assert len(res.trace["t_s"]) == scenario.n_control_steps
+    assert _max_diff(reference, res) <= 1e-9
+    assert res.extra["missing_controller_rows"] == 0
+
+
+def test_lockstep_with_datagram_loss_and_sim_first_still_equals(scenario, reference) -> None:
+    res = run_lockstep(scenario, "adrc", tx_loss=0.03, sim_first=True,
+                       sim_options=SimOptions(resend_timeout_s=0.002))  # fmt: skip
+    assert res.extra["lockstep"]["resends"] > 0
+    assert res.extra["controller_report"]["duplicates"] > 0
+    assert _max_diff(reference, res) <= 1e-9
+
+
+def test_lockstep_is_independent_of_speed(scenario, reference) -> None:
+    short = dataclasses.replace(scenario, duration_s=0.6)
+    ref = run_inprocess(short, make_controller(short, "adrc"))
+    res = run_lockstep(short, "adrc", sim_options=SimOptions(realtime=True, speed=3.0))
+    assert _max_diff(ref, res) <= 1e-9
+    assert 2.0 < res.extra["lockstep"]["realtime_factor"] < 3.3
+
+
+def test_stall_ends_the_run_with_a_clear_message(scenario) -> None:
+    from sitl_bridge.transport.processes import serve_sim
+
+    opts = SimOptions(url="udpin:127.0.0.1:0", startup_timeout_s=0.3)
+    rep = serve_sim(scenario, opts)
+    assert "no autopilot connected" in rep["error"]
