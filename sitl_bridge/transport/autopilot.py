@@ -69,7 +69,14 @@ STREAM_PARAMS = {
     MSG_SERVO_OUTPUT_RAW: "SR_SERVO_HZ",
     MSG_NAMED_VALUE_FLOAT: "SR_GAINS_HZ",
 }
-_AXIS_PARAMS = {"ADRC_R_B": (0, 0), "ADRC_R_WC": (0, 1), "ADRC_P_B": (1, 0), "ADRC_P_WC": (1, 1), "ADRC_Y_B": (2, 0), "ADRC_Y_WC": (2, 1)}
+_AXIS_PARAMS = {
+    "ADRC_R_B": (0, 0),
+    "ADRC_R_WC": (0, 1),
+    "ADRC_P_B": (1, 0),
+    "ADRC_P_WC": (1, 1),
+    "ADRC_Y_B": (2, 0),
+    "ADRC_Y_WC": (2, 1),
+}
 
 
 def _hz_to_interval_us(hz: float) -> int:
@@ -231,7 +238,9 @@ class Autopilot:
             for name in changed:
                 log.info("parameter %s = %g", name, self.params[name])
         elif mtype == "COMMAND_LONG":
-            self._handle_command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7])
+            self._handle_command(
+                link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+            )
         elif mtype == "COMMAND_INT":
             self._handle_command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z])
         elif mtype == "SET_ATTITUDE_TARGET":
@@ -263,7 +272,9 @@ class Autopilot:
                 if not self.armed:
                     self.armed = True
                     if self.observed is not None and self.initialised:
-                        self.half.ctrl.reset(self.observed, alt_ref_m=max(self.observed.alt_m, self.half.sc.sim.initial_altitude_m))
+                        self.half.ctrl.reset(
+                            self.observed, alt_ref_m=max(self.observed.alt_m, self.half.sc.sim.initial_altitude_m)
+                        )
                     self.statustext(mavlink.MAV_SEVERITY_INFO, "armed")
                 self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
             else:
@@ -327,7 +338,11 @@ class Autopilot:
 
     def heartbeat(self) -> Any:
         """Our HEARTBEAT."""
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
+        base = (
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | mavlink.MAV_MODE_FLAG_HIL_ENABLED
+        )
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         if self.mode == MODE_FAILSAFE:
@@ -373,7 +388,9 @@ class Autopilot:
             | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
             | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         )
-        return mavlink.MAVLink_autopilot_version_message(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5175616441524343, [0] * 18)
+        return mavlink.MAVLink_autopilot_version_message(
+            caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5175616441524343, [0] * 18
+        )
 
     def service(self, wall_now: float | None = None) -> None:
         """Wall-clock timers: HEARTBEAT at 1 Hz, SYS_STATUS at SR_STATUS_HZ."""

@@ -360,8 +360,13 @@ def state_is_valid(hil_state_quaternion: Any) -> bool:
     """Whether a received HIL_STATE_QUATERNION has a usable (finite, non-zero) quaternion."""
     q = hil_state_quaternion.attitude_quaternion
     n = sum(v * v for v in q)
-    return math.isfinite(n) and n > 0.5 and all(
-        math.isfinite(v) for v in (hil_state_quaternion.rollspeed, hil_state_quaternion.pitchspeed, hil_state_quaternion.yawspeed)
+    return (
+        math.isfinite(n)
+        and n > 0.5
+        and all(
+            math.isfinite(v)
+            for v in (hil_state_quaternion.rollspeed, hil_state_quaternion.pitchspeed, hil_state_quaternion.yawspeed)
+        )
     )
 
 
@@ -407,9 +412,7 @@ def quantize_motors(motor_rad_s: tuple[float, ...]) -> tuple[float, float, float
 # ---------------------------------------------------------------- setpoints
 
 
-def encode_attitude_target_set(
-    sp: AttitudeSetpoint, time_boot_ms: int, target_system: int = 1, target_component: int = 1
-) -> Any:
+def encode_attitude_target_set(sp: AttitudeSetpoint, time_boot_ms: int, target_system: int = 1, target_component: int = 1) -> Any:
     """AttitudeSetpoint -> SET_ATTITUDE_TARGET (thrust None -> type_mask bit 64)."""
     q = euler_to_quat(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
     mask = ATT_IGNORE_ROLL_RATE | ATT_IGNORE_PITCH_RATE | ATT_IGNORE_YAW_RATE

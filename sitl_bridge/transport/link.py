@@ -38,7 +38,7 @@ def normalize_url(url: str) -> str:
     for scheme in ("udpin", "udpout", "udp", "tcp", "tcpin", "udpbcast"):
         prefix = scheme + ":"
         if url.startswith(prefix):
-            rest = url[len(prefix):]
+            rest = url[len(prefix) :]
             parts = rest.split(":")
             if len(parts) == 1 and parts[0].isdigit():
                 return f"{prefix}{DEFAULT_HOST}:{parts[0]}"

@@ -127,6 +127,8 @@ class ControllerOptions:
     sysid : int
     spin_s : float
         Busy-poll the simulator link this long before blocking, s.
+    wait_for_gcs : bool
+        Do not say hello to the simulator (so it does not start) before a GCS has spoken.
     """
 
     sim_url: str = DEFAULT_SIM_CONNECT
@@ -141,6 +143,7 @@ class ControllerOptions:
     loss_seed: int = 2
     sysid: int = 1
     spin_s: float = 0.0
+    wait_for_gcs: bool = False
 
 
 # ---------------------------------------------------------------- stop flag
@@ -330,10 +333,11 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
     gcs_socks = {lk.conn.port: lk for lk in gcs_links}
     all_socks = [sim_link.conn.port, *gcs_socks]
     ended = False
+    gcs_heard = False
     try:
         while not _Stop.flag and not ended:
             now = time.monotonic()
-            if now >= next_hello:
+            if now >= next_hello and not (opts.wait_for_gcs and not gcs_heard):
                 sim_link.send(hello)
                 next_hello = now + (1.0 if got_state else 0.05)
             ap.service(now)
@@ -352,6 +356,7 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
                     msgs.extend(sim_link.poll(0.0))
                     continue
                 for m in link.poll(0.0):
+                    gcs_heard = True
                     if m.get_type() != "HEARTBEAT":
                         ap.handle_gcs(link, m)
             if msgs:
@@ -388,7 +393,7 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
                     elif mtype == "STATUSTEXT" and END_TEXT in str(m.text):
                         if opts.exit_with_sim:
                             ended = True
-                        else:
+                        elif got_state:
                             ap.statustext(mavlink.MAV_SEVERITY_INFO, "simulator finished the run")
                             got_state = False
     finally:
@@ -411,7 +416,10 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
 def _save_ctrl_record(path: str, records: list, report: dict) -> None:
     n = len(records)
     ks = np.array([r[0] for r in records], dtype=np.int64)
-    sps = np.array([(sp.roll_rad, sp.pitch_rad, sp.yaw_rad, math.nan if sp.thrust is None else sp.thrust) for _, sp, _ in records], dtype=float).reshape(n, 4)
+    sps = np.array(
+        [(sp.roll_rad, sp.pitch_rad, sp.yaw_rad, math.nan if sp.thrust is None else sp.thrust) for _, sp, _ in records],
+        dtype=float,
+    ).reshape(n, 4)
     outs = np.array(
         [(*o.motor_rad_s, o.thrust_n, o.u_roll, o.u_pitch, o.u_yaw, *o.b, *o.wc, *o.z3) for _, _, o in records], dtype=float
     ).reshape(n, 17)
@@ -441,12 +449,14 @@ def serve_pilot(sc: Scenario, url: str, arm: bool = True) -> dict:
                 link.send(hb)
                 next_hb = now + (1.0 if target is not None else 0.05)
             if target is not None and not armed_ack and now >= next_arm:
-                link.send(mavlink.MAVLink_command_long_message(target, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+                link.send(
+                    mavlink.MAVLink_command_long_message(target, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                )
                 next_arm = now + 0.5
             for m in link.poll(0.05):
                 mtype = m.get_type()
-                if mtype == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_QUADROTOR:
-                    target = m.get_srcSystem()
+                if target is None and m.get_srcComponent() == 1:
+                    target = m.get_srcSystem()  # the autopilot (any of its messages)
                 elif mtype == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                     armed_ack = m.result == mavlink.MAV_RESULT_ACCEPTED
                 elif mtype == "ATTITUDE" and target is not None:
@@ -501,11 +511,11 @@ def merge_records(sc: Scenario, sim_npz: Path, ctrl_npz: Path | None, wall_s: fl
         ctrl_rep = json.loads(str(c["report"]))
         for k, sp, o in zip(c["k"], c["setpoints"], c["outputs"]):
             thrust = None if math.isnan(sp[3]) else float(sp[3])
-            ctrl_rows[int(k)] = (
-                AttitudeSetpoint(float(sp[0]), float(sp[1]), float(sp[2]), thrust),
-                ControlOutput(tuple(float(x) for x in o[0:4]), float(o[4]), float(o[5]), float(o[6]), float(o[7]),
-                              tuple(float(x) for x in o[8:11]), tuple(float(x) for x in o[11:14]), tuple(float(x) for x in o[14:17])),
-            )  # fmt: skip
+            o = [float(x) for x in o]
+            out = ControlOutput(
+                (o[0], o[1], o[2], o[3]), o[4], o[5], o[6], o[7], tuple(o[8:11]), tuple(o[11:14]), tuple(o[14:17])
+            )
+            ctrl_rows[int(k)] = (AttitudeSetpoint(float(sp[0]), float(sp[1]), float(sp[2]), thrust), out)
     rec = Recorder()
     missing = 0
     nan_out = ControlOutput((math.nan,) * 4, math.nan, math.nan, math.nan, math.nan)
@@ -628,7 +638,12 @@ def run_lockstep(
             raise RuntimeError(f"simulator process failed (exit code {sim_p.exitcode if sim_p else None}); see its log above")
         result = merge_records(sc, Path(sim_rec), Path(ctrl_rec), None, "mavlink-lockstep")
     err = result.extra.get("lockstep", {})
-    log.info("lockstep run: %d steps, %s resends, real-time factor %.1f", len(result.trace["t_s"]), err.get("resends"), result.realtime_factor)
+    log.info(
+        "lockstep run: %d steps, %s resends, real-time factor %.1f",
+        len(result.trace["t_s"]),
+        err.get("resends"),
+        result.realtime_factor,
+    )
     return result
 
 
@@ -675,6 +690,7 @@ def up(
         policy=policy,
         tlog_path=str(out_dir / "flight.tlog"),
         exit_with_sim=False,
+        wait_for_gcs=pilot,
     )
     level = logging.getLogger().getEffectiveLevel()
     sim_rec = out_dir / ".sim-record.npz"
@@ -684,10 +700,15 @@ def up(
     procs: list[mp.process.BaseProcess] = []
     old_term = signal.getsignal(signal.SIGTERM)
 
+    interrupted = []
+
     def on_term(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+        if not interrupted:  # only the first signal interrupts; shutdown itself is not interrupted
+            interrupted.append(signum)
+            raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
+    old_int = signal.signal(signal.SIGINT, on_term)
     try:
         ctrl_p = _spawn(_controller_entry, (sc, co, str(ctrl_rec), level))
         procs.append(ctrl_p)
@@ -706,6 +727,7 @@ def up(
         for p in procs:
             _stop_process(p)
         signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
     if not sim_rec.exists():
         log.error("up: the simulator left no record")
         return None
@@ -737,7 +759,12 @@ def add_arguments_sim(p: argparse.ArgumentParser) -> None:
 def _pace_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true", help="pace the simulation to wall clock (x --speed)")
     p.add_argument("--speed", type=float, default=None, help="real-time factor wanted (float; implies --realtime)")
-    p.add_argument("--no-lockstep", dest="lockstep", action="store_false", help="with --realtime: hold the last command when an answer is late")
+    p.add_argument(
+        "--no-lockstep",
+        dest="lockstep",
+        action="store_false",
+        help="with --realtime: hold the last command when an answer is late",
+    )
 
 
 def add_arguments_controller(p: argparse.ArgumentParser) -> None:
@@ -778,8 +805,17 @@ def sim_main(args: argparse.Namespace) -> int:
     _install_stop_handlers()
     realtime, speed = _speed(args)
     sc = load_scenario(args.scenario)
-    opts = SimOptions(url=args.url, lockstep=args.lockstep, realtime=realtime, speed=speed, resend_timeout_s=args.resend_timeout,
-                      stall_limit_s=args.stall_limit, duration_s=args.duration, tx_loss=args.loss, startup_timeout_s=3600.0)  # fmt: skip
+    opts = SimOptions(
+        url=args.url,
+        lockstep=args.lockstep,
+        realtime=realtime,
+        speed=speed,
+        resend_timeout_s=args.resend_timeout,
+        stall_limit_s=args.stall_limit,
+        duration_s=args.duration,
+        tx_loss=args.loss,
+        startup_timeout_s=3600.0,
+    )
     rep = serve_sim(sc, opts)
     print(f"sim: {rep.get('steps', 0)} steps, real-time factor {rep.get('realtime_factor', float('nan')):.1f}, "
           f"resends {rep['resends']}" + (f", {rep['reason']}" if rep.get("reason") else ""))  # fmt: skip
@@ -826,7 +862,10 @@ def up_main(args: argparse.Namespace) -> int:
     if result is None:
         return 1
     rtf = result.extra.get("lockstep", {}).get("realtime_factor")
-    print(f"up: {len(result.trace['t_s'])} steps, achieved real-time factor {rtf:.2f}; wrote {out}/flight.tlog, summary.json, trace.csv")
+    print(
+        f"up: {len(result.trace['t_s'])} steps, achieved real-time factor {rtf:.2f}; "
+        f"wrote {out}/flight.tlog, summary.json, trace.csv"
+    )
     return 1 if result.diverged else 0
 
 

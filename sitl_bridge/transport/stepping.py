@@ -65,7 +65,9 @@ class ControlHalf:
         """Scenario setpoint at step k (the last one after the end)."""
         return self.tables.setpoint(min(max(k, 0), self.n_steps - 1))
 
-    def control(self, k: int, observed: VehicleState, sp: AttitudeSetpoint | None = None) -> tuple[AttitudeSetpoint, ControlOutput]:
+    def control(
+        self, k: int, observed: VehicleState, sp: AttitudeSetpoint | None = None
+    ) -> tuple[AttitudeSetpoint, ControlOutput]:
         """One controller update at step k; ``sp`` overrides the scenario setpoint."""
         if sp is None:
             sp = self.setpoint(k)

@@ -25,7 +25,9 @@ class Gcs:
 
     def __init__(self, port: int) -> None:
         os.environ["MAVLINK20"] = "1"
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="common")
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="common"
+        )
         self.texts: list[str] = []
         self.last: dict[str, object] = {}
 
@@ -119,7 +121,9 @@ def test_ground_station_session(up_no_pilot) -> None:
     assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF) == mavlink.MAV_RESULT_UNSUPPORTED
     assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mavlink.MAV_RESULT_ACCEPTED
     gcs.wait("AUTOPILOT_VERSION", 5)
-    assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 10000) == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 10000) == mavlink.MAV_RESULT_ACCEPTED
+    )
 
     # Pitch 10 deg is reached within 0.5 deg; with w_c lowered the response is slower.
     t_fast = gcs.fly_to(10.0)

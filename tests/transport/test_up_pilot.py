@@ -1,0 +1,28 @@
+"""``up`` with the pilot: three processes fly the scenario by SET_ATTITUDE_TARGET and write the run."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+
+from sitl_bridge.config import load_scenario
+from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.processes import up
+
+
+def test_up_with_pilot_flies_the_profile(tmp_path) -> None:
+    sc = dataclasses.replace(load_scenario("paper-step"), duration_s=3.0)
+    out = tmp_path / "run"
+    res = up(sc, out, gcs_url="", pilot=True, sim_url=f"udpin:127.0.0.1:{free_udp_port()}", controller_name="adrc")
+    assert res is not None and not res.diverged
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["transport"] == "mavlink-up" and summary["steps"] == 3000
+    tr = res.trace
+    late = tr["t_s"] > 2.7
+    assert np.all(np.abs(np.degrees(tr["pitch_rad"][late]) - 8.0) < 0.5)  # second step (8 deg at 2 s) followed
+    assert res.extra["controller_report"]["setpoints_received"] > 50
+    assert math.isfinite(res.extra["lockstep"]["realtime_factor"])
+    assert (out / "flight.tlog").stat().st_size > 0
