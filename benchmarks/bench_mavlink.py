@@ -22,6 +22,9 @@ import time
 
 from sitl_bridge.transport.link import Link, free_udp_port
 
+#: Busy-poll before blocking in the transport benchmark, s (helps on idle vCPUs, hurts under load).
+SPIN_S = 0.0
+
 
 def _pong(port: int, n: int) -> None:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -61,7 +64,7 @@ def ping_pong(n: int) -> float:
 def _autopilot_echo(port: int, n: int) -> None:
     from sitl_bridge.transport import codec
 
-    link = Link(f"udpout:127.0.0.1:{port}", 1, 1, spin_s=0.002)
+    link = Link(f"udpout:127.0.0.1:{port}", 1, 1, spin_s=SPIN_S)
     link.send(codec.encode_actuators(0, (0.0,) * 4, True))  # hello
     pending: dict[int, list] = {}
     answered = 0
@@ -85,7 +88,7 @@ def transport_lockstep(n: int) -> float:
     from sitl_bridge.transport import codec
 
     port = free_udp_port()
-    link = Link(f"udpin:127.0.0.1:{port}", 1, 51, spin_s=0.002)
+    link = Link(f"udpin:127.0.0.1:{port}", 1, 51, spin_s=SPIN_S)
     ctx = mp.get_context("spawn")
     p = ctx.Process(target=_autopilot_echo, args=(port, n))
     p.start()
