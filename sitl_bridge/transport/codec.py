@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -80,6 +81,16 @@ class Home:
     lon_deg: float = 8.545594
     alt_m: float = 488.0
 
+    @cached_property
+    def north_m_per_deg(self) -> float:
+        """Metres north per degree of latitude (flat earth)."""
+        return EARTH_RADIUS_M * math.pi / 180.0
+
+    @cached_property
+    def east_m_per_deg(self) -> float:
+        """Metres east per degree of longitude at the home latitude (flat earth)."""
+        return EARTH_RADIUS_M * math.pi / 180.0 * math.cos(math.radians(self.lat_deg))
+
 
 #: Default home: PX4 SITL's Zurich default.
 HOME = Home()
@@ -90,16 +101,14 @@ HOME = Home()
 
 def ned_to_lat_lon_e7(north_m: float, east_m: float, home: Home = HOME) -> tuple[int, int]:
     """Flat-earth NED offset -> (lat, lon) in degE7, rounded to the nearest integer."""
-    lat_deg = home.lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon_deg = home.lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    lat_deg = home.lat_deg + north_m / home.north_m_per_deg
+    lon_deg = home.lon_deg + east_m / home.east_m_per_deg
     return round(lat_deg * 1e7), round(lon_deg * 1e7)
 
 
 def lat_lon_e7_to_ned(lat_e7: int, lon_e7: int, home: Home = HOME) -> tuple[float, float]:
     """Inverse of :func:`ned_to_lat_lon_e7`: degE7 -> (north_m, east_m)."""
-    north_m = math.radians(lat_e7 * 1e-7 - home.lat_deg) * EARTH_RADIUS_M
-    east_m = math.radians(lon_e7 * 1e-7 - home.lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
-    return north_m, east_m
+    return (lat_e7 * 1e-7 - home.lat_deg) * home.north_m_per_deg, (lon_e7 * 1e-7 - home.lon_deg) * home.east_m_per_deg
 
 
 def alt_to_mm(alt_m: float, home: Home = HOME) -> int:
@@ -113,9 +122,13 @@ def mm_to_alt(alt_mm: int, home: Home = HOME) -> float:
 
 
 def _clamp_int(x: float, lo: int, hi: int) -> int:
-    if not math.isfinite(x):
+    if x != x:  # NaN
         return 0
-    return max(lo, min(hi, round(x)))
+    if x >= hi:
+        return hi
+    if x <= lo:
+        return lo
+    return round(x)
 
 
 def m_s_to_cm_s(v_m_s: float) -> int:
@@ -155,16 +168,17 @@ def isa_temperature_c(alt_amsl_m: float) -> float:
 
 def rotor_to_control(w_rad_s: float) -> float:
     """Rotor speed command rad/s -> normalised control 0..1 (NaN -> 0)."""
-    if not math.isfinite(w_rad_s):
-        return 0.0
-    return min(1.0, max(0.0, w_rad_s / ROTOR_MAX_RAD_S))
+    c = w_rad_s / ROTOR_MAX_RAD_S
+    if c > 0.0:  # False for NaN
+        return c if c < 1.0 else 1.0
+    return 0.0
 
 
 def control_to_rotor(control: float) -> float:
     """Normalised control -> rotor speed command rad/s (clamped 0..1, NaN -> 0)."""
-    if not math.isfinite(control):
-        return 0.0
-    return min(1.0, max(0.0, control)) * ROTOR_MAX_RAD_S
+    if control > 0.0:  # False for NaN
+        return (control if control < 1.0 else 1.0) * ROTOR_MAX_RAD_S
+    return 0.0
 
 
 def rotor_to_pwm_us(w_rad_s: float) -> int:
@@ -351,9 +365,30 @@ def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) 
     return fields_to_state(f, home)
 
 
+_F32X10 = struct.Struct("<10f")
+
+
 def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
-    """Exactly what encode -> bytes -> decode gives, without the bytes (for the in-process loop)."""
-    return fields_to_state(state_fields(state, home), home)
+    """Exactly what encode -> bytes -> decode gives, without the bytes (for the in-process loop).
+
+    Computes only the fields :func:`fields_to_state` reads, with one float32 round trip for all
+    ten float fields: this runs every control step (about 3 us instead of 20). Bit-for-bit
+    equality with the message path is tested.
+    """
+    s = state
+    lat_e7, lon_e7 = ned_to_lat_lon_e7(s.north_m, s.east_m, home)
+    qw, qx, qy, qz, p, q, r, ax, ay, az = _F32X10.unpack(
+        _F32X10.pack(s.qw, s.qx, s.qy, s.qz, s.p_rad_s, s.q_rad_s, s.r_rad_s, s.ax_m_s2, s.ay_m_s2, s.az_m_s2)
+    )
+    north_m, east_m = lat_lon_e7_to_ned(lat_e7, lon_e7, home)
+    alt_m = mm_to_alt(alt_to_mm(s.alt_m, home), home)
+    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
+    nan = math.nan
+    return VehicleState(
+        us_to_s(s_to_us(s.t_s)), north_m, east_m, -alt_m,
+        cm_s_to_m_s(m_s_to_cm_s(s.vn_m_s)), cm_s_to_m_s(m_s_to_cm_s(s.ve_m_s)), cm_s_to_m_s(m_s_to_cm_s(s.vd_m_s)),
+        qw, qx, qy, qz, roll, pitch, yaw, p, q, r, ax, ay, az, nan, nan, nan, nan, alt_m,
+    )  # fmt: skip
 
 
 def state_is_valid(hil_state_quaternion: Any) -> bool:
@@ -406,7 +441,11 @@ def decode_actuators(msg: Any) -> ActuatorCommand:
 
 def quantize_motors(motor_rad_s: tuple[float, ...]) -> tuple[float, float, float, float]:
     """Exactly the rotor commands the simulator decodes from an armed HIL_ACTUATOR_CONTROLS."""
-    return tuple(control_to_rotor(f32(rotor_to_control(w))) for w in motor_rad_s[:4])  # type: ignore[return-value]
+    c1, c2, c3, c4 = _F32X4.unpack(_F32X4.pack(*[rotor_to_control(w) for w in motor_rad_s[:4]]))
+    return (control_to_rotor(c1), control_to_rotor(c2), control_to_rotor(c3), control_to_rotor(c4))
+
+
+_F32X4 = struct.Struct("<4f")
 
 
 # ---------------------------------------------------------------- setpoints
