@@ -254,9 +254,114 @@ def diverged_reason(s: VehicleState, limit_rad: float) -> str:
     return ""
 
 
+def step_index(t_s: float, dt_s: float) -> int:
+    """Control step index of a sim time (robust to the us rounding of MAVLink's time_usec)."""
+    return int(round(t_s / dt_s))
+
+
+class ControlHalf:
+    """Controller half of a control step: the scenario setpoint and the controller update.
+
+    This is what the autopilot process runs per received state; :class:`ScenarioLoop`
+    chains it with :class:`SimHalf` in one process.
+
+    Parameters
+    ----------
+    sc : Scenario
+    controller : AttitudeController, optional
+        Default: the scenario's controller.
+    tables : ScenarioTables, optional
+        Default: evaluated from ``sc``.
+    """
+
+    def __init__(self, sc: Scenario, controller: AttitudeController | None = None, tables: ScenarioTables | None = None) -> None:
+        self.sc = sc
+        self.ctrl = controller if controller is not None else make_controller(sc)
+        self.tables = tables if tables is not None else ScenarioTables.from_scenario(sc)
+        self.dt_s = sc.sim.control_dt_s
+        self.n_steps = min(sc.n_control_steps, len(self.tables.t_s))
+
+    def reset(self, observed: VehicleState) -> None:
+        """Initialise the controller at the first observed state (holds the start height)."""
+        self.ctrl.reset(observed, alt_ref_m=self.sc.sim.initial_altitude_m)
+
+    def setpoint(self, k: int) -> AttitudeSetpoint:
+        """Scenario setpoint at step k (the last one after the end)."""
+        return self.tables._setpoints[min(max(k, 0), self.n_steps - 1)]
+
+    def control(
+        self, k: int, observed: VehicleState, sp: AttitudeSetpoint | None = None
+    ) -> tuple[AttitudeSetpoint, ControlOutput]:
+        """One controller update at step k; ``sp`` overrides the scenario setpoint."""
+        if sp is None:
+            sp = self.tables._setpoints[k] if 0 <= k < self.n_steps else self.setpoint(k)
+        return sp, self.ctrl.update(observed, sp)
+
+
+class SimHalf:
+    """Simulator half of a control step: disturbance torque, rotor commands, physics substeps.
+
+    This is what the simulator process runs per received actuator message.
+
+    Parameters
+    ----------
+    sc : Scenario
+    tables : ScenarioTables, optional
+    fdm : QuadrotorFDM, optional
+        Reuse an FDM (it is reset); default a new one from ``sc``.
+    """
+
+    _ZERO = (0.0, 0.0, 0.0)
+
+    def __init__(self, sc: Scenario, tables: ScenarioTables | None = None, fdm: QuadrotorFDM | None = None) -> None:
+        self.sc = sc
+        self.tables = tables if tables is not None else ScenarioTables.from_scenario(sc)
+        self.fdm = fdm if fdm is not None else QuadrotorFDM(fdm_config(sc))
+        self.n_sub = sc.sim.substeps
+        self.n_steps = min(sc.n_control_steps, len(self.tables.t_s))
+        self.limit_rad = math.radians(sc.sim.divergence_deg)
+        self._last_torque = self._ZERO
+        self.state: VehicleState | None = None
+
+    def reset(self) -> VehicleState:
+        """Start the FDM at the scenario's initial conditions; returns state_0."""
+        self.fdm.set_disturbance_torque(0.0, 0.0, 0.0)
+        self._last_torque = self._ZERO
+        self.state = self.fdm.reset()
+        return self.state
+
+    def torque(self, k: int) -> tuple[float, float, float]:
+        """Disturbance torque at step k, N m (zero after the end)."""
+        return self.tables._torques[k] if 0 <= k < self.n_steps else self._ZERO
+
+    def diverged(self, state: VehicleState) -> str:
+        """Why the run must stop at ``state`` ('' if it need not)."""
+        lim = self.limit_rad
+        if -lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m:
+            return ""
+        return diverged_reason(state, lim)
+
+    def advance(self, k: int, motors: tuple[float, ...]) -> VehicleState:
+        """Apply step k's torque and rotor commands (rad/s), step the physics; return state_{k+1}."""
+        tq = self.torque(k)
+        fdm = self.fdm
+        if tq != self._last_torque:
+            fdm.set_disturbance_torque(*tq)
+            self._last_torque = tq
+        fdm.set_rotor_commands(*motors)
+        fdm.step(self.n_sub)
+        self.state = fdm.state()
+        return self.state
+
+    def close(self) -> None:
+        """Release JSBSim."""
+        self.fdm.close()
+
+
 class ScenarioLoop:
-    """The scenario stepped one control step at a time: shared by ``run``, the gymnasium
-    environment and the benchmarks, so they all fly exactly the same loop.
+    """The scenario stepped one control step at a time: :class:`ControlHalf` then
+    :class:`SimHalf`, in one process. Shared by ``run``, the gymnasium environment and the
+    benchmarks; the MAVLink processes run the same two halves on either side of the link.
 
     Parameters
     ----------
@@ -286,19 +391,17 @@ class ScenarioLoop:
         self.observe = observe or _default_observe()
         self.actuate = actuate or _default_actuate()
         self.tables = tables if tables is not None else ScenarioTables.from_scenario(sc)
-        self.fdm = fdm if fdm is not None else QuadrotorFDM(fdm_config(sc))
-        self.limit_rad = math.radians(sc.sim.divergence_deg)
-        self.n_steps = min(sc.n_control_steps, len(self.tables.t_s))
+        self.control_half = ControlHalf(sc, controller, self.tables)
+        self.sim_half = SimHalf(sc, self.tables, fdm)
+        self.fdm = self.sim_half.fdm
+        self.n_steps = self.sim_half.n_steps
         self.k = 0
         self.state: VehicleState | None = None
-        self._last_torque = (0.0, 0.0, 0.0)
 
     def reset(self) -> VehicleState:
         """Back to the scenario's start; returns the true initial state."""
-        self.fdm.set_disturbance_torque(0.0, 0.0, 0.0)
-        self._last_torque = (0.0, 0.0, 0.0)
-        self.state = self.fdm.reset()
-        self.controller.reset(self.observe(self.state), alt_ref_m=self.sc.sim.initial_altitude_m)
+        self.state = self.sim_half.reset()
+        self.control_half.reset(self.observe(self.state))
         self.k = 0
         return self.state
 
@@ -310,25 +413,15 @@ class ScenarioLoop:
         """
         k = self.k
         state = self.state
-        tables = self.tables
-        sp = tables._setpoints[k]
-        out = self.controller.update(self.observe(state), sp)
+        sp, out = self.control_half.control(k, self.observe(state))
         motors = self.actuate(out.motor_rad_s)
-        tq = tables._torques[k]
+        sim = self.sim_half
         if recorder is not None:
-            recorder.record(state, sp, out, motors, tq)
-        lim = self.limit_rad
-        if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim) or state.alt_m != state.alt_m:
-            reason = diverged_reason(state, lim)
-            if reason:
-                return reason
-        fdm = self.fdm
-        if tq != self._last_torque:
-            fdm.set_disturbance_torque(*tq)
-            self._last_torque = tq
-        fdm.set_rotor_commands(*motors)
-        fdm.step(self.sc.sim.substeps)
-        self.state = fdm.state()
+            recorder.record(state, sp, out, motors, sim.torque(k))
+        reason = sim.diverged(state)
+        if reason:
+            return reason
+        self.state = sim.advance(k, motors)
         self.k = k + 1
         return ""
 
@@ -339,7 +432,7 @@ class ScenarioLoop:
 
     def close(self) -> None:
         """Release the FDM."""
-        self.fdm.close()
+        self.sim_half.close()
 
 
 def run_inprocess(
@@ -376,24 +469,33 @@ def run_inprocess(
 
 
 def result_from_trace(
-    sc: Scenario, ctrl: AttitudeController, trace: dict, wall_s: float, reason: str, transport: str = "inprocess"
+    sc: Scenario,
+    ctrl: AttitudeController | None,
+    trace: dict,
+    wall_s: float,
+    reason: str,
+    transport: str = "inprocess",
+    extra: dict | None = None,
+    diverged: bool | None = None,
 ) -> RunResult:
-    """Wrap a finished trace into a :class:`RunResult`."""
+    """Wrap a finished trace into a :class:`RunResult` (``ctrl`` None: it ran elsewhere)."""
     if reason:
-        log.warning("%s diverged: %s", sc.name, reason)
+        log.warning("%s stopped early: %s", sc.name, reason)
     n = len(trace["t_s"])
+    ex = {"saturated_steps": ctrl.saturation_count} if ctrl is not None else {}
+    ex.update(extra or {})
     return RunResult(
         scenario=sc.name,
-        controller=ctrl.name,
+        controller=ctrl.name if ctrl is not None else sc.controller.name,
         dt_s=sc.sim.control_dt_s,
         trace=trace,
         sim_time_s=n * sc.sim.control_dt_s,
         wall_time_s=wall_s,
-        diverged=bool(reason),
+        diverged=bool(reason) if diverged is None else diverged,
         reason=reason,
         commanded_axes=sc.commanded_axes,
         transport=transport,
-        extra={"saturated_steps": ctrl.saturation_count},
+        extra=ex,
     )
 
 
