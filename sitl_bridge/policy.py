@@ -260,14 +260,18 @@ class PolicyScheduler:
         self.repeat = max(1, int(round(period_s / self.dt_s)))
         self.fallback_count = 0
         self.decisions = 0
-        # Pre-normalisation folded in: z = clip(obs * scale + shift).
-        self._scale = 1.0 / np.sqrt(actor.obs_var + actor.obs_epsilon)
-        self._shift = -actor.obs_mean * self._scale
-        self._clip = actor.obs_clip
-        self._low = actor.action_low
-        self._span = 0.5 * (actor.action_high - actor.action_low)
-        self._layers = [(w.copy(), b.copy()) for w, b in zip(actor.weights, actor.biases)]
-        self._obs = np.zeros((len(self.axes), actor.n_obs))
+        # Normalisation folded into layer 0: clip(z) with z = (obs - mean) / std equals
+        # z of the raw obs clipped to mean +- clip * std; the bias rides on a constant 1 input.
+        std = np.sqrt(actor.obs_var + actor.obs_epsilon)
+        self._obs_lo = [float(v) for v in actor.obs_mean - actor.obs_clip * std]
+        self._obs_hi = [float(v) for v in actor.obs_mean + actor.obs_clip * std]
+        w0 = actor.weights[0] / std[:, None]
+        b0 = actor.biases[0] - (actor.obs_mean / std) @ actor.weights[0]
+        self._w0 = np.vstack([w0, b0])
+        self._hidden = [(w.copy(), b.copy()) for w, b in zip(actor.weights[1:], actor.biases[1:])]
+        span = 0.5 * (actor.action_high - actor.action_low)
+        self._span = (float(span[0]), float(span[1]))
+        self._mid = (float(actor.action_low[0] + span[0]), float(actor.action_low[1] + span[1]))
         self.reset()
 
     def reset(self) -> None:
@@ -278,20 +282,23 @@ class PolicyScheduler:
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
         """(b, w_c) for raw observations of shape (n, n_obs): shape (n, 2)."""
-        z = obs * self._scale + self._shift
-        np.clip(z, -self._clip, self._clip, out=z)
-        layers = self._layers
-        last = len(layers) - 1
-        for i, (w, b) in enumerate(layers):
-            z = z @ w
-            z += b
-            if i < last:
-                np.maximum(z, 0.0, out=z)
-        np.tanh(z, out=z)
-        z += 1.0
-        z *= self._span
-        z += self._low
-        return z
+        obs = np.minimum(np.maximum(np.asarray(obs, dtype=np.float64), self._obs_lo), self._obs_hi)
+        x = np.hstack([obs, np.ones((obs.shape[0], 1))]) @ self._w0
+        for w, b in self._hidden:
+            np.maximum(x, 0.0, out=x)
+            x = x @ w
+            x += b
+        np.tanh(x, out=x)
+        return x * np.array(self._span) + np.array(self._mid)
+
+    def _infer_rows(self, rows: list[list[float]]) -> list[list[float]]:
+        """Hot path of :meth:`infer` on Python lists (already clipped, with the 1 appended)."""
+        x = np.array(rows) @ self._w0
+        for w, b in self._hidden:
+            np.maximum(x, 0.0, out=x)
+            x = x @ w
+            x += b
+        return x.tolist()
 
     def gains(self, commands_rad, errors_rad):
         """Per axis (b, w_c) or None (axes the policy does not drive keep their gains)."""
@@ -299,19 +306,23 @@ class PolicyScheduler:
         self._k = k + 1
         rate = self.observation == "command_error_rate"
         if k % self.repeat == 0:
-            obs = self._obs
-            for j, ax in enumerate(self.axes):
-                obs[j, 0] = commands_rad[ax]
-                obs[j, 1] = errors_rad[ax]
+            lo, hi = self._obs_lo, self._obs_hi
+            rows = []
+            for ax in self.axes:
+                o = [commands_rad[ax], errors_rad[ax]]
                 if rate:
-                    obs[j, 2] = (errors_rad[ax] - self._prev_err[ax]) / self.dt_s if k > 0 else 0.0
-            out = self.infer(obs)
+                    o.append((errors_rad[ax] - self._prev_err[ax]) / self.dt_s if k > 0 else 0.0)
+                # NaN passes through (comparisons are False) and is caught below.
+                rows.append([lo[i] if v < lo[i] else hi[i] if v > hi[i] else v for i, v in enumerate(o)] + [1.0])
+            out = self._infer_rows(rows)
             self.decisions += 1
-            held = [None, None, None]
-            for j, ax in enumerate(self.axes):
-                b = float(out[j, 0])
-                wc = float(out[j, 1])
-                if math.isfinite(b) and math.isfinite(wc) and b > 0.0 and wc > 0.0:
+            held: list[tuple[float, float] | None] = [None, None, None]
+            sb, sw = self._span
+            mb, mw = self._mid
+            for ax, (xb, xw) in zip(self.axes, out):
+                b = mb + sb * math.tanh(xb)
+                wc = mw + sw * math.tanh(xw)
+                if b > 0.0 and wc > 0.0 and math.isfinite(b) and math.isfinite(wc):
                     held[ax] = (b, wc)
                 else:
                     self.fallback_count += 1

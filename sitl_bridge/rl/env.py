@@ -24,9 +24,16 @@ Default (the paper's configuration, Section 3.3)
 Bounds: the discrete ESO is stable for every w_c > 0, but with the 5 ms rotor lag the loop
 rings into rotor saturation (a limit cycle) once the effective gain w_c b_true / b is too
 high: measured on paper-step, b = 12 rings at w_c >= 50 rad/s, b = 14 at 55, b = 16 not at
-55. ``b in [12, 20]``, ``w_c in [10, 45]`` keeps every corner of the box free of rotor
-saturation on the nominal plant and on heavier payloads (k_J >= 1 lowers b_true), and
-contains the paper's fixed gains (b 12..15, w_c 22.2) and the true b = l / Jyy = 13.92.
+55. Below w_c = 20 rad/s the loop is slower than the tracking differentiator (w_n = 20) and
+only adds lag (a first policy with w_c down to 10 parked there at small errors and lost
+20-25 % IAE on paper-step). ``b in [12, 20]``, ``w_c in [20, 45]`` keeps every corner of the
+box free of rotor saturation on the nominal plant and on heavier payloads (k_J >= 1 lowers
+b_true), and contains the paper's fixed gains (b 12..15, w_c 22.2) and the true
+b = l / Jyy = 13.92.
+
+Reward weight: in eqs. 9-11 the +5/+3 bonuses dwarf R1 (a 0.01 rad error costs 0.01 per
+step), so the paper reward hardly distinguishes gains once the error is inside 0.5 deg.
+``r1_weight`` scales R1 (default 1 = the paper); training uses 50 (see train.py).
 """
 
 from __future__ import annotations
@@ -101,7 +108,7 @@ class EnvConfig:
     episode_s: float = 4.0
     action_repeat: int = 10
     b_bounds: tuple[float, float] = (12.0, 20.0)
-    wc_bounds_rad_s: tuple[float, float] = (10.0, 45.0)
+    wc_bounds_rad_s: tuple[float, float] = (20.0, 45.0)
     reward_scale: float = 1.0
     r1_weight: float = 1.0
     termination_deg: float = 30.0

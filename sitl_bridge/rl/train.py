@@ -82,7 +82,7 @@ class TrainConfig:
     """
 
     algo: str = "ddpg"
-    timesteps: int = 30_000
+    timesteps: int = 25_000
     seed: int = 0
     net_arch: tuple[int, ...] = (64, 64)
     learning_rate: float = 1e-3
@@ -98,11 +98,11 @@ class TrainConfig:
     clip_obs: float = 10.0
     eval_every: int = 5000
     eval_scenarios: tuple[str, ...] = PAPER_SCENARIOS
-    select: str = "best"
+    select: str = "last"
     progress_bar: bool = True
     torch_threads: int = 1
     runs_dir: str = "runs"
-    env: EnvConfig = field(default_factory=lambda: EnvConfig(reward_scale=0.01))
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(reward_scale=0.01, r1_weight=50.0))
 
     def __post_init__(self) -> None:
         if self.algo not in ("ddpg", "td3"):
@@ -119,48 +119,39 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
-def _convert(cls, data: dict, where: str):
-    """Build dataclass ``cls`` from a TOML table, rejecting unknown keys and bad types."""
+def _convert(defaults, data: dict, where: str):
+    """Copy of dataclass ``defaults`` with a TOML table's values; unknown keys, bad types rejected."""
     if not isinstance(data, dict):
         raise TrainConfigError(f"{where}: expected a table")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    fields = {f.name for f in dataclasses.fields(defaults)}
+    unknown = sorted(set(data) - fields)
     if unknown:
-        raise TrainConfigError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(fields)})")
-    defaults = cls() if cls is not TrainConfig else TrainConfig()
+        raise TrainConfigError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(fields))})")
     kw = {}
     for k, v in data.items():
-        if k == "env":
-            kw[k] = _convert(EnvConfig, v, f"{where}.env")
-            continue
         ref = getattr(defaults, k)
-        try:
-            if isinstance(ref, bool):
-                if not isinstance(v, bool):
-                    raise TypeError
-                kw[k] = v
-            elif isinstance(ref, int):
-                if isinstance(v, bool) or not isinstance(v, int):
-                    raise TypeError
-                kw[k] = v
-            elif isinstance(ref, float):
-                if isinstance(v, bool) or not isinstance(v, (int, float)):
-                    raise TypeError
-                kw[k] = float(v)
-            elif isinstance(ref, str):
-                if not isinstance(v, str):
-                    raise TypeError
-                kw[k] = v
-            elif isinstance(ref, tuple):
-                if not isinstance(v, list):
-                    raise TypeError
-                kw[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v)
-            else:
-                kw[k] = v
-        except TypeError:
-            raise TrainConfigError(f"{where}.{k}: expected {type(ref).__name__}, got {type(v).__name__}") from None
+        if dataclasses.is_dataclass(ref):
+            kw[k] = _convert(ref, v, f"{where}.{k}")
+            continue
+        ok = True
+        if isinstance(ref, bool):
+            ok = isinstance(v, bool)
+        elif isinstance(ref, int):
+            ok = isinstance(v, int) and not isinstance(v, bool)
+        elif isinstance(ref, float):
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+            v = float(v) if ok else v
+        elif isinstance(ref, str):
+            ok = isinstance(v, str)
+        elif isinstance(ref, tuple):
+            ok = isinstance(v, list)
+            if ok:
+                v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        if not ok:
+            raise TrainConfigError(f"{where}.{k}: expected {type(ref).__name__}, got {type(v).__name__}")
+        kw[k] = v
     try:
-        return cls(**kw)
+        return dataclasses.replace(defaults, **kw)
     except (TypeError, ValueError) as exc:
         raise TrainConfigError(f"{where}: {exc}") from None
 
@@ -176,9 +167,12 @@ def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
             raise TrainConfigError(f"{p}: cannot read: {exc.strerror}") from None
         except tomllib.TOMLDecodeError as exc:
             raise TrainConfigError(f"{p}: invalid TOML: {exc}") from None
-        cfg = _convert(TrainConfig, data, str(p))
+        cfg = _convert(TrainConfig(), data, str(p))
     kw = {k: v for k, v in overrides.items() if v is not None}
-    return dataclasses.replace(cfg, **kw) if kw else cfg
+    try:
+        return dataclasses.replace(cfg, **kw) if kw else cfg
+    except ValueError as exc:
+        raise TrainConfigError(str(exc)) from None
 
 
 # -- evaluation ----------------------------------------------------------------------------

@@ -60,7 +60,7 @@ def test_cli_run_writes_varying_gain_columns(trained, tmp_path):
         rows = list(csv.DictReader(f))
     b = np.array([float(r["b_pitch"]) for r in rows])
     wc = np.array([float(r["wc_pitch"]) for r in rows])
-    assert b.ptp() > 0 or wc.ptp() > 0
+    assert np.ptp(b) > 0 or np.ptp(wc) > 0
     assert np.all((b >= 12.0) & (b <= 20.0)) and np.all((wc >= 10.0) & (wc <= 45.0))
 
 
@@ -78,6 +78,8 @@ def test_train_config_rejects_unknown_keys(tmp_path):
     p.write_text("timesteps = 10\n[env]\naction_repeat = 5\n")
     cfg = load_train_config(p, seed=7)
     assert cfg.timesteps == 10 and cfg.env.action_repeat == 5 and cfg.seed == 7
+    # an [env] table overrides the training defaults key by key
+    assert cfg.env.r1_weight == TrainConfig().env.r1_weight
     p.write_text("timestep = 10\n")
     with pytest.raises(TrainConfigError, match="unknown key"):
         load_train_config(p)
@@ -88,3 +90,17 @@ def test_train_config_rejects_unknown_keys(tmp_path):
     with pytest.raises(TrainConfigError, match="expected int"):
         load_train_config(p)
     assert dataclasses.replace(cfg, algo="td3").algo == "td3"
+
+
+def test_cli_run_shipped_policy(tmp_path):
+    from sitl_bridge.cli import main
+    from sitl_bridge.policy import default_policy_dir
+
+    if not default_policy_dir().is_dir():
+        pytest.skip("no shipped policy")
+    assert main(["run", "paper-step", "--controller", "ddpg-adrc", "--out", str(tmp_path / "run")]) == 0
+    with open(tmp_path / "run" / "trace.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    wc = np.array([float(r["wc_pitch"]) for r in rows])
+    b = np.array([float(r["b_roll"]) for r in rows])
+    assert np.ptp(wc) > 0 and np.ptp(b) > 0
