@@ -229,28 +229,40 @@ class StateFields(NamedTuple):
     temperature_c: float
 
 
+_F32X16 = struct.Struct("<16f")
+
+
 def state_fields(state: VehicleState, home: Home = HOME) -> StateFields:
-    """Everything the simulator sends about ``state``, rounded to the wire types."""
-    lat_e7, lon_e7 = ned_to_lat_lon_e7(state.north_m, state.east_m, home)
-    q = (f32(state.qw), f32(state.qx), f32(state.qy), f32(state.qz))
-    alt_amsl_m = home.alt_m + state.alt_m
-    mag = _rotate_ned_to_frd((state.qw, state.qx, state.qy, state.qz), MAG_NED_GAUSS)
-    gs = math.hypot(state.vn_m_s, state.ve_m_s)
+    """Everything the simulator sends about ``state``, rounded to the wire types.
+
+    All sixteen float32 fields go through one struct round trip (this runs every step).
+    """
+    s = state
+    lat_e7, lon_e7 = ned_to_lat_lon_e7(s.north_m, s.east_m, home)
+    alt_amsl_m = home.alt_m + s.alt_m
+    mag = _rotate_ned_to_frd((s.qw, s.qx, s.qy, s.qz), MAG_NED_GAUSS)
+    gs = math.hypot(s.vn_m_s, s.ve_m_s)
+    qw, qx, qy, qz, p, q, r, ax, ay, az, mx, my, mz, pres, palt, temp = _F32X16.unpack(
+        _F32X16.pack(
+            s.qw, s.qx, s.qy, s.qz, s.p_rad_s, s.q_rad_s, s.r_rad_s, s.ax_m_s2, s.ay_m_s2, s.az_m_s2,
+            mag[0], mag[1], mag[2], isa_pressure_hpa(alt_amsl_m), alt_amsl_m, isa_temperature_c(alt_amsl_m),
+        )
+    )  # fmt: skip
     return StateFields(
-        time_usec=s_to_us(state.t_s),
-        q=q,
-        rates=(f32(state.p_rad_s), f32(state.q_rad_s), f32(state.r_rad_s)),
+        time_usec=s_to_us(s.t_s),
+        q=(qw, qx, qy, qz),
+        rates=(p, q, r),
         lat_e7=lat_e7,
         lon_e7=lon_e7,
-        alt_mm=alt_to_mm(state.alt_m, home),
-        vel_cm_s=(m_s_to_cm_s(state.vn_m_s), m_s_to_cm_s(state.ve_m_s), m_s_to_cm_s(state.vd_m_s)),
-        acc_mg=(m_s2_to_mg(state.ax_m_s2), m_s2_to_mg(state.ay_m_s2), m_s2_to_mg(state.az_m_s2)),
+        alt_mm=alt_to_mm(s.alt_m, home),
+        vel_cm_s=(m_s_to_cm_s(s.vn_m_s), m_s_to_cm_s(s.ve_m_s), m_s_to_cm_s(s.vd_m_s)),
+        acc_mg=(m_s2_to_mg(s.ax_m_s2), m_s2_to_mg(s.ay_m_s2), m_s2_to_mg(s.az_m_s2)),
         ground_speed_cm_s=_clamp_int(gs * 100.0, 0, 65535),
-        acc_m_s2=(f32(state.ax_m_s2), f32(state.ay_m_s2), f32(state.az_m_s2)),
-        mag_gauss=(f32(mag[0]), f32(mag[1]), f32(mag[2])),
-        abs_pressure_hpa=f32(isa_pressure_hpa(alt_amsl_m)),
-        pressure_alt_m=f32(alt_amsl_m),
-        temperature_c=f32(isa_temperature_c(alt_amsl_m)),
+        acc_m_s2=(ax, ay, az),
+        mag_gauss=(mx, my, mz),
+        abs_pressure_hpa=pres,
+        pressure_alt_m=palt,
+        temperature_c=temp,
     )
 
 

@@ -476,17 +476,31 @@ def _child_logging(level: int) -> None:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s[%(process)d]: %(message)s")
 
 
+def _profiled(name: str, fn: Any, *args: Any) -> Any:
+    """Run ``fn`` under cProfile when SITL_BRIDGE_PROFILE_DIR is set (a developer's aid)."""
+    out_dir = os.environ.get("SITL_BRIDGE_PROFILE_DIR")
+    if not out_dir:
+        return fn(*args)
+    import cProfile
+
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(fn, *args)
+    finally:
+        prof.dump_stats(str(Path(out_dir) / f"{name}-{os.getpid()}.prof"))
+
+
 def _sim_entry(sc: Scenario, opts: SimOptions, record_path: str | None, level: int) -> None:
     _child_logging(level)
     _install_stop_handlers()
-    rep = serve_sim(sc, opts, record_path)
+    rep = _profiled("sim", serve_sim, sc, opts, record_path)
     sys.exit(1 if rep.get("error") else 0)
 
 
 def _controller_entry(sc: Scenario, opts: ControllerOptions, record_path: str | None, level: int) -> None:
     _child_logging(level)
     _install_stop_handlers()
-    serve_controller(sc, opts, record_path)
+    _profiled("controller", serve_controller, sc, opts, record_path)
 
 
 def _pilot_entry(sc: Scenario, url: str, level: int) -> None:
