@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import socket
 import time
 
@@ -127,20 +128,35 @@ def full_lockstep(scenario: str, n: int) -> tuple[float, float]:
     return steps / res.wall_time_s, res.realtime_factor
 
 
+def _on_one_cpu(fn, *args):
+    """Run ``fn`` with this process and the children it spawns pinned to one CPU."""
+    saved = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(saved)})
+    try:
+        return fn(*args)
+    finally:
+        os.sched_setaffinity(0, saved)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--scenario", default="paper-step")
     args = ap.parse_args()
-    pp = ping_pong(args.steps)
-    tl = transport_lockstep(args.steps)
-    fl, rtf = full_lockstep(args.scenario, args.steps)
-    print(f"bare UDP ping-pong          {pp:9.0f} round trips/s  ({1e6 / pp:6.1f} us)")
-    print(f"transport lockstep (HIL)    {tl:9.0f} steps/s        ({1e6 / tl:6.1f} us)  real-time x{tl / 1000:5.1f} at 1 kHz"
-          f"  ratio to ping-pong {tl / pp:4.2f}")  # fmt: skip
-    print(f"full lockstep ({args.scenario}) {fl:9.0f} steps/s        ({1e6 / fl:6.1f} us)  real-time x{rtf:5.1f} at 1 kHz"
-          f"  ratio to ping-pong {fl / pp:4.2f}")  # fmt: skip
-    print("targets: >= 10x real time, >= 0.6 of ping-pong")
+    n = args.steps
+    pp = ping_pong(n)
+    pp1 = _on_one_cpu(ping_pong, n)
+    tl = transport_lockstep(n)
+    tl1 = _on_one_cpu(transport_lockstep, n)
+    fl, rtf = full_lockstep(args.scenario, n)  # run_lockstep pins its two processes to one CPU
+    floor = max(pp, pp1)
+    print(f"bare UDP ping-pong, 2 CPUs          {pp:9.0f} round trips/s  ({1e6 / pp:6.1f} us)")
+    print(f"bare UDP ping-pong, 1 CPU           {pp1:9.0f} round trips/s  ({1e6 / pp1:6.1f} us)")
+    for name, v in (("transport lockstep (HIL), 2 CPUs", tl), ("transport lockstep (HIL), 1 CPU", tl1)):
+        print(f"{name:<35} {v:9.0f} steps/s  ({1e6 / v:6.1f} us)  real-time x{v / 1000:5.1f}  vs ping-pong {v / floor:4.2f}")
+    print(f"{'full lockstep (' + args.scenario + ')':<35} {fl:9.0f} steps/s        ({1e6 / fl:6.1f} us)  real-time x{rtf:5.1f}"
+          f"  vs ping-pong {fl / floor:4.2f}")  # fmt: skip
+    print("targets: >= 10x real time, >= 0.6 of the (faster) ping-pong")
 
 
 if __name__ == "__main__":

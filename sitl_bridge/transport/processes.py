@@ -573,6 +573,18 @@ def _stop_process(p: mp.process.BaseProcess, timeout_s: float = 5.0) -> None:
         p.join(1.0)
 
 
+def _pin_children_to_one_cpu() -> set[int] | None:
+    """Pin this process (and so the children it spawns next) to one CPU; return the old set."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    try:
+        saved = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(saved)})
+    except OSError:
+        return None
+    return saved
+
+
 def run_lockstep(
     sc: Scenario,
     controller_name: str | None = None,
@@ -583,6 +595,7 @@ def run_lockstep(
     tx_loss: float = 0.0,
     sim_first: bool = False,
     gcs_urls: tuple[str, ...] = (),
+    pin_cpu: bool = True,
 ) -> RunResult:
     """Fly ``sc`` through a simulator process and an autopilot process in lockstep over UDP.
 
@@ -602,6 +615,10 @@ def run_lockstep(
         Start the simulator before the autopilot (start-up order test).
     gcs_urls : tuple of str
         Ground-station links of the autopilot (none by default).
+    pin_cpu : bool
+        Run both processes on one CPU. Lockstep is serial (one process waits while the other
+        works), and a wake-up across vCPUs costs far more than a context switch on one:
+        measured here 5.4x real time pinned against 3.3x unpinned (paper-step, 20 s).
 
     Returns
     -------
@@ -631,6 +648,7 @@ def run_lockstep(
         ctrl_rec = str(Path(tmp) / "ctrl.npz")
         procs = []
         sim_p = None
+        saved_affinity = _pin_children_to_one_cpu() if pin_cpu else None
         try:
             if sim_first:
                 sim_p = _spawn(_sim_entry, (sc, so, sim_rec, level))
@@ -640,6 +658,9 @@ def run_lockstep(
             if sim_p is None:
                 sim_p = _spawn(_sim_entry, (sc, so, sim_rec, level))
                 procs.append(sim_p)
+            if saved_affinity is not None:  # children have inherited the pinning
+                os.sched_setaffinity(0, saved_affinity)
+                saved_affinity = None
             sim_p.join()
             _stop_process(ctrl_p, 3.0)
         except KeyboardInterrupt:
@@ -648,6 +669,9 @@ def run_lockstep(
                     os.kill(p.pid, signal.SIGTERM)
             for p in procs:
                 _stop_process(p)
+        finally:
+            if saved_affinity is not None:
+                os.sched_setaffinity(0, saved_affinity)
         if not Path(sim_rec).exists():
             raise RuntimeError(f"simulator process failed (exit code {sim_p.exitcode if sim_p else None}); see its log above")
         result = merge_records(sc, Path(sim_rec), Path(ctrl_rec), None, "mavlink-lockstep")
