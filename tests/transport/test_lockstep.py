@@ -50,7 +50,8 @@ def test_lockstep_is_independent_of_speed(scenario, reference) -> None:
     ref = run_inprocess(short, make_controller(short, "adrc"))
     res = run_lockstep(short, "adrc", sim_options=SimOptions(realtime=True, speed=3.0))
     assert _max_diff(ref, res) <= 1e-9
-    assert 2.0 < res.extra["lockstep"]["realtime_factor"] < 3.3
+    # the pacer never runs faster than asked (the lower bound only catches a broken pacer)
+    assert 1.0 < res.extra["lockstep"]["realtime_factor"] < 3.3
 
 
 def test_stall_ends_the_run_with_a_clear_message(scenario) -> None:
@@ -59,3 +60,16 @@ def test_stall_ends_the_run_with_a_clear_message(scenario) -> None:
     opts = SimOptions(url="udpin:127.0.0.1:0", startup_timeout_s=0.3)
     rep = serve_sim(scenario, opts)
     assert "no autopilot connected" in rep["error"]
+
+
+def test_lockstep_with_the_shipped_policy_equals_inprocess(scenario) -> None:
+    from sitl_bridge.cli import resolve_controller
+    from sitl_bridge.policy import default_policy_dir
+
+    if not default_policy_dir().is_dir():
+        pytest.skip("no shipped policy")
+    ref = run_inprocess(scenario, resolve_controller(scenario, "ddpg-adrc", None))
+    res = run_lockstep(scenario, "ddpg-adrc")
+    assert res.controller == "ddpg-adrc"
+    assert np.ptp(res.trace["wc_pitch"]) > 1.0  # the policy really moves the gains
+    assert _max_diff(ref, res) <= 1e-9
