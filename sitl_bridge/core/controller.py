@@ -166,18 +166,18 @@ class AttitudeController:
             thrust = self.altitude.update(state.alt_m, -state.vd_m_s, state.roll_rad, state.pitch_rad)
         else:
             thrust = 4.0 * self.mixer.f_max_n * min(1.0, max(0.0, sp.thrust))
-        m = self.mixer.mix(thrust, ur, up, uy)
-        if m.saturated:
+        motors, thrust_n, u_r, u_p, u_y, saturated = self.mixer.mix(thrust, ur, up, uy)
+        if saturated:
             self.saturation_count += 1
-        ax_r.set_applied(m.u_roll)
-        ax_p.set_applied(m.u_pitch)
-        ax_y.set_applied(m.u_yaw)
+        ax_r.set_applied(u_r)
+        ax_p.set_applied(u_p)
+        ax_y.set_applied(u_y)
         return ControlOutput(
-            m.motor_rad_s,
-            m.thrust_n,
-            m.u_roll,
-            m.u_pitch,
-            m.u_yaw,
+            motors,
+            thrust_n,
+            u_r,
+            u_p,
+            u_y,
             (ax_r.b, ax_p.b, ax_y.b),
             (ax_r.wc_rad_s, ax_p.wc_rad_s, ax_y.wc_rad_s),
             (ax_r.z3, ax_p.z3, ax_y.z3),
