@@ -45,6 +45,7 @@ from pathlib import Path
 
 import jsbsim
 
+from sitl_bridge.core.frames import euler_to_quat
 from sitl_bridge.core.params import NOMINAL, QuadrotorParams
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.paths import aircraft_dir
@@ -177,19 +178,6 @@ class FDMConfig:
     def is_nominal_payload(self) -> bool:
         """True when the mass balance of the XML model is used unchanged."""
         return self.mass_scale == 1.0 and self.inertia_scale == 1.0 and tuple(self.cg_offset_m) == (0.0, 0.0, 0.0)
-
-
-def _euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler angles (rad) to the scalar-first quaternion of FRD body relative to NED."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 def _write_scaled_model(src: Path, dst_aircraft_dir: Path, config: FDMConfig) -> None:
@@ -467,7 +455,7 @@ class QuadrotorFDM:
          w1, w2, w3, w4) = [node.get_double_value() for node in self._state_nodes]  # fmt: skip
         if psi > math.pi:
             psi -= 2.0 * math.pi
-        qw, qx, qy, qz = _euler_to_quaternion(phi, theta, psi)
+        qw, qx, qy, qz = euler_to_quat(phi, theta, psi)
         alt = h_ft * FT_TO_M
         return VehicleState(
             t, n_ft * FT_TO_M, e_ft * FT_TO_M, -alt,
