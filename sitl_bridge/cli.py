@@ -28,8 +28,11 @@ def resolve_controller(sc, name: str | None, policy: str | None):
     The best available is ``ddpg-adrc`` with the shipped policy when it loads, else the
     scenario's own controller.
     """
+    from sitl_bridge.config import CONTROLLERS
     from sitl_bridge.runner import make_controller
 
+    if name is not None and name not in CONTROLLERS:
+        raise UsageError(f"unknown controller {name!r} (choose from {', '.join(CONTROLLERS)})")
     if name is None:
         name = sc.controller.name
         if name == "adrc" and policy is None:
@@ -64,8 +67,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             from sitl_bridge.transport.processes import run_lockstep
         except ImportError as exc:
             raise UsageError(f"MAVLink transport not available: {exc}") from None
-        ctrl_name = args.controller
-        out = Path(args.out) if args.out else default_out_dir(sc, ctrl_name or sc.controller.name)
+        ctrl_name = resolve_controller(sc, args.controller, args.policy).name  # fail here, not in a child
+        out = Path(args.out) if args.out else default_out_dir(sc, ctrl_name)
         result = run_lockstep(sc, controller_name=ctrl_name, policy=args.policy, out_dir=out)
     else:
         ctrl = resolve_controller(sc, args.controller, args.policy)

@@ -834,7 +834,9 @@ def add_arguments_up(p: argparse.ArgumentParser) -> None:
 def _speed(args: argparse.Namespace) -> tuple[bool, float]:
     speed = 1.0 if args.speed is None else float(args.speed)
     if not (speed > 0.0 and math.isfinite(speed)):
-        raise ValueError(f"--speed must be a positive number, got {args.speed!r}")
+        from sitl_bridge.cli import UsageError
+
+        raise UsageError(f"--speed must be a positive finite number, got {args.speed!r}")
     return bool(args.realtime or args.speed is not None), speed
 
 
@@ -883,6 +885,7 @@ def up_main(args: argparse.Namespace) -> int:
     """``sitl-bridge up SCENARIO``: simulator + autopilot (+ pilot) as separate processes."""
     realtime, speed = _speed(args)
     sc = load_scenario(args.scenario)
+    _resolve_controller(sc, args.controller, args.policy)  # a bad controller or policy fails here, not in a child
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-up"
     result = up(
         sc,
