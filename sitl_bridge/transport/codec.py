@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.core.frames import euler_to_quat, quat_to_euler
 from sitl_bridge.core.types import AttitudeSetpoint, VehicleState
+from sitl_bridge.transport import wire
 
 #: Rotor speed that maps to a normalised actuator control of 1.0, rad/s (``QuadrotorParams``).
 ROTOR_MAX_RAD_S = 800.0
@@ -310,6 +311,28 @@ def encode_state(state: VehicleState, home: Home = HOME) -> tuple[Any, Any]:
     return fields_to_messages(f)
 
 
+def pack_state(state: VehicleState, seq: int, src_system: int, src_component: int, home: Home = HOME) -> bytes:
+    """VehicleState -> the bytes of HIL_STATE_QUATERNION + HIL_SENSOR (two frames, seq, seq+1).
+
+    Byte for byte what pymavlink packs from :func:`encode_state` (tested), without building
+    message objects (the lockstep hot path).
+    """
+    f = state_fields(state, home)
+    hsq = (
+        f.time_usec, *f.q, f.rates[0], f.rates[1], f.rates[2], f.lat_e7, f.lon_e7, f.alt_mm,
+        f.vel_cm_s[0], f.vel_cm_s[1], f.vel_cm_s[2], f.ground_speed_cm_s, f.ground_speed_cm_s,
+        f.acc_mg[0], f.acc_mg[1], f.acc_mg[2],
+    )  # fmt: skip
+    sensor = (
+        f.time_usec, f.acc_m_s2[0], f.acc_m_s2[1], f.acc_m_s2[2], f.rates[0], f.rates[1], f.rates[2],
+        f.mag_gauss[0], f.mag_gauss[1], f.mag_gauss[2], f.abs_pressure_hpa, 0.0, f.pressure_alt_m,
+        f.temperature_c, HIL_SENSOR_FIELDS_ALL, 0,
+    )  # fmt: skip
+    return wire.frame(wire.HIL_STATE_QUATERNION, hsq, seq, src_system, src_component) + wire.frame(
+        wire.HIL_SENSOR, sensor, seq + 1, src_system, src_component
+    )
+
+
 def fields_to_messages(f: StateFields) -> tuple[Any, Any]:
     """Build the two pymavlink messages from wire-typed fields."""
     hsq = mavlink.MAVLink_hil_state_quaternion_message(
@@ -429,6 +452,26 @@ def encode_actuators(time_usec: int, motor_rad_s: tuple[float, ...], armed: bool
     if armed:
         mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, FLAG_LOCKSTEP if lockstep else 0)
+
+
+def pack_actuators(
+    time_usec: int,
+    motor_rad_s: tuple[float, ...],
+    armed: bool,
+    seq: int,
+    src_system: int,
+    src_component: int,
+    lockstep: bool = True,
+) -> bytes:
+    """The bytes of :func:`encode_actuators`'s message, packed directly (tested equal)."""
+    controls = [0.0] * 16
+    for i, w in enumerate(motor_rad_s[:4]):
+        controls[i] = rotor_to_control(w)
+    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
+    if armed:
+        mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    flags = FLAG_LOCKSTEP if lockstep else 0
+    return wire.frame(wire.HIL_ACTUATOR_CONTROLS, (time_usec, flags, *controls, mode), seq, src_system, src_component)
 
 
 class ActuatorCommand(NamedTuple):

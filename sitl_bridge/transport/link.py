@@ -27,6 +27,8 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
+from sitl_bridge.transport import wire
+
 log = logging.getLogger(__name__)
 
 DEFAULT_HOST = "127.0.0.1"
@@ -128,6 +130,9 @@ class Link:
         Probability of silently dropping each outgoing datagram (loss injection for tests).
     loss_seed : int
         Seed of the loss injection.
+    fast_hil : bool
+        Parse datagrams that hold only lockstep HIL frames with :mod:`~sitl_bridge.transport.wire`
+        (the simulator link); anything else still goes through pymavlink.
     spin_s : float
         Before blocking in :meth:`poll`, busy-poll this long, s (keeps a lockstep partner's
         wake-up latency low: a blocked process on an idle vCPU can take ~100 us to wake).
@@ -144,6 +149,7 @@ class Link:
         spin_s: float = 0.0,
         tx_loss: float = 0.0,
         loss_seed: int = 0,
+        fast_hil: bool = False,
     ) -> None:
         self.url = normalize_url(url)
         self.conn = mavutil.mavlink_connection(
@@ -163,6 +169,7 @@ class Link:
         self._loss_rng = random.Random(loss_seed)
         self.tx_injected_losses = 0
         self.spin_s = spin_s
+        self.fast_hil = fast_hil
         self._datagrams = hasattr(self.conn, "udp_server")
         self._closed = False
 
@@ -178,21 +185,35 @@ class Link:
 
     def send_many(self, msgs: Any) -> None:
         """Pack several messages into one datagram (MAVLink allows several packets per datagram)."""
+        mav = self.mav
         try:
-            bufs = [m.pack(self.mav) for m in msgs]
+            bufs = []
+            for m in msgs:
+                bufs.append(m.pack(mav))
+                mav.seq = (mav.seq + 1) % 256  # as MAVLink.send: GCSs count gaps as loss
         except Exception as exc:  # noqa: BLE001 - a link must never take the process down
             self.stats.errors += 1
             log.warning("cannot pack a message on %s: %s", self.url, exc)
             return
-        self.stats.tx_messages += len(bufs)
         if self._tlog is not None:
             for b in bufs:
                 self._tlog.write(b)
+        self.send_packed(bufs[0] if len(bufs) == 1 else b"".join(bufs), len(bufs))
+
+    def next_seq(self, n: int = 1) -> int:
+        """Reserve ``n`` sequence numbers for frames packed elsewhere; returns the first."""
+        seq = self.mav.seq
+        self.mav.seq = (seq + n) % 256
+        return seq
+
+    def send_packed(self, buf: bytes, n_messages: int = 1) -> None:
+        """Send already packed frames as one datagram (loss injection applies; not logged)."""
+        self.stats.tx_messages += n_messages
         if self.tx_loss > 0.0 and self._loss_rng.random() < self.tx_loss:
             self.tx_injected_losses += 1
             return
         try:
-            self.conn.write(bufs[0] if len(bufs) == 1 else b"".join(bufs))
+            self.conn.write(buf)
         except Exception as exc:  # noqa: BLE001
             self.stats.errors += 1
             log.debug("send failed on %s: %s", self.url, exc)
@@ -257,6 +278,15 @@ class Link:
             mav.buf_index = 0
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
             mav.have_prefix_error = False
+        if self.fast_hil:
+            fast = wire.parse_datagram(data)
+            if fast is not None:  # only valid lockstep frames: no pymavlink needed
+                self.stats.rx_messages += len(fast)
+                if self._tlog is not None:
+                    for m in fast:
+                        self._tlog.write(m.get_msgbuf())
+                out.extend(fast)
+                return
         try:
             msgs = self.mav.parse_buffer(data)
         except Exception as exc:  # noqa: BLE001

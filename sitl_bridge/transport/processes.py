@@ -183,7 +183,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
     sc = _scenario_with_duration(sc, opts.duration_s)
     half = SimHalf(sc)
     link = Link(opts.url, source_system=1, source_component=SIM_COMPID, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed,
-                spin_s=opts.spin_s)  # fmt: skip
+                spin_s=opts.spin_s, fast_hil=True)  # fmt: skip
     states: list[VehicleState] = []
     motors_rec: list[tuple] = []
     torques: list[np.ndarray] = []
@@ -208,8 +208,8 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
                 report["reason"] = "stopped by signal"
                 break
             t_us = codec.s_to_us(state.t_s)
-            msgs = codec.encode_state(state)
-            link.send_many(msgs)
+            packed = codec.pack_state(state, link.next_seq(2), link.source_system, link.source_component)
+            link.send_packed(packed, 2)
             now = time.perf_counter()
             resend_at = now + opts.resend_timeout_s
             stall_at = now + opts.stall_limit_s
@@ -239,7 +239,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
                         f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
                     )
                 if now >= resend_at:
-                    link.send_many(msgs)
+                    link.send_packed(packed, 2)
                     report["resends"] += 1
                     resend_at = now + opts.resend_timeout_s
             if answer is None and _Stop.flag:
@@ -319,7 +319,7 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
     half = ControlHalf(sc, _resolve_controller(sc, opts.controller_name, opts.policy))
     tlog = TlogWriter(opts.tlog_path) if opts.tlog_path else None
     gcs_links = [Link(u, opts.sysid, 1, tlog=tlog) for u in opts.gcs_urls]
-    sim_link = Link(opts.sim_url, opts.sysid, 1, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed)
+    sim_link = Link(opts.sim_url, opts.sysid, 1, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed, fast_hil=True)
     ap = Autopilot(half, gcs_links, setpoint_source=opts.setpoints, armed=opts.armed, sysid=opts.sysid)
     report: dict[str, Any] = {"duplicates": 0, "restarts": 0, "invalid_states": 0, "answers": 0}
     pending: dict[int, list] = {}
@@ -372,7 +372,7 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
                             del pending[old]
                         if last_t_us is not None and t_us == last_t_us:
                             report["duplicates"] += 1
-                            sim_link.send(cached)
+                            sim_link.send_packed(cached)
                             continue
                         if last_t_us is not None and t_us < last_t_us:
                             log.warning("autopilot: sim time went back (%d -> %d us): simulator restarted", last_t_us, t_us)
@@ -385,8 +385,9 @@ def serve_controller(sc: Scenario, opts: ControllerOptions, record_path: str | N
                             continue
                         observed = codec.decode_state(slot[0], slot[1])
                         out = ap.on_state(t_us, observed)
-                        cached = codec.encode_actuators(t_us, out.motor_rad_s, ap.armed)
-                        sim_link.send(cached)
+                        seq = sim_link.next_seq()
+                        cached = codec.pack_actuators(t_us, out.motor_rad_s, ap.armed, seq, opts.sysid, 1)
+                        sim_link.send_packed(cached)
                         report["answers"] += 1
                         last_t_us = t_us
                         got_state = True

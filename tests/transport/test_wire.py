@@ -1,0 +1,87 @@
+"""The fast lockstep framing against pymavlink: same bytes out, same fields in."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_bridge.core.types import VehicleState
+from sitl_bridge.transport import codec, wire
+
+
+def _state(r: random.Random) -> VehicleState:
+    return VehicleState(
+        r.uniform(0, 100), r.uniform(-500, 500), r.uniform(-500, 500), r.uniform(-100, 0),
+        r.uniform(-20, 20), r.uniform(-20, 20), r.uniform(-5, 5),
+        *codec.euler_to_quat(r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(-3, 3)),
+        0.0, 0.0, 0.0, r.uniform(-3, 3), r.uniform(-3, 3), r.uniform(-3, 3),
+        r.uniform(-20, 20), r.uniform(-20, 20), r.uniform(-30, 5), 0.0, 0.0, 0.0, 0.0, r.uniform(0, 100),
+    )  # fmt: skip
+
+
+def test_pack_state_is_byte_for_byte_pymavlink() -> None:
+    r = random.Random(3)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
+    for k in range(200):
+        s = _state(r)
+        seq = k % 256
+        mav.seq = seq
+        hsq, sensor = codec.encode_state(s)
+        ref = hsq.pack(mav)
+        mav.seq = (seq + 1) % 256
+        ref += sensor.pack(mav)
+        assert codec.pack_state(s, seq, 1, 51) == ref
+
+
+@pytest.mark.parametrize("armed", [True, False])
+def test_pack_actuators_is_byte_for_byte_pymavlink(armed: bool) -> None:
+    r = random.Random(4)
+    mav = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    for k in range(200):
+        motors = tuple(r.choice([0.0, 800.0, r.uniform(0, 900), math.nan]) for _ in range(4))
+        t_us = r.randrange(0, 2**40)
+        mav.seq = k % 256
+        ref = codec.encode_actuators(t_us, motors, armed).pack(mav)
+        assert codec.pack_actuators(t_us, motors, armed, k % 256, 7, 1) == ref
+
+
+def _same_fields(fast, ref) -> None:
+    assert fast.get_type() == ref.get_type()
+    assert fast.get_srcSystem() == ref.get_srcSystem() and fast.get_srcComponent() == ref.get_srcComponent()
+    assert fast.get_seq() == ref.get_seq()
+    for name in ref.fieldnames:
+        a, b = getattr(fast, name), getattr(ref, name)
+        if isinstance(b, list):
+            assert len(a) == len(b) and all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b)), name
+        else:
+            assert a == b or (isinstance(b, float) and math.isnan(a) and math.isnan(b)), name
+
+
+def test_parse_gives_pymavlink_fields() -> None:
+    r = random.Random(5)
+    rx = mavlink.MAVLink(None)
+    for k in range(200):
+        data = codec.pack_state(_state(r), k % 256, 1, 51) + codec.pack_actuators(k, (r.uniform(0, 800),) * 4, True, 9, 1, 1)
+        fast = wire.parse_datagram(data)
+        ref = rx.parse_buffer(data)
+        assert fast is not None and len(fast) == len(ref) == 3
+        for a, b in zip(fast, ref):
+            _same_fields(a, b)
+            assert a.get_msgbuf() == bytes(b.get_msgbuf())
+        st = codec.decode_state(fast[0], fast[1])
+        assert st == codec.decode_state(ref[0], ref[1]) or all(
+            x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(st, codec.decode_state(ref[0], ref[1]))
+        )
+
+
+def test_anything_else_falls_back_to_pymavlink() -> None:
+    good = codec.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
+    hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
+    bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
+    for data in (hb, good + hb, bad_crc, good[:-3], b"garbage!" * 3, b"", bytes([0xFE]) + good[1:]):
+        assert wire.parse_datagram(data) is None or data == b""
+    assert wire.parse_datagram(b"") == []
+    assert [m.get_type() for m in wire.parse_datagram(good + good)] == ["HIL_ACTUATOR_CONTROLS"] * 2
