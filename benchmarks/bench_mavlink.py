@@ -65,7 +65,7 @@ def ping_pong(n: int) -> float:
 def _autopilot_echo(port: int, n: int) -> None:
     from sitl_bridge.transport import codec
 
-    link = Link(f"udpout:127.0.0.1:{port}", 1, 1, spin_s=SPIN_S)
+    link = Link(f"udpout:127.0.0.1:{port}", 1, 1, spin_s=SPIN_S, fast_hil=True)
     link.send(codec.encode_actuators(0, (0.0,) * 4, True))  # hello
     pending: dict[int, list] = {}
     answered = 0
@@ -78,7 +78,7 @@ def _autopilot_echo(port: int, n: int) -> None:
                 if slot[0] is not None and slot[1] is not None:
                     del pending[m.time_usec]
                     st = codec.decode_state(slot[0], slot[1])
-                    link.send(codec.encode_actuators(m.time_usec, (st.qw * 500.0,) * 4, True))
+                    link.send_packed(codec.pack_actuators(m.time_usec, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
                     answered += 1
     link.close()
 
@@ -89,7 +89,7 @@ def transport_lockstep(n: int) -> float:
     from sitl_bridge.transport import codec
 
     port = free_udp_port()
-    link = Link(f"udpin:127.0.0.1:{port}", 1, 51, spin_s=SPIN_S)
+    link = Link(f"udpin:127.0.0.1:{port}", 1, 51, spin_s=SPIN_S, fast_hil=True)
     ctx = mp.get_context("spawn")
     p = ctx.Process(target=_autopilot_echo, args=(port, n))
     p.start()
@@ -101,7 +101,7 @@ def transport_lockstep(n: int) -> float:
     for k in range(n):
         st = base._replace(t_s=k * 1e-3)
         t_us = codec.s_to_us(st.t_s)
-        link.send_many(codec.encode_state(st))
+        link.send_packed(codec.pack_state(st, link.next_seq(2), 1, 51), 2)
         got = False
         while not got:
             for m in link.poll(1.0):
