@@ -186,7 +186,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
                 spin_s=opts.spin_s, fast_hil=True)  # fmt: skip
     states: list[VehicleState] = []
     motors_rec: list[tuple] = []
-    torques: list[np.ndarray] = []
+    torques: list[tuple[float, float, float]] = []
     report: dict[str, Any] = {"reason": "", "error": "", "resends": 0, "stale_answers": 0, "late_answers": 0, "steps": 0}
     dt = sc.sim.control_dt_s
     try:
@@ -249,7 +249,7 @@ def serve_sim(sc: Scenario, opts: SimOptions, record_path: str | None = None) ->
             last_motors = motors
             states.append(state)
             motors_rec.append(motors)
-            torques.append(np.array(half.torque(k), dtype=float))
+            torques.append(half.torque(k))
             reason = half.diverged(state)
             if reason:
                 report["reason"] = reason
