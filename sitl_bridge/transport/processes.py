@@ -824,7 +824,12 @@ def add_arguments_up(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default="paper-step", help="scenario file or shipped name")
     p.add_argument("--gcs", default=DEFAULT_GCS, help=f"ground-station link (default {DEFAULT_GCS})")
     _pace_args(p)
-    p.add_argument("--pilot", action=argparse.BooleanOptionalAction, default=True, help="fly the scenario's commands (default)")
+    p.add_argument(
+        "--pilot",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fly the scenario's commands (default); --no-pilot waits for your ground station and runs in real time",
+    )
     p.add_argument("--out", default=None, help="output folder (default runs/<scenario>-up)")
     p.add_argument("--sim-port", type=int, default=DEFAULT_SIM_PORT, help=f"simulator UDP port (default {DEFAULT_SIM_PORT})")
     p.add_argument("--controller", default=None, help="adrc, pid or ddpg-adrc (default: best available)")
@@ -885,6 +890,8 @@ def controller_main(args: argparse.Namespace) -> int:
 def up_main(args: argparse.Namespace) -> int:
     """``sitl-bridge up SCENARIO``: simulator + autopilot (+ pilot) as separate processes."""
     realtime, speed = _speed(args)
+    if not args.pilot:
+        realtime = True  # a person flies: wall-clock pacing (x --speed), as PX4 SITL does
     sc = load_scenario(args.scenario)
     _resolve_controller(sc, args.controller, args.policy)  # a bad controller or policy fails here, not in a child
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-up"
