@@ -32,6 +32,21 @@ def bare_jsbsim(n: int) -> float:
     return dt
 
 
+def jsbsim_with_io(n: int) -> float:
+    """Seconds for n steps of JSBSim as the loop drives it: 4 rotor writes, run(), state read."""
+    fdm = QuadrotorFDM()
+    fdm.reset()
+    w = fdm.hover_rotor_rad_s
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fdm.set_rotor_commands(w, w, w, w)
+        fdm.step(1)
+        fdm.state()
+    dt = time.perf_counter() - t0
+    fdm.close()
+    return dt
+
+
 def loop(n: int, record: bool, quantize: bool) -> float:
     """Seconds for n control steps of the three-axis scenario (repeated as needed)."""
     sc = load_scenario("three-axis")
@@ -61,6 +76,7 @@ def main() -> None:
     n = a.steps
     cases = {
         "bare JSBSim run()": lambda: bare_jsbsim(n),
+        "JSBSim + the loop's property I/O (no controller)": lambda: jsbsim_with_io(n),
         "loop: ADRC x3, exact state": lambda: loop(n, record=False, quantize=False),
         "loop: ADRC x3, MAVLink-quantised state (run default)": lambda: loop(n, record=False, quantize=True),
         "loop: as `sitl-bridge run` (quantised + trace)": lambda: loop(n, record=True, quantize=True),
