@@ -28,6 +28,7 @@ from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import command_table, torque_table
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.sim.fdm import FDMConfig, QuadrotorFDM
+from sitl_bridge.transport.codec import quantize_motors, quantize_state
 
 log = logging.getLogger(__name__)
 
@@ -193,26 +194,6 @@ def controller_spec(sc: Scenario, name: str | None = None) -> ControllerSpec:
 def make_controller(sc: Scenario, name: str | None = None, scheduler: GainScheduler | None = None) -> AttitudeController:
     """Build the scenario's controller (``name`` overrides the scenario's choice)."""
     return AttitudeController(controller_spec(sc, name), sc.sim.control_dt_s, NOMINAL, scheduler)
-
-
-def _identity(state: VehicleState) -> VehicleState:
-    return state
-
-
-def _default_observe() -> Callable[[VehicleState], VehicleState]:
-    try:
-        from sitl_bridge.transport.codec import quantize_state
-    except ImportError:  # transport layer not available
-        return _identity
-    return quantize_state
-
-
-def _default_actuate() -> Callable[[tuple], tuple]:
-    try:
-        from sitl_bridge.transport.codec import quantize_motors
-    except ImportError:
-        return lambda m: m
-    return quantize_motors
 
 
 class Recorder:
@@ -388,8 +369,8 @@ class ScenarioLoop:
     ) -> None:
         self.sc = sc
         self.controller = controller
-        self.observe = observe or _default_observe()
-        self.actuate = actuate or _default_actuate()
+        self.observe = observe or quantize_state
+        self.actuate = actuate or quantize_motors
         self.tables = tables if tables is not None else ScenarioTables.from_scenario(sc)
         self.control_half = ControlHalf(sc, controller, self.tables)
         self.sim_half = SimHalf(sc, self.tables, fdm)

@@ -443,15 +443,21 @@ def state_is_valid(hil_state_quaternion: Any) -> bool:
 # ---------------------------------------------------------------- autopilot -> simulator
 
 
-def encode_actuators(time_usec: int, motor_rad_s: tuple[float, ...], armed: bool, lockstep: bool = True) -> Any:
-    """Rotor commands -> HIL_ACTUATOR_CONTROLS answering the state of ``time_usec``."""
+def _actuator_fields(motor_rad_s: tuple[float, ...], armed: bool, lockstep: bool) -> tuple[list[float], int, int]:
+    """(controls[16], mode, flags) of HIL_ACTUATOR_CONTROLS for rotor commands in rad/s."""
     controls = [0.0] * 16
     for i, w in enumerate(motor_rad_s[:4]):
         controls[i] = rotor_to_control(w)
     mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
     if armed:
         mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, FLAG_LOCKSTEP if lockstep else 0)
+    return controls, mode, FLAG_LOCKSTEP if lockstep else 0
+
+
+def encode_actuators(time_usec: int, motor_rad_s: tuple[float, ...], armed: bool, lockstep: bool = True) -> Any:
+    """Rotor commands -> HIL_ACTUATOR_CONTROLS answering the state of ``time_usec``."""
+    controls, mode, flags = _actuator_fields(motor_rad_s, armed, lockstep)
+    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, flags)
 
 
 def pack_actuators(
@@ -464,13 +470,7 @@ def pack_actuators(
     lockstep: bool = True,
 ) -> bytes:
     """The bytes of :func:`encode_actuators`'s message, packed directly (tested equal)."""
-    controls = [0.0] * 16
-    for i, w in enumerate(motor_rad_s[:4]):
-        controls[i] = rotor_to_control(w)
-    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
-    if armed:
-        mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    flags = FLAG_LOCKSTEP if lockstep else 0
+    controls, mode, flags = _actuator_fields(motor_rad_s, armed, lockstep)
     return wire.frame(wire.HIL_ACTUATOR_CONTROLS, (time_usec, flags, *controls, mode), seq, src_system, src_component)
 
 

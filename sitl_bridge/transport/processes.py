@@ -515,7 +515,7 @@ def _pilot_entry(sc: Scenario, url: str, level: int) -> None:
 
 def merge_records(sc: Scenario, sim_npz: Path, ctrl_npz: Path | None, wall_s: float | None, transport: str) -> RunResult:
     """Join the simulator's and the autopilot's records step by step into a RunResult."""
-    from sitl_bridge.transport.stepping import make_result
+    from sitl_bridge.runner import result_from_trace
 
     sim = np.load(sim_npz)
     sim_rep = json.loads(str(sim["report"]))
@@ -550,7 +550,8 @@ def merge_records(sc: Scenario, sim_npz: Path, ctrl_npz: Path | None, wall_s: fl
         "missing_controller_rows": missing,
     }
     diverged = bool(sim_rep.get("diverged", False))
-    result = make_result(sc, None, rec, float(sim_rep.get("wall_s", wall_s or 0.0)), reason, transport, extra, diverged)
+    wall = float(sim_rep.get("wall_s", wall_s or 0.0))
+    result = result_from_trace(sc, None, rec.arrays(), wall, reason, transport, extra, diverged)
     if ctrl_rep.get("controller"):
         result.controller = ctrl_rep["controller"]
     return result

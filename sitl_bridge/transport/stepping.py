@@ -10,20 +10,6 @@ numbers.
 
 from __future__ import annotations
 
-from sitl_bridge.runner import ControlHalf, Recorder, RunResult, SimHalf, result_from_trace, step_index
+from sitl_bridge.runner import ControlHalf, SimHalf, step_index
 
-__all__ = ["ControlHalf", "SimHalf", "make_result", "step_index"]
-
-
-def make_result(
-    sc,
-    ctrl,
-    rec: Recorder,
-    wall_s: float,
-    reason: str,
-    transport: str,
-    extra: dict | None = None,
-    diverged: bool | None = None,
-) -> RunResult:
-    """Wrap a recorded trace as a :class:`RunResult`."""
-    return result_from_trace(sc, ctrl, rec.arrays(), wall_s, reason, transport, extra, diverged)
+__all__ = ["ControlHalf", "SimHalf", "step_index"]

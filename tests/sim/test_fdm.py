@@ -203,36 +203,34 @@ def test_rotor_lag_step() -> None:
         assert f.state().motor3_rad_s / 500.0 == pytest.approx(1 - math.exp(-1.0), rel=1e-6)
 
 
-def test_gyroscopic_moment(fdm: QuadrotorFDM) -> None:
-    jxx, jyy, jzz = P.jxx_kg_m2, P.jyy_kg_m2, P.jzz_kg_m2
-    w = fdm.hover_rotor_rad_s
-    d = 50.0
-    omega = -(w - d) + (w + d) - (w - d) + (w + d)  # 4 d = 200 rad/s
-    # Build a pitch rate q with a disturbance torque, then release it and measure p_dot.
+def _spin_up_and_release(fdm: QuadrotorFDM, torque_nm: tuple[float, float, float], speeds: tuple) -> tuple:
+    """Build a body rate with a torque for 0.1 s, release it; return states 1 and 11 steps later."""
     fdm.reset()
-    fdm.set_rotor_speeds(w - d, w + d, w - d, w + d)
-    fdm.set_disturbance_torque(0.0, 10.0 * jyy, 0.0)
+    fdm.set_rotor_speeds(*speeds)
+    fdm.set_disturbance_torque(*torque_nm)
     fdm.step(100)
     fdm.set_disturbance_torque(0.0, 0.0, 0.0)
     fdm.step(1)
     s0 = fdm.state()
     fdm.step(10)
-    s1 = fdm.state()
+    return s0, fdm.state()
+
+
+def test_gyroscopic_moment(fdm: QuadrotorFDM) -> None:
+    jxx, jyy, jzz = P.jxx_kg_m2, P.jyy_kg_m2, P.jzz_kg_m2
+    w = fdm.hover_rotor_rad_s
+    d = 50.0
+    omega = -(w - d) + (w + d) - (w - d) + (w + d)  # 4 d = 200 rad/s
+    speeds = (w - d, w + d, w - d, w + d)
+    # Build a pitch rate q, release it and measure p_dot = J_r q Omega / Jxx (+ rigid-body coupling).
+    s0, s1 = _spin_up_and_release(fdm, (0.0, 10.0 * jyy, 0.0), speeds)
     pdot = (s1.p_rad_s - s0.p_rad_s) / (s1.t_s - s0.t_s)
     q, r = 0.5 * (s0.q_rad_s + s1.q_rad_s), 0.5 * (s0.r_rad_s + s1.r_rad_s)
     gyro = JR * q * omega / jxx
     assert abs(gyro) > 0.1
     assert pdot == pytest.approx(gyro + (jyy - jzz) * q * r / jxx, rel=1e-2)
     # Build a roll rate p, measure q_dot = -J_r p Omega / Jyy (+ rigid-body coupling).
-    fdm.reset()
-    fdm.set_rotor_speeds(w - d, w + d, w - d, w + d)
-    fdm.set_disturbance_torque(10.0 * jxx, 0.0, 0.0)
-    fdm.step(100)
-    fdm.set_disturbance_torque(0.0, 0.0, 0.0)
-    fdm.step(1)
-    s0 = fdm.state()
-    fdm.step(10)
-    s1 = fdm.state()
+    s0, s1 = _spin_up_and_release(fdm, (10.0 * jxx, 0.0, 0.0), speeds)
     qdot = (s1.q_rad_s - s0.q_rad_s) / (s1.t_s - s0.t_s)
     p, r = 0.5 * (s0.p_rad_s + s1.p_rad_s), 0.5 * (s0.r_rad_s + s1.r_rad_s)
     gyro = -JR * p * omega / jyy
