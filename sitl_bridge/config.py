@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl_bridge.core.controller import PAPER_B, PAPER_WC_RAD_S
+from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RATE, DEFAULT_R
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 from sitl_bridge.paths import scenarios_dir
@@ -25,7 +26,9 @@ else:  # pragma: no cover - Python 3.10
 
 AXIS_INDEX = {"roll": 0, "pitch": 1, "yaw": 2}
 TURBULENCE = ("none", "light", "moderate", "severe")
-CONTROLLERS = ("adrc", "pid", "ddpg-adrc")
+CONTROLLERS = ("adrc", "pid", "mpc", "ddpg-adrc")
+#: Largest MPC horizon a scenario may ask for (the condensed QP is dense: N^2 / 2 entries).
+MPC_HORIZON_MAX = 200
 
 
 class ScenarioError(ValueError):
@@ -73,7 +76,13 @@ class WindConfig:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Controller choice and fixed gains (b in (rad/s^2)/N, w_c in rad/s)."""
+    """Controller choice and fixed gains (b in (rad/s^2)/N, w_c in rad/s).
+
+    ``b`` and ``b_yaw`` are the model gains of ``adrc`` and ``mpc`` alike. The ``mpc_*``
+    keys set :class:`~sitl_bridge.core.controller.MpcGains`: horizon (moves), prediction
+    step (s, None = control step), weights q_angle (1/(rad^2 s)), q_rate (1/((rad/s)^2 s)),
+    r (on (u/u_max)^2, 1/s), and whether to track the TD output.
+    """
 
     name: str = "adrc"
     wc: float = PAPER_WC_RAD_S
@@ -82,6 +91,12 @@ class ControllerConfig:
     b_yaw: float = NOMINAL.b_yaw
     td_wn: float = 20.0
     policy: str | None = None
+    mpc_horizon: int = DEFAULT_HORIZON
+    mpc_pred_dt_s: float | None = None
+    mpc_q_angle: float = DEFAULT_Q_ANGLE
+    mpc_q_rate: float = DEFAULT_Q_RATE
+    mpc_r: float = DEFAULT_R
+    mpc_td: bool = False
 
 
 @dataclass(frozen=True)
@@ -205,6 +220,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     ctrl = s.get("control_rate_hz", int, phys, lambda v: 10 <= v <= phys, f"must be in 10..physics_rate_hz ({phys})")
     if phys % ctrl:
         raise s.err("control_rate_hz", f"physics_rate_hz ({phys}) must be a multiple of it (got {ctrl})")
+    ctrl_dt_s = 1.0 / ctrl
     sim = SimConfig(
         physics_rate_hz=phys,
         control_rate_hz=ctrl,
@@ -297,7 +313,27 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         b_yaw=cc.get("b_yaw", float, NOMINAL.b_yaw, lambda v: 0.1 <= v <= 1000, "must be in 0.1..1000"),
         td_wn=cc.get("td_wn", float, 20.0, lambda v: 0.5 <= v <= 500, "must be in 0.5..500 rad/s"),
         policy=cc.get("policy", str, None),
+        mpc_horizon=cc.get(
+            "mpc_horizon",
+            int,
+            DEFAULT_HORIZON,
+            lambda v: 1 <= v <= MPC_HORIZON_MAX,
+            f"must be an integer in 1..{MPC_HORIZON_MAX}",
+        ),
+        mpc_pred_dt_s=cc.get(
+            "mpc_pred_dt_s",
+            float,
+            None,
+            lambda v: ctrl_dt_s - 1e-12 <= v <= 0.1,
+            f"must be in control step ({ctrl_dt_s:g} s)..0.1 s",
+        ),
+        mpc_q_angle=cc.get("mpc_q_angle", float, DEFAULT_Q_ANGLE, lambda v: 0.0 <= v <= 1e9, "must be in 0..1e9"),
+        mpc_q_rate=cc.get("mpc_q_rate", float, DEFAULT_Q_RATE, lambda v: 0.0 <= v <= 1e9, "must be in 0..1e9"),
+        mpc_r=cc.get("mpc_r", float, DEFAULT_R, lambda v: 1e-9 <= v <= 1e9, "must be in 1e-9..1e9 (> 0)"),
+        mpc_td=cc.get("mpc_td", bool, False),
     )
+    if controller.mpc_q_angle == 0.0:
+        raise cc.err("mpc_q_angle", "must be > 0 (with no angle weight the MPC does not track)")
     cc.finish()
     top.finish()
     return Scenario(

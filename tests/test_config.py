@@ -49,7 +49,14 @@ steps = [[0.0, 5.0]]
         ("[payload]\nmass_scale = 9.0\n", "payload.mass_scale: must be in"),
         ("[[disturbance]]\nstart_s = 1.0\nend_s = 0.5\ntorque_nm = [0, 0.1, 0]\n", "disturbance[0].end_s: must be >"),
         ("[[disturbance]]\nstart_s = 1.0\nend_s = 1.5\ntorque_nm = [0, 0.1]\n", "disturbance[0].torque_nm: expected 3 numbers"),
-        ('[controller]\nname = "mpc"\n', "controller.name: must be one of"),
+        ('[controller]\nname = "lqr"\n', "controller.name: must be one of"),
+        ("[controller]\nmpc_horizon = 0\n", "controller.mpc_horizon: must be an integer in 1..200"),
+        ("[controller]\nmpc_horizon = 20.5\n", "controller.mpc_horizon: expected int"),
+        ("[controller]\nmpc_r = 0.0\n", "controller.mpc_r: must be in"),
+        ("[controller]\nmpc_q_angle = 0.0\n", "controller.mpc_q_angle: must be > 0"),
+        ("[controller]\nmpc_q_rate = -1.0\n", "controller.mpc_q_rate: must be in 0..1e9"),
+        ("[controller]\nmpc_pred_dt_s = 0.0001\n", "controller.mpc_pred_dt_s: must be in control step"),
+        ('[controller]\nmpc_td = "yes"\n', "controller.mpc_td: expected bool"),
         (
             '[[command]]\naxis = "pitch"\nkind = "sweep"\nduration_s = 1.0\nf0_hz = 0.1\nf1_hz = 1.0\n',
             "command[1].amplitude_deg: required",
@@ -69,6 +76,14 @@ def test_bad_scenarios_name_file_and_key(tmp_path, patch, needle):
         load_scenario(f)
     msg = str(exc.value)
     assert str(f) in msg and needle in msg and "\n" not in msg
+
+
+def test_mpc_keys_are_read(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text(BASE + '[controller]\nname = "mpc"\nb = 14.0\nmpc_horizon = 30\nmpc_q_angle = 50\nmpc_r = 2.0\nmpc_td = true\n')
+    c = load_scenario(f).controller
+    assert (c.name, c.b, c.mpc_horizon, c.mpc_q_angle, c.mpc_r, c.mpc_td) == ("mpc", 14.0, 30, 50.0, 2.0, True)
+    assert c.mpc_pred_dt_s is None and c.mpc_q_rate > 0
 
 
 def test_physics_rate_must_be_a_multiple_of_control_rate(tmp_path):

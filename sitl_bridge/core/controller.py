@@ -16,6 +16,7 @@ from sitl_bridge.core.adrc import AdrcAxis
 from sitl_bridge.core.altitude import AltitudeGains, AltitudeHold
 from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.mixer import Mixer
+from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RATE, DEFAULT_R, MpcAxis, input_limits
 from sitl_bridge.core.params import NOMINAL, QuadrotorParams
 from sitl_bridge.core.pid import PidAxis, PidGains
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
@@ -51,14 +52,60 @@ class AdrcGains:
 
 
 @dataclass(frozen=True)
+class MpcGains:
+    """Linear MPC on y'' = b u per axis (:class:`~sitl_bridge.core.mpc.MpcAxis`).
+
+    Attributes
+    ----------
+    b_roll, b_pitch : float
+        Model gains, (rad/s^2)/N (default 12, the paper's fixed baseline; true 13.92).
+    b_yaw : float
+        Yaw model gain, (rad/s^2)/(N m).
+    horizon : int
+        Moves N over the horizon.
+    pred_dt_s : float or None
+        Prediction step, s (None: the control step).
+    q_angle : float
+        Angle-error weight, 1/(rad^2 s).
+    q_rate : float
+        Rate-error weight, 1/((rad/s)^2 s).
+    r : float
+        Weight of (u / u_max)^2, 1/s.
+    u_max_roll_n, u_max_pitch_n, u_max_yaw_nm : float or None
+        Input bounds; None takes :func:`~sitl_bridge.core.mpc.input_limits` of the params.
+    use_td : bool
+        Track the tracking differentiator's output instead of the raw command.
+    td_wn_rad_s, td_zeta : float
+        TD parameters when ``use_td``.
+    """
+
+    b_roll: float = PAPER_B
+    b_pitch: float = PAPER_B
+    b_yaw: float = NOMINAL.b_yaw
+    horizon: int = DEFAULT_HORIZON
+    pred_dt_s: float | None = None
+    q_angle: float = DEFAULT_Q_ANGLE
+    q_rate: float = DEFAULT_Q_RATE
+    r: float = DEFAULT_R
+    u_max_roll_n: float | None = None
+    u_max_pitch_n: float | None = None
+    u_max_yaw_nm: float | None = None
+    use_td: bool = False
+    td_wn_rad_s: float = 20.0
+    td_zeta: float = 1.0
+
+
+@dataclass(frozen=True)
 class ControllerSpec:
     """Which controller and its gains.
 
     Attributes
     ----------
     name : str
-        ``"adrc"`` (fixed gains), ``"pid"`` or ``"ddpg-adrc"`` (ADRC + a gain scheduler).
+        ``"adrc"`` (fixed gains), ``"pid"``, ``"mpc"`` or ``"ddpg-adrc"`` (ADRC + a gain
+        scheduler).
     adrc : AdrcGains
+    mpc : MpcGains
     pid : PidGains
     pid_yaw : PidGains
     altitude : AltitudeGains
@@ -66,6 +113,7 @@ class ControllerSpec:
 
     name: str = "adrc"
     adrc: AdrcGains = field(default_factory=AdrcGains)
+    mpc: MpcGains = field(default_factory=MpcGains)
     pid: PidGains = field(default_factory=PidGains)
     pid_yaw: PidGains = field(default_factory=lambda: PidGains(k_angle=2.8, kp_rate=12.0, ki_rate=5.0, kd_rate=0.0))
     altitude: AltitudeGains = field(default_factory=AltitudeGains)
@@ -113,8 +161,27 @@ class AttitudeController:
             ]
             self.fixed_gains = [(ax.b, math.nan) for ax in self.axes]
             self.is_adrc = False
+        elif spec.name == "mpc":
+            g = spec.mpc
+            lim = input_limits(params)
+            u_max = (
+                lim[0] if g.u_max_roll_n is None else g.u_max_roll_n,
+                lim[1] if g.u_max_pitch_n is None else g.u_max_pitch_n,
+                lim[2] if g.u_max_yaw_nm is None else g.u_max_yaw_nm,
+            )
+            common = dict(
+                horizon=g.horizon, q_angle=g.q_angle, q_rate=g.q_rate, r=g.r, pred_dt_s=g.pred_dt_s,
+                use_td=g.use_td, td_wn_rad_s=g.td_wn_rad_s, td_zeta=g.td_zeta,
+            )  # fmt: skip
+            self.axes = [
+                MpcAxis(g.b_roll, dt_s, u_max[0], **common),
+                MpcAxis(g.b_pitch, dt_s, u_max[1], **common),
+                MpcAxis(g.b_yaw, dt_s, u_max[2], wrap=True, **common),
+            ]
+            self.fixed_gains = [(ax.b, math.nan) for ax in self.axes]
+            self.is_adrc = False
         else:
-            raise ValueError(f"unknown controller {spec.name!r} (adrc, pid, ddpg-adrc)")
+            raise ValueError(f"unknown controller {spec.name!r} (adrc, pid, mpc, ddpg-adrc)")
         if spec.name == "ddpg-adrc" and scheduler is None:
             raise ValueError("controller 'ddpg-adrc' needs a gain scheduler (a policy)")
         self.mixer = Mixer(params)
