@@ -2,11 +2,22 @@
 
 Degrees appear only here, at the edge (``from_deg``, ``amplitude_deg``, step angles) and are
 converted to radians once. Every error names the file and the key, as one line
-(:class:`ScenarioError`); an unknown key, a wrong type or a bad value is an error.
+(:class:`ScenarioError`); an unknown key (with the closest known one suggested), a wrong
+type or a bad value is an error.
+
+Limits on the file itself, checked before or while parsing so that a hostile or broken file
+costs neither memory nor time: at most :data:`MAX_FILE_BYTES`, UTF-8 text without NUL bytes,
+tables and arrays nested at most :data:`MAX_NESTING` deep, arrays of at most
+:data:`MAX_ARRAY_ITEMS` items, strings of at most :data:`MAX_STRING_CHARS` characters;
+``duration_s`` at most :data:`MAX_DURATION_S` and at most :data:`MAX_CONTROL_STEPS` control
+steps (the run's trace is kept in memory). NaN and +-inf are refused in every numeric field.
+The scenario ``name`` names the output folder ``runs/<name>-<controller>``, so it must be a
+safe file-name component (:func:`check_name`).
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 import sys
 from dataclasses import dataclass, field
@@ -31,8 +42,57 @@ CONTROLLERS = ("adrc", "pid", "mpc", "ddpg-adrc")
 MPC_HORIZON_MAX = 200
 
 
+#: Largest scenario file read, bytes.
+MAX_FILE_BYTES = 1 << 20
+#: Deepest nesting of tables and arrays (the schema needs 3: command -> steps -> pair).
+MAX_NESTING = 8
+#: Most items in one array (a 1 kHz step list of an hour would be 3.6 M: use a sweep).
+MAX_ARRAY_ITEMS = 10_000
+#: Longest string value, characters.
+MAX_STRING_CHARS = 4096
+#: Longest scenario, s.
+MAX_DURATION_S = 3600.0
+#: Most control steps of a scenario (3600 s at 1 kHz); every step is a row of the trace.
+MAX_CONTROL_STEPS = 3_600_000
+#: Longest scenario name (it becomes a folder name).
+MAX_NAME_CHARS = 64
+_NAME_FORBIDDEN = set('/\\<>:"|?*')
+
+
 class ScenarioError(ValueError):
     """A scenario file is malformed; the message is one line naming file and key."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(str(message).split()) if ("\n" in message or "\r" in message) else message)
+
+
+def _short(v: Any, limit: int = 60) -> str:
+    """repr of a value for a message, cut to ``limit`` characters."""
+    r = repr(v)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
+
+
+def check_name(name: str) -> str | None:
+    """Why ``name`` is not a safe file-name component, or None if it is.
+
+    Refused: empty or blank, longer than :data:`MAX_NAME_CHARS`, a leading dot, ``..``,
+    path separators ``/`` and ``\\``, NUL and other control characters, and the characters
+    Windows refuses in file names (``<>:"|?*``), leading or trailing blanks.
+    """
+    if not name.strip():
+        return "must not be empty"
+    if len(name) > MAX_NAME_CHARS:
+        return f"must be at most {MAX_NAME_CHARS} characters (got {len(name)})"
+    if name != name.strip():
+        return "must not start or end with blanks"
+    if name.startswith("."):
+        return "must not start with a dot"
+    if ".." in name:
+        return "must not contain '..'"
+    bad = sorted({c for c in name if c in _NAME_FORBIDDEN or ord(c) < 32 or ord(c) == 127})
+    if bad:
+        return f"must be a file-name component: no {' '.join(repr(c) for c in bad)} (it names the output folder)"
+    return None
 
 
 @dataclass(frozen=True)
@@ -128,21 +188,34 @@ class Scenario:
 
 
 class _Section:
-    """Typed access to one TOML table that records which keys were read."""
+    """Typed access to one TOML table with a fixed set of known keys.
 
-    def __init__(self, data: Any, where: str, src: str) -> None:
+    Unknown keys are refused at once, before any key is read, so that a misspelt key is
+    reported as itself (with the closest known key suggested) rather than as the key it
+    replaced being missing.
+    """
+
+    def __init__(self, data: Any, where: str, src: str, known: tuple[str, ...]) -> None:
         if not isinstance(data, dict):
             raise ScenarioError(f"{src}: {where or 'top level'}: expected a table, got {type(data).__name__}")
         self.data = data
         self.where = where
         self.src = src
+        self.known = known
         self.used: set[str] = set()
+        unknown = [k for k in data if k not in known]
+        if unknown:
+            key = unknown[0]
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(known)})"
+            raise self.err(key if len(key) <= 40 else key[:37] + "...", "unknown key" + hint)
 
     def err(self, key: str, msg: str) -> ScenarioError:
         loc = f"{self.where}.{key}" if self.where else key
         return ScenarioError(f"{self.src}: {loc}: {msg}")
 
     def get(self, key: str, kind: type | tuple, default: Any = ..., check=None, msg: str = "") -> Any:
+        assert key in self.known, f"schema bug: {key!r} not declared for {self.where or 'top level'}"
         self.used.add(key)
         if key not in self.data:
             if default is ...:
@@ -150,30 +223,67 @@ class _Section:
             return default
         v = self.data[key]
         if kind is float and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
+            try:
+                v = float(v)
+            except OverflowError:
+                raise self.err(key, f"number too large ({len(str(abs(v)))} digits)") from None
         if not isinstance(v, kind) or (isinstance(v, bool) and kind is not bool):
             want = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
-            raise self.err(key, f"expected {want}, got {type(v).__name__} {v!r}")
+            raise self.err(key, f"expected {want}, got {type(v).__name__} {_short(v)}")
         if isinstance(v, float) and not math.isfinite(v):
             raise self.err(key, f"must be finite, got {v!r}")
         if check is not None and not check(v):
-            raise self.err(key, f"{msg} (got {v!r})")
+            raise self.err(key, f"{msg} (got {_short(v)})")
         return v
 
     def vector3(self, key: str, default: Any = ...) -> tuple[float, float, float]:
         v = self.get(key, list, default)
-        if not (isinstance(v, (list, tuple)) and len(v) == 3 and all(_is_num(x) for x in v)):
-            raise self.err(key, f"expected 3 numbers, got {v!r}")
+        if not (isinstance(v, (list, tuple)) and len(v) == 3 and all(_is_real(x) for x in v)):
+            raise self.err(key, f"expected 3 numbers, got {_short(v)}")
+        if not all(_is_num(x) for x in v):
+            raise self.err(key, f"every component must be finite, got {_short(v)}")
         return (float(v[0]), float(v[1]), float(v[2]))
 
     def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            raise self.err(unknown[0], "unknown key")
+        """Nothing left to check (unknown keys are refused on construction); kept for clarity."""
+        assert self.used <= set(self.known)
+
+
+def _is_real(x: Any) -> bool:
+    """An int or float (not a bool), finite or not."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
 def _is_num(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    """A finite int or float (not a bool) that fits a float."""
+    if not _is_real(x):
+        return False
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
+
+
+def _check_shape(data: Any, src: str) -> None:
+    """Refuse deep nesting, huge arrays and huge strings (iteratively: no recursion)."""
+    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    while stack:
+        v, where, depth = stack.pop()
+        loc = where or "top level"
+        if isinstance(v, dict):
+            if depth >= MAX_NESTING:
+                raise ScenarioError(f"{src}: {loc}: nested deeper than {MAX_NESTING} levels")
+            for k, x in v.items():
+                stack.append((x, f"{where}.{k}" if where else str(k), depth + 1))
+        elif isinstance(v, list):
+            if depth >= MAX_NESTING:
+                raise ScenarioError(f"{src}: {loc}: nested deeper than {MAX_NESTING} levels")
+            if len(v) > MAX_ARRAY_ITEMS:
+                raise ScenarioError(f"{src}: {loc}: array of {len(v)} items (at most {MAX_ARRAY_ITEMS})")
+            for i, x in enumerate(v):
+                stack.append((x, f"{where}[{i}]", depth + 1))
+        elif isinstance(v, str) and len(v) > MAX_STRING_CHARS:
+            raise ScenarioError(f"{src}: {loc}: string of {len(v)} characters (at most {MAX_STRING_CHARS})")
 
 
 def _positive(x: float) -> bool:
@@ -199,28 +309,63 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     path = resolve_scenario_path(name_or_path)
     src = str(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{src}: cannot read: {exc}") from None
+        with path.open("rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(f"{src}: cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{src}: file larger than {MAX_FILE_BYTES} bytes: not a scenario")
+    if raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise ScenarioError(f"{src}: not UTF-8 text (UTF-16/32 byte-order mark): save the file as UTF-8")
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise ScenarioError(f"{src}: binary file (NUL byte at offset {nul}): not a scenario")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{src}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{src}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{src}: invalid TOML: nested too deeply") from None
     return scenario_from_dict(data, src)
 
 
 def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     """Validate a parsed TOML document (see :func:`load_scenario`)."""
-    top = _Section(data, "", src)
-    name = top.get("name", str, check=lambda s: bool(s.strip()), msg="must not be empty")
+    _check_shape(data, src)
+    top = _Section(
+        data,
+        "",
+        src,
+        ("name", "description", "duration_s", "seed", "sim", "payload", "disturbance", "wind", "command", "controller"),
+    )
+    name = top.get("name", str)
+    why = check_name(name)
+    if why:
+        raise top.err("name", f"{why} (got {_short(name)})")
     description = top.get("description", str, "")
-    duration_s = top.get("duration_s", float, 5.0, _positive, "must be > 0")
-    seed = top.get("seed", int, 0, lambda s: s >= 0, "must be >= 0")
+    duration_s = top.get("duration_s", float, 5.0, lambda v: 0.0 < v <= MAX_DURATION_S, f"must be in (0, {MAX_DURATION_S:g}] s")
+    seed = top.get("seed", int, 0, lambda s: 0 <= s < 2**32, "must be in 0..2^32-1")
 
-    s = _Section(top.get("sim", dict, {}), "sim", src)
+    s = _Section(
+        top.get("sim", dict, {}),
+        "sim",
+        src,
+        ("physics_rate_hz", "control_rate_hz", "initial_altitude_m", "rotor_time_constant_s", "divergence_deg"),
+    )
     phys = s.get("physics_rate_hz", int, 1000, lambda v: 50 <= v <= 10000, "must be in 50..10000")
     ctrl = s.get("control_rate_hz", int, phys, lambda v: 10 <= v <= phys, f"must be in 10..physics_rate_hz ({phys})")
     if phys % ctrl:
         raise s.err("control_rate_hz", f"physics_rate_hz ({phys}) must be a multiple of it (got {ctrl})")
     ctrl_dt_s = 1.0 / ctrl
+    if duration_s * ctrl > MAX_CONTROL_STEPS:
+        raise top.err(
+            "duration_s",
+            f"{duration_s:g} s at {ctrl} Hz is {duration_s * ctrl:.0f} control steps (at most {MAX_CONTROL_STEPS})",
+        )
     sim = SimConfig(
         physics_rate_hz=phys,
         control_rate_hz=ctrl,
@@ -232,7 +377,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     )
     s.finish()
 
-    p = _Section(top.get("payload", dict, {}), "payload", src)
+    p = _Section(top.get("payload", dict, {}), "payload", src, ("mass_scale", "inertia_scale", "cg_offset_m"))
     payload = PayloadConfig(
         mass_scale=p.get(
             "mass_scale", float, 1.0, lambda v: 0.2 <= v <= 2.2, "must be in 0.2..2.2 (the rotors lift 2.29 x nominal)"
@@ -246,7 +391,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
 
     dists = []
     for i, d in enumerate(top.get("disturbance", list, [])):
-        ds = _Section(d, f"disturbance[{i}]", src)
+        ds = _Section(d, f"disturbance[{i}]", src, ("start_s", "end_s", "shape", "torque_nm"))
         start = ds.get("start_s", float, check=lambda v: v >= 0, msg="must be >= 0")
         end = ds.get("end_s", float, check=lambda v, s0=start: v > s0, msg=f"must be > start_s ({start})")
         shape = ds.get(
@@ -258,7 +403,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         ds.finish()
         dists.append(TorqueWindow(start, end, shape, torque))
 
-    w = _Section(top.get("wind", dict, {}), "wind", src)
+    w = _Section(top.get("wind", dict, {}), "wind", src, ("speed_m_s", "from_deg", "turbulence"))
     wind = WindConfig(
         speed_m_s=w.get("speed_m_s", float, 0.0, lambda v: 0.0 <= v <= 40.0, "must be in 0..40"),
         from_rad=math.radians(w.get("from_deg", float, 0.0, lambda v: -360.0 <= v <= 360.0, "must be in -360..360")),
@@ -269,15 +414,19 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     commands: list = []
     thrust_steps = None
     for i, c in enumerate(top.get("command", list, [])):
-        cs = _Section(c, f"command[{i}]", src)
+        cs = _Section(
+            c, f"command[{i}]", src, ("axis", "kind", "steps", "start_s", "duration_s", "f0_hz", "f1_hz", "amplitude_deg")
+        )
         axis = cs.get("axis", str, check=lambda v: v in (*AXIS_INDEX, "thrust"), msg="must be roll, pitch, yaw or thrust")
         kind = cs.get("kind", str, "steps", lambda v: v in ("steps", "sweep"), msg="must be 'steps' or 'sweep'")
         if kind == "steps":
             raw = cs.get("steps", list)
             pairs = []
             for j, pair in enumerate(raw):
-                if not (isinstance(pair, list) and len(pair) == 2 and all(_is_num(x) for x in pair)):
-                    raise cs.err("steps", f"item {j} must be a [t_s, value] pair of numbers, got {pair!r}")
+                if not (isinstance(pair, list) and len(pair) == 2 and all(_is_real(x) for x in pair)):
+                    raise cs.err("steps", f"item {j} must be a [t_s, value] pair of numbers, got {_short(pair)}")
+                if not all(_is_num(x) for x in pair):
+                    raise cs.err("steps", f"item {j} must be finite, got {_short(pair)}")
                 pairs.append((float(pair[0]), float(pair[1])))
             if not pairs:
                 raise cs.err("steps", "needs at least one [t_s, value] pair")
@@ -304,7 +453,15 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
             commands.append(SweepCommand(AXIS_INDEX[axis], start, dur, f0, f1, math.radians(amp)))
         cs.finish()
 
-    cc = _Section(top.get("controller", dict, {}), "controller", src)
+    cc = _Section(
+        top.get("controller", dict, {}),
+        "controller",
+        src,
+        (
+            "name", "wc", "b", "wc_yaw", "b_yaw", "td_wn", "policy",
+            "mpc_horizon", "mpc_pred_dt_s", "mpc_q_angle", "mpc_q_rate", "mpc_r", "mpc_td",
+        ),
+    )  # fmt: skip
     controller = ControllerConfig(
         name=cc.get("name", str, "adrc", lambda v: v in CONTROLLERS, f"must be one of {', '.join(CONTROLLERS)}"),
         wc=cc.get("wc", float, PAPER_WC_RAD_S, lambda v: 0.5 <= v <= 200, "must be in 0.5..200 rad/s"),
