@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import time
 
+from sitl_bridge.builders import make_controller
 from sitl_bridge.config import load_scenario
-from sitl_bridge.runner import Recorder, ScenarioLoop, make_controller
+from sitl_bridge.loop import ScenarioLoop
+from sitl_bridge.results import Recorder
 from sitl_bridge.sim.fdm import QuadrotorFDM
 
 

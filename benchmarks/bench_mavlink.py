@@ -63,10 +63,10 @@ def ping_pong(n: int) -> float:
 
 
 def _autopilot_echo(port: int, n: int) -> None:
-    from sitl_bridge.transport import codec
+    from sitl_bridge.transport import codec, wire
 
     link = Link(f"udpout:127.0.0.1:{port}", 1, 1, spin_s=SPIN_S, fast_hil=True)
-    link.send(codec.encode_actuators(0, (0.0,) * 4, True))  # hello
+    link.send(wire.encode_actuators(0, (0.0,) * 4, True))  # hello
     pending: dict[int, list] = {}
     answered = 0
     while answered < n:
@@ -78,7 +78,7 @@ def _autopilot_echo(port: int, n: int) -> None:
                 if slot[0] is not None and slot[1] is not None:
                     del pending[m.time_usec]
                     st = codec.decode_state(slot[0], slot[1])
-                    link.send_packed(codec.pack_actuators(m.time_usec, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
+                    link.send_packed(wire.pack_actuators(m.time_usec, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
                     answered += 1
     link.close()
 
@@ -86,7 +86,7 @@ def _autopilot_echo(port: int, n: int) -> None:
 def transport_lockstep(n: int) -> float:
     """Steps/s of the MAVLink HIL exchange alone (codec + pymavlink + UDP, no physics)."""
     from sitl_bridge.core.types import VehicleState
-    from sitl_bridge.transport import codec
+    from sitl_bridge.transport import codec, wire
 
     port = free_udp_port()
     link = Link(f"udpin:127.0.0.1:{port}", 1, 51, spin_s=SPIN_S, fast_hil=True)
@@ -101,7 +101,7 @@ def transport_lockstep(n: int) -> float:
     for k in range(n):
         st = base._replace(t_s=k * 1e-3)
         t_us = codec.s_to_us(st.t_s)
-        link.send_packed(codec.pack_state(st, link.next_seq(2), 1, 51), 2)
+        link.send_packed(wire.pack_state(st, link.next_seq(2), 1, 51), 2)
         got = False
         while not got:
             for m in link.poll(1.0):
@@ -119,7 +119,7 @@ def full_lockstep(scenario: str, n: int) -> tuple[float, float]:
     import dataclasses
 
     from sitl_bridge.config import load_scenario
-    from sitl_bridge.transport.processes import run_lockstep
+    from sitl_bridge.transport.sitl import run_lockstep
 
     sc = load_scenario(scenario)
     sc = dataclasses.replace(sc, duration_s=n / sc.sim.control_rate_hz)

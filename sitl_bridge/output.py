@@ -1,4 +1,8 @@
-"""Writes a run's files, once, in one place: summary.json, trace.csv, response.png."""
+"""Writes a run's files, once, in one place: summary.json, trace.csv, response.png.
+
+Also owns where a run's files go by default (``runs/<scenario>-<controller>/``) and the
+plain-text metrics table the commands print.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import AXES
-from sitl_bridge.runner import TRACE_COLUMNS, RunResult
+from sitl_bridge.results import TRACE_COLUMNS, RunResult
 
 log = logging.getLogger(__name__)
 
@@ -27,7 +32,7 @@ def _json_safe(x):
 
 
 def write_trace_csv(result: RunResult, path: Path) -> None:
-    """One row per control step, columns :data:`sitl_bridge.runner.TRACE_COLUMNS`."""
+    """One row per control step, columns :data:`sitl_bridge.results.TRACE_COLUMNS`."""
     cols = [result.trace[c] for c in TRACE_COLUMNS]
     with path.open("w", newline="") as f:
         w = csv.writer(f)
@@ -119,3 +124,8 @@ def metrics_table(summary: dict) -> str:
         )
     lines.append(f"reward (eqs. 9-11) {pm['reward']:.0f}   SI integrals in rad, s; paper columns: sums over 1 kHz samples")
     return "\n".join(lines)
+
+
+def default_out_dir(scenario: Scenario, controller_name: str) -> Path:
+    """``runs/<scenario>-<controller>/``."""
+    return Path("runs") / f"{scenario.name}-{controller_name}"

@@ -11,7 +11,7 @@ from sitl_bridge.cli import main
         (["up", "paper-step", "--speed", "-1"], "--speed must be a positive finite number"),
         (["run", "no-such-scenario"], "not a shipped scenario"),
         (["run", "paper-step", "--controller", "ddpg-adrc", "--policy", "/nonexistent/policy"], "not found"),
-        (["run", "paper-step", "--controller", "mpc"], "unknown controller"),
+        (["run", "paper-step", "--controller", "no-such-controller"], "unknown controller"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(argv, needle, capsys, tmp_path):

@@ -1,6 +1,6 @@
 """Gymnasium environment: the ADRC gains (b, w_c) of one attitude axis chosen by an agent.
 
-The environment flies the very loop of ``sitl-bridge run`` (:class:`sitl_bridge.runner.
+The environment flies the very loop of ``sitl-bridge run`` (:class:`sitl_bridge.loop.
 ScenarioLoop`: JSBSim plant, MAVLink-codec quantisation, ADRC, mixer, 5 ms rotor lag); the
 agent's action sets the trained axis's (b, w_c) through a gain scheduler, exactly where the
 deployed :class:`sitl_bridge.policy.PolicyScheduler` sets them.
@@ -46,11 +46,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sitl_bridge.builders import fdm_config, make_controller
 from sitl_bridge.config import PayloadConfig, Scenario, load_scenario
 from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.metrics import TERMINATION_PENALTY, step_reward
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
-from sitl_bridge.runner import ScenarioLoop, ScenarioTables, fdm_config, make_controller
+from sitl_bridge.loop import ScenarioLoop, ScenarioTables
 from sitl_bridge.sim.fdm import QuadrotorFDM
 
 OBSERVATIONS = ("command_error", "command_error_rate")

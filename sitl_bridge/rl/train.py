@@ -8,7 +8,7 @@ writes the policy folder: ``model.zip`` (SB3 model, no replay buffer), ``vecnorm
 ``actor.npz`` (numpy export, see :mod:`sitl_bridge.policy`), ``card.json`` and ``card.md``.
 
 ``evaluate(actor, scenarios)`` compares a policy with the fixed-gain ADRC of the paper
-(w_c = 22.2 rad/s, b = 12, 13, 14, 15) with :func:`sitl_bridge.runner.run_inprocess` on the
+(w_c = 22.2 rad/s, b = 12, 13, 14, 15) with :func:`sitl_bridge.loop.run_inprocess` on the
 shipped scenarios (deterministic).
 """
 
@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl_bridge.builders import make_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.core.controller import PAPER_WC_RAD_S
+from sitl_bridge.loop import run_inprocess
 from sitl_bridge.policy import ACTOR_FILE, CARD_JSON, CARD_MD, ActorNetwork, PolicyScheduler
 from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
-from sitl_bridge.runner import make_controller, run_inprocess
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -29,10 +29,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge import __version__
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
-from sitl_bridge.transport import codec
+from sitl_bridge.loop import ControllerStage, step_index
+from sitl_bridge.results import Recorder
+from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.link import Link
 from sitl_bridge.transport.params import CONTROLLER_IDS, ParamTable
-from sitl_bridge.transport.stepping import ControlHalf, step_index
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +46,8 @@ MODE_NAMES = {MODE_HOLD: "HOLD", MODE_ATTITUDE: "ATTITUDE", MODE_FAILSAFE: "FAIL
 
 #: Magic param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
 FORCE_DISARM_MAGIC = 21196
+#: AUTOPILOT_VERSION.uid: "QuadARCC" in ASCII.
+AUTOPILOT_UID = 0x5175616441524343
 #: Above this height the vehicle counts as in the air, m.
 IN_AIR_ALT_M = 0.3
 
@@ -88,8 +91,8 @@ class Autopilot:
 
     Parameters
     ----------
-    half : ControlHalf
-        The controller half of the shared step (controller, scenario tables).
+    stage : ControllerStage
+        The controller stage of the shared step (controller, scenario tables).
     gcs_links : sequence of Link
         Ground-station links (telemetry goes to all; answers to the asker).
     setpoint_source : {"scenario", "gcs"}
@@ -101,7 +104,7 @@ class Autopilot:
 
     def __init__(
         self,
-        half: ControlHalf,
+        stage: ControllerStage,
         gcs_links: Sequence[Link] = (),
         setpoint_source: str = "scenario",
         armed: bool = True,
@@ -110,13 +113,13 @@ class Autopilot:
     ) -> None:
         if setpoint_source not in ("scenario", "gcs"):
             raise ValueError(f"setpoint_source must be 'scenario' or 'gcs', got {setpoint_source!r}")
-        self.half = half
+        self.stage = stage
         self.gcs_links = list(gcs_links)
         self.setpoint_source = setpoint_source
         self.armed = armed
         self.sysid = sysid
         self.compid = compid
-        ctrl = half.ctrl
+        ctrl = stage.controller
         overrides: dict[str, float] = {"CTRL_TYPE": CONTROLLER_IDS.get(ctrl.name, 0), "SYSID_THISMAV": sysid}
         names = (("ADRC_R_B", "ADRC_R_WC"), ("ADRC_P_B", "ADRC_P_WC"), ("ADRC_Y_B", "ADRC_Y_WC"))
         for (nb, nw), (b, wc) in zip(names, ctrl.fixed_gains):
@@ -143,7 +146,7 @@ class Autopilot:
         self.failsafe_count = 0
         self.setpoints_rejected = 0
         self.setpoints_received = 0
-        self.records: list[tuple[int, AttitudeSetpoint, ControlOutput]] = []
+        self.recorder = Recorder()
         self.record_enabled = True
         self._hold_yaw_rad = 0.0
         self._wall_next_hb = 0.0
@@ -155,31 +158,31 @@ class Autopilot:
 
     def on_state(self, time_usec: int, observed: VehicleState) -> ControlOutput:
         """One control step for a new simulator state; returns the controller output."""
-        half = self.half
+        stage = self.stage
         if not self.initialised:
-            half.reset(observed)
+            stage.reset(observed)
             self.initialised = True
             self._hold_yaw_rad = observed.yaw_rad
             self.setpoint_in_use = AttitudeSetpoint(0.0, 0.0, observed.yaw_rad, None)
-            self.statustext(mavlink.MAV_SEVERITY_INFO, f"autopilot: controller {half.ctrl.name} started")
+            self.statustext(mavlink.MAV_SEVERITY_INFO, f"autopilot: controller {stage.controller.name} started")
         self.t_us = time_usec
         self.observed = observed
-        k = step_index(codec.us_to_s(time_usec), half.dt_s)
+        k = step_index(codec.us_to_s(time_usec), stage.dt_s)
         sp = self._choose_setpoint(k, observed)
-        sp, out = half.control(k, observed, sp)
+        sp, out = stage.control(k, observed, sp)
         self.setpoint_in_use = sp
         if not self.armed:
             out = out._replace(motor_rad_s=(0.0, 0.0, 0.0, 0.0))
         self.last_output = out
         if self.record_enabled:
-            self.records.append((k, sp, out))
+            self.recorder.record_control(k * stage.dt_s, sp, out)
         if self.gcs_links:
             self._send_streams(time_usec, observed, out)
         return out
 
     def _choose_setpoint(self, k: int, observed: VehicleState) -> AttitudeSetpoint:
         if self.setpoint_source == "scenario":
-            return self.half.setpoint(k)
+            return self.stage.setpoint(k)
         if self.gcs_setpoint is None:
             return AttitudeSetpoint(0.0, 0.0, self._hold_yaw_rad, None)
         timeout_us = round(self.params["COM_SP_LOSS_T"] * 1e6)
@@ -190,7 +193,7 @@ class Autopilot:
                 self.failsafe_count += 1
                 if self.gcs_setpoint.thrust is not None:
                     # Collective was commanded: hold the height we are at now.
-                    self.half.ctrl.altitude.reset(observed.alt_m)
+                    self.stage.controller.altitude.reset(observed.alt_m)
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, "failsafe: setpoint lost, level and hold altitude")
             return AttitudeSetpoint(0.0, 0.0, self.gcs_setpoint.yaw_rad, None)
         return self.gcs_setpoint
@@ -198,7 +201,7 @@ class Autopilot:
     # ------------------------------------------------------------ parameters
 
     def _param_changed(self, name: str, value: float) -> bool:
-        ctrl = self.half.ctrl
+        ctrl = self.stage.controller
         if name in _AXIS_PARAMS:
             axis, which = _AXIS_PARAMS[name]
             b, wc = ctrl.fixed_gains[axis]
@@ -264,7 +267,7 @@ class Autopilot:
             self.mode = MODE_ATTITUDE
 
     def _ack(self, link: Link, command: int, result: int) -> None:
-        link.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
+        link.send(wire.command_ack(command, result))
 
     def _handle_command(self, link: Link, msg: Any, command: int, p: list[float]) -> None:
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -272,9 +275,8 @@ class Autopilot:
                 if not self.armed:
                     self.armed = True
                     if self.observed is not None and self.initialised:
-                        self.half.ctrl.reset(
-                            self.observed, alt_ref_m=max(self.observed.alt_m, self.half.sc.sim.initial_altitude_m)
-                        )
+                        start_alt_m = self.stage.scenario.sim.initial_altitude_m
+                        self.stage.controller.reset(self.observed, alt_ref_m=max(self.observed.alt_m, start_alt_m))
                     self.statustext(mavlink.MAV_SEVERITY_INFO, "armed")
                 self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
             else:
@@ -332,7 +334,7 @@ class Autopilot:
         """Log ``text`` and send it as STATUSTEXT to every ground station."""
         log.info("STATUSTEXT %s", text)
         self.statustexts.append(text)
-        msg = mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", errors="replace"), 0, 0)
+        msg = wire.statustext(severity, text)
         for link in self.gcs_links:
             link.send(msg)
 
@@ -351,9 +353,7 @@ class Autopilot:
             status = mavlink.MAV_STATE_ACTIVE
         else:
             status = mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base, self.mode, status, 3
-        )
+        return wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base, self.mode, status)
 
     def dropped_count(self) -> int:
         """Everything received and thrown away, on every link (plus rejected setpoints)."""
@@ -361,9 +361,7 @@ class Autopilot:
 
     def sys_status(self) -> Any:
         """SYS_STATUS with the drop count in errors_comm and drop_rate_comm (c%)."""
-        dropped = self.dropped_count()
-        total = dropped + sum(link.stats.rx_messages for link in self.gcs_links)
-        rate = round(10000 * dropped / total) if total else 0
+        received = sum(link.stats.rx_messages for link in self.gcs_links)
         sensors = (
             mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -374,23 +372,17 @@ class Autopilot:
             | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         )
-        return mavlink.MAVLink_sys_status_message(
-            sensors, sensors, sensors, 0, 12600, -1, -1, min(rate, 10000), min(dropped, 65535), 0, 0, 0, 0
-        )
+        return wire.sys_status(sensors, self.dropped_count(), received)
 
     def autopilot_version(self) -> Any:
         """AUTOPILOT_VERSION (capabilities: MAVLink 2, C-cast param encoding, attitude target)."""
-        major, minor, patch = (int(x) for x in (__version__.split(".") + ["0", "0"])[:3])
-        sw = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
         caps = (
             mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
             | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
             | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
             | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         )
-        return mavlink.MAVLink_autopilot_version_message(
-            caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5175616441524343, [0] * 18
-        )
+        return wire.autopilot_version(__version__, caps, AUTOPILOT_UID)
 
     def service(self, wall_now: float | None = None) -> None:
         """Wall-clock timers: HEARTBEAT at 1 Hz, SYS_STATUS at SR_STATUS_HZ."""
@@ -410,25 +402,24 @@ class Autopilot:
                 link.send(st)
 
     def _stream_messages(self, msgid: int, t_us: int, s: VehicleState, out: ControlOutput) -> list[Any]:
-        ms = t_us // 1000
+        ms = wire.boot_ms(t_us)
         if msgid == MSG_ATTITUDE:
-            return [codec.encode_attitude(s, ms)]
+            return [wire.encode_attitude(s, ms)]
         if msgid == MSG_ATTITUDE_QUATERNION:
-            return [codec.encode_attitude_quaternion(s, ms)]
+            return [wire.encode_attitude_quaternion(s, ms)]
         if msgid == MSG_ATTITUDE_TARGET:
-            return [codec.encode_attitude_target(self.setpoint_in_use, ms)]
+            return [wire.encode_attitude_target(self.setpoint_in_use, ms)]
         if msgid == MSG_GLOBAL_POSITION_INT:
-            return [codec.encode_global_position(s, ms)]
+            return [wire.encode_global_position(s, ms)]
         if msgid == MSG_LOCAL_POSITION_NED:
-            return [codec.encode_local_position(s, ms)]
+            return [wire.encode_local_position(s, ms)]
         if msgid == MSG_SERVO_OUTPUT_RAW:
-            return [codec.encode_servo_output(out.motor_rad_s, t_us)]
+            return [wire.encode_servo_output(out.motor_rad_s, t_us)]
         if msgid == MSG_NAMED_VALUE_FLOAT:
             msgs = []
             for i, axis in enumerate(AXES):
                 for prefix, vals in (("b", out.b), ("wc", out.wc), ("z3", out.z3)):
-                    name = f"{prefix}_{axis}"[:10]
-                    msgs.append(mavlink.MAVLink_named_value_float_message(ms & 0xFFFFFFFF, name.encode("ascii"), vals[i]))
+                    msgs.append(wire.named_value_float(t_us, f"{prefix}_{axis}", vals[i]))
             return msgs
         return []
 

@@ -4,10 +4,10 @@ import dataclasses
 
 import pytest
 
-from sitl_bridge.cli import resolve_controller
+from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
+from sitl_bridge.loop import run_inprocess
 from sitl_bridge.policy import default_policy_dir
-from sitl_bridge.runner import run_inprocess
 
 pytestmark = pytest.mark.skipif(not default_policy_dir().is_dir(), reason="no shipped policy")
 

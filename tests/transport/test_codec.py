@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.core.frames import euler_to_quat, quat_to_euler
 from sitl_bridge.core.types import AttitudeSetpoint, VehicleState
-from sitl_bridge.transport import codec
+from sitl_bridge.transport import codec, wire
 
 
 def _random_state(r: random.Random) -> VehicleState:
@@ -37,7 +37,7 @@ def test_state_bytes_round_trip_equals_quantize_state() -> None:
     rx = mavlink.MAVLink(None)
     for _ in range(300):
         s = _random_state(r)
-        hsq, sensor = codec.encode_state(s)
+        hsq, sensor = wire.encode_state(s)
         msgs = rx.parse_buffer(hsq.pack(tx) + sensor.pack(tx))
         assert [m.get_type() for m in msgs] == ["HIL_STATE_QUATERNION", "HIL_SENSOR"]
         d = codec.decode_state(*msgs)
@@ -54,7 +54,7 @@ def test_state_bytes_round_trip_equals_quantize_state() -> None:
 def test_wire_units_follow_px4_conventions() -> None:
     s = VehicleState(1.234567, 0.0, 0.0, -10.0, 1.0, -2.0, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                      0.1, 0.2, 0.3, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.0, 10.0)  # fmt: skip
-    hsq, sensor = codec.encode_state(s)
+    hsq, sensor = wire.encode_state(s)
     assert hsq.time_usec == 1234567 and sensor.time_usec == 1234567
     assert hsq.lat == round(codec.HOME.lat_deg * 1e7) and hsq.lon == round(codec.HOME.lon_deg * 1e7)
     assert hsq.alt == round((codec.HOME.alt_m + 10.0) * 1000)
@@ -77,7 +77,7 @@ def test_actuators_round_trip_and_quantize_motors() -> None:
     r = random.Random(3)
     for _ in range(200):
         w = tuple(r.uniform(-50, 900) for _ in range(4))
-        m = codec.encode_actuators(4242, w, armed=True)
+        m = wire.encode_actuators(4242, w, armed=True)
         assert m.flags & codec.FLAG_LOCKSTEP
         assert all(0.0 <= c <= 1.0 for c in m.controls)
         d = codec.decode_actuators(rx.parse_buffer(m.pack(tx))[0])
@@ -85,29 +85,36 @@ def test_actuators_round_trip_and_quantize_motors() -> None:
         assert d.motor_rad_s == codec.quantize_motors(w)
         for a, b in zip(d.motor_rad_s, w):
             assert abs(a - min(max(b, 0.0), 800.0)) < 1e-4
-    disarmed = codec.decode_actuators(rx.parse_buffer(codec.encode_actuators(1, (500.0,) * 4, armed=False).pack(tx))[0])
+    disarmed = codec.decode_actuators(rx.parse_buffer(wire.encode_actuators(1, (500.0,) * 4, armed=False).pack(tx))[0])
     assert disarmed.motor_rad_s == (0.0, 0.0, 0.0, 0.0) and not disarmed.armed
 
 
 def test_set_attitude_target_decoding() -> None:
     sp = AttitudeSetpoint(0.0, math.radians(10.0), 0.3, None)
-    m = codec.encode_attitude_target_set(sp, 100)
+    m = wire.encode_attitude_target_set(sp, 100)
     assert m.type_mask & codec.ATT_IGNORE_THRUST
     d = codec.decode_attitude_target_set(m)
     assert d is not None and d.thrust is None
     assert d.pitch_rad == pytest.approx(sp.pitch_rad, abs=1e-9) and d.yaw_rad == pytest.approx(0.3, abs=1e-9)
-    with_thrust = codec.decode_attitude_target_set(codec.encode_attitude_target_set(sp._replace(thrust=0.4), 0))
+    with_thrust = codec.decode_attitude_target_set(wire.encode_attitude_target_set(sp._replace(thrust=0.4), 0))
     assert with_thrust is not None and with_thrust.thrust == pytest.approx(0.4)
-    bad_q = codec.encode_attitude_target_set(sp, 0)
+    bad_q = wire.encode_attitude_target_set(sp, 0)
     bad_q.q = [math.nan, 0.0, 0.0, 0.0]
     assert codec.decode_attitude_target_set(bad_q) is None
-    bad_thrust = codec.encode_attitude_target_set(sp._replace(thrust=0.5), 0)
+    bad_thrust = wire.encode_attitude_target_set(sp._replace(thrust=0.5), 0)
     bad_thrust.thrust = 1.5
     assert codec.decode_attitude_target_set(bad_thrust) is None
-    too_steep = codec.encode_attitude_target_set(AttitudeSetpoint(0.0, math.radians(80.0), 0.0), 0)
+    too_steep = wire.encode_attitude_target_set(AttitudeSetpoint(0.0, math.radians(80.0), 0.0), 0)
     assert codec.decode_attitude_target_set(too_steep) is None
 
 
 def test_servo_pwm_range() -> None:
-    m = codec.encode_servo_output((0.0, 400.0, 800.0, 1000.0), 5)
+    m = wire.encode_servo_output((0.0, 400.0, 800.0, 1000.0), 5)
     assert (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw) == (1000, 1500, 2000, 2000)
+
+
+def test_mode_flag_constants_match_pymavlink() -> None:
+    assert codec.MODE_FLAG_SAFETY_ARMED == mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert codec.MODE_FLAG_HIL_ENABLED == mavlink.MAV_MODE_FLAG_HIL_ENABLED
+    assert codec.MODE_FLAG_CUSTOM_MODE_ENABLED == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert codec.MODE_FLAG_STABILIZE_ENABLED == mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED

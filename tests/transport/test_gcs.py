@@ -80,7 +80,7 @@ class Gcs:
 def up_no_pilot(tmp_path):
     gcs_port, sim_port = free_udp_port(), free_udp_port()
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "sitl_bridge.transport.processes", "up", "paper-step", "--no-pilot",
+    cmd = [sys.executable, "-m", "sitl_bridge", "up", "paper-step", "--no-pilot",
            "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--sim-port", str(sim_port), "--speed", "2",
            "--duration", "120", "--out", str(out), "--controller", "adrc"]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -7,9 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from sitl_bridge.builders import make_controller, resolve_controller
 from sitl_bridge.config import load_scenario
-from sitl_bridge.runner import make_controller, run_inprocess
-from sitl_bridge.transport.processes import SimOptions, run_lockstep
+from sitl_bridge.loop import run_inprocess
+from sitl_bridge.transport.sim_process import SimOptions, serve_sim
+from sitl_bridge.transport.sitl import run_lockstep
 
 DURATION_S = 1.5
 
@@ -55,15 +57,12 @@ def test_lockstep_is_independent_of_speed(scenario, reference) -> None:
 
 
 def test_stall_ends_the_run_with_a_clear_message(scenario) -> None:
-    from sitl_bridge.transport.processes import serve_sim
-
     opts = SimOptions(url="udpin:127.0.0.1:0", startup_timeout_s=0.3)
     rep = serve_sim(scenario, opts)
-    assert "no autopilot connected" in rep["error"]
+    assert "no autopilot connected" in rep.error
 
 
 def test_lockstep_with_the_shipped_policy_equals_inprocess(scenario) -> None:
-    from sitl_bridge.cli import resolve_controller
     from sitl_bridge.policy import default_policy_dir
 
     if not default_policy_dir().is_dir():

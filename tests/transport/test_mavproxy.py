@@ -21,7 +21,7 @@ MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 def test_mavproxy_fetches_params_and_sees_heartbeat(tmp_path) -> None:
     gcs_port, sim_port = free_udp_port(), free_udp_port()
     up = subprocess.Popen(
-        [sys.executable, "-m", "sitl_bridge.transport.processes", "up", "paper-step", "--no-pilot", "--realtime",
+        [sys.executable, "-m", "sitl_bridge", "up", "paper-step", "--no-pilot", "--realtime",
          "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--sim-port", str(sim_port), "--duration", "60",
          "--out", str(tmp_path / "run"), "--controller", "adrc"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

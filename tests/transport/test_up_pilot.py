@@ -10,7 +10,7 @@ import numpy as np
 
 from sitl_bridge.config import load_scenario
 from sitl_bridge.transport.link import free_udp_port
-from sitl_bridge.transport.processes import up
+from sitl_bridge.transport.sitl import up
 
 
 def test_up_with_pilot_flies_the_profile(tmp_path) -> None:

@@ -8,6 +8,7 @@ import random
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_bridge.core.frames import euler_to_quat
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.transport import codec, wire
 
@@ -16,7 +17,7 @@ def _state(r: random.Random) -> VehicleState:
     return VehicleState(
         r.uniform(0, 100), r.uniform(-500, 500), r.uniform(-500, 500), r.uniform(-100, 0),
         r.uniform(-20, 20), r.uniform(-20, 20), r.uniform(-5, 5),
-        *codec.euler_to_quat(r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(-3, 3)),
+        *euler_to_quat(r.uniform(-1, 1), r.uniform(-1, 1), r.uniform(-3, 3)),
         0.0, 0.0, 0.0, r.uniform(-3, 3), r.uniform(-3, 3), r.uniform(-3, 3),
         r.uniform(-20, 20), r.uniform(-20, 20), r.uniform(-30, 5), 0.0, 0.0, 0.0, 0.0, r.uniform(0, 100),
     )  # fmt: skip
@@ -29,11 +30,11 @@ def test_pack_state_is_byte_for_byte_pymavlink() -> None:
         s = _state(r)
         seq = k % 256
         mav.seq = seq
-        hsq, sensor = codec.encode_state(s)
+        hsq, sensor = wire.encode_state(s)
         ref = hsq.pack(mav)
         mav.seq = (seq + 1) % 256
         ref += sensor.pack(mav)
-        assert codec.pack_state(s, seq, 1, 51) == ref
+        assert wire.pack_state(s, seq, 1, 51) == ref
 
 
 @pytest.mark.parametrize("armed", [True, False])
@@ -44,8 +45,8 @@ def test_pack_actuators_is_byte_for_byte_pymavlink(armed: bool) -> None:
         motors = tuple(r.choice([0.0, 800.0, r.uniform(0, 900), math.nan]) for _ in range(4))
         t_us = r.randrange(0, 2**40)
         mav.seq = k % 256
-        ref = codec.encode_actuators(t_us, motors, armed).pack(mav)
-        assert codec.pack_actuators(t_us, motors, armed, k % 256, 7, 1) == ref
+        ref = wire.encode_actuators(t_us, motors, armed).pack(mav)
+        assert wire.pack_actuators(t_us, motors, armed, k % 256, 7, 1) == ref
 
 
 def _same_fields(fast, ref) -> None:
@@ -64,7 +65,7 @@ def test_parse_gives_pymavlink_fields() -> None:
     r = random.Random(5)
     rx = mavlink.MAVLink(None)
     for k in range(200):
-        data = codec.pack_state(_state(r), k % 256, 1, 51) + codec.pack_actuators(k, (r.uniform(0, 800),) * 4, True, 9, 1, 1)
+        data = wire.pack_state(_state(r), k % 256, 1, 51) + wire.pack_actuators(k, (r.uniform(0, 800),) * 4, True, 9, 1, 1)
         fast = wire.parse_datagram(data)
         ref = rx.parse_buffer(data)
         assert fast is not None and len(fast) == len(ref) == 3
@@ -78,7 +79,7 @@ def test_parse_gives_pymavlink_fields() -> None:
 
 
 def test_anything_else_falls_back_to_pymavlink() -> None:
-    good = codec.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
+    good = wire.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
     hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
     bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
     for data in (hb, good + hb, bad_crc, good[:-3], b"garbage!" * 3, b"", bytes([0xFE]) + good[1:]):

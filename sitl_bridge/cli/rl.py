@@ -1,4 +1,4 @@
-"""``sitl-bridge train`` and ``sitl-bridge evaluate`` (registered by sitl_bridge.cli)."""
+"""``sitl-bridge train`` and ``sitl-bridge evaluate``: training and evaluating gain policies."""
 
 from __future__ import annotations
 
@@ -6,13 +6,9 @@ import argparse
 import logging
 from pathlib import Path
 
+from sitl_bridge.errors import UsageError
+
 log = logging.getLogger(__name__)
-
-
-def _usage(msg: str) -> Exception:
-    from sitl_bridge.cli import UsageError
-
-    return UsageError(msg)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -23,7 +19,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         cfg = load_train_config(args.config, timesteps=args.timesteps, seed=args.seed, algo=args.algo)
     except TrainConfigError as exc:
-        raise _usage(str(exc)) from None
+        raise UsageError(str(exc)) from None
     if args.no_progress:
         import dataclasses
 
@@ -37,25 +33,21 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Evaluate a policy folder against the fixed-gain ADRC and print the table."""
-    from sitl_bridge.config import ScenarioError
     from sitl_bridge.policy import PolicyError, load_policy
     from sitl_bridge.rl.train import PAPER_SCENARIOS, evaluate, format_table
 
     try:
         d, actor, _ = load_policy(args.policy)
     except PolicyError as exc:
-        raise _usage(str(exc)) from None
+        raise UsageError(str(exc)) from None
     scenarios = tuple(args.scenarios) if args.scenarios else PAPER_SCENARIOS
-    try:
-        ev = evaluate(actor, scenarios)
-    except ScenarioError:
-        raise
+    ev = evaluate(actor, scenarios)
     print(f"policy {d}")
     print(format_table(ev))
     return 0
 
 
-def add_subcommands(sub) -> None:
+def register(sub) -> None:
     """Register ``train`` and ``evaluate`` on the top-level subparsers."""
     t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
     t.add_argument("--config", default=None, help="TOML training configuration (unknown keys rejected)")

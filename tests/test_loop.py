@@ -7,12 +7,14 @@ import math
 import numpy as np
 import pytest
 
+from sitl_bridge.builders import make_controller
 from sitl_bridge.cli import main
 from sitl_bridge.config import load_scenario
 from sitl_bridge.core.profiles import TorqueWindow
+from sitl_bridge.loop import run_inprocess
 from sitl_bridge.output import read_trace_csv, write_run
 from sitl_bridge.paths import scenarios_dir
-from sitl_bridge.runner import TRACE_COLUMNS, make_controller, run_inprocess
+from sitl_bridge.results import TRACE_COLUMNS
 
 SHIPPED = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
 

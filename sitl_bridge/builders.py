@@ -1,0 +1,105 @@
+"""Builders: what a scenario and a command's choices turn into (FDM configuration, controller).
+
+Every command that flies something -- ``run``, ``up``, the autopilot process, training,
+evaluation, replay -- builds its controller and its FDM configuration here, so a choice
+means the same everywhere. ``resolve_controller`` is the one place that knows "the best
+available controller" (the shipped DDPG policy when it is there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from sitl_bridge.config import CONTROLLERS, Scenario
+from sitl_bridge.core.controller import AdrcGains, AttitudeController, ControllerSpec, GainScheduler
+from sitl_bridge.core.params import NOMINAL
+from sitl_bridge.errors import UsageError
+from sitl_bridge.policy import PolicyError, default_policy_dir, load_scheduler
+from sitl_bridge.sim.fdm import FDMConfig
+
+
+def fdm_config(scenario: Scenario) -> FDMConfig:
+    """The FDM configuration a scenario asks for."""
+    return FDMConfig(
+        physics_rate_hz=scenario.sim.physics_rate_hz,
+        initial_altitude_m=scenario.sim.initial_altitude_m,
+        mass_scale=scenario.payload.mass_scale,
+        inertia_scale=scenario.payload.inertia_scale,
+        cg_offset_m=scenario.payload.cg_offset_m,
+        rotor_time_constant_s=scenario.sim.rotor_time_constant_s,
+        wind_speed_m_s=scenario.wind.speed_m_s,
+        wind_from_rad=scenario.wind.from_rad,
+        turbulence=scenario.wind.turbulence,
+        seed=scenario.seed,
+    )
+
+
+def controller_spec(scenario: Scenario, name: str | None = None) -> ControllerSpec:
+    """Controller spec from the scenario's [controller] table, optionally another name.
+
+    ``b``/``b_yaw`` are the model gains of ADRC and MPC alike; ``mpc_*`` keys set the MPC.
+    """
+    from sitl_bridge.core.controller import MpcGains
+
+    cfg = scenario.controller
+    gains = AdrcGains(
+        b_roll=cfg.b, b_pitch=cfg.b, b_yaw=cfg.b_yaw,
+        wc_roll_rad_s=cfg.wc, wc_pitch_rad_s=cfg.wc, wc_yaw_rad_s=cfg.wc_yaw,
+        td_wn_rad_s=cfg.td_wn,
+    )  # fmt: skip
+    mpc = MpcGains(
+        b_roll=cfg.b, b_pitch=cfg.b, b_yaw=cfg.b_yaw,
+        horizon=cfg.mpc_horizon, pred_dt_s=cfg.mpc_pred_dt_s,
+        q_angle=cfg.mpc_q_angle, q_rate=cfg.mpc_q_rate, r=cfg.mpc_r,
+        use_td=cfg.mpc_td, td_wn_rad_s=cfg.td_wn,
+    )  # fmt: skip
+    return ControllerSpec(name=name or cfg.name, adrc=gains, mpc=mpc)
+
+
+def make_controller(
+    scenario: Scenario, name: str | None = None, scheduler: GainScheduler | None = None
+) -> AttitudeController:
+    """Build the scenario's controller (``name`` overrides the scenario's choice)."""
+    return AttitudeController(controller_spec(scenario, name), scenario.sim.control_dt_s, NOMINAL, scheduler)
+
+
+def best_controller_name(scenario: Scenario, policy: str | None = None) -> str:
+    """The controller ``name=None`` stands for.
+
+    ``ddpg-adrc`` when a policy is given, or when the scenario asks for the plain ADRC and
+    the shipped policy is there; else the scenario's own controller.
+    """
+    name = scenario.controller.name
+    if policy is not None:
+        return "ddpg-adrc"
+    if name == "adrc" and default_policy_dir().is_dir():
+        return "ddpg-adrc"
+    return name
+
+
+def resolve_controller(scenario: Scenario, name: str | None, policy: str | None) -> AttitudeController:
+    """Build the controller a command asks for; ``name=None`` means the best available.
+
+    Raises
+    ------
+    UsageError
+        Unknown controller name, or a policy that does not load.
+    """
+    if name is not None and name not in CONTROLLERS:
+        raise UsageError(f"unknown controller {name!r} (choose from {', '.join(CONTROLLERS)})")
+    if name is None:
+        name = best_controller_name(scenario, policy)
+    if name == "ddpg-adrc":
+        try:
+            scheduler = load_scheduler(policy or scenario.controller.policy, scenario)
+        except PolicyError as exc:
+            raise UsageError(str(exc)) from None
+        return make_controller(scenario, "ddpg-adrc", scheduler)
+    return make_controller(scenario, name)
+
+
+def with_duration(scenario: Scenario, duration_s: float | None) -> Scenario:
+    """The scenario with its duration overridden (None: unchanged)."""
+    if duration_s is None:
+        return scenario
+    return dataclasses.replace(scenario, duration_s=duration_s)

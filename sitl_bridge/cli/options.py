@@ -1,0 +1,79 @@
+"""Command-line options shared by several commands, each defined once.
+
+Argument types here check values at parse time (a bad value is one line, exit status 2,
+before anything starts): finite positive durations and speeds, UDP ports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+from typing import NoReturn
+
+from sitl_bridge.config import CONTROLLERS
+from sitl_bridge.errors import UsageError
+
+DEFAULT_SCENARIO = "paper-step"
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors raise :class:`UsageError` (one line, exit 2 in ``main``)."""
+
+    def error(self, message: str) -> NoReturn:
+        """Raise the parse error as a UsageError naming the flag: ``--speed must be ...``."""
+        raise UsageError(re.sub(r"^argument ([^:]+): ", r"\1 ", message))
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (durations, speeds)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return value
+
+
+def add_scenario(parser: argparse.ArgumentParser, positional: bool = True) -> None:
+    """The scenario to fly: a file or the name of a shipped scenario (default paper-step)."""
+    help_text = f"scenario file or shipped name (default {DEFAULT_SCENARIO})"
+    if positional:
+        parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=help_text)
+    else:
+        parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help=help_text)
+
+
+def add_controller(parser: argparse.ArgumentParser) -> None:
+    """``--controller`` and ``--policy``."""
+    parser.add_argument("--controller", default=None, help=f"{', '.join(CONTROLLERS)} (default: best available)")
+    parser.add_argument("--policy", default=None, help="policy folder or name for ddpg-adrc (default policies/ddpg-adrc)")
+
+
+def add_duration(parser: argparse.ArgumentParser) -> None:
+    """``--duration``: override the scenario duration."""
+    parser.add_argument("--duration", type=positive_float, default=None, help="override the scenario duration, s")
+
+
+def add_out(parser: argparse.ArgumentParser, default_text: str) -> None:
+    """``--out``: the output folder."""
+    parser.add_argument("--out", default=None, help=f"output folder (default {default_text})")
+
+
+def add_pace(parser: argparse.ArgumentParser) -> None:
+    """``--realtime``, ``--speed``, ``--no-lockstep``."""
+    parser.add_argument("--realtime", action="store_true", help="pace the simulation to wall clock (x --speed)")
+    parser.add_argument("--speed", type=positive_float, default=None, help="real-time factor wanted (implies --realtime)")
+    parser.add_argument(
+        "--no-lockstep",
+        dest="lockstep",
+        action="store_false",
+        help="with --realtime: hold the last command when an answer is late",
+    )
+
+
+def pace(args: argparse.Namespace) -> tuple[bool, float]:
+    """(realtime, speed) from the pacing options."""
+    speed = 1.0 if args.speed is None else float(args.speed)
+    return bool(args.realtime or args.speed is not None), speed

@@ -1,0 +1,314 @@
+"""The in-process loop: one scenario, JSBSim and the controller stepped together in sim time.
+
+Data flow of one control step k (t_k = k dt):
+
+    scenario tables (command, torque at t_k) -> controller.update(observed state, setpoint)
+    -> rotor commands -> FDM (substeps physics steps) -> state at t_{k+1}
+
+The step is two stages: :class:`ControllerStage` (setpoint and controller update) and
+:class:`SimulatorStage` (disturbance, rotor commands, physics). :class:`ScenarioLoop` chains
+them in one process for ``run``, the gymnasium environment and the benchmarks; the MAVLink
+processes run the same two stages on either side of the link, so a lockstep run and an
+in-process run give the same numbers. The controller sees the state through ``observe``
+(by default exactly what the MAVLink codec delivers, :func:`~sitl_bridge.transport.codec.
+quantize_state`, computed without pymavlink). A run returns a
+:class:`~sitl_bridge.results.RunResult`; ``sitl_bridge.output`` writes its files once.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_bridge.builders import fdm_config, make_controller
+from sitl_bridge.config import Scenario
+from sitl_bridge.core.controller import AttitudeController
+from sitl_bridge.core.profiles import command_table, torque_table
+from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
+from sitl_bridge.results import Recorder, RunResult, result_from_trace
+from sitl_bridge.sim.fdm import QuadrotorFDM
+from sitl_bridge.transport.codec import quantize_motors, quantize_state
+
+
+@dataclass(frozen=True)
+class ScenarioTables:
+    """A scenario's inputs on the control-time grid.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (n,)
+    commands_rad : ndarray, shape (n, 3)
+        Raw roll, pitch, yaw commands.
+    torques_nm : ndarray, shape (n, 3)
+        Body torque disturbance, FRD.
+    thrust : ndarray, shape (n,), or None
+        Commanded collective 0..1, or None for altitude hold.
+    """
+
+    t_s: np.ndarray
+    commands_rad: np.ndarray
+    torques_nm: np.ndarray
+    thrust: np.ndarray | None
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> ScenarioTables:
+        """Evaluate every profile of ``scenario`` at the control steps."""
+        t = np.arange(scenario.n_control_steps) * scenario.sim.control_dt_s
+        thrust = None
+        if scenario.thrust_steps is not None:
+            thrust = np.zeros_like(t)
+            for t0, v in scenario.thrust_steps:
+                thrust[t >= t0 - 1e-12] = v
+        return cls(t, command_table(scenario.commands, t), torque_table(scenario.disturbances, t), thrust)
+
+    def __post_init__(self) -> None:
+        # Per-step Python objects built once: indexing numpy scalars in the loop is slow.
+        c = self.commands_rad.tolist()
+        th = [None] * len(c) if self.thrust is None else self.thrust.tolist()
+        sps = tuple(AttitudeSetpoint(r, p, y, t) for (r, p, y), t in zip(c, th))
+        object.__setattr__(self, "_setpoints", sps)
+        object.__setattr__(self, "_torques", tuple(tuple(x) for x in self.torques_nm.tolist()))
+
+    def setpoint(self, k: int) -> AttitudeSetpoint:
+        """The setpoint at control step k."""
+        return self._setpoints[k]
+
+    def torque(self, k: int) -> tuple[float, float, float]:
+        """The disturbance torque at control step k, N m."""
+        return self._torques[k]
+
+
+def diverged_reason(s: VehicleState, limit_rad: float) -> str:
+    """Empty string if the state is fine, else why the run must stop."""
+    if not (abs(s.roll_rad) <= limit_rad and abs(s.pitch_rad) <= limit_rad):
+        if not (math.isfinite(s.roll_rad) and math.isfinite(s.pitch_rad)):
+            return f"non-finite attitude at t = {s.t_s:.3f} s"
+        return (
+            f"attitude beyond {math.degrees(limit_rad):.0f} deg at t = {s.t_s:.3f} s "
+            f"(roll {math.degrees(s.roll_rad):.1f}, pitch {math.degrees(s.pitch_rad):.1f} deg)"
+        )
+    if not (math.isfinite(s.alt_m) and math.isfinite(s.yaw_rad)):
+        return f"non-finite state at t = {s.t_s:.3f} s"
+    return ""
+
+
+def step_index(t_s: float, dt_s: float) -> int:
+    """Control step index of a sim time (robust to the us rounding of MAVLink's time_usec)."""
+    return int(round(t_s / dt_s))
+
+
+class ControllerStage:
+    """Controller stage of a control step: the scenario setpoint and the controller update.
+
+    This is what the autopilot process runs per received state; :class:`ScenarioLoop`
+    chains it with :class:`SimulatorStage` in one process.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : AttitudeController, optional
+        Default: the scenario's controller.
+    tables : ScenarioTables, optional
+        Default: evaluated from ``scenario``.
+    """
+
+    def __init__(
+        self, scenario: Scenario, controller: AttitudeController | None = None, tables: ScenarioTables | None = None
+    ) -> None:
+        self.scenario = scenario
+        self.controller = controller if controller is not None else make_controller(scenario)
+        self.tables = tables if tables is not None else ScenarioTables.from_scenario(scenario)
+        self.dt_s = scenario.sim.control_dt_s
+        self.n_steps = min(scenario.n_control_steps, len(self.tables.t_s))
+
+    def reset(self, observed: VehicleState) -> None:
+        """Initialise the controller at the first observed state (holds the start height)."""
+        self.controller.reset(observed, alt_ref_m=self.scenario.sim.initial_altitude_m)
+
+    def setpoint(self, k: int) -> AttitudeSetpoint:
+        """Scenario setpoint at step k (the last one after the end)."""
+        return self.tables._setpoints[min(max(k, 0), self.n_steps - 1)]
+
+    def control(
+        self, k: int, observed: VehicleState, sp: AttitudeSetpoint | None = None
+    ) -> tuple[AttitudeSetpoint, ControlOutput]:
+        """One controller update at step k; ``sp`` overrides the scenario setpoint."""
+        if sp is None:
+            sp = self.tables._setpoints[k] if 0 <= k < self.n_steps else self.setpoint(k)
+        return sp, self.controller.update(observed, sp)
+
+
+class SimulatorStage:
+    """Simulator stage of a control step: disturbance torque, rotor commands, physics substeps.
+
+    This is what the simulator process runs per received actuator message.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    tables : ScenarioTables, optional
+    fdm : QuadrotorFDM, optional
+        Reuse an FDM (it is reset); default a new one from ``scenario``.
+    """
+
+    _ZERO = (0.0, 0.0, 0.0)
+
+    def __init__(self, scenario: Scenario, tables: ScenarioTables | None = None, fdm: QuadrotorFDM | None = None) -> None:
+        self.scenario = scenario
+        self.tables = tables if tables is not None else ScenarioTables.from_scenario(scenario)
+        self.fdm = fdm if fdm is not None else QuadrotorFDM(fdm_config(scenario))
+        self.n_sub = scenario.sim.substeps
+        self.n_steps = min(scenario.n_control_steps, len(self.tables.t_s))
+        self.limit_rad = math.radians(scenario.sim.divergence_deg)
+        self._last_torque = self._ZERO
+        self.state: VehicleState | None = None
+
+    def reset(self) -> VehicleState:
+        """Start the FDM at the scenario's initial conditions; returns state_0."""
+        self.fdm.set_disturbance_torque(0.0, 0.0, 0.0)
+        self._last_torque = self._ZERO
+        self.state = self.fdm.reset()
+        return self.state
+
+    def torque(self, k: int) -> tuple[float, float, float]:
+        """Disturbance torque at step k, N m (zero after the end)."""
+        return self.tables._torques[k] if 0 <= k < self.n_steps else self._ZERO
+
+    def diverged(self, state: VehicleState) -> str:
+        """Why the run must stop at ``state`` ('' if it need not)."""
+        lim = self.limit_rad
+        if -lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m:
+            return ""
+        return diverged_reason(state, lim)
+
+    def advance(self, k: int, motors: tuple[float, ...]) -> VehicleState:
+        """Apply step k's torque and rotor commands (rad/s), step the physics; return state_{k+1}."""
+        tq = self.torque(k)
+        fdm = self.fdm
+        if tq != self._last_torque:
+            fdm.set_disturbance_torque(*tq)
+            self._last_torque = tq
+        fdm.set_rotor_commands(*motors)
+        fdm.step(self.n_sub)
+        self.state = fdm.state()
+        return self.state
+
+    def close(self) -> None:
+        """Release JSBSim."""
+        self.fdm.close()
+
+
+class ScenarioLoop:
+    """The scenario stepped one control step at a time: :class:`ControllerStage` then
+    :class:`SimulatorStage`, in one process. Shared by ``run``, the gymnasium environment and the
+    benchmarks; the MAVLink processes run the same two stages on either side of the link.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : AttitudeController
+    observe : callable, optional
+        What the controller sees of the true state; default the MAVLink codec's round trip.
+    actuate : callable, optional
+        What the FDM receives of the rotor commands; default the codec's round trip.
+    tables : ScenarioTables, optional
+        Inputs on the control grid (default: evaluated from ``scenario``).
+    fdm : QuadrotorFDM, optional
+        Reuse an FDM (it is reset); default a new one from ``scenario``.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        controller: AttitudeController,
+        observe: Callable[[VehicleState], VehicleState] | None = None,
+        actuate: Callable[[tuple], tuple] | None = None,
+        tables: ScenarioTables | None = None,
+        fdm: QuadrotorFDM | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.controller = controller
+        self.observe = observe or quantize_state
+        self.actuate = actuate or quantize_motors
+        self.tables = tables if tables is not None else ScenarioTables.from_scenario(scenario)
+        self.controller_stage = ControllerStage(scenario, controller, self.tables)
+        self.simulator_stage = SimulatorStage(scenario, self.tables, fdm)
+        self.fdm = self.simulator_stage.fdm
+        self.n_steps = self.simulator_stage.n_steps
+        self.k = 0
+        self.state: VehicleState | None = None
+
+    def reset(self) -> VehicleState:
+        """Back to the scenario's start; returns the true initial state."""
+        self.state = self.simulator_stage.reset()
+        self.controller_stage.reset(self.observe(self.state))
+        self.k = 0
+        return self.state
+
+    def step(self, recorder: Recorder | None = None) -> str:
+        """Fly control step k: control from the state at t_k, then physics to t_{k+1}.
+
+        Returns an empty string, or the reason the run must stop (divergence); the row of
+        step k (state at t_k, its command and control) goes to ``recorder``.
+        """
+        k = self.k
+        state = self.state
+        sp, out = self.controller_stage.control(k, self.observe(state))
+        motors = self.actuate(out.motor_rad_s)
+        stage = self.simulator_stage
+        if recorder is not None:
+            recorder.record(state, sp, out, motors, stage.torque(k))
+        reason = stage.diverged(state)
+        if reason:
+            return reason
+        self.state = stage.advance(k, motors)
+        self.k = k + 1
+        return ""
+
+    @property
+    def done(self) -> bool:
+        """True when the scenario's duration has been flown."""
+        return self.k >= self.n_steps
+
+    def close(self) -> None:
+        """Release the FDM."""
+        self.simulator_stage.close()
+
+
+def run_inprocess(
+    scenario: Scenario,
+    controller: AttitudeController | None = None,
+    observe: Callable[[VehicleState], VehicleState] | None = None,
+    actuate: Callable[[tuple], tuple] | None = None,
+) -> RunResult:
+    """Fly scenario ``scenario`` with JSBSim and the controller in this process.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : AttitudeController, optional
+        Default: :func:`make_controller` of the scenario.
+    observe, actuate : callable, optional
+        See :class:`ScenarioLoop`.
+    """
+    ctrl = controller if controller is not None else make_controller(scenario)
+    loop = ScenarioLoop(scenario, ctrl, observe, actuate)
+    rec = Recorder()
+    reason = ""
+    wall0 = time.perf_counter()
+    try:
+        loop.reset()
+        while not loop.done:
+            reason = loop.step(rec)
+            if reason:
+                break
+    finally:
+        loop.close()
+    wall = time.perf_counter() - wall0
+    return result_from_trace(scenario, ctrl.name, rec.arrays(), wall, reason, extra={"saturated_steps": ctrl.saturation_count})
+
+

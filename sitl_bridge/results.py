@@ -1,0 +1,257 @@
+"""A run's record and result: the trace schema, the recorder, :class:`RunResult`.
+
+One schema serves every producer of a trace: the in-process loop records whole rows; the
+simulator process records the columns it knows (:data:`SIM_COLUMNS`: the true state, the
+rotor commands the FDM received, the disturbance) and the autopilot process the columns it
+knows (:data:`CONTROL_COLUMNS`: the setpoint and what the controller did), both into the
+same row layout with NaN elsewhere; :func:`merge_records` joins the two by control step.
+Column names carry their units. ``sitl_bridge.output`` writes the files of a result.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sitl_bridge.config import Scenario
+from sitl_bridge.core.metrics import TERMINATION_PENALTY, TrackingMetrics, paper_metrics, rewards, tracking_metrics
+from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
+
+log = logging.getLogger(__name__)
+
+#: Every column of a trace, in ``trace.csv`` order.
+TRACE_COLUMNS = (
+    "t_s",
+    "roll_rad", "pitch_rad", "yaw_rad",
+    "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad",
+    "p_rad_s", "q_rad_s", "r_rad_s",
+    "north_m", "east_m", "alt_m", "vd_m_s",
+    "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s",
+    "motor1_cmd_rad_s", "motor2_cmd_rad_s", "motor3_cmd_rad_s", "motor4_cmd_rad_s",
+    "thrust_n",
+    "b_roll", "wc_roll", "z3_roll", "u_roll",
+    "b_pitch", "wc_pitch", "z3_pitch", "u_pitch",
+    "b_yaw", "wc_yaw", "z3_yaw", "u_yaw",
+    "dist_x_nm", "dist_y_nm", "dist_z_nm",
+)  # fmt: skip
+#: Columns the controller side produces (setpoint and controller output).
+CONTROL_COLUMNS = (
+    "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad", "thrust_n",
+    "b_roll", "wc_roll", "z3_roll", "u_roll",
+    "b_pitch", "wc_pitch", "z3_pitch", "u_pitch",
+    "b_yaw", "wc_yaw", "z3_yaw", "u_yaw",
+)  # fmt: skip
+#: Columns the simulator side produces (everything else, ``t_s`` included).
+SIM_COLUMNS = tuple(c for c in TRACE_COLUMNS if c not in CONTROL_COLUMNS)
+COLUMN_INDEX = {c: i for i, c in enumerate(TRACE_COLUMNS)}
+_CONTROL_IDX = np.array([COLUMN_INDEX[c] for c in CONTROL_COLUMNS])
+_NAN = math.nan
+
+
+class Recorder:
+    """Collects trace rows (layout :data:`TRACE_COLUMNS`); the array is built once at the end."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: tuple) -> None:
+        """Append the whole row of one control step (the in-process loop)."""
+        b, wc, z3 = out.b, out.wc, out.z3
+        self.rows.append((
+            s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, sp.roll_rad, sp.pitch_rad, sp.yaw_rad,
+            s.p_rad_s, s.q_rad_s, s.r_rad_s, s.north_m, s.east_m, s.alt_m, s.vd_m_s,
+            s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s, *motors, out.thrust_n,
+            b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
+            dist[0], dist[1], dist[2],
+        ))  # fmt: skip
+
+    def record_sim(self, s: VehicleState, motors: tuple, dist: tuple) -> None:
+        """Append the simulator's part of a row (control columns NaN)."""
+        n = _NAN
+        self.rows.append((
+            s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, n, n, n,
+            s.p_rad_s, s.q_rad_s, s.r_rad_s, s.north_m, s.east_m, s.alt_m, s.vd_m_s,
+            s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s, *motors, n,
+            n, n, n, n, n, n, n, n, n, n, n, n, dist[0], dist[1], dist[2],
+        ))  # fmt: skip
+
+    def record_control(self, t_s: float, sp: AttitudeSetpoint, out: ControlOutput) -> None:
+        """Append the controller's part of a row (``t_s`` as the controller saw it; the rest NaN)."""
+        n = _NAN
+        b, wc, z3 = out.b, out.wc, out.z3
+        self.rows.append((
+            t_s, n, n, n, sp.roll_rad, sp.pitch_rad, sp.yaw_rad, n, n, n, n, n, n, n, n, n, n, n, n, n, n, n,
+            out.thrust_n, b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
+            n, n, n,
+        ))  # fmt: skip
+
+    def clear(self) -> None:
+        """Forget every row (the flight restarted)."""
+        self.rows.clear()
+
+    def array(self) -> np.ndarray:
+        """All rows, shape (n, len(TRACE_COLUMNS))."""
+        if not self.rows:
+            return np.zeros((0, len(TRACE_COLUMNS)))
+        return np.asarray(self.rows, dtype=float)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Column name -> array, shape (n,)."""
+        return columns(self.array())
+
+    def save(self, path: str | Path, report: Any) -> None:
+        """Write the rows and a report (a dataclass with ``to_dict`` or a dict) to ``path`` (.npz)."""
+        doc = report.to_dict() if hasattr(report, "to_dict") else report
+        np.savez(path, rows=self.array(), report=np.array(json.dumps(doc, default=str)))
+
+
+def columns(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Rows of layout :data:`TRACE_COLUMNS` -> column name -> array."""
+    return {c: rows[:, i] for i, c in enumerate(TRACE_COLUMNS)}
+
+
+def load_record(path: str | Path) -> tuple[np.ndarray, dict]:
+    """Read what :meth:`Recorder.save` wrote: (rows, report dict)."""
+    with np.load(path) as data:
+        return np.array(data["rows"]), json.loads(str(data["report"]))
+
+
+def merge_records(sim_rows: np.ndarray, control_rows: np.ndarray | None, dt_s: float) -> tuple[np.ndarray, int]:
+    """Join simulator rows with controller rows of the same control step.
+
+    Parameters
+    ----------
+    sim_rows, control_rows : ndarray, shape (n, len(TRACE_COLUMNS))
+        Rows of each side (the other side's columns NaN). For a step recorded twice on the
+        controller side, the last row counts.
+    dt_s : float
+        Control step, s (steps are ``round(t_s / dt_s)``, robust to MAVLink's us rounding).
+
+    Returns
+    -------
+    rows : ndarray
+        One row per simulator row, control columns filled where the controller has them.
+    missing : int
+        Simulator rows without a controller row (their control columns stay NaN).
+    """
+    rows = np.array(sim_rows, dtype=float, copy=True)
+    if rows.shape[0] == 0:
+        return rows, 0
+    k_sim = np.rint(rows[:, 0] / dt_s).astype(np.int64)
+    found = np.zeros(rows.shape[0], dtype=bool)
+    if control_rows is not None and len(control_rows):
+        k_ctrl = np.rint(control_rows[:, 0] / dt_s).astype(np.int64)
+        last = {int(k): i for i, k in enumerate(k_ctrl)}
+        idx = np.array([last.get(int(k), -1) for k in k_sim])
+        found = idx >= 0
+        rows[np.ix_(found, _CONTROL_IDX)] = control_rows[np.ix_(idx[found], _CONTROL_IDX)]
+    return rows, int((~found).sum())
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced: the trace and the figures derived from it.
+
+    ``metrics`` are SI integrals per commanded axis; ``paper_metrics`` the paper's convention
+    plus ``reward`` (eqs. 9-11, -1000 if the run diverged).
+    """
+
+    scenario: str
+    controller: str
+    dt_s: float
+    trace: dict[str, np.ndarray]
+    sim_time_s: float
+    wall_time_s: float
+    diverged: bool
+    reason: str = ""
+    commanded_axes: tuple[int, ...] = ()
+    transport: str = "inprocess"
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    def errors_rad(self) -> np.ndarray:
+        """Tracking error against the raw command, shape (n, 3), yaw wrapped."""
+        tr = self.trace
+        e = np.stack([tr[f"{a}_cmd_rad"] - tr[f"{a}_rad"] for a in AXES], axis=1)
+        e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        return e
+
+    def metrics(self) -> dict[str, TrackingMetrics]:
+        """SI ITAE/ITSE/IAE per commanded axis."""
+        e = self.errors_rad()
+        return {AXES[i]: tracking_metrics(self.trace["t_s"], e[:, i], self.dt_s) for i in self.commanded_axes}
+
+    def paper_metrics(self) -> dict[str, TrackingMetrics]:
+        """The paper-convention figures per commanded axis."""
+        e = self.errors_rad()
+        return {AXES[i]: paper_metrics(self.trace["t_s"], e[:, i], self.dt_s) for i in self.commanded_axes}
+
+    def reward(self) -> float:
+        """Total reward of eqs. 9-11 over the run, at 1 kHz-equivalent weighting."""
+        r = float(rewards(self.errors_rad()).sum()) * (self.dt_s * 1000.0)
+        return r + (TERMINATION_PENALTY if self.diverged else 0.0)
+
+    def summary(self) -> dict:
+        """The ``summary.json`` document."""
+        pm = {k: v.as_dict() for k, v in self.paper_metrics().items()}
+        pm["reward"] = self.reward()
+        return {
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "transport": self.transport,
+            "sim_time_s": self.sim_time_s,
+            "wall_time_s": self.wall_time_s,
+            "realtime_factor": self.realtime_factor,
+            "diverged": self.diverged,
+            "reason": self.reason,
+            "control_rate_hz": round(1.0 / self.dt_s),
+            "steps": int(len(self.trace["t_s"])),
+            "metrics": {k: v.as_dict() for k, v in self.metrics().items()},
+            "paper_metrics": pm,
+            **self.extra,
+        }
+
+
+def result_from_trace(
+    scenario: Scenario,
+    controller_name: str,
+    trace: dict[str, np.ndarray],
+    wall_s: float,
+    reason: str,
+    transport: str = "inprocess",
+    extra: dict | None = None,
+    diverged: bool | None = None,
+) -> RunResult:
+    """Wrap a finished trace of ``scenario`` into a :class:`RunResult`.
+
+    ``diverged`` defaults to "stopped for a reason"; ``extra`` goes into the summary.
+    """
+    if reason:
+        log.warning("%s stopped early: %s", scenario.name, reason)
+    n = len(trace["t_s"])
+    return RunResult(
+        scenario=scenario.name,
+        controller=controller_name,
+        dt_s=scenario.sim.control_dt_s,
+        trace=trace,
+        sim_time_s=n * scenario.sim.control_dt_s,
+        wall_time_s=wall_s,
+        diverged=bool(reason) if diverged is None else diverged,
+        reason=reason,
+        commanded_axes=scenario.commanded_axes,
+        transport=transport,
+        extra=dict(extra or {}),
+    )

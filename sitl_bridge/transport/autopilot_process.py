@@ -1,0 +1,210 @@
+"""The autopilot process: :class:`~sitl_bridge.transport.autopilot.Autopilot` behind MAVLink.
+
+It talks to the simulator (``udpout:127.0.0.1:4560``) and to ground stations
+(``udpout:127.0.0.1:14550``). :class:`AutopilotProcess` owns the loop and the lockstep state
+of the simulator link: it pairs HIL_STATE_QUATERNION with HIL_SENSOR of the same
+``time_usec``, answers a re-sent state from its cached answer without running the
+controller again (a duplicate), notices a simulator restart (time going back), says hello
+until states arrive, and counts all of it in a
+:class:`~sitl_bridge.transport.reports.ControllerReport`.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_bridge.builders import resolve_controller
+from sitl_bridge.config import Scenario
+from sitl_bridge.loop import ControllerStage
+from sitl_bridge.transport import codec, wire
+from sitl_bridge.transport.autopilot import Autopilot
+from sitl_bridge.transport.launch import StopFlag
+from sitl_bridge.transport.link import Link, LinkStats, TlogWriter
+from sitl_bridge.transport.reports import ControllerReport
+from sitl_bridge.transport.sim_process import DEFAULT_SIM_PORT, END_TEXT
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SIM_CONNECT = f"udpout:127.0.0.1:{DEFAULT_SIM_PORT}"
+DEFAULT_GCS = "udpout:127.0.0.1:14550"
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Autopilot-process options.
+
+    Attributes
+    ----------
+    sim_url : str
+    gcs_urls : tuple of str
+    setpoints : {"gcs", "scenario"}
+    controller_name, policy : str or None
+        As :func:`sitl_bridge.builders.resolve_controller`.
+    tlog_path : str or None
+        Telemetry log of the GCS links.
+    armed : bool
+    exit_with_sim : bool
+        Quit when the simulator announces the end of the run.
+    tx_loss : float
+    loss_seed : int
+    sysid : int
+    spin_s : float
+        Busy-poll the simulator link this long before blocking, s.
+    wait_for_gcs : bool
+        Do not say hello to the simulator (so it does not start) before a GCS has spoken.
+    """
+
+    sim_url: str = DEFAULT_SIM_CONNECT
+    gcs_urls: tuple[str, ...] = (DEFAULT_GCS,)
+    setpoints: str = "gcs"
+    controller_name: str | None = None
+    policy: str | None = None
+    tlog_path: str | None = None
+    armed: bool = True
+    exit_with_sim: bool = False
+    tx_loss: float = 0.0
+    loss_seed: int = 2
+    sysid: int = 1
+    spin_s: float = 0.0
+    wait_for_gcs: bool = False
+
+
+class AutopilotProcess:
+    """The autopilot's links, its :class:`Autopilot` and the lockstep state of the sim link.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Supplies the controller, its gains and rates, and (``setpoints="scenario"``) the
+        command profile.
+    opts : ControllerOptions
+    """
+
+    def __init__(self, scenario: Scenario, opts: ControllerOptions) -> None:
+        self.opts = opts
+        controller = resolve_controller(scenario, opts.controller_name, opts.policy)
+        self.stage = ControllerStage(scenario, controller)
+        self.tlog = TlogWriter(opts.tlog_path) if opts.tlog_path else None
+        self.gcs_links = [Link(url, opts.sysid, 1, tlog=self.tlog) for url in opts.gcs_urls]
+        self.sim_link = Link(opts.sim_url, opts.sysid, 1, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed, fast_hil=True)
+        self.autopilot = Autopilot(self.stage, self.gcs_links, setpoint_source=opts.setpoints, armed=opts.armed,
+                                   sysid=opts.sysid)  # fmt: skip
+        self.report = ControllerReport(controller=controller.name)
+        # Lockstep state of the simulator link.
+        self.pending: dict[int, list] = {}
+        self.last_t_us: int | None = None
+        self.cached_answer: bytes | None = None
+        self.got_state = False
+        self.ended = False
+        self.gcs_heard = False
+        self._hello = wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE)
+
+    def on_sim_message(self, msg: Any) -> None:
+        """Handle one message from the simulator: a half of a state pair, or its end notice."""
+        mtype = msg.get_type()
+        if mtype == "HIL_STATE_QUATERNION" or mtype == "HIL_SENSOR":
+            slot = self.pending.setdefault(msg.time_usec, [None, None])
+            slot[0 if mtype == "HIL_STATE_QUATERNION" else 1] = msg
+            if slot[0] is not None and slot[1] is not None:
+                self._on_state_pair(msg.time_usec, slot[0], slot[1])
+        elif mtype == "STATUSTEXT" and END_TEXT in str(msg.text):
+            if self.opts.exit_with_sim:
+                self.ended = True
+            elif self.got_state:
+                self.autopilot.statustext(mavlink.MAV_SEVERITY_INFO, "simulator finished the run")
+                self.got_state = False
+
+    def _on_state_pair(self, t_us: int, state_msg: Any, sensor_msg: Any) -> None:
+        for old in [t for t in self.pending if t <= t_us]:
+            del self.pending[old]
+        if self.last_t_us is not None and t_us == self.last_t_us:
+            self.report.duplicates += 1
+            if self.cached_answer is not None:
+                self.sim_link.send_packed(self.cached_answer)
+            return
+        if self.last_t_us is not None and t_us < self.last_t_us:
+            log.warning("autopilot: sim time went back (%d -> %d us): simulator restarted", self.last_t_us, t_us)
+            self.report.restarts += 1
+            self.autopilot.initialised = False
+            self.autopilot.recorder.clear()
+        if not codec.state_is_valid(state_msg):
+            self.report.invalid_states += 1
+            self.autopilot.extra_dropped += 1
+            return
+        observed = codec.decode_state(state_msg, sensor_msg)
+        out = self.autopilot.on_state(t_us, observed)
+        seq = self.sim_link.next_seq()
+        self.cached_answer = wire.pack_actuators(t_us, out.motor_rad_s, self.autopilot.armed, seq, self.opts.sysid, 1)
+        self.sim_link.send_packed(self.cached_answer)
+        self.report.answers += 1
+        self.last_t_us = t_us
+        self.got_state = True
+
+    def run(self) -> ControllerReport:
+        """Serve both links until stopped (or the simulator's end, with ``exit_with_sim``)."""
+        opts = self.opts
+        sim_link = self.sim_link
+        gcs_socks = {link.conn.port: link for link in self.gcs_links}
+        all_socks = [sim_link.conn.port, *gcs_socks]
+        next_hello = 0.0
+        while not StopFlag.requested and not self.ended:
+            now = time.monotonic()
+            if now >= next_hello and not (opts.wait_for_gcs and not self.gcs_heard):
+                sim_link.send(self._hello)
+                next_hello = now + (1.0 if self.got_state else 0.05)
+            self.autopilot.service(now)
+            # Lockstep partner waiting: spin briefly on the sim link, then block on everything.
+            msgs = sim_link.poll(opts.spin_s) if self.got_state and opts.spin_s > 0 else []
+            try:
+                if msgs:
+                    ready = select.select(list(gcs_socks), [], [], 0.0)[0] if gcs_socks else []
+                else:
+                    ready = select.select(all_socks, [], [], 0.05)[0]
+            except InterruptedError:
+                continue
+            for sock in ready:
+                link = gcs_socks.get(sock)
+                if link is None:
+                    msgs.extend(sim_link.poll(0.0))
+                    continue
+                for m in link.poll(0.0):
+                    self.gcs_heard = True
+                    if m.get_type() != "HEARTBEAT":
+                        self.autopilot.handle_gcs(link, m)
+            for m in msgs:
+                self.on_sim_message(m)
+        return self.report
+
+    def close(self) -> ControllerReport:
+        """Close the links and the tlog; complete and return the report."""
+        ap = self.autopilot
+        rep = self.report
+        rep.sim_link = LinkStats(**asdict(self.sim_link.stats))
+        rep.gcs_links = [LinkStats(**asdict(link.stats)) for link in self.gcs_links]
+        rep.failsafes = ap.failsafe_count
+        rep.setpoints_received = ap.setpoints_received
+        rep.setpoints_rejected = ap.setpoints_rejected
+        rep.statustexts = ap.statustexts[-50:]
+        for link in [self.sim_link, *self.gcs_links]:
+            link.close()
+        if self.tlog is not None:
+            self.tlog.close()
+        return rep
+
+
+def serve_controller(scenario: Scenario, opts: ControllerOptions, record_path: str | None = None) -> ControllerReport:
+    """Run the autopilot process's loop until stopped (or the simulator's end, if asked)."""
+    process = AutopilotProcess(scenario, opts)
+    try:
+        process.run()
+    finally:
+        report = process.close()
+        if record_path is not None:
+            process.autopilot.recorder.save(record_path, report)
+    return report

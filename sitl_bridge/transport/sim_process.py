@@ -1,0 +1,190 @@
+"""The simulator process: JSBSim behind MAVLink HIL, in lockstep with one autopilot.
+
+Listens on ``udpin:127.0.0.1:4560`` (by default). Every control step it sends
+HIL_STATE_QUATERNION + HIL_SENSOR (one datagram, ``time_usec`` = sim time) and applies the
+HIL_ACTUATOR_CONTROLS answer for that ``time_usec`` with the
+:class:`~sitl_bridge.loop.SimulatorStage` of the in-process loop.
+
+Lockstep: the simulator does not step until the answer for the current ``time_usec`` has
+arrived; it re-sends the state after ``resend_timeout_s`` (the autopilot recognises the
+duplicate by its time stamp and answers from its cache); it waits for an autopilot to say
+hello before it starts; a stall longer than ``stall_limit_s`` ends the run with a clear
+message. With ``realtime`` a sleep-debt pacer holds it to ``speed`` x wall clock; without
+lockstep a late answer means the last command is held.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+
+from sitl_bridge.builders import with_duration
+from sitl_bridge.config import Scenario
+from sitl_bridge.loop import SimulatorStage
+from sitl_bridge.results import Recorder
+from sitl_bridge.transport import codec, wire
+from sitl_bridge.transport.launch import StopFlag
+from sitl_bridge.transport.link import Link, LinkStats
+from sitl_bridge.transport.reports import SimReport
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SIM_PORT = 4560
+DEFAULT_SIM_LISTEN = f"udpin:127.0.0.1:{DEFAULT_SIM_PORT}"
+#: STATUSTEXT the simulator sends when its run is over.
+END_TEXT = "sim: end of run"
+SIM_COMPID = 51
+
+
+class LockstepStallError(RuntimeError):
+    """No answer from the autopilot for longer than the stall limit."""
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Simulator-process options.
+
+    Attributes
+    ----------
+    url : str
+        Where the simulator listens.
+    lockstep : bool
+        Wait for every answer (else hold the last command when an answer is late).
+    realtime : bool
+        Pace to ``speed`` x wall clock with a sleep-debt pacer.
+    speed : float
+        Real-time factor wanted with ``realtime``.
+    resend_timeout_s : float
+        Re-send the state when no answer came within this wall time, s.
+    stall_limit_s : float
+        End the run when no answer came within this wall time, s.
+    startup_timeout_s : float
+        End when no autopilot has said hello within this wall time, s.
+    tx_loss : float
+        Injected loss probability of outgoing datagrams (tests).
+    loss_seed : int
+    duration_s : float or None
+        Override of the scenario duration, s.
+    spin_s : float
+        Busy-poll this long for an answer before blocking, s.
+    """
+
+    url: str = DEFAULT_SIM_LISTEN
+    lockstep: bool = True
+    realtime: bool = False
+    speed: float = 1.0
+    resend_timeout_s: float = 0.01
+    stall_limit_s: float = 10.0
+    startup_timeout_s: float = 30.0
+    tx_loss: float = 0.0
+    loss_seed: int = 1
+    duration_s: float | None = None
+    spin_s: float = 0.0
+
+
+def serve_sim(scenario: Scenario, opts: SimOptions, record_path: str | None = None) -> SimReport:
+    """Run the simulator process's loop; returns its report (also saved with the record).
+
+    The record (``.npz``, :meth:`~sitl_bridge.results.Recorder.save`) holds the simulator's
+    columns of every control step: the true state, the decoded rotor commands, the torque.
+    """
+    scenario = with_duration(scenario, opts.duration_s)
+    stage = SimulatorStage(scenario)
+    link = Link(opts.url, source_system=1, source_component=SIM_COMPID, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed,
+                spin_s=opts.spin_s, fast_hil=True)  # fmt: skip
+    recorder = Recorder()
+    report = SimReport()
+    dt_s = scenario.sim.control_dt_s
+    try:
+        # Wait for an autopilot to say hello (we learn its address from it).
+        t0 = time.monotonic()
+        while not link.conn.clients:
+            if StopFlag.requested:
+                raise KeyboardInterrupt
+            if time.monotonic() - t0 > opts.startup_timeout_s:
+                raise LockstepStallError(f"no autopilot connected to {link.url} within {opts.startup_timeout_s:g} s")
+            link.poll(0.05)
+        log.info("sim: autopilot connected on %s", link.url)
+        state = stage.reset()
+        last_motors: tuple = (0.0, 0.0, 0.0, 0.0)
+        wall0 = time.perf_counter()
+        pace0 = wall0
+        for k in range(scenario.n_control_steps):
+            if StopFlag.requested:
+                report.reason = "stopped by signal"
+                break
+            t_us = codec.s_to_us(state.t_s)
+            packed = wire.pack_state(state, link.next_seq(2), link.source_system, link.source_component)
+            link.send_packed(packed, 2)
+            now = time.perf_counter()
+            resend_at = now + opts.resend_timeout_s
+            stall_at = now + opts.stall_limit_s
+            step_deadline = pace0 + (k + 1) * dt_s / opts.speed if (opts.realtime and not opts.lockstep) else math.inf
+            answer = None
+            while answer is None:
+                now = time.perf_counter()
+                wait_s = min(resend_at, stall_at, step_deadline) - now
+                for m in link.poll(wait_s) if wait_s > 0 else link.poll(0.0):
+                    if m.get_type() != "HIL_ACTUATOR_CONTROLS":
+                        continue
+                    if m.time_usec == t_us:
+                        answer = m
+                    elif not opts.lockstep and m.time_usec < t_us:
+                        last_motors = codec.decode_actuators(m).motor_rad_s  # late answer of an older step
+                        report.stale_answers += 1
+                    else:
+                        report.stale_answers += 1
+                if answer is not None or StopFlag.requested:
+                    break
+                now = time.perf_counter()
+                if now >= step_deadline:
+                    report.late_answers += 1
+                    break
+                if now >= stall_at:
+                    raise LockstepStallError(
+                        f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
+                    )
+                if now >= resend_at:
+                    link.send_packed(packed, 2)
+                    report.resends += 1
+                    resend_at = now + opts.resend_timeout_s
+            if answer is None and StopFlag.requested:
+                report.reason = "stopped by signal"
+                break
+            motors = codec.decode_actuators(answer).motor_rad_s if answer is not None else last_motors
+            last_motors = motors
+            recorder.record_sim(state, motors, stage.torque(k))
+            reason = stage.diverged(state)
+            if reason:
+                report.reason = reason
+                report.diverged = True
+                break
+            state = stage.advance(k, motors)
+            if opts.realtime:
+                debt = pace0 + (k + 1) * dt_s / opts.speed - time.perf_counter()
+                if debt > 0.0:
+                    time.sleep(debt)
+                elif debt < -0.25:
+                    pace0 -= debt  # fell far behind (paused, stalled): forgive instead of racing
+        report.wall_s = time.perf_counter() - wall0
+        end = wire.statustext(wire.mavlink.MAV_SEVERITY_INFO, END_TEXT)
+        for _ in range(3):
+            link.send_bytes(end.pack(link.mav))
+    except LockstepStallError as exc:
+        report.error = str(exc)
+        report.reason = str(exc)
+        report.diverged = True  # a failed run: reported like a divergence (exit status 1)
+        log.error("%s", exc)
+    except KeyboardInterrupt:
+        report.reason = "stopped by signal"
+    finally:
+        stage.close()
+        report.steps = len(recorder)
+        report.sim_s = len(recorder) * dt_s
+        report.link = LinkStats(**asdict(link.stats))
+        link.close()
+        if record_path is not None:
+            recorder.save(record_path, report)
+    return report

@@ -1,0 +1,158 @@
+"""The two ways to fly a scenario over MAVLink: :func:`run_lockstep` and :func:`up`.
+
+Both build a :class:`~sitl_bridge.transport.launch.FlightPlan` and hand it to
+:func:`~sitl_bridge.transport.launch.fly`, which spawns, watches and stops the processes.
+
+* :func:`run_lockstep` (``run --transport mavlink``): simulator and autopilot on a free
+  port, the autopilot flying the scenario's own command profile, as fast as lockstep goes;
+  the result equals the in-process run's.
+* :func:`up` (``sitl-bridge up``): simulator, autopilot and (optionally) the pilot; the
+  autopilot takes its setpoints from ground stations; ``flight.tlog`` and the run's files are
+  written to the output folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+from sitl_bridge.builders import with_duration
+from sitl_bridge.config import Scenario
+from sitl_bridge.output import write_run
+from sitl_bridge.results import RunResult
+from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, ControllerOptions
+from sitl_bridge.transport.launch import FlightPlan, fly
+from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, SimOptions
+
+log = logging.getLogger(__name__)
+
+
+def run_lockstep(
+    scenario: Scenario,
+    controller_name: str | None = None,
+    policy: str | None = None,
+    out_dir: str | os.PathLike[str] | None = None,
+    *,
+    sim_options: SimOptions | None = None,
+    tx_loss: float = 0.0,
+    sim_first: bool = False,
+    gcs_urls: tuple[str, ...] = (),
+    pin_cpu: bool = True,
+) -> RunResult:
+    """Fly ``scenario`` through a simulator process and an autopilot process in lockstep over UDP.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller_name, policy : str, optional
+        As for the in-process run (:func:`sitl_bridge.builders.resolve_controller`).
+    out_dir : path, optional
+        Where ``flight.tlog`` goes when ``gcs_urls`` are given (the caller writes the
+        summary/trace/plot with ``output.write_run``).
+    sim_options : SimOptions, optional
+        Default: lockstep as fast as possible on a free port.
+    tx_loss : float
+        Injected loss of every outgoing datagram on both sides (tests).
+    sim_first : bool
+        Start the simulator before the autopilot (start-up order test).
+    gcs_urls : tuple of str
+        Ground-station links of the autopilot (none by default).
+    pin_cpu : bool
+        Run both processes on one CPU (measured here 5.4x real time pinned against 3.3x
+        unpinned on paper-step).
+
+    Returns
+    -------
+    RunResult
+        ``transport = "mavlink-lockstep"``; ``extra["lockstep"]`` has resends and the
+        achieved real-time factor.
+
+    Raises
+    ------
+    RuntimeError
+        The simulator process failed before it wrote its record.
+    """
+    port = free_udp_port()
+    sim_opts = dataclasses.replace(sim_options or SimOptions(), url=f"udpin:127.0.0.1:{port}",
+                                   tx_loss=tx_loss or (sim_options.tx_loss if sim_options else 0.0))  # fmt: skip
+    tlog = str(Path(out_dir) / "flight.tlog") if (out_dir is not None and gcs_urls) else None
+    ctrl_opts = ControllerOptions(
+        sim_url=f"udpout:127.0.0.1:{port}",
+        gcs_urls=tuple(gcs_urls),
+        setpoints="scenario",
+        controller_name=controller_name,
+        policy=policy,
+        tlog_path=tlog,
+        exit_with_sim=True,
+        tx_loss=tx_loss,
+    )
+    with tempfile.TemporaryDirectory(prefix="sitl-lockstep-") as tmp:
+        plan = FlightPlan(with_duration(scenario, sim_opts.duration_s), sim_opts, ctrl_opts, record_dir=Path(tmp),
+                          sim_first=sim_first, pin_cpu=pin_cpu, transport="mavlink-lockstep")  # fmt: skip
+        result = fly(plan)
+    if result is None:
+        raise RuntimeError("simulator process failed; see its log above")
+    log.info(
+        "lockstep run: %d steps, %s resends, real-time factor %.1f",
+        len(result.trace["t_s"]),
+        result.extra["lockstep"]["resends"],
+        result.realtime_factor,
+    )
+    return result
+
+
+def up(
+    scenario: Scenario,
+    out_dir: Path,
+    gcs_url: str = DEFAULT_GCS,
+    realtime: bool = False,
+    speed: float = 1.0,
+    pilot: bool = True,
+    sim_url: str = DEFAULT_SIM_LISTEN,
+    controller_name: str | None = None,
+    policy: str | None = None,
+    duration_s: float | None = None,
+    lockstep: bool = True,
+    write_files: bool = True,
+) -> RunResult | None:
+    """Start simulator, autopilot and (optionally) the pilot as separate processes; fly; write files.
+
+    Ends after the scenario duration (or ``duration_s``); Ctrl-C or SIGTERM stop every
+    process cleanly and the run's files (``flight.tlog``, ``summary.json``, ``trace.csv``,
+    ``response.png``) are still written from what was flown.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sim_url = sim_url.replace("udpout:", "udpin:")
+    host_port = sim_url.split(":", 1)[1]
+    gcs_urls = [gcs_url] if gcs_url else []
+    pilot_url = None
+    if pilot:
+        pilot_port = free_udp_port()
+        gcs_urls.append(f"udpin:127.0.0.1:{pilot_port}")
+        pilot_url = f"udpout:127.0.0.1:{pilot_port}"
+    sim_opts = SimOptions(url=sim_url, lockstep=lockstep, realtime=realtime or speed != 1.0, speed=speed,
+                          duration_s=duration_s, startup_timeout_s=60.0)  # fmt: skip
+    ctrl_opts = ControllerOptions(
+        sim_url=f"udpout:{host_port}",
+        gcs_urls=tuple(gcs_urls),
+        setpoints="gcs",
+        controller_name=controller_name,
+        policy=policy,
+        tlog_path=str(out_dir / "flight.tlog"),
+        exit_with_sim=False,
+        wait_for_gcs=pilot,
+    )
+    plan = FlightPlan(with_duration(scenario, duration_s), sim_opts, ctrl_opts, pilot_url=pilot_url, record_dir=out_dir,
+                      transport="mavlink-up")  # fmt: skip
+    log.info("up: sim on %s, autopilot -> GCS %s%s; output %s", sim_url, gcs_url, " + pilot" if pilot else "", out_dir)
+    result = fly(plan)
+    if result is not None and write_files:
+        write_run(result, out_dir)
+    for f in (plan.sim_record, plan.controller_record):
+        f.unlink(missing_ok=True)
+    return result
