@@ -1,0 +1,138 @@
+"""Plain functions behind ``sitl-bridge log info`` and ``sitl-bridge identify`` (no argparse).
+
+Owns what those commands do and write; the CLI maps :class:`FlightLogError` to one line on
+stderr and exit status 2.
+
+- :func:`log_info` returns the text of :func:`~sitl_bridge.flights.summary.format_info`;
+- :func:`identify_log` identifies a log (or a project ``trace.csv``), writes
+  ``identify.json`` (``{axis: {"b", "r2", "delay_s", "tau_s", ...}}``) and beside it
+  ``identify.toml``, a scenario override with ``[controller] b`` / ``b_yaw`` and
+  ``[payload] inertia_scale = l / (b Jyy)`` when b is in the controller's units (N, N m).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+from sitl_bridge.flights.errors import FlightLogError
+from sitl_bridge.flights.identify import AXES, Identification, identify_flight, identify_trace_csv
+from sitl_bridge.flights.loader import load_flight
+from sitl_bridge.flights.summary import format_info
+
+log = logging.getLogger(__name__)
+
+
+def log_info(path: str) -> str:
+    """Readable summary of a recorded flight.
+
+    Parameters
+    ----------
+    path : str
+        ULog, DataFlash .bin or .tlog file.
+
+    Raises
+    ------
+    FlightLogError
+        Unknown, truncated or corrupt file.
+    """
+    return format_info(load_flight(path))
+
+
+def _is_trace_csv(path: str) -> bool:
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            return fh.readline().startswith("t_s,")
+    except OSError:
+        return False
+
+
+def override_toml(ident: Identification, source: str) -> str:
+    """Scenario-override TOML text from an identification.
+
+    Only values in the controller's own units are written: roll/pitch b in (rad/s^2)/N (the
+    controller has one b for both; pitch preferred) and yaw b in (rad/s^2)/(N m). The
+    payload ``inertia_scale`` is the nominal l/Jyy over the identified b (= l / (b Jyy)),
+    written when it lies in the scenario's accepted range 0.2..5.
+    """
+    from sitl_bridge.core.params import NOMINAL
+
+    lines = [f"# identify: {source}", "# b in (rad/s^2)/N (roll, pitch) and (rad/s^2)/(N m) (yaw)"]
+    ctrl: list[str] = []
+    payload: list[str] = []
+    rp = next((ident.axes[a] for a in ("pitch", "roll") if a in ident.axes and ident.axes[a].identifiable), None)
+    if rp is not None and rp.b_unit == "N":
+        ctrl.append(f"b = {rp.b:.4f}  # {rp.axis}, R^2 {rp.r2:.3f}, delay {rp.delay_s * 1e3:.1f} ms, tau {rp.tau_s * 1e3:.1f} ms")
+        nominal = NOMINAL.b_pitch if rp.axis == "pitch" else NOMINAL.b_roll
+        k = nominal / rp.b
+        line = f"inertia_scale = {k:.4f}  # l/(b J) with l = {NOMINAL.arm_m} m, J = {NOMINAL.jyy_kg_m2} kg m^2"
+        payload.append(line if 0.2 <= k <= 5.0 else f"# {line} (outside 0.2..5, not applied)")
+    elif rp is not None:
+        lines.append(f"# {rp.axis} b = {rp.b:.4g} per {rp.b_unit}: not in the controller's units (N), not written")
+    y = ident.axes.get("yaw")
+    if y is not None and y.identifiable and y.b_unit == "N m":
+        ctrl.append(f"b_yaw = {y.b:.4f}  # R^2 {y.r2:.3f}")
+    for a, r in ident.axes.items():
+        if not r.identifiable:
+            lines.append(f"# {a}: {r.reason}")
+    if ctrl:
+        lines += ["", "[controller]", *ctrl]
+    if payload:
+        lines += ["", "[payload]", *payload]
+    return "\n".join(lines) + "\n"
+
+
+def identify_log(
+    path: str,
+    axes: Sequence[str] = AXES,
+    out_path: str | Path = "identify.json",
+    strict: bool = False,
+    **kw,
+) -> dict:
+    """Identify control effectiveness from a log or a trace.csv and write the results.
+
+    Parameters
+    ----------
+    path : str
+        ULog, DataFlash, tlog, or a project ``trace.csv`` (recognised by its ``t_s,`` header).
+    axes : sequence of str
+        Axes to identify.
+    out_path : str or Path
+        JSON file (``{axis: {...}}``); ``identify.toml`` is written beside it (same stem).
+    strict : bool
+        Refuse (raise) when any requested axis is not identifiable; by default only when none is.
+    **kw
+        Thresholds passed to :func:`~sitl_bridge.flights.identify.identify_arrays`.
+
+    Returns
+    -------
+    dict
+        The JSON content.
+
+    Raises
+    ------
+    FlightLogError
+        Unreadable file, or refusal (the reason of the first refused axis). The JSON and TOML
+        are written before a refusal so the reasons are on disk.
+    """
+    axes = tuple(axes)
+    unknown = [a for a in axes if a not in AXES]
+    if unknown:
+        raise FlightLogError(f"unknown axis {unknown[0]!r}: use roll, pitch, yaw")
+    if _is_trace_csv(path):
+        ident = identify_trace_csv(path, axes, **kw)
+    else:
+        ident = identify_flight(load_flight(path), axes, **kw)
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    data = ident.to_dict()
+    out.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    out.with_suffix(".toml").write_text(override_toml(ident, path), encoding="utf-8")
+    log.info("wrote %s and %s", out, out.with_suffix(".toml"))
+    refused = [r for r in ident.axes.values() if not r.identifiable]
+    if refused and (strict or len(refused) == len(ident.axes)):
+        r = refused[0]
+        raise FlightLogError(f"{path}: {r.axis}: {r.reason}")
+    return data

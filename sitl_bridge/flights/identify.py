@@ -1,0 +1,528 @@
+"""Identification of control effectiveness from flight data: :func:`identify_arrays` and friends.
+
+Owns the estimate, per axis, of the model
+
+    d(omega)/dt (t) = b * u_lag(t - delay) + disturbance,
+    tau * du_lag/dt = u - u_lag          (first-order motor lag),
+
+where ``u`` is the actuator differential of the axis through the frame's mixer
+(:class:`~sitl_bridge.flights.model.MixerSpec`: for the project's own quad the pitch input is
+the differential force (F3+F4)-(F1+F2) in N and the truth is b = l/Jyy = 13.92 (rad/s^2)/N).
+
+Method
+------
+- Uniform time grid at the gyro's rate; motor outputs held at their previous value onto it.
+- Derivative: Savitzky-Golay (local quadratic least squares, window ``FILTER_WINDOW_S``,
+  zero phase), implemented here with numpy. The same smoothing (order 0) is applied to the
+  input, so the linear relation above holds between the filtered signals and the filter
+  does not bias b.
+- Grid search over the delay (0..``DELAY_MAX_S`` in samples) and tau
+  (``TAU_GRID_S``); for each pair, ordinary least squares of d(omega)/dt on
+  [u_lag(t - delay), 1]; the pair with the best R^2 wins.
+- Samples dropped: any motor within ``MixerSpec.sat_margin`` of its floor or ceiling, the
+  gyro within 2 % of its range, and the filter's reach around them.
+
+Honest by construction: an axis is "not identifiable" (``b`` None, with a reason saying
+what to log instead) when the gyro or actuator rate is under ``MIN_RATE_HZ``, there are
+fewer than ``MIN_SAMPLES`` usable samples, the excitation (std of the differential relative
+to the mean motor level) is under ``MIN_EXCITATION``, the fit has R^2 under ``R2_MIN``, or b
+comes out with the wrong sign (b <= 0: motor order or mixer wrong).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sitl_bridge.flights.errors import FlightLogError
+from sitl_bridge.flights.model import S_GYRO, S_MOTORS, S_RATES, FlightLog, MixerSpec, sitl_bridge_mixer
+
+log = logging.getLogger(__name__)
+
+AXES = ("roll", "pitch", "yaw")
+#: Minimum gyro and actuator rate, Hz (published tools, e.g. ulog_tools, need > 200 Hz).
+MIN_RATE_HZ = 200.0
+#: Minimum R^2 of the fit of d(omega)/dt for a number to be given.
+R2_MIN = 0.7
+#: Minimum std of the axis differential / (sum |coeff| x mean per-motor level).
+MIN_EXCITATION = 0.005
+#: Minimum number of usable samples.
+MIN_SAMPLES = 200
+#: Savitzky-Golay window, s (rounded to an odd number of samples >= 5), and order.
+FILTER_WINDOW_S = 0.02
+FILTER_ORDER = 2
+#: Largest delay searched, s.
+DELAY_MAX_S = 0.05
+#: Motor time constants searched, s.
+TAU_GRID_S = tuple(0.0025 * i for i in range(0, 21))
+
+
+@dataclass(frozen=True)
+class AxisIdentification:
+    """Result for one axis.
+
+    Attributes
+    ----------
+    axis : str
+    identifiable : bool
+    reason : str
+        Why not (empty when identifiable); starts with "not identifiable:".
+    b : float or None
+        Control effectiveness, rad/s^2 per unit of ``b_unit`` (None when refused).
+    r2 : float or None
+        Coefficient of determination of the fit of d(omega)/dt.
+    delay_s, tau_s : float or None
+        Pure delay and first-order motor lag, s.
+    disturbance : float or None
+        Constant angular acceleration, rad/s^2.
+    n_samples : int
+        Samples used in the fit.
+    rate_hz : float
+        Rate of the grid the fit used, Hz.
+    b_unit : str
+        Unit of the differential (``N``, ``N m``, ``unit arm x output`` ...).
+    excitation : float or None
+        Relative std of the differential (see module docstring).
+    filter : str
+        Derivative filter used.
+    source : str
+        Data the fit came from.
+    """
+
+    axis: str
+    identifiable: bool
+    reason: str = ""
+    b: float | None = None
+    r2: float | None = None
+    delay_s: float | None = None
+    tau_s: float | None = None
+    disturbance: float | None = None
+    n_samples: int = 0
+    rate_hz: float = 0.0
+    b_unit: str = ""
+    excitation: float | None = None
+    filter: str = ""
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        """Plain dict (JSON)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Per-axis results.
+
+    Attributes
+    ----------
+    axes : dict
+        Axis name -> :class:`AxisIdentification`.
+    mixer : MixerSpec or None
+        Mixer description used.
+    """
+
+    axes: dict[str, AxisIdentification]
+    mixer: MixerSpec | None = field(default=None)
+
+    def to_dict(self) -> dict:
+        """``{axis: {"b", "r2", "delay_s", "tau_s", "disturbance", ...}}``."""
+        return {a: r.to_dict() for a, r in self.axes.items()}
+
+    @property
+    def any_identifiable(self) -> bool:
+        """True when at least one axis gave a number."""
+        return any(r.identifiable for r in self.axes.values())
+
+
+def _refuse(axis: str, reason: str, **kw) -> AxisIdentification:
+    if not reason.startswith("not identifiable"):
+        reason = f"not identifiable: {reason}"
+    return AxisIdentification(axis=axis, identifiable=False, reason=reason, **kw)
+
+
+def savgol_coefficients(window: int, order: int, deriv: int, dt: float) -> np.ndarray:
+    """Savitzky-Golay convolution coefficients (applied as ``sum c[j] x[k + j - h]``).
+
+    Parameters
+    ----------
+    window : int
+        Odd number of samples.
+    order : int
+        Polynomial order (< window).
+    deriv : int
+        Derivative order (0 smooths).
+    dt : float
+        Sample interval, s (the derivative is per second).
+    """
+    h = window // 2
+    x = np.arange(-h, h + 1, dtype=float)
+    A = np.vander(x, order + 1, increasing=True)
+    pinv = np.linalg.pinv(A)
+    return pinv[deriv] * math.factorial(deriv) / dt**deriv
+
+
+def savgol(x: np.ndarray, window: int, order: int, deriv: int, dt: float) -> np.ndarray:
+    """Savitzky-Golay filter of ``x`` (zero phase); the ``window // 2`` samples at each end are NaN."""
+    c = savgol_coefficients(window, order, deriv, dt)
+    y = np.full(x.shape, np.nan)
+    h = window // 2
+    if x.size >= window:
+        y[h : x.size - h] = np.convolve(x, c[::-1], mode="valid")
+    return y
+
+
+def first_order_lag(u: np.ndarray, dt: float, taus: Sequence[float]) -> np.ndarray:
+    """Zero-order-hold discretisation of a first-order lag for several time constants.
+
+    Returns an array (len(taus), N); tau = 0 returns ``u`` itself.
+    """
+    taus = np.asarray(taus, dtype=float)
+    a = np.where(taus > 0, 1.0 - np.exp(-dt / np.where(taus > 0, taus, 1.0)), 1.0)
+    out = np.empty((taus.size, u.size))
+    y = np.full(taus.size, u[0] if u.size else 0.0)
+    for k in range(u.size):
+        y = y + a * (u[k] - y)
+        out[:, k] = y
+    return out
+
+
+def _dilate(bad: np.ndarray, reach: int) -> np.ndarray:
+    if reach <= 0 or not bad.any():
+        return bad
+    k = np.ones(2 * reach + 1)
+    return np.convolve(bad.astype(float), k, mode="same") > 0
+
+
+def _fit_axis(
+    axis: str,
+    dt: float,
+    omega: np.ndarray,
+    u: np.ndarray,
+    valid: np.ndarray,
+    level: float,
+    coeff_l1: float,
+    *,
+    b_unit: str,
+    source: str,
+    r2_min: float,
+    min_excitation: float,
+    filter_window_s: float,
+    delays_s: Sequence[float] | None,
+    taus_s: Sequence[float],
+) -> AxisIdentification:
+    rate = 1.0 / dt
+    window = max(5, int(round(filter_window_s / dt)) | 1)
+    fdesc = f"Savitzky-Golay order {FILTER_ORDER}, {window} samples ({window * dt * 1e3:.1f} ms), same smoothing on the input"
+    common = {"rate_hz": rate, "b_unit": b_unit, "filter": fdesc, "source": source}
+    ok_u = valid & np.isfinite(u)
+    if ok_u.sum() < MIN_SAMPLES:
+        return _refuse(axis, f"only {int(ok_u.sum())} unsaturated samples (< {MIN_SAMPLES})", n_samples=int(ok_u.sum()), **common)
+    exc = float(np.std(u[ok_u]) / max(coeff_l1 * level, 1e-12))
+    if exc < min_excitation:
+        return _refuse(
+            axis,
+            f"excitation too small on {axis} (differential std {exc:.2%} of the motor level < {min_excitation:.1%}); "
+            f"fly a doublet or chirp on {axis}",
+            excitation=exc,
+            n_samples=int(ok_u.sum()),
+            **common,
+        )
+    wdot = savgol(omega, window, FILTER_ORDER, 1, dt)
+    u0 = np.where(np.isfinite(u), u, 0.0)
+    lagged = first_order_lag(u0, dt, taus_s)
+    smooth = np.vstack([savgol(row, window, FILTER_ORDER, 0, dt) for row in lagged])
+    if delays_s is None:
+        n_d = int(round(DELAY_MAX_S / dt))
+        delays = list(range(0, n_d + 1))
+    else:
+        delays = sorted({int(round(d / dt)) for d in delays_s})
+    bad_u = _dilate(~valid, window // 2)
+    bad_y = bad_u | ~np.isfinite(wdot)
+    best = None
+    n = omega.size
+    for d in delays:
+        if d >= n - window:
+            break
+        rows = ~bad_y[d:] & ~bad_u[: n - d]
+        y = wdot[d:][rows]
+        if y.size < MIN_SAMPLES:
+            continue
+        ym = y.mean()
+        sst = float(np.sum((y - ym) ** 2))
+        if sst <= 0:
+            continue
+        for j, tau in enumerate(taus_s):
+            x = smooth[j, : n - d][rows]
+            if not np.all(np.isfinite(x)):
+                fin = np.isfinite(x)
+                x, yy = x[fin], y[fin]
+            else:
+                yy = y
+            xm = x.mean()
+            sxx = float(np.sum((x - xm) ** 2))
+            if sxx <= 0:
+                continue
+            b = float(np.sum((x - xm) * (yy - yy.mean())) / sxx)
+            c = float(yy.mean() - b * xm)
+            res = yy - (b * x + c)
+            r2 = 1.0 - float(np.sum(res**2)) / float(np.sum((yy - yy.mean()) ** 2))
+            if best is None or r2 > best[0]:
+                best = (r2, b, c, d * dt, float(tau), int(yy.size))
+    if best is None:
+        return _refuse(axis, "no delay left enough samples for a fit", excitation=exc, **common)
+    r2, b, c, delay, tau, nfit = best
+    fit = {"r2": r2, "delay_s": delay, "tau_s": tau, "n_samples": nfit, "excitation": exc}
+    if r2 < r2_min:
+        return _refuse(
+            axis,
+            f"fit too poor on {axis} (R^2 {r2:.2f} < {r2_min:.2f}; closed-loop or decimated data); "
+            "log gyro and actuator outputs at >= 200 Hz and fly open-loop-like excitation (doublets, chirps)",
+            **fit,
+            **common,
+        )
+    if b <= 0:
+        return _refuse(axis, f"wrong sign on {axis} (b = {b:.3g} <= 0): motor order or mixer description wrong", **fit, **common)
+    return AxisIdentification(axis=axis, identifiable=True, b=b, disturbance=c, **fit, **common)
+
+
+def identify_arrays(
+    t_s: np.ndarray,
+    rates_rad_s: np.ndarray,
+    motors: np.ndarray,
+    mixer: MixerSpec,
+    axes: Sequence[str] = AXES,
+    *,
+    motor_t_s: np.ndarray | None = None,
+    gyro_range_rad_s: float | None = None,
+    min_rate_hz: float = MIN_RATE_HZ,
+    r2_min: float = R2_MIN,
+    min_excitation: float = MIN_EXCITATION,
+    filter_window_s: float = FILTER_WINDOW_S,
+    delays_s: Sequence[float] | None = None,
+    taus_s: Sequence[float] = TAU_GRID_S,
+    source: str = "arrays",
+) -> Identification:
+    """Identify b, delay, motor lag and disturbance per axis from body rates and motor outputs.
+
+    Parameters
+    ----------
+    t_s : ndarray (N,)
+        Gyro time stamps, s.
+    rates_rad_s : ndarray (N, 3)
+        Body rates p, q, r, rad/s.
+    motors : ndarray (M, n)
+        Motor outputs: rotor speeds in rad/s or 0..1 (``mixer.unit``).
+    mixer : MixerSpec
+        How motors combine into each axis' differential.
+    axes : sequence of str
+        Any of "roll", "pitch", "yaw".
+    motor_t_s : ndarray (M,), optional
+        Motor time stamps, s; default ``t_s`` (same stamps).
+    gyro_range_rad_s : float, optional
+        Gyro full scale; samples within 2 % of it are dropped.
+    min_rate_hz, r2_min, min_excitation : float
+        Refusal thresholds (defaults: module constants).
+    filter_window_s : float
+        Savitzky-Golay window, s.
+    delays_s, taus_s : sequence of float, optional
+        Grids searched, s.
+    source : str
+        Description of the data, kept in the result.
+
+    Returns
+    -------
+    Identification
+    """
+    t = np.asarray(t_s, dtype=float)
+    w = np.asarray(rates_rad_s, dtype=float).reshape(-1, 3)
+    m = np.asarray(motors, dtype=float)
+    m = m.reshape(m.shape[0], -1)
+    mt = t if motor_t_s is None else np.asarray(motor_t_s, dtype=float)
+    bad_axes = [a for a in axes if a not in AXES]
+    if bad_axes:
+        raise ValueError(f"unknown axis {bad_axes[0]!r}; use roll, pitch, yaw")
+    if m.shape[1] != mixer.n_motors:
+        raise FlightLogError(f"mixer describes {mixer.n_motors} motors but the data has {m.shape[1]}")
+    if t.size < 3 or mt.size < 3:
+        return Identification({a: _refuse(a, "fewer than 3 samples", source=source) for a in axes}, mixer)
+    from sitl_bridge.flights.model import median_rate_hz
+
+    g_rate = median_rate_hz(t)
+    m_rate = median_rate_hz(mt)
+    if g_rate < min_rate_hz or m_rate < min_rate_hz:
+        what = []
+        if g_rate < min_rate_hz:
+            what.append(f"gyro at {g_rate:.0f} Hz")
+        if m_rate < min_rate_hz:
+            what.append(f"actuator outputs at {m_rate:.0f} Hz")
+        reason = (
+            f"not identifiable: {' and '.join(what)} < {min_rate_hz:.0f} Hz needed; "
+            f"log the gyro and actuator outputs at >= {min_rate_hz:.0f} Hz"
+        )
+        return Identification({a: _refuse(a, reason, rate_hz=min(g_rate, m_rate), source=source) for a in axes}, mixer)
+    dt = 1.0 / g_rate
+    # uniform grid over the gyro's span; gyro interpolated, motors held
+    grid = np.arange(t[0], t[-1], dt)
+    gap = np.abs(t[np.clip(np.searchsorted(t, grid), 0, t.size - 1)] - grid)
+    gap = np.minimum(gap, np.abs(t[np.clip(np.searchsorted(t, grid) - 1, 0, t.size - 1)] - grid))
+    valid = gap <= 2.0 * dt
+    wg = np.column_stack([np.interp(grid, t, w[:, i]) for i in range(3)])
+    idx = np.clip(np.searchsorted(mt, grid, side="right") - 1, 0, mt.size - 1)
+    mg = m[idx]
+    valid &= grid >= mt[0]
+    rng = mixer.ceiling - mixer.floor
+    sat = np.any((mg <= mixer.floor + mixer.sat_margin * rng) | (mg >= mixer.ceiling - mixer.sat_margin * rng), axis=1)
+    sat |= ~np.all(np.isfinite(mg), axis=1)
+    if gyro_range_rad_s:
+        sat |= np.any(np.abs(wg) >= 0.98 * gyro_range_rad_s, axis=1)
+    valid &= ~sat
+    forces = mixer.forces(np.where(np.isfinite(mg), mg, 0.0))
+    level = float(np.mean(forces[valid])) if valid.any() else 0.0
+    out = {}
+    for a in axes:
+        i = AXES.index(a)
+        c = mixer.coefficients(a)
+        u = forces @ c
+        out[a] = _fit_axis(
+            a,
+            dt,
+            wg[:, i],
+            u,
+            valid,
+            level,
+            float(np.sum(np.abs(c))),
+            b_unit=mixer.input_unit.get(a, "differential"),
+            source=source,
+            r2_min=r2_min,
+            min_excitation=min_excitation,
+            filter_window_s=filter_window_s,
+            delays_s=delays_s,
+            taus_s=taus_s,
+        )
+        log.info("identify %s: %s", a, out[a].reason or f"b={out[a].b:.4g} R^2={out[a].r2:.3f}")
+    return Identification(out, mixer)
+
+
+#: trace.csv columns read by :func:`identify_trace_csv`.
+TRACE_RATES = ("p_rad_s", "q_rad_s", "r_rad_s")
+
+
+def identify_trace_csv(
+    path: str | Path,
+    axes: Sequence[str] = AXES,
+    motors: str = "command",
+    mixer: MixerSpec | None = None,
+    **kw,
+) -> Identification:
+    """Identify from a ``trace.csv`` of the project's own runs.
+
+    Parameters
+    ----------
+    path : str or Path
+        trace.csv with ``t_s``, ``p_rad_s``.., ``motor1_rad_s``.. and ``motor1_cmd_rad_s``...
+    axes : sequence of str
+    motors : str
+        ``"command"`` (the controller's rotor speed commands, so the rotor lag is identified)
+        or ``"actual"`` (the rotor speeds, lag already applied: tau comes out near 0).
+    mixer : MixerSpec, optional
+        Default: the project's own mixer (:func:`~sitl_bridge.flights.model.sitl_bridge_mixer`).
+    **kw
+        Passed to :func:`identify_arrays`.
+    """
+    path = str(path)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            header = fh.readline().strip().split(",")
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise FlightLogError(
+            f"{path}: not a readable trace.csv ({type(exc).__name__}: {' '.join(str(exc).split())[:160]})"
+        ) from None
+    col = {n: i for i, n in enumerate(header)}
+    suffix = "_cmd_rad_s" if motors == "command" else "_rad_s"
+    mcols = [f"motor{i}{suffix}" for i in range(1, 5)]
+    need = ["t_s", *TRACE_RATES, *mcols]
+    lacking = [n for n in need if n not in col]
+    if lacking:
+        raise FlightLogError(f"{path}: trace.csv lacks column(s) {', '.join(lacking)}")
+    mixer = mixer or sitl_bridge_mixer()
+    return identify_arrays(
+        data[:, col["t_s"]],
+        data[:, [col[n] for n in TRACE_RATES]],
+        data[:, [col[n] for n in mcols]],
+        mixer,
+        axes,
+        source=f"{path} ({', '.join(TRACE_RATES)}; {mcols[0]}..4)",
+        **kw,
+    )
+
+
+def identify_flight(
+    flight: FlightLog,
+    axes: Sequence[str] = AXES,
+    segments: Sequence | None = None,
+    mixer: MixerSpec | None = None,
+    **kw,
+) -> Identification:
+    """Identify from an imported log, over its in-air segments.
+
+    Parameters
+    ----------
+    flight : FlightLog
+    axes : sequence of str
+    segments : sequence of Segment, optional
+        Default: all in-air segments (:func:`~sitl_bridge.flights.segments.find_segments`).
+    mixer : MixerSpec, optional
+        Default: from the log's frame geometry (normalised outputs).
+    **kw
+        Passed to :func:`identify_arrays` (thresholds).
+
+    Returns
+    -------
+    Identification
+        Every axis refused, with the reason, when the log cannot support it (did not fly, no
+        motor outputs, rates too low, ...).
+    """
+    from sitl_bridge.flights.segments import find_segments, in_air_windows
+
+    def refuse_all(reason: str) -> Identification:
+        return Identification({a: _refuse(a, reason, source=flight.path) for a in axes}, mixer)
+
+    if flight.vehicle_type != "multicopter":
+        return refuse_all(f"not a multicopter ({flight.vehicle_type}: {flight.vehicle_evidence})")
+    segs = list(segments) if segments is not None else find_segments(flight)
+    if not segs:
+        return refuse_all(f"the vehicle did not fly ({in_air_windows(flight)[1]})")
+    mot = flight.get(S_MOTORS)
+    if mot is None:
+        return refuse_all(
+            f"no motor outputs in the log ({flight.why_missing(S_MOTORS) or 'missing'}); log actuator outputs at >= 200 Hz"
+        )
+    gyro = flight.get(S_GYRO) or flight.get(S_RATES)
+    if gyro is None:
+        return refuse_all("no gyro or body rates in the log")
+    if mixer is None:
+        if flight.frame is None:
+            return refuse_all(f"frame geometry unknown ({flight.why_missing('frame geometry')})")
+        mixer = flight.frame.mixer()
+    if mot.values.shape[1] != mixer.n_motors:
+        return refuse_all(f"{mot.values.shape[1]} motor outputs for a {mixer.n_motors}-motor frame")
+    results: dict[str, list[AxisIdentification]] = {a: [] for a in axes}
+    # fit over the longest segment (segments are contiguous in-air stretches)
+    seg = max(segs, key=lambda s: s.duration_s)
+    g = gyro.window(seg.start_s, seg.end_s)
+    mo = mot.window(seg.start_s - 1.0 / max(mot.rate_hz, 1e-3), seg.end_s)
+    src = f"{flight.path} segment {seg.index} ({seg.mode}, {seg.start_s:.1f}-{seg.end_s:.1f} s): {gyro.source}; {mot.source}"
+    if len(g) < 3 or len(mo) < 3:
+        return refuse_all(f"too few samples in segment {seg.index}")
+    ident = identify_arrays(
+        g.t_s, g.values, mo.values, mixer, axes, motor_t_s=mo.t_s, gyro_range_rad_s=flight.gyro_range_rad_s, source=src, **kw
+    )
+    for a in axes:
+        results[a].append(ident.axes[a])
+    return Identification({a: results[a][0] for a in axes}, mixer)

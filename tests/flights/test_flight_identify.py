@@ -1,0 +1,133 @@
+"""Identification: recovers b where the truth is known (our own run), refuses where it is not."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ALL_LOGS, ARDU_BIN, PX4_S250, PX4_SITL, log_path
+
+from sitl_bridge.core.params import NOMINAL
+from sitl_bridge.flights import FlightLogError
+from sitl_bridge.flights.commands import identify_log
+from sitl_bridge.flights.identify import identify_arrays, identify_flight, identify_trace_csv, savgol
+from sitl_bridge.flights.model import sitl_bridge_mixer
+
+B_TRUE = NOMINAL.b_pitch  # l / Jyy = 13.92 (rad/s^2)/N
+
+
+@pytest.fixture(scope="module")
+def paper_step_trace(tmp_path_factory):
+    """trace.csv of `sitl-bridge run paper-step --controller adrc` (the stable CLI path)."""
+    out = tmp_path_factory.mktemp("paper-step")
+    cmd = [sys.executable, "-m", "sitl_bridge", "run", "paper-step", "--controller", "adrc", "--out", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+    return out / "trace.csv"
+
+
+@pytest.mark.parametrize("motors", ["command", "actual"])
+def test_pitch_b_within_5_percent_on_our_trace(paper_step_trace, motors) -> None:
+    r = identify_trace_csv(paper_step_trace, motors=motors)
+    p = r.axes["pitch"]
+    assert p.identifiable, p.reason
+    assert p.b == pytest.approx(B_TRUE, rel=0.05)
+    assert p.r2 > 0.99 and p.b_unit == "N" and p.rate_hz == pytest.approx(1000.0)
+    if motors == "command":
+        assert p.tau_s == pytest.approx(NOMINAL.rotor_time_constant_s, abs=0.0025)  # the rotor lag
+    else:
+        assert p.tau_s <= 0.0025  # actual rotor speeds: lag already applied
+    # paper-step excites pitch only
+    for a in ("roll", "yaw"):
+        assert not r.axes[a].identifiable and "excitation too small" in r.axes[a].reason
+
+
+def test_identify_log_writes_json_and_toml(paper_step_trace, tmp_path) -> None:
+    out = tmp_path / "identify.json"
+    d = identify_log(str(paper_step_trace), ("roll", "pitch", "yaw"), out)
+    assert set(d) == {"roll", "pitch", "yaw"}
+    assert {"b", "r2", "delay_s", "tau_s", "disturbance", "identifiable", "reason"} <= set(d["pitch"])
+    assert json.loads(out.read_text())["pitch"]["b"] == pytest.approx(d["pitch"]["b"])
+    toml = (tmp_path / "identify.toml").read_text()
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    cfg = tomllib.loads(toml)
+    assert cfg["controller"]["b"] == pytest.approx(d["pitch"]["b"], rel=1e-3)
+    assert cfg["payload"]["inertia_scale"] == pytest.approx(B_TRUE / d["pitch"]["b"], rel=1e-3)
+    with pytest.raises(FlightLogError, match="roll: not identifiable"):
+        identify_log(str(paper_step_trace), ("roll",), tmp_path / "r.json")
+    with pytest.raises(FlightLogError, match="not identifiable"):
+        identify_log(str(paper_step_trace), ("roll", "pitch"), tmp_path / "s.json", strict=True)
+
+
+@pytest.mark.parametrize(
+    ("name", "reason"),
+    [
+        (ARDU_BIN, "gyro at 50 Hz"),
+        (PX4_SITL, "actuator outputs at 10 Hz"),
+        (PX4_S250, "no motor outputs"),
+        ("px4-auav-x21-handheld.ulg", "did not fly"),
+        ("arducopter-3.4-ground.tlog", "did not fly"),
+    ],
+)
+def test_refuses_on_the_shipped_real_logs(flight, tmp_path, name, reason) -> None:
+    r = identify_flight(flight(name))
+    for a in ("roll", "pitch", "yaw"):
+        assert not r.axes[a].identifiable and r.axes[a].b is None
+        assert r.axes[a].reason.startswith("not identifiable") and reason in r.axes[a].reason
+    with pytest.raises(FlightLogError, match="not identifiable") as info:
+        identify_log(str(log_path(name)), out_path=tmp_path / "identify.json")
+    assert "\n" not in str(info.value)
+    assert not json.loads((tmp_path / "identify.json").read_text())["pitch"]["identifiable"]
+
+
+def test_forced_past_the_rate_check_the_fit_is_still_refused(flight) -> None:
+    """Even with the rate floor removed, decimated closed-loop data give a poor R^2."""
+    r = identify_flight(flight(ARDU_BIN), min_rate_hz=0.0)
+    for a in ("roll", "pitch", "yaw"):
+        ax = r.axes[a]
+        assert not ax.identifiable
+        assert ax.r2 is None or ax.r2 < 0.7, (a, ax.r2, ax.reason)
+
+
+def test_wrong_sign_and_low_rate_are_refused() -> None:
+    rng = np.random.default_rng(0)
+    dt, n, b, tau = 0.002, 5000, 20.0, 0.01
+    t = np.arange(n) * dt
+    mixer = sitl_bridge_mixer()
+    hover = 528.0
+    dw = 30.0 * np.sign(np.sin(2 * np.pi * 0.7 * t)) + 10 * rng.standard_normal(n)
+    motors = np.column_stack([hover - dw, hover - dw, hover + dw, hover + dw])  # pitch only
+    u = motors**2 @ mixer.coefficients("pitch") * mixer.ct
+    ul = np.zeros(n)
+    for k in range(1, n):
+        ul[k] = ul[k - 1] + (1 - np.exp(-dt / tau)) * (u[k] - ul[k - 1])
+    q = np.cumsum(b * ul + 0.3) * dt + 1e-4 * rng.standard_normal(n)
+    rates = np.column_stack([np.zeros(n), q, np.zeros(n)])
+    ok = identify_arrays(t, rates, motors, mixer, ("pitch",))
+    assert ok.axes["pitch"].identifiable and ok.axes["pitch"].b == pytest.approx(b, rel=0.03)
+    assert ok.axes["pitch"].tau_s == pytest.approx(tau, abs=0.003)
+    assert ok.axes["pitch"].disturbance == pytest.approx(0.3, abs=0.2)
+    flipped = identify_arrays(t, -rates, motors, mixer, ("pitch",))
+    assert "wrong sign" in flipped.axes["pitch"].reason
+    slow = identify_arrays(t[::20], rates[::20], motors[::20], mixer, ("pitch",))
+    assert "gyro at 25 Hz and actuator outputs at 25 Hz < 200 Hz" in slow.axes["pitch"].reason
+    unrelated = np.column_stack([np.zeros(n), np.cumsum(rng.standard_normal(n)) * 0.05, np.zeros(n)])
+    poor = identify_arrays(t, unrelated, motors, mixer, ("pitch",))
+    assert not poor.axes["pitch"].identifiable and "R^2" in poor.axes["pitch"].reason
+
+
+def test_savgol_derivative_of_a_parabola_is_exact() -> None:
+    t = np.arange(100) * 0.01
+    d = savgol(3 * t**2, 11, 2, 1, 0.01)
+    assert np.allclose(d[5:-5], 6 * t[5:-5])
+    assert np.isnan(d[:5]).all()
+
+
+@pytest.mark.parametrize("name", ALL_LOGS)
+def test_identify_never_raises_anything_else(flight, name) -> None:
+    identify_flight(flight(name), ("pitch",))
