@@ -23,6 +23,7 @@ def fdm_config(scenario: Scenario) -> FDMConfig:
     return FDMConfig(
         physics_rate_hz=scenario.sim.physics_rate_hz,
         initial_altitude_m=scenario.sim.initial_altitude_m,
+        initial_attitude_rad=scenario.sim.initial_attitude_rad,
         mass_scale=scenario.payload.mass_scale,
         inertia_scale=scenario.payload.inertia_scale,
         cg_offset_m=scenario.payload.cg_offset_m,

@@ -17,6 +17,7 @@ safe file-name component (:func:`check_name`).
 
 from __future__ import annotations
 
+import csv
 import difflib
 import math
 import sys
@@ -97,11 +98,13 @@ def check_name(name: str) -> str | None:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Rates (Hz, integers; physics a multiple of control), start height (m), rotor lag (s)."""
+    """Rates (Hz, integers; physics a multiple of control), start height (m) and attitude (rad,
+    ZYX roll/pitch/yaw; ``initial_attitude_deg`` in the file), rotor lag (s)."""
 
     physics_rate_hz: int = 1000
     control_rate_hz: int = 1000
     initial_altitude_m: float = 10.0
+    initial_attitude_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotor_time_constant_s: float = NOMINAL.rotor_time_constant_s
     divergence_deg: float = 60.0
 
@@ -175,6 +178,7 @@ class Scenario:
     thrust_steps: tuple[tuple[float, float], ...] | None = None
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     source: str = "<memory>"
+    provenance: tuple[tuple[str, str], ...] = ()
 
     @property
     def commanded_axes(self) -> tuple[int, ...]:
@@ -340,7 +344,10 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         data,
         "",
         src,
-        ("name", "description", "duration_s", "seed", "sim", "payload", "disturbance", "wind", "command", "controller"),
+        (
+            "name", "description", "duration_s", "seed", "sim", "payload", "disturbance", "wind", "command", "controller",
+            "provenance",
+        ),
     )
     name = top.get("name", str)
     why = check_name(name)
@@ -354,7 +361,10 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         top.get("sim", dict, {}),
         "sim",
         src,
-        ("physics_rate_hz", "control_rate_hz", "initial_altitude_m", "rotor_time_constant_s", "divergence_deg"),
+        (
+            "physics_rate_hz", "control_rate_hz", "initial_altitude_m", "initial_attitude_deg", "rotor_time_constant_s",
+            "divergence_deg",
+        ),
     )
     phys = s.get("physics_rate_hz", int, 1000, lambda v: 50 <= v <= 10000, "must be in 50..10000")
     ctrl = s.get("control_rate_hz", int, phys, lambda v: 10 <= v <= phys, f"must be in 10..physics_rate_hz ({phys})")
@@ -370,6 +380,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         physics_rate_hz=phys,
         control_rate_hz=ctrl,
         initial_altitude_m=s.get("initial_altitude_m", float, 10.0, lambda v: 0.0 <= v <= 10000.0, "must be in 0..10000"),
+        initial_attitude_rad=_initial_attitude(s),
         rotor_time_constant_s=s.get(
             "rotor_time_constant_s", float, NOMINAL.rotor_time_constant_s, lambda v: 0.0 < v <= 1.0, "must be in (0, 1]"
         ),
@@ -415,12 +426,17 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     thrust_steps = None
     for i, c in enumerate(top.get("command", list, [])):
         cs = _Section(
-            c, f"command[{i}]", src, ("axis", "kind", "steps", "start_s", "duration_s", "f0_hz", "f1_hz", "amplitude_deg")
+            c,
+            f"command[{i}]",
+            src,
+            ("axis", "kind", "steps", "start_s", "duration_s", "f0_hz", "f1_hz", "amplitude_deg", "file", "column"),
         )
         axis = cs.get("axis", str, check=lambda v: v in (*AXIS_INDEX, "thrust"), msg="must be roll, pitch, yaw or thrust")
-        kind = cs.get("kind", str, "steps", lambda v: v in ("steps", "sweep"), msg="must be 'steps' or 'sweep'")
-        if kind == "steps":
-            raw = cs.get("steps", list)
+        kind = cs.get(
+            "kind", str, "steps", lambda v: v in ("steps", "sweep", "series"), msg="must be 'steps', 'sweep' or 'series'"
+        )
+        if kind in ("steps", "series"):
+            raw = cs.get("steps", list) if kind == "steps" else _series_pairs(cs, src)
             pairs = []
             for j, pair in enumerate(raw):
                 if not (isinstance(pair, list) and len(pair) == 2 and all(_is_real(x) for x in pair)):
@@ -431,7 +447,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
             if not pairs:
                 raise cs.err("steps", "needs at least one [t_s, value] pair")
             if any(b[0] < a[0] for a, b in zip(pairs, pairs[1:])):
-                raise cs.err("steps", "times must be non-decreasing")
+                raise cs.err("steps" if kind == "steps" else "file", "times must be non-decreasing")
             if axis == "thrust":
                 if thrust_steps is not None:
                     raise cs.err("axis", "thrust is commanded twice")
@@ -439,12 +455,13 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
                     raise cs.err("steps", "thrust values are fractions in 0..1")
                 thrust_steps = tuple(pairs)
             else:
-                if not all(abs(v) <= 90.0 for _, v in pairs):
-                    raise cs.err("steps", "angles must be within +-90 deg")
+                limit_deg = 360.0 if axis == "yaw" else 90.0
+                if not all(abs(v) <= limit_deg for _, v in pairs):
+                    raise cs.err("steps" if kind == "steps" else "file", f"{axis} angles must be within +-{limit_deg:g} deg")
                 commands.append(StepsCommand(AXIS_INDEX[axis], tuple((t, math.radians(v)) for t, v in pairs)))
         else:
             if axis == "thrust":
-                raise cs.err("kind", "thrust takes only 'steps'")
+                raise cs.err("kind", "thrust takes only 'steps' or 'series'")
             start = cs.get("start_s", float, 0.0, lambda v: v >= 0, "must be >= 0")
             dur = cs.get("duration_s", float, check=_positive, msg="must be > 0")
             f0 = cs.get("f0_hz", float, check=lambda v: v >= 0, msg="must be >= 0")
@@ -492,6 +509,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     if controller.mpc_q_angle == 0.0:
         raise cc.err("mpc_q_angle", "must be > 0 (with no angle weight the MPC does not track)")
     cc.finish()
+    provenance = _provenance(top, src)
     top.finish()
     return Scenario(
         name=name,
@@ -506,4 +524,62 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         thrust_steps=thrust_steps,
         controller=controller,
         source=src,
+        provenance=provenance,
     )
+
+
+#: Keys of a scenario's ``[provenance]`` table (strings): where a scenario made from a
+#: recorded flight came from.
+PROVENANCE_KEYS = ("source", "sha256", "format", "segment", "from_s", "to_s", "licence", "tool", "note")
+#: Columns a series file may hold besides ``t_s`` (angles in degrees, thrust 0..1).
+SERIES_COLUMNS = ("roll_deg", "pitch_deg", "yaw_deg", "thrust")
+
+
+def _initial_attitude(section: _Section) -> tuple[float, float, float]:
+    roll, pitch, yaw = section.vector3("initial_attitude_deg", (0.0, 0.0, 0.0))
+    if abs(roll) > 60.0 or abs(pitch) > 60.0 or abs(yaw) > 360.0:
+        raise section.err("initial_attitude_deg", "roll and pitch must be within +-60 deg, yaw within +-360 deg")
+    return math.radians(roll), math.radians(pitch), math.radians(yaw)
+
+
+def _series_pairs(section: _Section, src: str) -> list[list[float]]:
+    """``kind = "series"``: [t_s, value] pairs read from a side CSV (``file``, ``column``).
+
+    The file (relative to the scenario file's folder) has a header line with ``t_s`` and the
+    columns of :data:`SERIES_COLUMNS`; values are held at their previous value between
+    samples, like steps.
+    """
+    name = section.get("file", str)
+    column = section.get("column", str, check=lambda v: v in SERIES_COLUMNS, msg=f"must be one of {', '.join(SERIES_COLUMNS)}")
+    base = Path(src).parent if src != "<memory>" else Path.cwd()
+    path = (base / name).resolve()
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            if header is None or "t_s" not in header or column not in header:
+                raise section.err("file", f"{path}: needs a header with t_s and {column}")
+            it, iv = header.index("t_s"), header.index(column)
+            pairs = []
+            for line_no, row in enumerate(reader, start=2):
+                if len(pairs) >= MAX_CONTROL_STEPS:
+                    raise section.err("file", f"{path}: more than {MAX_CONTROL_STEPS} samples")
+                try:
+                    pairs.append([float(row[it]), float(row[iv])])
+                except (IndexError, ValueError):
+                    raise section.err("file", f"{path}:{line_no}: not two numbers in columns t_s and {column}") from None
+    except OSError as exc:
+        raise section.err("file", f"cannot read {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise section.err("file", f"{path}: not UTF-8 text") from None
+    except csv.Error as exc:
+        raise section.err("file", f"{path}: {exc}") from None
+    return pairs
+
+
+def _provenance(top: _Section, src: str) -> tuple[tuple[str, str], ...]:
+    table = top.get("provenance", dict, {})
+    section = _Section(table, "provenance", src, PROVENANCE_KEYS)
+    out = tuple((key, section.get(key, str)) for key in PROVENANCE_KEYS if key in table)
+    section.finish()
+    return out

@@ -27,7 +27,7 @@ import numpy as np
 from sitl_bridge.builders import fdm_config, make_controller
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.controller import AttitudeController
-from sitl_bridge.core.profiles import command_table, torque_table
+from sitl_bridge.core.profiles import command_table, hold, torque_table
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.results import Recorder, RunResult, result_from_trace
 from sitl_bridge.sim.fdm import QuadrotorFDM
@@ -58,11 +58,7 @@ class ScenarioTables:
     def from_scenario(cls, scenario: Scenario) -> ScenarioTables:
         """Evaluate every profile of ``scenario`` at the control steps."""
         t = np.arange(scenario.n_control_steps) * scenario.sim.control_dt_s
-        thrust = None
-        if scenario.thrust_steps is not None:
-            thrust = np.zeros_like(t)
-            for t0, v in scenario.thrust_steps:
-                thrust[t >= t0 - 1e-12] = v
+        thrust = None if scenario.thrust_steps is None else hold(scenario.thrust_steps, t)
         return cls(t, command_table(scenario.commands, t), torque_table(scenario.disturbances, t), thrust)
 
     def __post_init__(self) -> None:

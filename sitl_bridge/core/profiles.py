@@ -1,7 +1,8 @@
 """Command and disturbance profiles evaluated on a time grid (pure numpy).
 
 A command is per axis: piecewise-constant steps ``[(t_s, angle_rad), ...]`` (zero before the
-first step) or a linear chirp sweep ``A sin(2 pi (f0 t' + (f1 - f0) t'^2 / (2 T)))`` for
+first step; a recorded setpoint series is the same thing with one step per sample) or a
+linear chirp sweep ``A sin(2 pi (f0 t' + (f1 - f0) t'^2 / (2 T)))`` for
 ``t' = t - start`` in [0, T] (zero outside). A disturbance window adds a body torque (N m,
 FRD) over [start, end): ``step`` (constant) or ``one-minus-cosine`` (0.5 (1 - cos(2 pi
 (t - start) / (end - start))) times the peak, the JSBSim/FAA discrete-gust shape).
@@ -15,6 +16,20 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def hold(steps: tuple[tuple[float, float], ...], t_s: np.ndarray) -> np.ndarray:
+    """Previous-value hold of ``(t, value)`` pairs (times non-decreasing) at ``t_s``; zero before.
+
+    At a time shared by several pairs the last one counts. O(n log m): a recorded series of
+    thousands of samples costs no more than a few steps.
+    """
+    if not steps:
+        return np.zeros_like(t_s, dtype=float)
+    times = np.fromiter((t for t, _ in steps), dtype=float, count=len(steps)) - 1e-12
+    values = np.fromiter((v for _, v in steps), dtype=float, count=len(steps))
+    idx = np.searchsorted(times, t_s, side="right") - 1
+    return np.where(idx >= 0, values[np.maximum(idx, 0)], 0.0)
+
+
 @dataclass(frozen=True)
 class StepsCommand:
     """Piecewise-constant command on one axis: (t_s, angle_rad) pairs, sorted by time."""
@@ -24,10 +39,7 @@ class StepsCommand:
 
     def evaluate(self, t_s: np.ndarray) -> np.ndarray:
         """Command in rad at the times ``t_s`` (shape (n,))."""
-        out = np.zeros_like(t_s, dtype=float)
-        for t0, value in self.steps:
-            out[t_s >= t0 - 1e-12] = value
-        return out
+        return hold(self.steps, t_s)
 
 
 @dataclass(frozen=True)

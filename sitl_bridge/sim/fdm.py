@@ -127,6 +127,8 @@ class FDMConfig:
         Physics steps per second (JSBSim ``dt = 1 / physics_rate_hz``).
     initial_altitude_m : float
         Initial height of the CG above the ground, m.
+    initial_attitude_rad : tuple of 3 float
+        Initial roll, pitch, yaw (ZYX Euler), rad; at rest.
     initial_rotor_rad_s : float or None
         Initial speed (and command) of all four rotors, rad/s; ``None`` means the hover
         speed for the scaled mass and JSBSim's local gravity.
@@ -152,6 +154,7 @@ class FDMConfig:
 
     physics_rate_hz: int = 1000
     initial_altitude_m: float = 10.0
+    initial_attitude_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     initial_rotor_rad_s: float | None = None
     mass_scale: float = 1.0
     inertia_scale: float = 1.0
@@ -332,8 +335,8 @@ class QuadrotorFDM:
         f["ic/long-gc-deg"] = 0.0
         f["ic/terrain-elevation-ft"] = 0.0
         f["ic/h-agl-ft"] = c.initial_altitude_m / FT_TO_M
-        for name in ("phi", "theta", "psi"):
-            f[f"ic/{name}-rad"] = 0.0
+        for name, angle_rad in zip(("phi-rad", "theta-rad", "psi-true-rad"), c.initial_attitude_rad):
+            f[f"ic/{name}"] = angle_rad
         for name in ("u-fps", "v-fps", "w-fps", "p-rad_sec", "q-rad_sec", "r-rad_sec"):
             f[f"ic/{name}"] = 0.0
         # Re-initialise every JSBSim model (this also clears the turbulence filter states,
