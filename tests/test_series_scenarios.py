@@ -121,6 +121,8 @@ def test_bad_series_file_is_one_line_naming_the_key(tmp_path, csv_text, needle) 
 
 
 def test_missing_series_file_is_refused(tmp_path) -> None:
-    (tmp_path / "s.toml").write_text('name = "s"\n[[command]]\naxis = "pitch"\nkind = "series"\nfile = "nope.csv"\ncolumn = "pitch_deg"\n')
+    (tmp_path / "s.toml").write_text(
+        'name = "s"\n[[command]]\naxis = "pitch"\nkind = "series"\nfile = "nope.csv"\ncolumn = "pitch_deg"\n'
+    )
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(tmp_path / "s.toml")
