@@ -137,19 +137,45 @@ def read_dataflash(path: str | Path) -> FlightLog:
 
 
 def _collect(reader) -> dict[str, list]:
-    """One pass over the wanted types: per type, (time_us, message) rows."""
+    """One pass over the wanted types: per type, (time_us or None, message) rows."""
     rows: dict[str, list] = {t: [] for t in TYPES}
     while True:
         m = reader.recv_match(type=TYPES)
         if m is None:
             break
-        t = m.get_type()
-        tu = getattr(m, "TimeUS", None)
-        if tu is None:
-            tms = getattr(m, "TimeMS", None)
-            tu = int(tms) * 1000 if tms is not None else None
-        rows[t].append((tu, m))
-    return rows
+        rows[m.get_type()].append(m)
+    out: dict[str, list] = {}
+    for t, msgs in rows.items():
+        if not msgs:
+            out[t] = []
+            continue
+        tus = _column(msgs, "TimeUS")
+        if tus is None:
+            tms = _column(msgs, "TimeMS")
+            tus = None if tms is None else tms * 1000.0
+        out[t] = [(None if tus is None else int(tus[k]), m) for k, m in enumerate(msgs)]
+    return out
+
+
+def _column(msgs: list, field: str) -> np.ndarray | None:
+    """Numeric field of DFReader messages of one type as float64 (None if absent).
+
+    Reads the unpacked elements and applies the format's multiplier, as
+    ``DFMessage.__getattr__`` does, without its per-call cost.
+    """
+    fmt = msgs[0].fmt
+    i = fmt.colhash.get(field)
+    if i is None:
+        return None
+    try:
+        v = np.fromiter((m._elements[i] for m in msgs), dtype=float, count=len(msgs))
+    except (AttributeError, TypeError, ValueError):
+        v = np.array([float(getattr(m, field, math.nan)) for m in msgs], dtype=float)
+        return v
+    mult = fmt.msg_mults[i]
+    if mult is not None and getattr(msgs[0], "_apply_multiplier", True):
+        v = v / (1.0 / mult) if 0.0 < mult < 1.0 else v * mult
+    return v
 
 
 def _convert(rows: dict[str, list], path: str) -> FlightLog:
@@ -166,7 +192,8 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
         return (np.array([r[0] if r[0] is not None else -1 for r in rows[key]], dtype=np.int64) - t0) * 1e-6
 
     def col(key: str, field: str) -> np.ndarray:
-        return np.array([float(getattr(r[1], field, math.nan)) for r in rows[key]], dtype=float)
+        v = _column([r[1] for r in rows[key]], field)
+        return np.full(len(rows[key]), math.nan) if v is None else v
 
     params: dict[str, float] = {}
     for _, m in rows["PARM"]:

@@ -16,8 +16,8 @@ from sitl_bridge.flights.segments import find_segments, in_air_windows
 FORMAT_NAMES = {"ulog": "PX4 ULog", "dataflash": "ArduPilot DataFlash (.bin)", "tlog": "MAVLink telemetry log (.tlog)"}
 
 
-def _fmt_rate(hz: float) -> str:
-    if not math.isfinite(hz) or hz <= 0:
+def _fmt_rate(hz: float, n: int) -> str:
+    if n < 10 or not math.isfinite(hz) or hz <= 0:
         return "events"
     return f"{hz:.1f} Hz" if hz < 100 else f"{hz:.0f} Hz"
 
@@ -63,7 +63,7 @@ def format_info(flight: FlightLog) -> str:
     lines.append("channels")
     for s in flight.channels():
         shape = "" if s.values.ndim == 1 else f" x{s.values.shape[1]}"
-        lines.append(f"  {s.name:18s} {_fmt_rate(s.rate_hz):>9s} {len(s):7d} samples{shape:4s}  {s.unit:10s} {s.source}")
+        lines.append(f"  {s.name:18s} {_fmt_rate(s.rate_hz, len(s)):>9s} {len(s):7d} samples{shape:4s}  {s.unit:10s} {s.source}")
     if flight.missing:
         lines.append("missing")
         for what, why in flight.missing:
