@@ -1,0 +1,175 @@
+"""``sitl-bridge log info|to-scenario``, ``replay`` and ``identify``: recorded flights."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+from pathlib import Path
+
+from sitl_bridge.cli import options
+from sitl_bridge.errors import UsageError
+from sitl_bridge.flights.commands import identify_log, log_info
+from sitl_bridge.flights.errors import FlightLogError
+from sitl_bridge.flights.export import choose_window, write_scenario
+from sitl_bridge.flights.identify import AXES
+from sitl_bridge.flights.loader import load_flight
+from sitl_bridge.flights.replay import format_report, plot_overlays, replay, require_replayable
+from sitl_bridge.policy import default_policy_dir
+
+log = logging.getLogger(__name__)
+
+
+def _load(path: str):
+    if not Path(path).is_file():
+        raise UsageError(f"{path}: no such file")
+    size_mb = Path(path).stat().st_size / 1e6
+    log.info("reading %s (%.1f MB)", path, size_mb)
+    try:
+        return load_flight(path)
+    except FlightLogError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _window(flight, args: argparse.Namespace):
+    if args.segment is not None and (args.from_s is not None or args.to_s is not None):
+        raise UsageError("--segment and --from/--to exclude each other")
+    try:
+        return choose_window(flight, args.segment, args.from_s, args.to_s)
+    except FlightLogError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _writable_dir(path: Path) -> Path:
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--out {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"--out {path}: not writable ({exc.strerror or exc})") from None
+    return path
+
+
+def cmd_log_info(args: argparse.Namespace) -> int:
+    """Print a readable summary of a log."""
+    if not Path(args.log).is_file():
+        raise UsageError(f"{args.log}: no such file")
+    try:
+        print(log_info(args.log))
+    except FlightLogError as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
+def cmd_to_scenario(args: argparse.Namespace) -> int:
+    """Write a segment's setpoints as a scenario file (+ side CSV)."""
+    flight = _load(args.log)
+    require_replayable(flight)
+    window = _window(flight, args)
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise UsageError(f"--out {out}: a scenario file ends in .toml")
+    _writable_dir(out.parent if str(out.parent) else Path("."))
+    try:
+        path = write_scenario(flight, window, out, name=args.name, collective=args.collective)
+    except FlightLogError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {path} and {path.with_suffix('.csv')} ({window.label}, {window.end_s - window.start_s:.2f} s)")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Fly a log's setpoints with several controllers; write report.md, results.json, PNGs."""
+    flight = _load(args.log)
+    try:
+        require_replayable(flight)
+    except FlightLogError as exc:
+        raise UsageError(str(exc)) from None
+    window = _window(flight, args)
+    names = args.controller or (["ddpg-adrc"] if default_policy_dir().is_dir() else []) + ["adrc", "pid"]
+    out = _writable_dir(Path(args.out) if args.out else Path("runs") / f"replay-{Path(args.log).stem}")
+    try:
+        rep = replay(flight, window, names, out, transport=args.transport, policy=args.policy, collective=args.collective)
+    except FlightLogError as exc:
+        raise UsageError(str(exc)) from None
+    text = format_report(rep)
+    (out / "report.md").write_text(text)
+    (out / "results.json").write_text(json.dumps(_json_safe(rep.to_dict()), indent=2) + "\n")
+    plot_overlays(rep, flight, out)
+    print(text)
+    print(f"wrote {out}/report.md, results.json" + (", replay-{roll,pitch,yaw}.png" if rep.controllers else ""))
+    return 1 if any(c.diverged for c in rep.controllers) else 0
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Estimate b, delay and motor lag per axis; write identify.json and identify.toml."""
+    if not Path(args.log).is_file():
+        raise UsageError(f"{args.log}: no such file")
+    out = Path(args.out)
+    _writable_dir(out.parent if str(out.parent) else Path("."))
+    try:
+        data = identify_log(args.log, tuple(args.axis or AXES), out, strict=args.strict)
+    except FlightLogError as exc:
+        raise UsageError(f"not identifiable: {exc}") from None
+    for axis, r in data.items():
+        if r.get("identifiable"):
+            print(f"{axis}: b = {r['b']:.4g} per {r.get('b_unit', '')}, R^2 {r['r2']:.3f}, delay {r['delay_s'] * 1e3:.1f} ms, "
+                  f"tau {r['tau_s'] * 1e3:.1f} ms")  # fmt: skip
+        else:
+            print(f"{axis}: not identifiable: {r.get('reason', '')}")
+    print(f"wrote {out} and {out.with_suffix('.toml')}")
+    return 0
+
+
+def _json_safe(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def _add_window(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--segment", type=int, default=None, help="in-air segment (see log info; default the first attitude one)")
+    p.add_argument("--from", dest="from_s", type=float, default=None, help="window start, s from the log start")
+    p.add_argument("--to", dest="to_s", type=float, default=None, help="window end, s from the log start")
+    p.add_argument("--collective", choices=("hold", "logged"), default="hold",
+                   help="our altitude hold (default) or the log's collective, open loop, scaled to our hover")  # fmt: skip
+
+
+def register(subparsers) -> None:
+    """Add ``log``, ``replay`` and ``identify`` to the top-level subparsers."""
+    lg = subparsers.add_parser("log", help="recorded flights: summary, conversion to a scenario")
+    sub = lg.add_subparsers(dest="log_command", required=True, parser_class=options.Parser)
+    p = sub.add_parser("info", help="format, firmware, vehicle, in-air segments, channels with rates, what is missing")
+    p.add_argument("log", help="PX4 .ulg, ArduPilot .bin or MAVLink .tlog")
+    p.set_defaults(func=cmd_log_info)
+    p = sub.add_parser("to-scenario", help="a segment's setpoints as a scenario file (+ side CSV)")
+    p.add_argument("log")
+    _add_window(p)
+    p.add_argument("--out", required=True, help="scenario file to write, e.g. scenarios/NAME.toml")
+    p.add_argument("--name", default=None, help="scenario name (default replay-<log>-<segment>)")
+    p.set_defaults(func=cmd_to_scenario)
+
+    p = subparsers.add_parser("replay", help="fly a recorded flight's setpoints with our controllers and compare")
+    p.add_argument("log")
+    _add_window(p)
+    p.add_argument("--controller", action="append", default=None,
+                   help="controller to fly (repeatable; default ddpg-adrc when a policy exists, adrc, pid)")  # fmt: skip
+    p.add_argument("--policy", default=None, help="policy folder for ddpg-adrc")
+    p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess")
+    options.add_out(p, "runs/replay-<log>")
+    p.set_defaults(func=cmd_replay)
+
+    p = subparsers.add_parser("identify", help="control effectiveness b, delay and motor lag from a log or a trace.csv")
+    p.add_argument("log", help="ULog, DataFlash .bin, .tlog or a trace.csv of a run")
+    p.add_argument("--axis", action="append", choices=AXES, default=None, help="axis (repeatable; default all)")
+    p.add_argument("--out", default="identify.json", help="JSON to write (identify.toml beside it)")
+    p.add_argument("--strict", action="store_true", help="exit 2 when any requested axis is not identifiable")
+    p.set_defaults(func=cmd_identify)
