@@ -10,7 +10,13 @@ best of ``--repeat``:
 
 Prints MB/s and the ratio import time / bare time (target: within 1.5x of the bare parse).
 
-    .venv/bin/python benchmarks/bench_flights.py [--repeat 3] [LOG ...]
+Then the replay: the wall time of ``replay`` of the ArduCopter LOITER segment's setpoints
+(134 s, the longest attitude-controlled stretch of the shipped logs; the issue's 200 s is
+more than any of them holds, and the ACRO flips after it are a rate segment) with three controllers,
+in real-time factor per controller (target > 20x), beside bare JSBSim stepping of the same
+length measured in the same run.
+
+    .venv/bin/python benchmarks/bench_flights.py [--repeat 3] [--no-replay] [LOG ...]
 """
 
 from __future__ import annotations
@@ -62,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logs", nargs="*")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-replay", action="store_true")
+    ap.add_argument("--replay-s", type=float, default=200.0)
     args = ap.parse_args(argv)
     from sitl_bridge.flights import detect_format, load_flight
     from sitl_bridge.flights.dataflash import TYPES as DF_TYPES
@@ -89,7 +97,46 @@ def main(argv: list[str] | None = None) -> int:
             imp = f"{mb / t_imp:7.1f} MB/s {t_imp * 1e3:5.0f}ms" if i == 0 else ""
             print(f"{name:36s} {size} {label:>17s} {mb / t_bare:6.1f} MB/s {imp:>16s} {t_imp / t_bare:5.2f}x")
     print("ratio = import time / bare parse time (target <= 1.5)")
+    if not args.no_replay:
+        bench_replay(args.replay_s)
     return 0
+
+
+def bench_replay(duration_s: float) -> None:
+    """Replay ``duration_s`` of recorded setpoints with three controllers; print x real time."""
+    import tempfile
+
+    from sitl_bridge.builders import fdm_config
+    from sitl_bridge.config import load_scenario
+    from sitl_bridge.flights import load_flight
+    from sitl_bridge.flights.export import Window, choose_window
+    from sitl_bridge.flights.replay import replay
+    from sitl_bridge.sim.fdm import QuadrotorFDM
+
+    path = FLIGHTS / "arducopter-3.3-loiter-acro.bin"
+    if not path.is_file():
+        print(f"replay: {path} not available")
+        return
+    flight = load_flight(path)
+    seg = choose_window(flight)
+    window = Window(seg.start_s, min(seg.start_s + duration_s, seg.end_s), seg.segment)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        rep = replay(flight, window, ["ddpg-adrc", "adrc", "pid"], tmp)
+        wall = time.perf_counter() - t0
+        sc = load_scenario(rep.scenario_path)
+    fdm = QuadrotorFDM(fdm_config(sc))
+    fdm.reset()
+    n = sc.n_control_steps
+    tb = time.perf_counter()
+    fdm.step(n)
+    bare = time.perf_counter() - tb
+    fdm.close()
+    sim_s = window.end_s - window.start_s
+    print(f"replay of {sim_s:.0f} s ({window.label}) with 3 controllers: {wall:.1f} s wall in all")
+    for c in rep.controllers:
+        print(f"  {c.controller:10s} {c.realtime_factor:6.1f}x real time (target > 20x)")
+    print(f"  bare JSBSim stepping of the same {n} steps: {sim_s / bare:6.0f}x real time")
 
 
 if __name__ == "__main__":
