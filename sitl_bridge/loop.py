@@ -235,6 +235,9 @@ class ScenarioLoop:
         self.simulator_stage = SimulatorStage(scenario, self.tables, fdm)
         self.fdm = self.simulator_stage.fdm
         self.n_steps = self.simulator_stage.n_steps
+        self._setpoints = self.tables._setpoints
+        self._torques = self.tables._torques
+        self._n_sub = self.simulator_stage.n_sub
         self.k = 0
         self.state: VehicleState | None = None
 
@@ -250,18 +253,36 @@ class ScenarioLoop:
 
         Returns an empty string, or the reason the run must stop (divergence); the row of
         step k (state at t_k, its command and control) goes to ``recorder``.
+
+        :meth:`ControllerStage.control` and :meth:`SimulatorStage.advance` written out (the
+        same calls in the same order, so a lockstep run still gives the same numbers): this
+        is the in-process hot path.
         """
         k = self.k
         state = self.state
-        sp, out = self.controller_stage.control(k, self.observe(state))
-        motors = self.actuate(out.motor_rad_s)
         stage = self.simulator_stage
+        if 0 <= k < self.n_steps:
+            sp = self._setpoints[k]
+            tq = self._torques[k]
+        else:
+            sp = self.controller_stage.setpoint(k)
+            tq = stage.torque(k)
+        out = self.controller.update(self.observe(state), sp)
+        motors = self.actuate(out[0])
         if recorder is not None:
-            recorder.record(state, sp, out, motors, stage.torque(k))
-        reason = stage.diverged(state)
-        if reason:
-            return reason
-        self.state = stage.advance(k, motors)
+            recorder.record(state, sp, out, motors, tq)
+        lim = stage.limit_rad
+        if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m):
+            reason = diverged_reason(state, lim)
+            if reason:
+                return reason
+        fdm = self.fdm
+        if tq != stage._last_torque:
+            fdm.set_disturbance_torque(*tq)
+            stage._last_torque = tq
+        fdm.set_rotor_commands(*motors)
+        fdm.step(self._n_sub)
+        self.state = stage.state = fdm.state()
         self.k = k + 1
         return ""
 

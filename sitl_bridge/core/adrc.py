@@ -68,6 +68,14 @@ class TrackingDifferentiator:
     """
 
     def __init__(self, wn_rad_s: float, zeta: float, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self.set_parameters(wn_rad_s, zeta)
+        self.r = 0.0
+        self.rdot = 0.0
+
+    def set_parameters(self, wn_rad_s: float, zeta: float) -> None:
+        """Change w_n (rad/s) and xi in place, keeping the filter state (r, r')."""
+        dt_s = self.dt_s
         if wn_rad_s <= 0.0 or zeta <= 0.0 or dt_s <= 0.0:
             raise ValueError("TD needs wn_rad_s > 0, zeta > 0, dt_s > 0")
         self.wn_rad_s = wn_rad_s
@@ -82,8 +90,6 @@ class TrackingDifferentiator:
         self._p11, self._p12 = float(e[0, 0]), float(e[0, 1])
         self._p21, self._p22 = float(e[1, 0]), float(e[1, 1])
         self._g1, self._g2 = float(e[0, 2]), float(e[1, 2])
-        self.r = 0.0
-        self.rdot = 0.0
 
     def reset(self, r0: float, rdot0: float = 0.0) -> None:
         """Set the filter state: reference r0 (rad) and its rate rdot0 (rad/s)."""
@@ -139,8 +145,7 @@ class ExtendedStateObserver:
     def update(self, y: float, bu_prev: float, wo_rad_s: float) -> None:
         """Predict with the last applied b*u (rad/s^2) and correct with measurement y (rad)."""
         if wo_rad_s != self._wo:
-            self._l1, self._l2, self._l3 = observer_gains(wo_rad_s, self.dt_s)
-            self._wo = wo_rad_s
+            self.set_bandwidth(wo_rad_s)
         h = self.dt_s
         z3 = self.z3
         acc = z3 + bu_prev
@@ -150,6 +155,11 @@ class ExtendedStateObserver:
         self.z1 = z1 + self._l1 * err
         self.z2 = z2 + self._l2 * err
         self.z3 = z3 + self._l3 * err
+
+    def set_bandwidth(self, wo_rad_s: float) -> None:
+        """Observer gains for bandwidth ``wo_rad_s`` (rad/s); the estimates are kept."""
+        self._l1, self._l2, self._l3 = observer_gains(wo_rad_s, self.dt_s)
+        self._wo = wo_rad_s
 
 
 class AdrcAxis:
@@ -212,9 +222,7 @@ class AdrcAxis:
 
     def set_td_bandwidth(self, wn_rad_s: float) -> None:
         """Change the TD natural frequency, keeping its state."""
-        r, rd = self.td.r, self.td.rdot
-        self.td = TrackingDifferentiator(wn_rad_s, self.td.zeta, self.dt_s)
-        self.td.reset(r, rd)
+        self.td.set_parameters(wn_rad_s, self.td.zeta)
 
     def reset(self, y0: float) -> None:
         """Start at rest at measured angle y0 (rad): TD and ESO at y0, zero rates."""
@@ -234,6 +242,9 @@ class AdrcAxis:
         """One control step: raw command and measurement (rad) in, desired u out.
 
         Call :meth:`set_applied` afterwards with the u the actuators could actually give.
+        The observer and TD updates of :class:`ExtendedStateObserver` and
+        :class:`TrackingDifferentiator` are written out here (same operations, same order):
+        this runs three times every control step.
         """
         if self.wrap:
             y_cont = self._y_cont + wrap_pi(y - self._y_meas_prev)
@@ -242,16 +253,34 @@ class AdrcAxis:
             command = y_cont + wrap_pi(command - y)
             y = y_cont
         wc = self.wc_rad_s
+        b = self.b
         eso = self.eso
-        eso.update(y, self._bu_prev, self.wo_ratio * wc)
+        wo = self.wo_ratio * wc
+        if wo != eso._wo:
+            eso.set_bandwidth(wo)
+        # ExtendedStateObserver.update(y, self._bu_prev, wo)
+        h = eso.dt_s
+        z3 = eso.z3
+        z2 = eso.z2
+        acc = z3 + self._bu_prev
+        z1 = eso.z1 + h * z2 + 0.5 * h * h * acc
+        z2 = z2 + h * acc
+        err = y - z1
+        eso.z1 = z1 = z1 + eso._l1 * err
+        eso.z2 = z2 = z2 + eso._l2 * err
+        eso.z3 = z3 = z3 + eso._l3 * err
         if self.use_td:
-            r, rdot = self.td.update(command)
+            # TrackingDifferentiator.update(command)
+            td = self.td
+            r, rdot = td.r, td.rdot
+            td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * command
+            td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * command
+            r = r_new
         else:
             r, rdot = command, 0.0
-        u0 = wc * wc * (r - eso.z1) + 2.0 * wc * (rdot - eso.z2)
-        u = (u0 - eso.z3) / self.b
+        u = (wc * wc * (r - z1) + 2.0 * wc * (rdot - z2) - z3) / b
         self.u = u
-        self._bu_prev = self.b * u
+        self._bu_prev = b * u
         return u
 
     def set_applied(self, u_applied: float) -> None:

@@ -21,6 +21,8 @@ from sitl_bridge.core.params import NOMINAL, QuadrotorParams
 from sitl_bridge.core.pid import PidAxis, PidGains
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 
+_new_tuple = tuple.__new__
+
 #: Fixed-gain ADRC of the paper (w_c = 22.2 rad/s; b 12..15 for roll/pitch).
 PAPER_WC_RAD_S = 22.2
 PAPER_B = 12.0
@@ -213,39 +215,57 @@ class AttitudeController:
         self.fixed_gains[axis] = (b, wc_rad_s)
 
     def update(self, state: VehicleState, sp: AttitudeSetpoint) -> ControlOutput:
-        """One control step from the measured state and the setpoint."""
+        """One control step from the measured state and the setpoint.
+
+        Plain floats throughout (the state and setpoint are unpacked once, the mixer returns a
+        flat tuple, the ADRC's applied control is stored directly): this runs every step.
+        """
+        (_t, _n, _e, _d, _vn, _ve, vd, _qw, _qx, _qy, _qz, roll, pitch, yaw,
+         p, q, r, _ax, _ay, _az, _w1, _w2, _w3, _w4, alt) = state  # fmt: skip
+        cmd_r, cmd_p, cmd_y, thrust_frac = sp
         ax_r, ax_p, ax_y = self.axes
         if self.scheduler is not None:
-            cmds = (sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
-            errs = (sp.roll_rad - state.roll_rad, sp.pitch_rad - state.pitch_rad, wrap_pi(sp.yaw_rad - state.yaw_rad))
-            for ax, g in zip(self.axes, self.scheduler.gains(cmds, errs)):
-                if g is not None:
-                    ax.set_gains(g[0], g[1])
+            g_r, g_p, g_y = self.scheduler.gains(
+                (cmd_r, cmd_p, cmd_y), (cmd_r - roll, cmd_p - pitch, wrap_pi(cmd_y - yaw))
+            )
+            # Unchanged gains (a held action) need no new validation.
+            if g_r is not None and (g_r[0] != ax_r.b or g_r[1] != ax_r.wc_rad_s):
+                ax_r.set_gains(g_r[0], g_r[1])
+            if g_p is not None and (g_p[0] != ax_p.b or g_p[1] != ax_p.wc_rad_s):
+                ax_p.set_gains(g_p[0], g_p[1])
+            if g_y is not None and (g_y[0] != ax_y.b or g_y[1] != ax_y.wc_rad_s):
+                ax_y.set_gains(g_y[0], g_y[1])
         if self.is_adrc:
-            ur = ax_r.update(sp.roll_rad, state.roll_rad)
-            up = ax_p.update(sp.pitch_rad, state.pitch_rad)
-            uy = ax_y.update(sp.yaw_rad, state.yaw_rad)
+            ur = ax_r.update(cmd_r, roll)
+            up = ax_p.update(cmd_p, pitch)
+            uy = ax_y.update(cmd_y, yaw)
         else:
-            ur = ax_r.update(sp.roll_rad, state.roll_rad, state.p_rad_s)
-            up = ax_p.update(sp.pitch_rad, state.pitch_rad, state.q_rad_s)
-            uy = ax_y.update(sp.yaw_rad, state.yaw_rad, state.r_rad_s)
-        if sp.thrust is None:
-            thrust = self.altitude.update(state.alt_m, -state.vd_m_s, state.roll_rad, state.pitch_rad)
+            ur = ax_r.update(cmd_r, roll, p)
+            up = ax_p.update(cmd_p, pitch, q)
+            uy = ax_y.update(cmd_y, yaw, r)
+        if thrust_frac is None:
+            thrust = self.altitude.update(alt, -vd, roll, pitch)
         else:
-            thrust = 4.0 * self.mixer.f_max_n * min(1.0, max(0.0, sp.thrust))
-        motors, thrust_n, u_r, u_p, u_y, saturated = self.mixer.mix(thrust, ur, up, uy)
+            thrust = 4.0 * self.mixer.f_max_n * min(1.0, max(0.0, thrust_frac))
+        w1, w2, w3, w4, thrust_n, u_r, u_p, u_y, saturated = self.mixer.mix_flat(thrust, ur, up, uy)
         if saturated:
             self.saturation_count += 1
-        ax_r.set_applied(u_r)
-        ax_p.set_applied(u_p)
-        ax_y.set_applied(u_y)
-        return ControlOutput(
-            motors,
-            thrust_n,
-            u_r,
-            u_p,
-            u_y,
-            (ax_r.b, ax_p.b, ax_y.b),
-            (ax_r.wc_rad_s, ax_p.wc_rad_s, ax_y.wc_rad_s),
-            (ax_r.z3, ax_p.z3, ax_y.z3),
-        )
+        if self.is_adrc:  # AdrcAxis.set_applied, written out
+            b_r, b_p, b_y = ax_r.b, ax_p.b, ax_y.b
+            ax_r.u = u_r
+            ax_r._bu_prev = b_r * u_r
+            ax_p.u = u_p
+            ax_p._bu_prev = b_p * u_p
+            ax_y.u = u_y
+            ax_y._bu_prev = b_y * u_y
+            z3 = (ax_r.eso.z3, ax_p.eso.z3, ax_y.eso.z3)
+        else:
+            ax_r.set_applied(u_r)
+            ax_p.set_applied(u_p)
+            ax_y.set_applied(u_y)
+            b_r, b_p, b_y = ax_r.b, ax_p.b, ax_y.b
+            z3 = (ax_r.z3, ax_p.z3, ax_y.z3)
+        return _new_tuple(ControlOutput, (
+            (w1, w2, w3, w4), thrust_n, u_r, u_p, u_y,
+            (b_r, b_p, b_y), (ax_r.wc_rad_s, ax_p.wc_rad_s, ax_y.wc_rad_s), z3,
+        ))  # fmt: skip

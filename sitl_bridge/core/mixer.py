@@ -56,7 +56,14 @@ class Mixer:
         self._cm_over_ct = self.cm / self.ct
 
     def mix(self, thrust_n: float, u_roll_n: float, u_pitch_n: float, u_yaw_nm: float) -> MixerOutput:
-        """Allocate; all inputs finite. Returns the rotor commands and what they apply.
+        """Allocate; all inputs finite. Returns the rotor commands and what they apply."""
+        w1, w2, w3, w4, thrust, u_r, u_p, u_y, saturated = self.mix_flat(thrust_n, u_roll_n, u_pitch_n, u_yaw_nm)
+        return MixerOutput((w1, w2, w3, w4), thrust, u_r, u_p, u_y, saturated)
+
+    def mix_flat(
+        self, thrust_n: float, u_roll_n: float, u_pitch_n: float, u_yaw_nm: float
+    ) -> tuple[float, float, float, float, float, float, float, float, bool]:
+        """:meth:`mix` as one flat tuple: (w1, w2, w3, w4 in rad/s, thrust N, u_r, u_p N, u_y N m, saturated).
 
         Written out per rotor (signs as in ``_SR``, ``_SP``, ``_SY``): this runs every step.
         """
@@ -98,11 +105,12 @@ class Mixer:
         f3 = fmin if f3 < fmin else (fmax if f3 > fmax else f3)
         f4 = fmin if f4 < fmin else (fmax if f4 > fmax else f4)
         ict = self._inv_ct
-        return MixerOutput(
-            (math.sqrt(f1 * ict), math.sqrt(f2 * ict), math.sqrt(f3 * ict), math.sqrt(f4 * ict)),
+        sqrt = math.sqrt
+        return (
+            sqrt(f1 * ict), sqrt(f2 * ict), sqrt(f3 * ict), sqrt(f4 * ict),
             f1 + f2 + f3 + f4,
             (f2 + f3) - (f1 + f4),
             (f3 + f4) - (f1 + f2),
             self._cm_over_ct * (f2 + f4 - f1 - f3),
             saturated,
-        )
+        )  # fmt: skip

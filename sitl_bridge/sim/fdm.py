@@ -63,6 +63,7 @@ __all__ = [
 ]
 
 _LOG = logging.getLogger(__name__)
+_new_tuple = tuple.__new__
 
 #: Feet to metres (exact).
 FT_TO_M = 0.3048
@@ -289,6 +290,10 @@ class QuadrotorFDM:
         self._dist_nodes = tuple(pm.get_node(p, False) for p in _DIST)
         if any(n is None for n in (*self._state_nodes, *self._cmd_nodes, *self._dist_nodes)):
             raise RuntimeError("JSBSim model lacks an interface property")
+        # Bound methods looked up once: state() and set_rotor_commands() run every step.
+        self._state_getters = tuple(n.get_double_value for n in self._state_nodes)
+        self._cmd_setters = tuple(n.set_double_value for n in self._cmd_nodes)
+        self._run = fdm.run
 
         # First initialisation with the rotors off: JSBSim's mass properties are valid only
         # after it, and it measures the local effective gravity (gravitation + centrifugal)
@@ -391,11 +396,11 @@ class QuadrotorFDM:
         w1, w2, w3, w4 : float
             Rotor speed commands, rad/s, rotors 1..4.
         """
-        n1, n2, n3, n4 = self._cmd_nodes
-        n1.set_double_value(w1)
-        n2.set_double_value(w2)
-        n3.set_double_value(w3)
-        n4.set_double_value(w4)
+        s1, s2, s3, s4 = self._cmd_setters
+        s1(w1)
+        s2(w2)
+        s3(w3)
+        s4(w4)
 
     def set_rotor_speeds(self, w1: float, w2: float, w3: float, w4: float) -> None:
         """Set rotor speeds and commands at once, skipping the lag (e.g. for tests).
@@ -442,7 +447,10 @@ class QuadrotorFDM:
         n : int
             Number of steps.
         """
-        run = self._fdm.run
+        run = self._run
+        if n == 1:
+            run()
+            return
         for _ in range(n):
             run()
 
@@ -455,18 +463,18 @@ class QuadrotorFDM:
             Current state.
         """
         (t, n_ft, e_ft, h_ft, vn, ve, vd, phi, theta, psi, p, q, r, ax, ay, az,
-         w1, w2, w3, w4) = [node.get_double_value() for node in self._state_nodes]  # fmt: skip
+         w1, w2, w3, w4) = [get() for get in self._state_getters]  # fmt: skip
         if psi > math.pi:
             psi -= 2.0 * math.pi
         qw, qx, qy, qz = euler_to_quat(phi, theta, psi)
         alt = h_ft * FT_TO_M
-        return VehicleState(
+        return _new_tuple(VehicleState, (
             t, n_ft * FT_TO_M, e_ft * FT_TO_M, -alt,
             vn * FT_TO_M, ve * FT_TO_M, vd * FT_TO_M,
             qw, qx, qy, qz, phi, theta, psi, p, q, r,
             ax * FT_TO_M, ay * FT_TO_M, az * FT_TO_M,
             w1, w2, w3, w4, alt,
-        )  # fmt: skip
+        ))  # fmt: skip
 
     @property
     def config(self) -> FDMConfig:
@@ -514,6 +522,7 @@ class QuadrotorFDM:
     def close(self) -> None:
         """Release JSBSim and remove the temporary scaled model, if any."""
         self._fdm = None  # type: ignore[assignment]
+        self._run = None  # type: ignore[assignment]  # it holds the FGFDMExec
         if self._tmpdir is not None:
             self._cleanup()
             self._tmpdir = None

@@ -284,29 +284,48 @@ def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) 
 
 
 _F32X10 = struct.Struct("<10f")
+_new_tuple = tuple.__new__
 
 
 def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
     """Exactly what encode -> bytes -> decode gives, without the bytes (for the in-process loop).
 
     Computes only the fields :func:`fields_to_state` reads, with one float32 round trip for all
-    ten float fields: this runs every control step (about 3 us instead of 20). Bit-for-bit
-    equality with the message path is tested.
+    ten float fields and the integer conversions of :func:`ned_to_lat_lon_e7`,
+    :func:`alt_to_mm`, :func:`m_s_to_cm_s`, :func:`s_to_us` and their inverses written out
+    (same operations in the same order): this runs every control step. Bit-for-bit equality
+    with the message path is tested.
     """
-    s = state
-    lat_e7, lon_e7 = ned_to_lat_lon_e7(s.north_m, s.east_m, home)
-    qw, qx, qy, qz, p, q, r, ax, ay, az = _F32X10.unpack(
-        _F32X10.pack(s.qw, s.qx, s.qy, s.qz, s.p_rad_s, s.q_rad_s, s.r_rad_s, s.ax_m_s2, s.ay_m_s2, s.az_m_s2)
-    )
-    north_m, east_m = lat_lon_e7_to_ned(lat_e7, lon_e7, home)
-    alt_m = mm_to_alt(alt_to_mm(s.alt_m, home), home)
-    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
+    (t_s, north_m, east_m, _down, vn, ve, vd, qw, qx, qy, qz, _roll, _pitch, _yaw,
+     p, q, r, ax, ay, az, _w1, _w2, _w3, _w4, alt_m) = state  # fmt: skip
+    lat0, lon0, alt0 = home.lat_deg, home.lon_deg, home.alt_m
+    n_per_deg, e_per_deg = home.north_m_per_deg, home.east_m_per_deg
+    qw, qx, qy, qz, p, q, r, ax, ay, az = _F32X10.unpack(_F32X10.pack(qw, qx, qy, qz, p, q, r, ax, ay, az))
+    # int16 cm/s, saturated, NaN -> 0 (clamp_int)
+    x = vn * 100.0
+    vn = (0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else round(x)) * 0.01
+    x = ve * 100.0
+    ve = (0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else round(x)) * 0.01
+    x = vd * 100.0
+    vd = (0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else round(x)) * 0.01
+    alt = round((alt0 + alt_m) * 1000.0) * 1e-3 - alt0
+    # quat_to_euler, written out
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if n == 0.0 or not math.isfinite(n):
+        quat_to_euler(qw, qx, qy, qz)  # raises with its message
+    w, i, j, k = qw / n, qx / n, qy / n, qz / n
+    s = 2.0 * (w * j - k * i)
     nan = math.nan
-    return VehicleState(
-        us_to_s(s_to_us(s.t_s)), north_m, east_m, -alt_m,
-        cm_s_to_m_s(m_s_to_cm_s(s.vn_m_s)), cm_s_to_m_s(m_s_to_cm_s(s.ve_m_s)), cm_s_to_m_s(m_s_to_cm_s(s.vd_m_s)),
-        qw, qx, qy, qz, roll, pitch, yaw, p, q, r, ax, ay, az, nan, nan, nan, nan, alt_m,
-    )  # fmt: skip
+    return _new_tuple(VehicleState, (
+        round(t_s * 1e6) * 1e-6,
+        (round((lat0 + north_m / n_per_deg) * 1e7) * 1e-7 - lat0) * n_per_deg,
+        (round((lon0 + east_m / e_per_deg) * 1e7) * 1e-7 - lon0) * e_per_deg,
+        -alt, vn, ve, vd, qw, qx, qy, qz,
+        math.atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
+        math.asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
+        math.atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
+        p, q, r, ax, ay, az, nan, nan, nan, nan, alt,
+    ))  # fmt: skip
 
 
 def state_is_valid(hil_state_quaternion: Any) -> bool:
@@ -358,9 +377,26 @@ def decode_actuators(msg: Any) -> ActuatorCommand:
 
 
 def quantize_motors(motor_rad_s: tuple[float, ...]) -> tuple[float, float, float, float]:
-    """Exactly the rotor commands the simulator decodes from an armed HIL_ACTUATOR_CONTROLS."""
-    c1, c2, c3, c4 = _F32X4.unpack(_F32X4.pack(*[rotor_to_control(w) for w in motor_rad_s[:4]]))
-    return (control_to_rotor(c1), control_to_rotor(c2), control_to_rotor(c3), control_to_rotor(c4))
+    """Exactly the rotor commands the simulator decodes from an armed HIL_ACTUATOR_CONTROLS.
+
+    :func:`rotor_to_control`, the float32 round trip and :func:`control_to_rotor`, written
+    out (this runs every control step); equality with the message path is tested.
+    """
+    w1, w2, w3, w4 = motor_rad_s[:4]
+    m = ROTOR_MAX_RAD_S
+    c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
+    c1, c2, c3, c4 = _F32X4.unpack(_F32X4.pack(
+        (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
+        (c2 if c2 < 1.0 else 1.0) if c2 > 0.0 else 0.0,
+        (c3 if c3 < 1.0 else 1.0) if c3 > 0.0 else 0.0,
+        (c4 if c4 < 1.0 else 1.0) if c4 > 0.0 else 0.0,
+    ))  # fmt: skip
+    return (
+        (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
+        (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
+        (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
+        (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
+    )
 
 
 _F32X4 = struct.Struct("<4f")
