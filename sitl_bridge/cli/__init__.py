@@ -1,4 +1,4 @@
-"""Command line: ``sitl-bridge run|sim|controller|up|train|evaluate ...``.
+"""Command line: ``sitl-bridge run|sim|controller|up|train|evaluate|campaign ...``.
 
 The edge of the program: parses arguments (one module per group of commands), prints
 tables, maps errors to exit codes (2 for bad input such as a malformed scenario, policy or
@@ -21,7 +21,7 @@ log = logging.getLogger("sitl_bridge")
 
 def build_parser() -> options.Parser:
     """The argparse tree of every subcommand."""
-    from sitl_bridge.cli import flights, rl, run, sitl
+    from sitl_bridge.cli import evaluate, flights, rl, run, sitl
 
     parser = options.Parser(prog="sitl-bridge", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -29,6 +29,7 @@ def build_parser() -> options.Parser:
     run.register(sub)
     sitl.register(sub)
     rl.register(sub)
+    evaluate.register(sub)
     flights.register(sub)
     return parser
 

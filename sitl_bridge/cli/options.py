@@ -77,3 +77,22 @@ def pace(args: argparse.Namespace) -> tuple[bool, float]:
     """(realtime, speed) from the pacing options."""
     speed = 1.0 if args.speed is None else float(args.speed)
     return bool(args.realtime or args.speed is not None), speed
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (worker counts, run counts)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return value
+
+
+def add_parallel(parser: argparse.ArgumentParser) -> None:
+    """``--jobs``, ``--executor``, ``--address``, ``--no-progress``: running many flights."""
+    parser.add_argument("--jobs", type=positive_int, default=1, help="worker processes (default 1: this process)")
+    parser.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or Ray (default local)")
+    parser.add_argument("--address", default=None, help="with --executor ray: an existing cluster (default: start a local one)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -1,4 +1,4 @@
-"""``sitl-bridge train`` and ``sitl-bridge evaluate``: training and evaluating gain policies."""
+"""``sitl-bridge train``: training gain policies (``evaluate`` lives in :mod:`sitl_bridge.cli.evaluate`)."""
 
 from __future__ import annotations
 
@@ -31,24 +31,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    """Evaluate a policy folder against the fixed-gain ADRC and print the table."""
-    from sitl_bridge.policy import PolicyError, load_policy
-    from sitl_bridge.rl.train import PAPER_SCENARIOS, evaluate, format_table
-
-    try:
-        d, actor, _ = load_policy(args.policy)
-    except PolicyError as exc:
-        raise UsageError(str(exc)) from None
-    scenarios = tuple(args.scenarios) if args.scenarios else PAPER_SCENARIOS
-    ev = evaluate(actor, scenarios)
-    print(f"policy {d}")
-    print(format_table(ev))
-    return 0
-
-
 def register(sub) -> None:
-    """Register ``train`` and ``evaluate`` on the top-level subparsers."""
+    """Register ``train`` on the top-level subparsers."""
     t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
     t.add_argument("--config", default=None, help="TOML training configuration (unknown keys rejected)")
     t.add_argument("--timesteps", type=int, default=None, help="agent steps (default from the config: 30000)")
@@ -57,9 +41,3 @@ def register(sub) -> None:
     t.add_argument("--out", default=None, help="policy folder (default policies/<algo>-adrc-s<seed>)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
-    e = sub.add_parser("evaluate", help="compare a policy with fixed-gain ADRC on the paper scenarios")
-    e.add_argument("--policy", default=None, help="policy folder or name (default policies/ddpg-adrc)")
-    e.add_argument(
-        "--scenarios", nargs="+", default=None, help="scenario names or files (default paper-step paper-gust paper-sweep)"
-    )
-    e.set_defaults(func=cmd_evaluate)
