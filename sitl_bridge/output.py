@@ -1,7 +1,10 @@
 """Writes a run's files, once, in one place: summary.json, trace.csv, response.png.
 
-Also owns where a run's files go by default (``runs/<scenario>-<controller>/``) and the
-plain-text metrics table the commands print.
+Also owns where a run's files go by default (``runs/<scenario>-<controller>/``, always inside
+``runs/`` whatever the scenario is called), the check that an output folder is writable
+*before* a run starts (:func:`check_writable`), the trace written as a flight goes
+(:class:`LiveTrace`) and the plain-text metrics table the commands print. Files are replaced
+atomically (written beside, then renamed), so a reader never sees half a summary.
 """
 
 from __future__ import annotations
@@ -10,13 +13,21 @@ import csv
 import json
 import logging
 import math
+import os
+import re
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import AXES
-from sitl_bridge.results import TRACE_COLUMNS, RunResult
+from sitl_bridge.errors import UsageError
+from sitl_bridge.results import TRACE_COLUMNS, RunResult, merge_records, read_rows
+
+#: Default output root.
+RUNS_DIR = Path("runs")
 
 log = logging.getLogger(__name__)
 
@@ -31,14 +42,138 @@ def _json_safe(x):
     return x
 
 
+def check_writable(out_dir: str | os.PathLike[str], flag: str = "--out") -> Path:
+    """Make sure ``out_dir`` is (or can be made) a writable folder, before anything runs.
+
+    Creates the folder and writes and removes a probe file in it.
+
+    Raises
+    ------
+    UsageError
+        One line naming the flag, the path and the problem.
+    """
+    p = Path(out_dir)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag} {p}: exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{flag} {p}: cannot create the folder: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{flag} {p}: not writable: {exc.strerror or exc}") from None
+    return p
+
+
+def _replace_atomically(path: Path, write: Callable[[Path], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
 def write_trace_csv(result: RunResult, path: Path) -> None:
-    """One row per control step, columns :data:`sitl_bridge.results.TRACE_COLUMNS`."""
+    """One row per control step, columns :data:`sitl_bridge.results.TRACE_COLUMNS` (replaced atomically)."""
     cols = [result.trace[c] for c in TRACE_COLUMNS]
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(TRACE_COLUMNS)
-        for row in zip(*cols):
-            w.writerow([repr(float(v)) for v in row])
+
+    def write(p: Path) -> None:
+        with p.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(TRACE_COLUMNS)
+            for row in zip(*cols):
+                w.writerow([repr(float(v)) for v in row])
+
+    _replace_atomically(path, write)
+
+
+class LiveTrace:
+    """``trace.csv`` written as a flight goes, from the processes' row files.
+
+    Every :meth:`update` reads the rows the simulator and the autopilot(s) streamed since the
+    last one, joins them by control step and appends the rows that are complete (the
+    autopilot has a row for that step or a later one), or older than ``lag_s`` of simulation
+    time. After a SIGKILL of everything the file holds the flight up to the last update.
+
+    Parameters
+    ----------
+    path : Path
+        The ``trace.csv`` to write (created now, with its header).
+    sim_rows : Path
+        The simulator's row file.
+    controller_rows : callable
+        Returns the autopilots' row files (more after a restart).
+    dt_s : float
+        Control step, s.
+    lag_s : float
+        Write simulator rows without their controller columns once they are this old, s.
+    """
+
+    def __init__(
+        self, path: Path, sim_rows: Path, controller_rows: Callable[[], list[Path]], dt_s: float, lag_s: float = 1.0
+    ) -> None:
+        self.path = Path(path)
+        self.sim_rows = sim_rows
+        self.controller_rows = controller_rows
+        self.dt_s = dt_s
+        self.lag_steps = max(1, round(lag_s / dt_s))
+        self._sim_off = 0
+        self._ctrl_off: dict[Path, int] = {}
+        self._pending = np.zeros((0, len(TRACE_COLUMNS)))
+        self._ctrl: dict[int, np.ndarray] = {}
+        self._max_ctrl_k = -1
+        self.rows_written = 0
+        self._f = self.path.open("w", newline="")
+        self._f.write(",".join(TRACE_COLUMNS) + "\n")
+        self._f.flush()
+
+    def update(self, final: bool = False) -> int:
+        """Append what is complete now (everything with ``final``); returns the rows written."""
+        if self._f.closed:
+            return 0
+        new = read_rows(self.sim_rows, self._sim_off)
+        self._sim_off += len(new)
+        if len(new):
+            self._pending = np.concatenate([self._pending, new]) if len(self._pending) else new
+        for p in self.controller_rows():
+            rows = read_rows(p, self._ctrl_off.get(p, 0))
+            self._ctrl_off[p] = self._ctrl_off.get(p, 0) + len(rows)
+            if len(rows):
+                ks = np.rint(rows[:, 0] / self.dt_s).astype(np.int64)
+                for k, row in zip(ks.tolist(), rows):
+                    self._ctrl[k] = row
+                self._max_ctrl_k = max(self._max_ctrl_k, int(ks.max()))
+        pending = self._pending
+        if not len(pending):
+            return 0
+        ks = np.rint(pending[:, 0] / self.dt_s).astype(np.int64)
+        if final:
+            n = len(pending)
+        else:
+            n = int(np.searchsorted(ks, self._max_ctrl_k, side="right"))
+            n = max(n, len(pending) - self.lag_steps)
+        if n <= 0:
+            return 0
+        part, ks_part = pending[:n], ks[:n]
+        ctrl = [self._ctrl[k] for k in ks_part.tolist() if k in self._ctrl]
+        merged, _ = merge_records(part, np.array(ctrl) if ctrl else None, self.dt_s)
+        np.savetxt(self._f, merged, delimiter=",", fmt="%.17g")
+        self._f.flush()
+        last_k = int(ks_part[-1])
+        for k in [k for k in self._ctrl if k <= last_k]:
+            del self._ctrl[k]
+        self._pending = pending[n:]
+        self.rows_written += n
+        return n
+
+    def close(self) -> None:
+        """Write what is left and close (idempotent)."""
+        if not self._f.closed:
+            try:
+                self.update(final=True)
+            finally:
+                self._f.close()
 
 
 def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
@@ -94,10 +229,12 @@ def plot_response(result: RunResult, path: Path) -> None:
 
 
 def write_run(result: RunResult, out_dir: Path, plot: bool = True) -> dict:
-    """Write summary.json, trace.csv and (optionally) response.png into ``out_dir``."""
+    """Write summary.json, trace.csv and (optionally) response.png into ``out_dir`` (each atomically)."""
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = result.summary()
-    (out_dir / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
+    text = json.dumps(_json_safe(summary), indent=2) + "\n"
+    _replace_atomically(out_dir / "summary.json", lambda p: p.write_text(text))
     write_trace_csv(result, out_dir / "trace.csv")
     if plot:
         try:
@@ -126,6 +263,15 @@ def metrics_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def default_out_dir(scenario: Scenario, controller_name: str) -> Path:
-    """``runs/<scenario>-<controller>/``."""
-    return Path("runs") / f"{scenario.name}-{controller_name}"
+def safe_folder_name(text: str) -> str:
+    """``text`` as one harmless path component: letters, digits, ``.``, ``_``, ``-`` (others -> ``_``).
+
+    Never empty, never ``.`` or ``..``, never starts with a dot or a dash, at most 100 characters.
+    """
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", str(text))[:100].lstrip(".-")
+    return name if name.strip("._-") else "run"
+
+
+def default_out_dir(scenario: Scenario, controller_name: str, suffix: str | None = None, root: Path = RUNS_DIR) -> Path:
+    """``runs/<scenario>-<controller>/`` (or ``-<suffix>``), always one folder inside ``root``."""
+    return Path(root) / safe_folder_name(f"{scenario.name}-{suffix or controller_name}")

@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,14 +56,146 @@ _CONTROL_IDX = np.array([COLUMN_INDEX[c] for c in CONTROL_COLUMNS])
 _NAN = math.nan
 
 
+#: Rows are streamed to disk (:class:`RowLog`) at least this often, wall time, s.
+STREAM_FLUSH_S = 0.25
+_ROWLOG_MAGIC = b"SITLROWS"
+_ROWLOG_HEADER = 16
+
+
+class RowLog:
+    """An append-only file of trace rows: a 16-byte header, then float64 rows.
+
+    Written as a run goes (:meth:`Recorder.stream_to`), read back with :func:`read_rows`,
+    which keeps every whole row a killed writer left (a torn last row is ignored).
+
+    Parameters
+    ----------
+    path : path
+        Created (or truncated) now.
+    n_columns : int
+    """
+
+    def __init__(self, path: str | os.PathLike[str], n_columns: int = len(TRACE_COLUMNS)) -> None:
+        self.path = Path(path)
+        self.n_columns = n_columns
+        self._f = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+        self._f.write(_ROWLOG_MAGIC + int(n_columns).to_bytes(4, "little") + bytes(4))
+        self._f.flush()
+        self.rows_written = 0
+        self._failed = False
+
+    def append(self, rows: list[tuple] | np.ndarray) -> None:
+        """Append rows and hand them to the OS (never raises: a full disk is logged once)."""
+        if self._f.closed or len(rows) == 0:
+            return
+        try:
+            self._f.write(np.asarray(rows, dtype="<f8").tobytes())
+            self._f.flush()
+            self.rows_written += len(rows)
+        except (OSError, ValueError) as exc:
+            if not self._failed:
+                log.error("cannot write %s: %s", self.path, exc)
+            self._failed = True
+
+    def truncate(self) -> None:
+        """Forget every row written (the flight restarted)."""
+        if self._f.closed:
+            return
+        try:
+            self._f.flush()
+            self._f.truncate(_ROWLOG_HEADER)
+            self._f.seek(_ROWLOG_HEADER)
+            self.rows_written = 0
+        except OSError as exc:
+            log.error("cannot truncate %s: %s", self.path, exc)
+
+    def close(self) -> None:
+        """Close (idempotent)."""
+        if not self._f.closed:
+            try:
+                self._f.close()
+            except OSError as exc:
+                log.error("cannot close %s: %s", self.path, exc)
+
+
+def read_rows(path: str | Path, start_row: int = 0) -> np.ndarray:
+    """The whole rows of a :class:`RowLog` file from ``start_row`` on, shape (n, n_columns).
+
+    A missing or headerless file gives no rows; a torn last row is left out.
+    """
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            head = f.read(_ROWLOG_HEADER)
+            if len(head) < _ROWLOG_HEADER or head[:8] != _ROWLOG_MAGIC:
+                return np.zeros((0, len(TRACE_COLUMNS)))
+            ncol = int.from_bytes(head[8:12], "little")
+            f.seek(_ROWLOG_HEADER + start_row * ncol * 8)
+            data = f.read()
+    except OSError:
+        return np.zeros((0, len(TRACE_COLUMNS)))
+    n = len(data) // (8 * ncol)
+    return np.frombuffer(data[: n * 8 * ncol], dtype="<f8").reshape(n, ncol).copy()
+
+
 class Recorder:
-    """Collects trace rows (layout :data:`TRACE_COLUMNS`); the array is built once at the end."""
+    """Collects trace rows (layout :data:`TRACE_COLUMNS`); the array is built once at the end.
+
+    With :meth:`stream_to` the rows also go to a :class:`RowLog` file as the run goes (every
+    :data:`STREAM_FLUSH_S` of wall time), and with ``spill`` they are then dropped from memory
+    (an unbounded flight).
+    """
 
     def __init__(self) -> None:
         self.rows: list[tuple] = []
+        self._sink: RowLog | None = None
+        self._spill = False
+        self._offset = 0  # rows spilled to the sink and dropped from memory
+        self._pending = 0  # index in self.rows of the first row not yet streamed
+        self._check_at = 1 << 62
+        self._next_flush = 0.0
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return self._offset + len(self.rows)
+
+    def stream_to(self, path: str | os.PathLike[str], spill: bool = False) -> RowLog:
+        """Stream every row to ``path`` as the run goes; ``spill`` drops streamed rows from memory."""
+        self._sink = RowLog(path)
+        self._spill = spill
+        self._sink.append(self.rows)
+        self._pending = len(self.rows)
+        self._check_at = len(self.rows) + 1
+        self._next_flush = time.monotonic() + STREAM_FLUSH_S
+        return self._sink
+
+    def _tick(self) -> None:
+        # Called every few rows: stream when the flush interval has passed.
+        self._check_at = len(self.rows) + 16
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._next_flush = now + STREAM_FLUSH_S
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the rows recorded since the last flush to the sink (no-op without one)."""
+        sink = self._sink
+        if sink is None:
+            return
+        rows = self.rows
+        sink.append(rows[self._pending :])
+        if self._spill:
+            self._offset += len(rows)
+            rows.clear()
+            self._pending = 0
+            self._check_at = 16
+        else:
+            self._pending = len(rows)
+
+    def close_stream(self) -> None:
+        """Flush and close the sink (idempotent)."""
+        if self._sink is not None:
+            self.flush()
+            self._sink.close()
 
     def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: tuple) -> None:
         """Append the whole row of one control step (the in-process loop)."""
@@ -73,6 +207,8 @@ class Recorder:
             b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
             dist[0], dist[1], dist[2],
         ))  # fmt: skip
+        if len(self.rows) >= self._check_at:
+            self._tick()
 
     def record_sim(self, s: VehicleState, motors: tuple, dist: tuple) -> None:
         """Append the simulator's part of a row (control columns NaN)."""
@@ -83,6 +219,8 @@ class Recorder:
             s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s, *motors, n,
             n, n, n, n, n, n, n, n, n, n, n, n, dist[0], dist[1], dist[2],
         ))  # fmt: skip
+        if len(self.rows) >= self._check_at:
+            self._tick()
 
     def record_control(self, t_s: float, sp: AttitudeSetpoint, out: ControlOutput) -> None:
         """Append the controller's part of a row (``t_s`` as the controller saw it; the rest NaN)."""
@@ -93,13 +231,23 @@ class Recorder:
             out.thrust_n, b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
             n, n, n,
         ))  # fmt: skip
+        if len(self.rows) >= self._check_at:
+            self._tick()
 
     def clear(self) -> None:
         """Forget every row (the flight restarted)."""
         self.rows.clear()
+        self._offset = 0
+        self._pending = 0
+        if self._sink is not None:
+            self._sink.truncate()
+            self._check_at = 16
 
     def array(self) -> np.ndarray:
-        """All rows, shape (n, len(TRACE_COLUMNS))."""
+        """All rows, shape (n, len(TRACE_COLUMNS)) (read back from the sink if spilled)."""
+        if self._offset:
+            self.flush()
+            return read_rows(self._sink.path) if self._sink is not None else np.zeros((0, len(TRACE_COLUMNS)))
         if not self.rows:
             return np.zeros((0, len(TRACE_COLUMNS)))
         return np.asarray(self.rows, dtype=float)

@@ -82,8 +82,22 @@ _AXIS_PARAMS = {
 }
 
 
+#: SET_MESSAGE_INTERVAL accepts intervals in this range (besides 0 = default, -1 = off), us.
+MIN_INTERVAL_US = 1000
+MAX_INTERVAL_US = 100_000_000
+#: Largest message id MAVLink 2 can carry (24 bits).
+MAX_MSGID = (1 << 24) - 1
+
+
 def _hz_to_interval_us(hz: float) -> int:
     return 0 if hz <= 0 else max(1, round(1e6 / hz))
+
+
+def _whole(x: float, lo: float, hi: float) -> int | None:
+    """``x`` as an int if it is a finite whole number in lo..hi, else None."""
+    if not (isinstance(x, (int, float)) and math.isfinite(x) and lo <= x <= hi and x == math.floor(x)):
+        return None
+    return int(x)
 
 
 class Autopilot:
@@ -152,7 +166,11 @@ class Autopilot:
         self._wall_next_hb = 0.0
         self._wall_next_status = 0.0
         self.extra_dropped = 0
+        self.commands_rejected = 0
+        self.handler_errors = 0
         self.statustexts: list[str] = []
+        #: The simulator's states stopped arriving (telemetry lost; SYS_STATUS health bits off).
+        self.sim_lost = False
 
     # ------------------------------------------------------------ control
 
@@ -232,7 +250,16 @@ class Autopilot:
     # ------------------------------------------------------------ ground station
 
     def handle_gcs(self, link: Link, msg: Any) -> None:
-        """React to one message from a ground station."""
+        """React to one message from a ground station; never raises (a failure is counted)."""
+        try:
+            self._handle_gcs(link, msg)
+        except Exception as exc:  # noqa: BLE001 - no packet may take the autopilot down
+            self.handler_errors += 1
+            if self.handler_errors <= 3 or self.handler_errors % 1000 == 0:
+                log.warning("%s from %d/%d dropped (%d so far): %s", msg.get_type(), msg.get_srcSystem(),
+                            msg.get_srcComponent(), self.handler_errors, exc)  # fmt: skip
+
+    def _handle_gcs(self, link: Link, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             replies, changed = self.params.handle(msg)
@@ -269,9 +296,19 @@ class Autopilot:
     def _ack(self, link: Link, command: int, result: int) -> None:
         link.send(wire.command_ack(command, result))
 
+    def _deny(self, link: Link, command: int, why: str) -> None:
+        self.commands_rejected += 1
+        if self.commands_rejected <= 3 or self.commands_rejected % 100 == 0:
+            log.info("command %d denied (%d so far): %s", command, self.commands_rejected, why)
+        self._ack(link, command, mavlink.MAV_RESULT_DENIED)
+
     def _handle_command(self, link: Link, msg: Any, command: int, p: list[float]) -> None:
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] >= 0.5:
+            arm = _whole(p[0], 0, 1)
+            if arm is None or not math.isfinite(p[1]):
+                self._deny(link, command, f"param1 must be 0 or 1 and param2 finite, got {p[0]!r}, {p[1]!r}")
+                return
+            if arm == 1:
                 if not self.armed:
                     self.armed = True
                     if self.observed is not None and self.initialised:
@@ -290,7 +327,12 @@ class Autopilot:
                         self.statustext(mavlink.MAV_SEVERITY_WARNING, "disarmed" + (" (forced in the air)" if in_air else ""))
                     self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
         elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msgid, interval = int(p[0]), p[1]
+            msgid = _whole(p[0], 0, MAX_MSGID)
+            interval = _whole(p[1], -1, MAX_INTERVAL_US)
+            if msgid is None or interval is None or 0 < interval < MIN_INTERVAL_US:
+                self._deny(link, command, f"message id {p[0]!r} or interval {p[1]!r} us out of range "
+                                          f"(-1, 0 or {MIN_INTERVAL_US}..{MAX_INTERVAL_US})")  # fmt: skip
+                return
             if msgid not in STREAM_PARAMS and msgid not in (MSG_HEARTBEAT, MSG_SYS_STATUS):
                 self._ack(link, command, mavlink.MAV_RESULT_UNSUPPORTED)
                 return
@@ -302,11 +344,17 @@ class Autopilot:
             elif interval < 0:
                 self.intervals_us[msgid] = 0
             else:
-                self.intervals_us[msgid] = int(interval)
+                self.intervals_us[msgid] = interval
             self._next_due_us.pop(msgid, None)
             self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
         elif command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            msgid = MSG_AUTOPILOT_VERSION if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(p[0])
+            if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                msgid: int | None = MSG_AUTOPILOT_VERSION
+            else:
+                msgid = _whole(p[0], 0, MAX_MSGID)
+            if msgid is None:
+                self._deny(link, command, f"message id {p[0]!r} is not a whole number 0..{MAX_MSGID}")
+                return
             reply = self._message_by_id(msgid)
             if reply is None:
                 self._ack(link, command, mavlink.MAV_RESULT_UNSUPPORTED)
@@ -356,8 +404,11 @@ class Autopilot:
         return wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base, self.mode, status)
 
     def dropped_count(self) -> int:
-        """Everything received and thrown away, on every link (plus rejected setpoints)."""
-        return sum(link.stats.dropped for link in self.gcs_links) + self.setpoints_rejected + self.extra_dropped
+        """Everything received and thrown away: every link's drops, rejected setpoints, commands, parameters."""
+        return (
+            sum(link.stats.dropped for link in self.gcs_links) + self.setpoints_rejected + self.extra_dropped
+            + self.commands_rejected + self.params.rejected + self.handler_errors
+        )  # fmt: skip
 
     def sys_status(self) -> Any:
         """SYS_STATUS with the drop count in errors_comm and drop_rate_comm (c%)."""
@@ -372,7 +423,16 @@ class Autopilot:
             | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         )
-        return wire.sys_status(sensors, self.dropped_count(), received)
+        health = sensors
+        if self.sim_lost or self.observed is None:
+            health &= ~(
+                mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+                | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            )
+        return wire.sys_status(sensors, self.dropped_count(), received, health=health)
 
     def autopilot_version(self) -> Any:
         """AUTOPILOT_VERSION (capabilities: MAVLink 2, C-cast param encoding, attitude target)."""

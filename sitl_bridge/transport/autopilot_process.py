@@ -7,6 +7,15 @@ of the simulator link: it pairs HIL_STATE_QUATERNION with HIL_SENSOR of the same
 controller again (a duplicate), notices a simulator restart (time going back), says hello
 until states arrive, and counts all of it in a
 :class:`~sitl_bridge.transport.reports.ControllerReport`.
+
+Time going back is a simulator restart only when the states had stopped for
+:data:`RESTART_GAP_S` (a new simulator takes longer than that to start); otherwise it is a
+late, reordered datagram of a lossy link, dropped as stale. When no state has come for
+``sim_timeout_s`` the autopilot keeps serving the ground stations and says so: STATUSTEXT
+"telemetry lost", the sensor health bits of SYS_STATUS cleared, hello again every 50 ms so a
+new simulator starts; the first state of a simulator that comes back ends it.
+
+The ground-station links accept MAVLink 2 only, signed with ``signing_key`` when it is set.
 """
 
 from __future__ import annotations
@@ -25,14 +34,16 @@ from sitl_bridge.loop import ControllerStage
 from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.autopilot import Autopilot
 from sitl_bridge.transport.launch import StopFlag
-from sitl_bridge.transport.link import Link, LinkStats, TlogWriter
+from sitl_bridge.transport.link import Link, LinkStats, SigningKey, TlogWriter
 from sitl_bridge.transport.reports import ControllerReport
-from sitl_bridge.transport.sim_process import DEFAULT_SIM_PORT, END_TEXT
+from sitl_bridge.transport.sim_process import DEFAULT_SIM_PORT, END_TEXT, save_report
 
 log = logging.getLogger(__name__)
 
 DEFAULT_SIM_CONNECT = f"udpout:127.0.0.1:{DEFAULT_SIM_PORT}"
 DEFAULT_GCS = "udpout:127.0.0.1:14550"
+#: A state older than the last one counts as a simulator restart only after this silence, s (wall).
+RESTART_GAP_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,12 @@ class ControllerOptions:
         Busy-poll the simulator link this long before blocking, s.
     wait_for_gcs : bool
         Do not say hello to the simulator (so it does not start) before a GCS has spoken.
+    signing_key : SigningKey or None
+        Sign the ground-station links (MAVLink 2 signing).
+    allow_remote : bool
+        Accept non-loopback addresses.
+    sim_timeout_s : float
+        Telemetry counts as lost after this long without a simulator state (wall), s.
     """
 
     sim_url: str = DEFAULT_SIM_CONNECT
@@ -73,6 +90,9 @@ class ControllerOptions:
     sysid: int = 1
     spin_s: float = 0.0
     wait_for_gcs: bool = False
+    signing_key: SigningKey | None = None
+    allow_remote: bool = False
+    sim_timeout_s: float = 0.5
 
 
 class AutopilotProcess:
@@ -91,8 +111,20 @@ class AutopilotProcess:
         controller = resolve_controller(scenario, opts.controller_name, opts.policy)
         self.stage = ControllerStage(scenario, controller)
         self.tlog = TlogWriter(opts.tlog_path) if opts.tlog_path else None
-        self.gcs_links = [Link(url, opts.sysid, 1, tlog=self.tlog) for url in opts.gcs_urls]
-        self.sim_link = Link(opts.sim_url, opts.sysid, 1, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed, fast_hil=True)
+        self.gcs_links: list[Link] = []
+        self.sim_link: Link
+        try:
+            for url in opts.gcs_urls:
+                self.gcs_links.append(Link(url, opts.sysid, 1, tlog=self.tlog, require_v2=True,
+                                           signing_key=opts.signing_key, allow_remote=opts.allow_remote))  # fmt: skip
+            self.sim_link = Link(opts.sim_url, opts.sysid, 1, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed, fast_hil=True,
+                                 allow_remote=opts.allow_remote)  # fmt: skip
+        except Exception:
+            for link in self.gcs_links:
+                link.close()
+            if self.tlog is not None:
+                self.tlog.close()
+            raise
         self.autopilot = Autopilot(self.stage, self.gcs_links, setpoint_source=opts.setpoints, armed=opts.armed,
                                    sysid=opts.sysid)  # fmt: skip
         self.report = ControllerReport(controller=controller.name)
@@ -103,10 +135,19 @@ class AutopilotProcess:
         self.got_state = False
         self.ended = False
         self.gcs_heard = False
+        self.last_state_wall = 0.0
         self._hello = wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE)
 
     def on_sim_message(self, msg: Any) -> None:
-        """Handle one message from the simulator: a half of a state pair, or its end notice."""
+        """Handle one message from the simulator: a half of a state pair, or its end notice (never raises)."""
+        try:
+            self._on_sim_message(msg)
+        except Exception as exc:  # noqa: BLE001 - no datagram may take the autopilot down
+            self.autopilot.handler_errors += 1
+            if self.autopilot.handler_errors <= 3:
+                log.warning("autopilot: %s from the simulator dropped: %s", msg.get_type(), exc)
+
+    def _on_sim_message(self, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "HIL_STATE_QUATERNION" or mtype == "HIL_SENSOR":
             slot = self.pending.setdefault(msg.time_usec, [None, None])
@@ -128,11 +169,19 @@ class AutopilotProcess:
             if self.cached_answer is not None:
                 self.sim_link.send_packed(self.cached_answer)
             return
+        now = time.monotonic()
         if self.last_t_us is not None and t_us < self.last_t_us:
+            if now - self.last_state_wall < RESTART_GAP_S and not self.autopilot.sim_lost:
+                self.report.stale_states += 1  # a late datagram of a lossy link
+                return
             log.warning("autopilot: sim time went back (%d -> %d us): simulator restarted", self.last_t_us, t_us)
             self.report.restarts += 1
             self.autopilot.initialised = False
             self.autopilot.recorder.clear()
+        self.last_state_wall = now
+        if self.autopilot.sim_lost:
+            self.autopilot.sim_lost = False
+            self.autopilot.statustext(mavlink.MAV_SEVERITY_NOTICE, f"telemetry back at t = {t_us * 1e-6:.3f} s")
         if not codec.state_is_valid(state_msg):
             self.report.invalid_states += 1
             self.autopilot.extra_dropped += 1
@@ -155,6 +204,15 @@ class AutopilotProcess:
         next_hello = 0.0
         while not StopFlag.requested and not self.ended:
             now = time.monotonic()
+            if self.got_state and now - self.last_state_wall > opts.sim_timeout_s:
+                self.got_state = False
+                self.autopilot.sim_lost = True
+                self.report.sim_losses += 1
+                self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                          f"telemetry lost: no simulator state for {opts.sim_timeout_s:g} s")  # fmt: skip
+                next_hello = now
+            if self.tlog is not None:
+                self.tlog.tick()
             if now >= next_hello and not (opts.wait_for_gcs and not self.gcs_heard):
                 sim_link.send(self._hello)
                 next_hello = now + (1.0 if self.got_state else 0.05)
@@ -190,21 +248,42 @@ class AutopilotProcess:
         rep.failsafes = ap.failsafe_count
         rep.setpoints_received = ap.setpoints_received
         rep.setpoints_rejected = ap.setpoints_rejected
+        rep.commands_rejected = ap.commands_rejected
+        rep.params_rejected = ap.params.rejected
+        rep.handler_errors = ap.handler_errors
+        rep.gcs_dropped = ap.dropped_count()
         rep.statustexts = ap.statustexts[-50:]
         for link in [self.sim_link, *self.gcs_links]:
             link.close()
+        ap.recorder.close_stream()
         if self.tlog is not None:
             self.tlog.close()
         return rep
 
 
-def serve_controller(scenario: Scenario, opts: ControllerOptions, record_path: str | None = None) -> ControllerReport:
-    """Run the autopilot process's loop until stopped (or the simulator's end, if asked)."""
+def serve_controller(
+    scenario: Scenario,
+    opts: ControllerOptions,
+    record_path: str | None = None,
+    rows_path: str | None = None,
+    report_path: str | None = None,
+    spill: bool = False,
+) -> ControllerReport:
+    """Run the autopilot process's loop until stopped (or the simulator's end, if asked).
+
+    ``record_path`` (``.npz`` at the end), ``rows_path`` (rows streamed as the run goes),
+    ``report_path`` (JSON at the end) and ``spill`` as for
+    :func:`~sitl_bridge.transport.sim_process.serve_sim`.
+    """
     process = AutopilotProcess(scenario, opts)
+    if rows_path is not None:
+        process.autopilot.recorder.stream_to(rows_path, spill=spill)
     try:
         process.run()
     finally:
         report = process.close()
         if record_path is not None:
             process.autopilot.recorder.save(record_path, report)
+        if report_path is not None:
+            save_report(report_path, report)
     return report

@@ -7,6 +7,14 @@
   pilot) with the ``spawn`` start method, optionally pinned to one CPU, wait for the
   simulator to finish (or a stop request), stop the rest (join, SIGTERM, SIGKILL), and merge
   the two records into a :class:`~sitl_bridge.results.RunResult`.
+* Each child streams its rows to a :class:`~sitl_bridge.results.RowLog` as it flies and
+  writes its report (JSON) when it ends, so a child killed with SIGKILL still leaves its rows
+  up to its last 0.25 s; the result is merged from those files.
+* A child watches its parent (:func:`watch_parent`): when the parent dies (``kill -9``), the
+  child stops as on SIGTERM, closing its files.
+* A dead autopilot (``restart_controller``) is started again, up to :data:`MAX_RESTARTS`
+  times; a dead simulator ends the flight, and the result is merged from what it left.
+  Neither makes :func:`fly` raise.
 """
 
 from __future__ import annotations
@@ -16,15 +24,25 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sitl_bridge.config import Scenario
-from sitl_bridge.results import RunResult, columns, load_record, merge_records, result_from_trace
+from sitl_bridge.results import RunResult, columns, merge_records, read_rows, result_from_trace
 from sitl_bridge.transport.reports import ControllerReport, SimReport
 
 log = logging.getLogger(__name__)
+
+#: A dead autopilot is restarted at most this many times per flight.
+MAX_RESTARTS = 5
+#: Children check that their parent is alive this often, s.
+PARENT_POLL_S = 0.1
 
 
 class StopFlag:
@@ -43,6 +61,28 @@ def install_stop_handlers() -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+def watch_parent(poll_s: float = PARENT_POLL_S) -> threading.Thread:
+    """Stop this process (as SIGTERM would) when its parent dies; returns the watching thread.
+
+    A daemon thread compares ``os.getppid()`` with the parent at start every ``poll_s``: an
+    orphan is re-parented (to init or a subreaper), so a change means the parent is gone.
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not StopFlag.requested:
+            if os.getppid() != parent:
+                logging.getLogger(__name__).warning("parent process %d died: stopping", parent)
+                StopFlag.requested = True
+                StopFlag.signum = signal.SIGHUP
+                return
+            time.sleep(poll_s)
+
+    thread = threading.Thread(target=watch, name="watch-parent", daemon=True)
+    thread.start()
+    return thread
 
 
 def child_logging(level: int) -> None:
@@ -116,6 +156,10 @@ class FlightPlan:
         works), and a wake-up across vCPUs costs far more than a context switch on one.
     transport : str
         Label of the result (``mavlink-lockstep``, ``mavlink-up``).
+    spill : bool
+        The children keep no rows in memory (an unbounded flight).
+    restart_controller : bool
+        Start a dead autopilot again (``up``).
     """
 
     scenario: Scenario
@@ -126,16 +170,34 @@ class FlightPlan:
     sim_first: bool = False
     pin_cpu: bool = False
     transport: str = "mavlink-lockstep"
+    spill: bool = False
+    restart_controller: bool = False
 
     @property
-    def sim_record(self) -> Path:
-        """The simulator's record file."""
-        return self.record_dir / ".sim-record.npz"
+    def sim_rows(self) -> Path:
+        """The simulator's rows (:class:`~sitl_bridge.results.RowLog`)."""
+        return self.record_dir / ".sim-rows.bin"
 
     @property
-    def controller_record(self) -> Path:
-        """The autopilot's record file."""
-        return self.record_dir / ".controller-record.npz"
+    def sim_report(self) -> Path:
+        """The simulator's report (JSON, written when it ends)."""
+        return self.record_dir / ".sim-report.json"
+
+    def controller_rows(self, incarnation: int = 0) -> Path:
+        """The rows of the ``incarnation``-th autopilot process (0: the first)."""
+        return self.record_dir / (".controller-rows.bin" if incarnation == 0 else f".controller-rows-{incarnation}.bin")
+
+    def controller_report(self, incarnation: int = 0) -> Path:
+        """The report of the ``incarnation``-th autopilot process."""
+        return self.record_dir / (".controller-report.json" if incarnation == 0 else f".controller-report-{incarnation}.json")
+
+    def record_files(self) -> list[Path]:
+        """Every file the children may leave."""
+        files = [self.sim_rows, self.sim_report, self.sim_rows.with_name(self.sim_report.name + ".tmp")]
+        for i in range(MAX_RESTARTS + 1):
+            files += [self.controller_rows(i), self.controller_report(i),
+                      self.controller_report(i).with_name(self.controller_report(i).name + ".tmp")]  # fmt: skip
+        return files
 
 
 def _sim_entry(plan: FlightPlan, level: int) -> None:
@@ -143,16 +205,20 @@ def _sim_entry(plan: FlightPlan, level: int) -> None:
 
     child_logging(level)
     install_stop_handlers()
-    report = profiled("sim", serve_sim, plan.scenario, plan.sim_options, str(plan.sim_record))
+    watch_parent()
+    report = profiled("sim", serve_sim, plan.scenario, plan.sim_options, None, str(plan.sim_rows), str(plan.sim_report),
+                      plan.spill)  # fmt: skip
     sys.exit(1 if report.error else 0)
 
 
-def _controller_entry(plan: FlightPlan, level: int) -> None:
+def _controller_entry(plan: FlightPlan, level: int, incarnation: int = 0) -> None:
     from sitl_bridge.transport.autopilot_process import serve_controller
 
     child_logging(level)
     install_stop_handlers()
-    profiled("controller", serve_controller, plan.scenario, plan.controller_options, str(plan.controller_record))
+    watch_parent()
+    profiled("controller", serve_controller, plan.scenario, plan.controller_options, None,
+             str(plan.controller_rows(incarnation)), str(plan.controller_report(incarnation)), plan.spill)  # fmt: skip
 
 
 def _pilot_entry(plan: FlightPlan, level: int) -> None:
@@ -160,16 +226,31 @@ def _pilot_entry(plan: FlightPlan, level: int) -> None:
 
     child_logging(level)
     install_stop_handlers()
+    watch_parent()
     serve_pilot(plan.scenario, plan.pilot_url)
 
 
-def fly(plan: FlightPlan) -> RunResult | None:
+def _exit_text(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: float = 0.25) -> RunResult | None:
     """Start the plan's processes, wait for the simulator to end, stop the rest, merge.
 
     SIGINT and SIGTERM of this process stop every child cleanly; the result is still merged
-    from what was flown. Returns None when the simulator left no record.
+    from what was flown. A child that dies never makes this raise: a dead autopilot is
+    restarted when the plan says so, a dead simulator ends the flight. ``on_tick`` is called
+    every ``tick_s`` of wall time while the flight goes (e.g. to write the trace as it goes).
+    Returns None when the simulator left no rows.
     """
-    for f in (plan.sim_record, plan.controller_record):
+    for f in plan.record_files():
         f.unlink(missing_ok=True)
     level = logging.getLogger().getEffectiveLevel()
     old_handlers = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
@@ -177,12 +258,15 @@ def fly(plan: FlightPlan) -> RunResult | None:
     install_stop_handlers()
     processes: list[mp.process.BaseProcess] = []
     sim_process = None
+    controller_process = None
+    incarnation = 0
     saved_affinity = pin_to_one_cpu() if plan.pin_cpu else None
+    notes: list[str] = []
     try:
         if plan.sim_first:
             sim_process = spawn(_sim_entry, (plan, level))
             processes.append(sim_process)
-        controller_process = spawn(_controller_entry, (plan, level))
+        controller_process = spawn(_controller_entry, (plan, level, 0))
         processes.append(controller_process)
         if plan.pilot_url:
             processes.append(spawn(_pilot_entry, (plan, level)))
@@ -192,13 +276,40 @@ def fly(plan: FlightPlan) -> RunResult | None:
         if saved_affinity is not None:  # the children have inherited the pinning
             os.sched_setaffinity(0, saved_affinity)
             saved_affinity = None
+        next_tick = time.monotonic() + tick_s
         while sim_process.is_alive() and not StopFlag.requested:
-            sim_process.join(0.1)
+            sim_process.join(0.05)
+            if (
+                plan.restart_controller
+                and not controller_process.is_alive()
+                and sim_process.is_alive()
+                and not StopFlag.requested
+            ):
+                text = _exit_text(controller_process.exitcode)
+                if incarnation >= MAX_RESTARTS:
+                    log.error("the autopilot died (%s) %d times: giving up", text, incarnation + 1)
+                    notes.append(f"autopilot died ({text}), not restarted")
+                    break
+                incarnation += 1
+                log.warning("the autopilot died (%s): starting it again (%d of %d)", text, incarnation, MAX_RESTARTS)
+                notes.append(f"autopilot died ({text}), restarted")
+                controller_process = spawn(_controller_entry, (plan, level, incarnation))
+                processes.append(controller_process)
+            if on_tick is not None and time.monotonic() >= next_tick:
+                next_tick = time.monotonic() + tick_s
+                try:
+                    on_tick()
+                except Exception as exc:  # noqa: BLE001 - a live writer must not end the flight
+                    log.error("live output failed: %s", exc)
         if StopFlag.requested:
             log.info("interrupted, shutting down")
             for p in processes:
                 if p.is_alive():
                     os.kill(p.pid, signal.SIGTERM)
+        elif sim_process.exitcode not in (0, 1, None):
+            text = _exit_text(sim_process.exitcode)
+            log.error("the simulator died (%s): ending the flight with what it recorded", text)
+            notes.append(f"simulator died ({text})")
         else:
             stop_process(controller_process, 3.0)
     finally:
@@ -211,22 +322,46 @@ def fly(plan: FlightPlan) -> RunResult | None:
             os.sched_setaffinity(0, saved_affinity)
         signal.signal(signal.SIGINT, old_handlers[0])
         signal.signal(signal.SIGTERM, old_handlers[1])
-    if not plan.sim_record.exists():
+    if not plan.sim_rows.exists():
         code = sim_process.exitcode if sim_process is not None else None
-        log.error("the simulator left no record (exit code %s)", code)
+        log.error("the simulator left no record (%s)", _exit_text(code))
         return None
-    return merge_flight(plan.scenario, plan.sim_record, plan.controller_record, plan.transport)
+    return merge_flight(plan, incarnation + 1, notes)
 
 
-def merge_flight(scenario: Scenario, sim_record: Path, controller_record: Path, transport: str) -> RunResult:
-    """Join the simulator's and the autopilot's records step by step into a RunResult."""
-    sim_rows, sim_doc = load_record(sim_record)
-    sim_report = SimReport.from_dict(sim_doc)
-    control_rows = None
+def _read_report(path: Path, cls: type) -> Any:
+    import json
+
+    try:
+        return cls.from_dict(json.loads(path.read_text()))
+    except (OSError, ValueError, TypeError) as exc:
+        log.warning("no report in %s (%s): its process did not end cleanly", path.name, exc)
+        return None
+
+
+def merge_flight(plan: FlightPlan, incarnations: int = 1, notes: list[str] | None = None) -> RunResult:
+    """Join the simulator's and the autopilots' rows step by step into a RunResult.
+
+    Rows of later autopilot incarnations win for a step recorded twice. A process that left
+    no report (killed) still contributes its rows; the summary says what happened in
+    ``process_faults``.
+    """
+    scenario = plan.scenario
+    sim_rows = read_rows(plan.sim_rows)
+    sim_report = _read_report(plan.sim_report, SimReport)
+    faults = list(notes or [])
+    if sim_report is None:
+        sim_report = SimReport(steps=len(sim_rows), reason="simulator died", diverged=True,
+                               sim_s=len(sim_rows) * scenario.sim.control_dt_s)  # fmt: skip
+        if not any(n.startswith("simulator died") for n in faults):
+            faults.append("simulator left no report")
+    parts = [read_rows(plan.controller_rows(i)) for i in range(incarnations)]
+    parts = [p for p in parts if len(p)]
+    control_rows = np.concatenate(parts) if parts else None
     controller_report = ControllerReport()
-    if controller_record.exists():
-        control_rows, ctrl_doc = load_record(controller_record)
-        controller_report = ControllerReport.from_dict(ctrl_doc)
+    reports = [r for r in (_read_report(plan.controller_report(i), ControllerReport) for i in range(incarnations)) if r]
+    if reports:
+        controller_report = reports[-1]
     rows, missing = merge_records(sim_rows, control_rows, scenario.sim.control_dt_s)
     ctrl_summary = controller_report.to_dict()
     ctrl_summary.pop("statustexts")
@@ -236,10 +371,19 @@ def merge_flight(scenario: Scenario, sim_record: Path, controller_record: Path, 
             "stale_answers": sim_report.stale_answers,
             "late_answers": sim_report.late_answers,
             "realtime_factor": sim_report.realtime_factor,
+            "controller_losses": sim_report.controller_losses,
+            "paused_s": sim_report.paused_s,
+            "failsafe_steps": sim_report.failsafe_steps,
         },
         "sim_link": sim_report.to_dict()["link"],
         "controller_report": ctrl_summary,
         "missing_controller_rows": missing,
+        "dropped": {
+            "gcs": sum(r.gcs_dropped for r in reports),
+            "sim_link_foreign": sim_report.link.foreign,
+            "sim_link": sim_report.link.dropped,
+        },
+        "process_faults": faults,
     }
     return result_from_trace(
         scenario,
@@ -247,7 +391,7 @@ def merge_flight(scenario: Scenario, sim_record: Path, controller_record: Path, 
         columns(rows),
         sim_report.wall_s,
         sim_report.reason,
-        transport,
+        plan.transport,
         extra,
         sim_report.diverged,
     )

@@ -9,15 +9,38 @@
   dropped. Socket errors are logged and counted, never raised.
 * Optional telemetry log (``.tlog``): each packet, sent or received, preceded by an 8-byte
   big-endian wall-clock timestamp in microseconds, which ``mavutil.mavlink_connection(path)``
-  reads back.
+  reads back. It is flushed at least every :data:`TLOG_FLUSH_S` of wall time, so a killed
+  process leaves it readable up to its last fraction of a second.
+
+Exposure
+--------
+Every socket binds 127.0.0.1 unless told otherwise: a ``udpout`` link binds its local end to
+127.0.0.1 (pymavlink leaves it on 0.0.0.0) and *connects* to its peer, so the kernel drops
+datagrams from anyone else; a non-loopback address (``udpin:0.0.0.0:14550``,
+``udpout:192.168.1.5:14550``) raises :class:`LinkError` unless ``allow_remote`` is given, and
+then logs a warning when the link is not signed. Host names other than ``localhost`` are
+refused (no DNS lookups that can hang). ``require_v2`` drops MAVLink 1 frames (the
+ground-station links); ``pair`` makes a ``udpin`` link talk only to the first peer that sent
+it a good message (the simulator and its autopilot), counting datagrams from anyone else in
+:attr:`LinkStats.foreign`, until :meth:`Link.release_peer`.
+
+Signing
+-------
+With a :class:`SigningKey` every frame sent is MAVLink 2 signed and every frame received
+must carry a valid signature with a fresh timestamp
+(:func:`~sitl_bridge.transport.wire.install_signing`); unsigned, wrongly signed and replayed
+frames are dropped and counted. The key never appears in a ``repr``, a log or a report.
 """
 
 from __future__ import annotations
 
+import hashlib
+import ipaddress
 import logging
 import os
 import random
 import select
+import socket
 import struct
 import time
 from dataclasses import dataclass
@@ -33,6 +56,128 @@ log = logging.getLogger(__name__)
 
 DEFAULT_HOST = "127.0.0.1"
 _TLOG_TS = struct.Struct(">Q")
+#: A tlog is flushed to the OS at least this often (wall time), s.
+TLOG_FLUSH_S = 0.25
+#: Connection schemes a :class:`Link` accepts.
+SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+_MAGIC_V1 = 0xFE
+_UDP_MAX = 65535
+
+
+class LinkError(ValueError):
+    """A connection string that cannot be used (malformed, or exposed without permission)."""
+
+
+def parse_url(url: str) -> tuple[str, str, int]:
+    """Check a connection string and split it: ``(scheme, host, port)``.
+
+    Accepted: ``SCHEME:HOST:PORT`` with a scheme of :data:`SCHEMES`, an IPv4 address or
+    ``localhost`` (an empty host means 127.0.0.1) and a port 1..65535 (0, "any free port", only
+    for the listening schemes ``udpin``, ``udp`` and ``tcpin``).
+
+    Raises
+    ------
+    LinkError
+        With a message naming the problem.
+    """
+    if not isinstance(url, str) or not url:
+        raise LinkError(f"bad MAVLink address {url!r}: expected SCHEME:HOST:PORT, e.g. udpout:127.0.0.1:14550")
+    norm = normalize_url(url)
+    parts = norm.split(":")
+    if len(parts) != 3 or parts[0] not in SCHEMES:
+        raise LinkError(
+            f"bad MAVLink address {url!r}: expected SCHEME:HOST:PORT with SCHEME one of {', '.join(SCHEMES)}"
+        )
+    scheme, host, port_text = parts
+    if host == "localhost":
+        host = DEFAULT_HOST
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        raise LinkError(f"bad MAVLink address {url!r}: host {host!r} is not an IPv4 address or localhost") from None
+    if not port_text.isdigit():
+        raise LinkError(f"bad MAVLink address {url!r}: port {port_text!r} is not a number")
+    port = int(port_text)
+    low = 0 if scheme in ("udpin", "udp", "tcpin") else 1
+    if not low <= port <= 65535:
+        raise LinkError(f"bad MAVLink address {url!r}: port {port} outside {low}..65535")
+    return scheme, host, port
+
+
+def is_loopback(host: str) -> bool:
+    """Whether an IPv4 address is on the loopback network (127.0.0.0/8)."""
+    return ipaddress.IPv4Address(host).is_loopback
+
+
+class SigningKey:
+    """A MAVLink 2 signing key (32 bytes) that never shows itself.
+
+    Parameters
+    ----------
+    secret : bytes
+        Exactly 32 bytes.
+    """
+
+    __slots__ = ("_secret",)
+
+    def __init__(self, secret: bytes) -> None:
+        if not isinstance(secret, (bytes, bytearray)) or len(secret) != 32:
+            raise LinkError("a MAVLink signing key has 32 bytes")
+        self._secret = bytes(secret)
+
+    @classmethod
+    def from_passphrase(cls, passphrase: str) -> SigningKey:
+        """SHA-256 of a passphrase, as MAVProxy's ``signing setup`` and QGroundControl do."""
+        return cls(hashlib.sha256(passphrase.encode("utf-8")).digest())
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str]) -> SigningKey:
+        """Read a key file: 64 hexadecimal digits (the key itself) or a passphrase (one line).
+
+        Raises
+        ------
+        LinkError
+            Missing, unreadable, empty or binary file (the message names the file, never its
+            content).
+        """
+        p = Path(path)
+        try:
+            raw = p.read_bytes()
+        except OSError as exc:
+            raise LinkError(f"--signing-key {p}: cannot read: {exc.strerror or exc}") from None
+        if len(raw) > 4096:
+            raise LinkError(f"--signing-key {p}: too long for a key file (at most 4096 bytes)")
+        try:
+            text = raw.decode("utf-8").strip()
+        except UnicodeDecodeError:
+            raise LinkError(f"--signing-key {p}: not a text file (64 hex digits or a passphrase)") from None
+        if not text or "\n" in text:
+            raise LinkError(f"--signing-key {p}: expected one line (64 hex digits or a passphrase)")
+        if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
+            return cls(bytes.fromhex(text))
+        return cls.from_passphrase(text)
+
+    @property
+    def secret(self) -> bytes:
+        """The 32 key bytes (for the signing code only)."""
+        return self._secret
+
+    def __repr__(self) -> str:
+        return "SigningKey(<secret>)"
+
+    __str__ = __repr__
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, SigningKey) and other._secret == self._secret
+
+    def __hash__(self) -> int:
+        return hash(self._secret)
+
+    def __getstate__(self) -> bytes:
+        return self._secret
+
+    def __setstate__(self, state: bytes) -> None:
+        self._secret = state
 
 
 def normalize_url(url: str) -> str:
@@ -66,6 +211,16 @@ class LinkStats:
         Messages addressed to another system or component.
     errors : int
         Socket or parser exceptions.
+    mavlink1 : int
+        MAVLink 1 frames on a link that requires MAVLink 2.
+    unsigned, bad_signature, replayed : int
+        On a signed link: frames without a signature, with a wrong one, with a stale or
+        replayed timestamp.
+    foreign : int
+        Datagrams from an address other than the paired peer.
+    refused : int
+        Sends or receives the peer refused (nobody listening): not received data, so not
+        counted in :attr:`dropped`.
     """
 
     rx_messages: int = 0
@@ -74,11 +229,20 @@ class LinkStats:
     unknown_id: int = 0
     wrong_target: int = 0
     errors: int = 0
+    mavlink1: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    foreign: int = 0
+    refused: int = 0
 
     @property
     def dropped(self) -> int:
         """All received data thrown away."""
-        return self.bad_data + self.unknown_id + self.wrong_target + self.errors
+        return (
+            self.bad_data + self.unknown_id + self.wrong_target + self.errors + self.mavlink1 + self.unsigned
+            + self.bad_signature + self.replayed + self.foreign
+        )  # fmt: skip
 
 
 class TlogWriter:
@@ -89,26 +253,46 @@ class TlogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "wb")  # noqa: SIM115 - closed by close()
         self.packets = 0
+        self._next_flush = time.monotonic() + TLOG_FLUSH_S
+        self._failed = False
 
     def write(self, packet: bytes | bytearray) -> None:
-        """Append one packet (never raises)."""
+        """Append one packet (never raises); flushes every :data:`TLOG_FLUSH_S` of wall time."""
         if self._f.closed:
             return
         try:
-            self._f.write(_TLOG_TS.pack(int(time.time() * 1e6)) + bytes(packet))
+            now = time.time()
+            self._f.write(_TLOG_TS.pack(int(now * 1e6)) + bytes(packet))
             self.packets += 1
+            if self.packets & 63 == 0 and time.monotonic() >= self._next_flush:
+                self._f.flush()
+                self._next_flush = time.monotonic() + TLOG_FLUSH_S
         except (OSError, ValueError) as exc:
-            log.warning("tlog write failed: %s", exc)
+            if not self._failed:
+                log.warning("tlog write failed: %s", exc)
+            self._failed = True
+
+    def tick(self) -> None:
+        """Flush if the flush interval has passed (call it from an idle loop)."""
+        if not self._f.closed and time.monotonic() >= self._next_flush:
+            self.flush()
+            self._next_flush = time.monotonic() + TLOG_FLUSH_S
 
     def flush(self) -> None:
-        """Flush to disk."""
+        """Flush to the OS (never raises)."""
         if not self._f.closed:
-            self._f.flush()
+            try:
+                self._f.flush()
+            except (OSError, ValueError) as exc:
+                log.warning("tlog flush failed: %s", exc)
 
     def close(self) -> None:
         """Close (idempotent)."""
         if not self._f.closed:
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError as exc:
+                log.warning("tlog close failed: %s", exc)
 
 
 class Link:
@@ -117,7 +301,7 @@ class Link:
     Parameters
     ----------
     url : str
-        pymavlink connection string, e.g. ``udpin:127.0.0.1:4560``.
+        pymavlink connection string, e.g. ``udpin:127.0.0.1:4560`` (checked by :func:`parse_url`).
     source_system, source_component : int
         Our ids, written into every packet sent.
     tlog_path : path, optional
@@ -136,6 +320,23 @@ class Link:
     spin_s : float
         Before blocking in :meth:`poll`, busy-poll this long, s (keeps a lockstep partner's
         wake-up latency low: a blocked process on an idle vCPU can take ~100 us to wake).
+    require_v2 : bool
+        Drop MAVLink 1 frames (counted in ``mavlink1``).
+    signing_key : SigningKey, optional
+        Sign every frame sent; accept only validly signed frames with fresh timestamps.
+    pair : bool
+        ``udpin`` only: talk to the first address that sends a good message, drop (and count
+        in ``foreign``) datagrams from any other until :meth:`release_peer`.
+    allow_remote : bool
+        Accept a non-loopback address (else :class:`LinkError`).
+    repair_after_s : float
+        With ``pair``: when the peer has been silent this long (wall time, s), a good message
+        from another address makes that address the peer (a restarted partner).
+
+    Raises
+    ------
+    LinkError
+        A malformed or (without ``allow_remote``) non-loopback address; a port in use.
     """
 
     def __init__(
@@ -150,18 +351,54 @@ class Link:
         tx_loss: float = 0.0,
         loss_seed: int = 0,
         fast_hil: bool = False,
+        require_v2: bool = False,
+        signing_key: SigningKey | None = None,
+        pair: bool = False,
+        allow_remote: bool = False,
+        repair_after_s: float = float("inf"),
     ) -> None:
-        self.url = normalize_url(url)
-        self.conn = mavutil.mavlink_connection(
-            self.url, source_system=source_system, source_component=source_component, autoreconnect=True
-        )
+        scheme, host, port = parse_url(url)
+        if not is_loopback(host):
+            if not allow_remote:
+                raise LinkError(
+                    f"{url}: {host} is not a loopback address; pass --allow-remote to expose the link to other hosts"
+                )
+            if signing_key is None:
+                log.warning("link %s is reachable from other hosts and NOT signed: anyone there can command the vehicle", url)
+        self.scheme = "udpin" if scheme == "udp" else scheme
+        self.url = f"{self.scheme}:{host}:{port}"
+        if self.scheme == "udpin" and port != 0:
+            check_udp_port_free(host, port)
+        try:
+            self.conn = mavutil.mavlink_connection(
+                self.url, source_system=source_system, source_component=source_component, autoreconnect=True
+            )
+        except OSError as exc:
+            raise LinkError(f"{url}: cannot open: {exc.strerror or exc}") from None
+        self._datagrams = hasattr(self.conn, "udp_server")
+        self._sock: socket.socket | None = self.conn.port if self._datagrams else None
+        if self.scheme == "udpout":
+            # Bind our end to loopback (not 0.0.0.0) and accept datagrams from the peer only.
+            try:
+                self.conn.port.bind((DEFAULT_HOST if is_loopback(host) else "0.0.0.0", 0))
+                self.conn.port.connect((host, port))
+            except OSError as exc:
+                self.conn.close()
+                raise LinkError(f"{url}: cannot open: {exc.strerror or exc}") from None
         # Our own MAVLink 2 codec object (common dialect), whatever dialect mavutil defaulted to.
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self.conn.mav = self.mav
+        self.signed = signing_key is not None
+        if signing_key is not None:
+            wire.install_signing(self.mav, signing_key.secret)
         self.source_system = source_system
         self.source_component = source_component
         self.filter_targets = accept_targets
+        self.require_v2 = require_v2 or self.signed
+        self.pair = pair and self.scheme == "udpin"
+        self.peer: tuple[str, int] | None = None
+        self.repair_after_s = repair_after_s
         self.stats = LinkStats()
         self._own_tlog = tlog_path is not None
         self._tlog = TlogWriter(tlog_path) if tlog_path is not None else tlog
@@ -169,8 +406,8 @@ class Link:
         self._loss_rng = random.Random(loss_seed)
         self.tx_injected_losses = 0
         self.spin_s = spin_s
-        self.fast_hil = fast_hil
-        self._datagrams = hasattr(self.conn, "udp_server")
+        self.fast_hil = fast_hil and not self.signed
+        self.last_rx_wall = 0.0
         self._closed = False
 
     # ------------------------------------------------------------ I/O
@@ -179,6 +416,18 @@ class Link:
         """File descriptor for ``select``."""
         return self.conn.port.fileno()
 
+    def local_address(self) -> tuple[str, int]:
+        """Our end of a UDP link, ``(host, port)`` (``("", 0)`` for other links)."""
+        if self._sock is None:
+            return ("", 0)
+        return self._sock.getsockname()
+
+    def release_peer(self) -> None:
+        """Forget the paired peer: the next address that sends a good message becomes it."""
+        if self.peer is not None:
+            log.info("link %s: peer %s:%d released", self.url, *self.peer)
+        self.peer = None
+
     def send(self, msg: Any) -> None:
         """Pack and send one message (errors are logged and counted, not raised)."""
         self.send_many((msg,))
@@ -186,6 +435,8 @@ class Link:
     def send_many(self, msgs: Any) -> None:
         """Pack several messages into one datagram (MAVLink allows several packets per datagram)."""
         mav = self.mav
+        if self.signed:
+            wire.advance_signing_clock(mav)
         try:
             bufs = []
             for m in msgs:
@@ -212,16 +463,27 @@ class Link:
         if self.tx_loss > 0.0 and self._loss_rng.random() < self.tx_loss:
             self.tx_injected_losses += 1
             return
-        try:
-            self.conn.write(buf)
-        except Exception as exc:  # noqa: BLE001
-            self.stats.errors += 1
-            log.debug("send failed on %s: %s", self.url, exc)
+        self._write(buf)
 
     def send_bytes(self, buf: bytes) -> None:
         """Send raw bytes (tests and loss injection); not logged."""
+        self._write(buf)
+
+    def _write(self, buf: bytes) -> None:
+        sock = self._sock
         try:
-            self.conn.write(buf)
+            if sock is None:
+                self.conn.write(buf)
+            elif self.scheme == "udpout":
+                sock.send(buf)
+            elif self.pair:
+                if self.peer is not None:
+                    sock.sendto(buf, self.peer)
+            else:
+                for addr in tuple(self.conn.clients):
+                    sock.sendto(buf, addr)
+        except (BlockingIOError, ConnectionRefusedError):
+            self.stats.refused += 1
         except Exception as exc:  # noqa: BLE001
             self.stats.errors += 1
             log.debug("send failed on %s: %s", self.url, exc)
@@ -256,6 +518,54 @@ class Link:
         return out
 
     def _read_all(self, out: list[Any]) -> None:
+        sock = self._sock
+        if sock is None:
+            self._read_stream(out)
+            return
+        stats = self.stats
+        for _ in range(1000):
+            try:
+                data, addr = sock.recvfrom(_UDP_MAX)
+            except BlockingIOError:
+                break
+            except ConnectionRefusedError:
+                stats.refused += 1
+                break
+            except Exception as exc:  # noqa: BLE001
+                stats.errors += 1
+                log.debug("recv failed on %s: %s", self.url, exc)
+                break
+            if self.pair:
+                peer = self.peer
+                if peer is not None and addr != peer:
+                    if time.monotonic() - self.last_rx_wall < self.repair_after_s:
+                        stats.foreign += 1
+                        continue
+                    trial: list[Any] = []
+                    self._parse(data, trial)
+                    if not trial:
+                        stats.foreign += 1
+                        continue
+                    log.warning("link %s: peer %s:%d silent, re-paired with %s:%d", self.url, *peer, *addr)
+                    self.peer = None
+                    out.extend(trial)
+                    n_before = len(out) - len(trial)
+                else:
+                    n_before = len(out)
+                    self._parse(data, out)
+                if len(out) > n_before:
+                    if self.peer is None:
+                        self.peer = addr
+                        self.conn.clients = {addr}
+                        log.info("link %s: paired with %s:%d", self.url, *addr)
+                    self.last_rx_wall = time.monotonic()
+                continue
+            if self.scheme == "udpin" and addr not in self.conn.clients:
+                self.conn.clients.add(addr)
+            self.last_rx_wall = time.monotonic()
+            self._parse(data, out)
+
+    def _read_stream(self, out: list[Any]) -> None:
         for _ in range(1000):
             try:
                 data = self.conn.recv()
@@ -267,13 +577,15 @@ class Link:
                 break
             if isinstance(data, str):
                 data = data.encode("latin-1")
+            self.last_rx_wall = time.monotonic()
             self._parse(data, out)
 
     def _parse(self, data: bytes, out: list[Any]) -> None:
         mav = self.mav
+        stats = self.stats
         if self._datagrams and mav.buf_len() > 0:
             # A datagram holds whole frames: a partial frame left over from the last one is garbage.
-            self.stats.bad_data += 1
+            stats.bad_data += 1
             mav.buf = bytearray()
             mav.buf_index = 0
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
@@ -281,40 +593,58 @@ class Link:
         if self.fast_hil:
             fast = wire.parse_datagram(data)
             if fast is not None:  # only valid lockstep frames: no pymavlink needed
-                self.stats.rx_messages += len(fast)
+                stats.rx_messages += len(fast)
                 if self._tlog is not None:
                     for m in fast:
                         self._tlog.write(m.get_msgbuf())
                 out.extend(fast)
                 return
+        if self.signed:
+            wire.advance_signing_clock(mav)
         try:
-            msgs = self.mav.parse_buffer(data)
+            msgs = mav.parse_buffer(data)
         except Exception as exc:  # noqa: BLE001
-            self.stats.errors += 1
+            stats.errors += 1
             log.debug("parse error on %s: %s", self.url, exc)
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
+            mav.buf = bytearray()
+            mav.buf_index = 0
             return
         if not msgs:
             return
         for m in msgs:
             mtype = m.get_type()
             if mtype == "BAD_DATA":
-                if "unknown MAVLink message ID" in str(getattr(m, "reason", "")):
-                    self.stats.unknown_id += 1
+                reason = str(getattr(m, "reason", ""))
+                if "unknown MAVLink message ID" in reason:
+                    stats.unknown_id += 1
+                elif "Invalid signature" in reason:
+                    verdict = wire.signature_verdict(mav, m.get_msgbuf())
+                    if verdict == "mavlink1":
+                        stats.mavlink1 += 1
+                    elif verdict == "unsigned":
+                        stats.unsigned += 1
+                    elif verdict == "replayed":
+                        stats.replayed += 1
+                    else:
+                        stats.bad_signature += 1
                 else:
-                    self.stats.bad_data += 1
+                    stats.bad_data += 1
                 continue
             if mtype == "UNKNOWN" or mtype.startswith("UNKNOWN"):
-                self.stats.unknown_id += 1
+                stats.unknown_id += 1
                 continue
+            if self.require_v2:
+                buf = m.get_msgbuf()
+                if not buf or buf[0] == _MAGIC_V1:
+                    stats.mavlink1 += 1
+                    continue
             if self.filter_targets:
                 ts = getattr(m, "target_system", 0)
                 tc = getattr(m, "target_component", 0)
                 if (ts not in (0, self.source_system)) or (tc not in (0, self.source_component)):
-                    self.stats.wrong_target += 1
+                    stats.wrong_target += 1
                     continue
-            self.stats.rx_messages += 1
+            stats.rx_messages += 1
             if self._tlog is not None:
                 self._tlog.write(m.get_msgbuf())
             out.append(m)
@@ -336,6 +666,22 @@ class Link:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def check_udp_port_free(host: str, port: int) -> None:
+    """Raise :class:`LinkError` if UDP ``host:port`` cannot be bound now.
+
+    pymavlink binds with SO_REUSEADDR, with which Linux lets two UDP sockets share a port (and
+    gives the datagrams to one of them); this probe binds without it, so a port held by anyone
+    is refused.
+    """
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((host, port))
+    except OSError as exc:
+        raise LinkError(f"UDP {host}:{port} is not available: {exc.strerror or exc}") from None
+    finally:
+        s.close()
 
 
 def free_udp_port(host: str = DEFAULT_HOST) -> int:

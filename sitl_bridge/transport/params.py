@@ -4,6 +4,11 @@ PARAM_REQUEST_LIST streams every PARAM_VALUE (with count and index); PARAM_REQUE
 by name or by index; PARAM_SET is always answered with PARAM_VALUE carrying the value now in
 force (the old one when the new one is rejected). INT32 parameters travel in the float field
 by C cast (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST``, as ArduPilot and MAVProxy do).
+
+A PARAM_SET is refused (and counted in :attr:`ParamTable.rejected`) when its ``param_type``
+is not the parameter's (``SR_ATT_HZ`` sent as REAL32, ``ADRC_P_WC`` sent as INT32), its value
+is not finite, out of range, or not a whole number for an INT32 parameter (2.5 is not
+silently stored as 2).
 """
 
 from __future__ import annotations
@@ -92,6 +97,7 @@ class ParamTable:
         self._index = {s.name: i for i, s in enumerate(self.specs)}
         self.values: dict[str, float] = {s.name: self._coerce(s, s.default) for s in self.specs}
         self._callbacks: list[Callable[[str, float], bool]] = []
+        self.rejected = 0
         for name, value in (overrides or {}).items():
             self.values[name] = self._coerce(self.spec(name), value)
 
@@ -120,6 +126,9 @@ class ParamTable:
         spec = self.spec(name)
         if not math.isfinite(value) or value < spec.min_value or value > spec.max_value:
             log.info("PARAM_SET %s=%r rejected (range %g..%g)", name, value, spec.min_value, spec.max_value)
+            return False
+        if spec.param_type == INT32 and value != math.floor(value):
+            log.info("PARAM_SET %s=%r rejected (an integer parameter)", name, value)
             return False
         value = self._coerce(spec, value)
         old = self.values[name]
@@ -168,8 +177,21 @@ class ParamTable:
             name = _name(msg.param_id)
             if name not in self._index:
                 log.info("PARAM_SET of unknown parameter %r ignored", name)
+                self.rejected += 1
                 return [], []
-            changed = self.set(name, float(msg.param_value))
+            spec = self.spec(name)
+            if msg.param_type != spec.param_type:
+                log.info("PARAM_SET %s rejected: param_type %r, the parameter is %s", name, msg.param_type,
+                         "INT32" if spec.param_type == INT32 else "REAL32")  # fmt: skip
+                self.rejected += 1
+                return [self.value_message(name)], []
+            try:
+                value = float(msg.param_value)
+            except (TypeError, ValueError):
+                value = math.nan
+            changed = self.set(name, value)
+            if not changed:
+                self.rejected += 1
             return [self.value_message(name)], [name] if changed else []
         return [], []
 
@@ -177,4 +199,4 @@ class ParamTable:
 def _name(param_id: Any) -> str:
     if isinstance(param_id, bytes):
         param_id = param_id.decode("ascii", errors="replace")
-    return str(param_id).rstrip("\x00").strip()
+    return str(param_id).split("\x00", 1)[0].strip()

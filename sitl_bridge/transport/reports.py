@@ -43,6 +43,14 @@ class SimReport:
         Wall and simulated time of the flight, s.
     link : LinkStats
         Counters of the simulator link.
+    controller_losses : int
+        Times the autopilot went silent for the controller timeout.
+    paused_s : float
+        Lockstep: wall time paused waiting for a lost autopilot, s.
+    failsafe_steps : int
+        Real time without lockstep: control steps flown by the failsafe.
+    detection_latency_s : float
+        Real time without lockstep: simulation time from the last answer to the failsafe, s.
     """
 
     steps: int = 0
@@ -55,6 +63,10 @@ class SimReport:
     wall_s: float = 0.0
     sim_s: float = 0.0
     link: LinkStats = field(default_factory=LinkStats)
+    controller_losses: int = 0
+    paused_s: float = 0.0
+    failsafe_steps: int = 0
+    detection_latency_s: float = 0.0
 
     @property
     def realtime_factor(self) -> float:
@@ -91,6 +103,15 @@ class ControllerReport:
         Unusable states dropped.
     failsafes, setpoints_received, setpoints_rejected : int
         Setpoint-loss failsafes; SET_ATTITUDE_TARGET accepted and rejected.
+    stale_states : int
+        States older than the last one (late datagrams of a lossy link), dropped.
+    sim_losses : int
+        Times the simulator's states stopped for the telemetry timeout.
+    commands_rejected, params_rejected, handler_errors : int
+        COMMAND_LONG/COMMAND_INT with unusable parameters (denied); PARAM_SETs refused (wrong
+        type, non-finite, out of range, unknown); messages whose handling failed.
+    gcs_dropped : int
+        Everything received from ground stations and thrown away (SYS_STATUS errors_comm).
     sim_link : LinkStats
     gcs_links : list of LinkStats
     statustexts : list of str
@@ -105,6 +126,12 @@ class ControllerReport:
     failsafes: int = 0
     setpoints_received: int = 0
     setpoints_rejected: int = 0
+    stale_states: int = 0
+    sim_losses: int = 0
+    commands_rejected: int = 0
+    params_rejected: int = 0
+    handler_errors: int = 0
+    gcs_dropped: int = 0
     sim_link: LinkStats = field(default_factory=LinkStats)
     gcs_links: list[LinkStats] = field(default_factory=list)
     statustexts: list[str] = field(default_factory=list)

@@ -11,14 +11,38 @@ duplicate by its time stamp and answers from its cache); it waits for an autopil
 hello before it starts; a stall longer than ``stall_limit_s`` ends the run with a clear
 message. With ``realtime`` a sleep-debt pacer holds it to ``speed`` x wall clock; without
 lockstep a late answer means the last command is held.
+
+The simulator talks only to the autopilot it paired with (the first address that sent it a
+good message); datagrams from any other address are dropped and counted
+(``LinkStats.foreign``), except that once the autopilot has been silent for
+``controller_timeout_s`` a new one (a restarted autopilot) may take its place.
+
+A dead autopilot
+----------------
+* Lockstep (any pace): no answer for ``controller_timeout_s`` of wall time pauses the flight
+  with a warning (sim time stands still, so it is noticed after 0 s of simulation time); the
+  state keeps being re-sent, and the flight resumes when an autopilot (the same or a
+  restarted one) answers. ``stall_limit_s`` (default infinite for ``up``) ends it.
+* Real time without lockstep: after ``controller_timeout_s`` of *simulation* time without an
+  answer the failsafe takes over: first all four rotors turn at the mean of the last command
+  (no torque: the vehicle stops being steered, holding roughly its thrust), then after
+  ``failsafe_hover_s`` the rotors are cut. Answers coming back end the failsafe.
+
+Recording: with ``rows_path`` the simulator's columns are streamed to a
+:class:`~sitl_bridge.results.RowLog` every 0.25 s of wall time (``spill`` keeps nothing in
+memory: an unbounded flight); the :class:`~sitl_bridge.transport.reports.SimReport` goes to
+``report_path`` (JSON) at the end, also on SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
 
+import itertools
+import json
 import logging
 import math
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario
@@ -69,6 +93,15 @@ class SimOptions:
         Override of the scenario duration, s.
     spin_s : float
         Busy-poll this long for an answer before blocking, s.
+    controller_timeout_s : float
+        The autopilot counts as lost after this long without an answer: wall time in lockstep
+        (the flight pauses), simulation time otherwise (the failsafe takes over), s.
+    failsafe_hover_s : float
+        Real time without lockstep: equal rotors this long (sim time) before the cut, s.
+    unbounded : bool
+        Fly until stopped (the scenario's tables hold their last value past the end).
+    allow_remote : bool
+        Listen on a non-loopback address.
     """
 
     url: str = DEFAULT_SIM_LISTEN
@@ -82,19 +115,56 @@ class SimOptions:
     loss_seed: int = 1
     duration_s: float | None = None
     spin_s: float = 0.0
+    controller_timeout_s: float = 0.25
+    failsafe_hover_s: float = 2.0
+    unbounded: bool = False
+    allow_remote: bool = False
 
 
-def serve_sim(scenario: Scenario, opts: SimOptions, record_path: str | None = None) -> SimReport:
-    """Run the simulator process's loop; returns its report (also saved with the record).
+def save_report(path: str | Path, report: object) -> None:
+    """Write a report (a dataclass with ``to_dict``) as JSON, atomically (never raises)."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    try:
+        doc = report.to_dict() if hasattr(report, "to_dict") else report
+        tmp.write_text(json.dumps(doc, default=str))
+        tmp.replace(p)
+    except (OSError, TypeError, ValueError) as exc:
+        log.error("cannot write %s: %s", p, exc)
 
-    The record (``.npz``, :meth:`~sitl_bridge.results.Recorder.save`) holds the simulator's
-    columns of every control step: the true state, the decoded rotor commands, the torque.
+
+def serve_sim(
+    scenario: Scenario,
+    opts: SimOptions,
+    record_path: str | None = None,
+    rows_path: str | None = None,
+    report_path: str | None = None,
+    spill: bool = False,
+) -> SimReport:
+    """Run the simulator process's loop; returns its report.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    opts : SimOptions
+    record_path : str, optional
+        Save the rows and the report there at the end (``.npz``,
+        :meth:`~sitl_bridge.results.Recorder.save`).
+    rows_path : str, optional
+        Stream the rows there as the run goes (:class:`~sitl_bridge.results.RowLog`).
+    report_path : str, optional
+        Write the report there (JSON) at the end.
+    spill : bool
+        With ``rows_path``: keep no rows in memory.
     """
     scenario = with_duration(scenario, opts.duration_s)
     stage = SimulatorStage(scenario)
     link = Link(opts.url, source_system=1, source_component=SIM_COMPID, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed,
-                spin_s=opts.spin_s, fast_hil=True)  # fmt: skip
+                spin_s=opts.spin_s, fast_hil=True, pair=True, allow_remote=opts.allow_remote,
+                repair_after_s=opts.controller_timeout_s)  # fmt: skip
     recorder = Recorder()
+    if rows_path is not None:
+        recorder.stream_to(rows_path, spill=spill)
     report = SimReport()
     dt_s = scenario.sim.control_dt_s
     try:
@@ -111,7 +181,12 @@ def serve_sim(scenario: Scenario, opts: SimOptions, record_path: str | None = No
         last_motors: tuple = (0.0, 0.0, 0.0, 0.0)
         wall0 = time.perf_counter()
         pace0 = wall0
-        for k in range(scenario.n_control_steps):
+        steps = itertools.count() if opts.unbounded else range(scenario.n_control_steps)
+        lost_at_wall: float | None = None
+        last_answer_k = -1
+        failsafe_since_k: int | None = None
+        timeout_steps = max(1, round(opts.controller_timeout_s / dt_s))
+        for k in steps:
             if StopFlag.requested:
                 report.reason = "stopped by signal"
                 break
@@ -119,6 +194,7 @@ def serve_sim(scenario: Scenario, opts: SimOptions, record_path: str | None = No
             packed = wire.pack_state(state, link.next_seq(2), link.source_system, link.source_component)
             link.send_packed(packed, 2)
             now = time.perf_counter()
+            sent_at = now
             resend_at = now + opts.resend_timeout_s
             stall_at = now + opts.stall_limit_s
             step_deadline = pace0 + (k + 1) * dt_s / opts.speed if (opts.realtime and not opts.lockstep) else math.inf
@@ -142,6 +218,12 @@ def serve_sim(scenario: Scenario, opts: SimOptions, record_path: str | None = No
                 if now >= step_deadline:
                     report.late_answers += 1
                     break
+                if opts.lockstep and lost_at_wall is None and now - sent_at >= opts.controller_timeout_s:
+                    lost_at_wall = now
+                    report.controller_losses += 1
+                    log.warning("sim: lockstep paused at t = %.3f s: no answer from the autopilot for %.2f s; "
+                                "waiting for it (a restarted autopilot resumes the flight)", state.t_s,
+                                opts.controller_timeout_s)  # fmt: skip
                 if now >= stall_at:
                     raise LockstepStallError(
                         f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
@@ -153,8 +235,34 @@ def serve_sim(scenario: Scenario, opts: SimOptions, record_path: str | None = No
             if answer is None and StopFlag.requested:
                 report.reason = "stopped by signal"
                 break
-            motors = codec.decode_actuators(answer).motor_rad_s if answer is not None else last_motors
-            last_motors = motors
+            if lost_at_wall is not None and answer is not None:
+                paused_s = time.perf_counter() - lost_at_wall + opts.controller_timeout_s
+                report.paused_s += paused_s
+                log.warning("sim: autopilot answering again at t = %.3f s: flight resumed after %.2f s", state.t_s, paused_s)
+                lost_at_wall = None
+            if answer is not None:
+                motors = codec.decode_actuators(answer).motor_rad_s
+                last_answer_k = k
+                if failsafe_since_k is not None:
+                    log.warning("sim: autopilot back at t = %.3f s: failsafe ended", state.t_s)
+                    failsafe_since_k = None
+                last_motors = motors
+            elif k - last_answer_k >= timeout_steps and last_answer_k >= 0:
+                if failsafe_since_k is None:
+                    failsafe_since_k = k
+                    report.controller_losses += 1
+                    report.detection_latency_s = (k - last_answer_k) * dt_s
+                    log.warning("sim: no answer from the autopilot for %.3f s (sim time) at t = %.3f s: failsafe, equal "
+                                "rotors for %.1f s, then cut", (k - last_answer_k) * dt_s, state.t_s,
+                                opts.failsafe_hover_s)  # fmt: skip
+                if (k - failsafe_since_k) * dt_s < opts.failsafe_hover_s:
+                    mean = sum(last_motors) / 4.0
+                    motors = (mean, mean, mean, mean)
+                else:
+                    motors = (0.0, 0.0, 0.0, 0.0)
+                report.failsafe_steps += 1
+            else:
+                motors = last_motors
             recorder.record_sim(state, motors, stage.torque(k))
             reason = stage.diverged(state)
             if reason:
@@ -180,11 +288,16 @@ def serve_sim(scenario: Scenario, opts: SimOptions, record_path: str | None = No
     except KeyboardInterrupt:
         report.reason = "stopped by signal"
     finally:
+        if report.wall_s == 0.0 and "wall0" in locals():
+            report.wall_s = time.perf_counter() - wall0
         stage.close()
         report.steps = len(recorder)
         report.sim_s = len(recorder) * dt_s
         report.link = LinkStats(**asdict(link.stats))
         link.close()
+        recorder.close_stream()
         if record_path is not None:
             recorder.save(record_path, report)
+        if report_path is not None:
+            save_report(report_path, report)
     return report

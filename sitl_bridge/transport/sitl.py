@@ -8,7 +8,10 @@ Both build a :class:`~sitl_bridge.transport.launch.FlightPlan` and hand it to
   the result equals the in-process run's.
 * :func:`up` (``sitl-bridge up``): simulator, autopilot and (optionally) the pilot; the
   autopilot takes its setpoints from ground stations; ``flight.tlog`` and the run's files are
-  written to the output folder.
+  written to the output folder. Without the pilot and without a duration it flies until
+  stopped (Ctrl-C, SIGTERM), as PX4 and ArduPilot SITL do: past the scenario's end its tables
+  hold their last value, and the processes keep no rows in memory (they stream them to disk,
+  and ``trace.csv`` grows as the flight goes).
 """
 
 from __future__ import annotations
@@ -21,11 +24,11 @@ from pathlib import Path
 
 from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario
-from sitl_bridge.output import write_run
+from sitl_bridge.output import LiveTrace, write_run
 from sitl_bridge.results import RunResult
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, ControllerOptions
-from sitl_bridge.transport.launch import FlightPlan, fly
-from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.launch import MAX_RESTARTS, FlightPlan, fly
+from sitl_bridge.transport.link import SigningKey, free_udp_port, parse_url
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, SimOptions
 
 log = logging.getLogger(__name__)
@@ -118,17 +121,26 @@ def up(
     duration_s: float | None = None,
     lockstep: bool = True,
     write_files: bool = True,
+    signing_key: SigningKey | None = None,
+    allow_remote: bool = False,
+    unbounded: bool | None = None,
 ) -> RunResult | None:
     """Start simulator, autopilot and (optionally) the pilot as separate processes; fly; write files.
 
-    Ends after the scenario duration (or ``duration_s``); Ctrl-C or SIGTERM stop every
+    Ends after the scenario duration (or ``duration_s``); without the pilot and without
+    ``duration_s`` (``unbounded`` None) it flies until stopped. Ctrl-C or SIGTERM stop every
     process cleanly and the run's files (``flight.tlog``, ``summary.json``, ``trace.csv``,
-    ``response.png``) are still written from what was flown.
+    ``response.png``) are still written from what was flown; ``trace.csv`` and
+    ``flight.tlog`` also grow as the flight goes (flushed every 0.25 s), so a ``kill -9``
+    leaves them readable. A dead autopilot is restarted (the simulator waits for it in
+    lockstep); a dead simulator ends the flight with what it recorded.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sim_url = sim_url.replace("udpout:", "udpin:")
-    host_port = sim_url.split(":", 1)[1]
+    if unbounded is None:
+        unbounded = duration_s is None and not pilot
+    scheme, host, port = parse_url(sim_url.replace("udpout:", "udpin:"))
+    sim_url = f"udpin:{host}:{port}"
     gcs_urls = [gcs_url] if gcs_url else []
     pilot_url = None
     if pilot:
@@ -136,9 +148,10 @@ def up(
         gcs_urls.append(f"udpin:127.0.0.1:{pilot_port}")
         pilot_url = f"udpout:127.0.0.1:{pilot_port}"
     sim_opts = SimOptions(url=sim_url, lockstep=lockstep, realtime=realtime or speed != 1.0, speed=speed,
-                          duration_s=duration_s, startup_timeout_s=60.0)  # fmt: skip
+                          duration_s=duration_s, startup_timeout_s=60.0, stall_limit_s=float("inf"),
+                          unbounded=unbounded, allow_remote=allow_remote)  # fmt: skip
     ctrl_opts = ControllerOptions(
-        sim_url=f"udpout:{host_port}",
+        sim_url=f"udpout:{host}:{port}",
         gcs_urls=tuple(gcs_urls),
         setpoints="gcs",
         controller_name=controller_name,
@@ -146,13 +159,26 @@ def up(
         tlog_path=str(out_dir / "flight.tlog"),
         exit_with_sim=False,
         wait_for_gcs=pilot,
+        signing_key=signing_key,
+        allow_remote=allow_remote,
     )
     plan = FlightPlan(with_duration(scenario, duration_s), sim_opts, ctrl_opts, pilot_url=pilot_url, record_dir=out_dir,
-                      transport="mavlink-up")  # fmt: skip
-    log.info("up: sim on %s, autopilot -> GCS %s%s; output %s", sim_url, gcs_url, " + pilot" if pilot else "", out_dir)
-    result = fly(plan)
+                      transport="mavlink-up", spill=True, restart_controller=True)  # fmt: skip
+    log.info("up: sim on %s, autopilot -> GCS %s%s%s; output %s", sim_url, gcs_url or "(none)", " + pilot" if pilot else "",
+             ", signed" if signing_key is not None else "", out_dir)  # fmt: skip
+    if unbounded:
+        log.info("up: flying until stopped (Ctrl-C or SIGTERM); the scenario's last setpoint and disturbance hold past its end")
+    live = None
+    if write_files:
+        ctrl_files = [plan.controller_rows(i) for i in range(MAX_RESTARTS + 1)]
+        live = LiveTrace(out_dir / "trace.csv", plan.sim_rows, lambda: ctrl_files, plan.scenario.sim.control_dt_s)
+    try:
+        result = fly(plan, on_tick=live.update if live is not None else None)
+    finally:
+        if live is not None:
+            live.close()
     if result is not None and write_files:
         write_run(result, out_dir)
-    for f in (plan.sim_record, plan.controller_record):
+    for f in plan.record_files():
         f.unlink(missing_ok=True)
     return result

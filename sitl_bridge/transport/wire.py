@@ -25,7 +25,10 @@ pymavlink in ``tests/transport/test_wire.py``.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
+import time
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -376,13 +379,17 @@ def named_value_float(time_usec: int, name: str, value: float) -> Any:
     return _mav.MAVLink_named_value_float_message(boot_ms(time_usec), name[:10].encode("ascii"), value)
 
 
-def sys_status(sensors: int, dropped: int, received: int, voltage_mv: int = 12600) -> Any:
-    """SYS_STATUS with the drop count in ``errors_comm`` and the drop rate (c%) in ``drop_rate_comm``."""
+def sys_status(sensors: int, dropped: int, received: int, voltage_mv: int = 12600, health: int | None = None) -> Any:
+    """SYS_STATUS with the drop count in ``errors_comm`` and the drop rate (c%) in ``drop_rate_comm``.
+
+    ``health`` (default: all present sensors healthy) is ``onboard_control_sensors_health``.
+    """
     total = dropped + received
     rate = round(10000 * dropped / total) if total else 0
     return _mav.MAVLink_sys_status_message(
-        sensors, sensors, sensors, 0, voltage_mv, -1, -1, min(rate, 10000), min(dropped, 65535), 0, 0, 0, 0
-    )
+        sensors, sensors, sensors if health is None else health, 0, voltage_mv, -1, -1, min(rate, 10000),
+        min(dropped, 65535), 0, 0, 0, 0,
+    )  # fmt: skip
 
 
 def autopilot_version(version: str, capabilities: int, uid: int) -> Any:
@@ -390,3 +397,76 @@ def autopilot_version(version: str, capabilities: int, uid: int) -> Any:
     major, minor, patch = (int(x) for x in (version.split(".") + ["0", "0"])[:3])
     sw = (major << 24) | (minor << 16) | (patch << 8) | _mav.FIRMWARE_VERSION_TYPE_DEV
     return _mav.MAVLink_autopilot_version_message(capabilities, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+
+
+# ---------------------------------------------------------------- MAVLink 2 signing
+
+#: Signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
+SIGNING_EPOCH_S = 1420070400
+#: A stream never seen before is accepted only if its timestamp is at most this old, s.
+SIGNING_NEW_STREAM_WINDOW_S = 60.0
+_SIG_TS = struct.Struct("<Q")
+
+
+def signing_timestamp_now() -> int:
+    """The current signing timestamp: 10 us units since 2015-01-01 UTC."""
+    return int((time.time() - SIGNING_EPOCH_S) * 1e5)
+
+
+def install_signing(mav: Any, secret: bytes, link_id: int = 0) -> None:
+    """Sign every frame ``mav`` packs and accept only validly signed, fresh frames.
+
+    pymavlink's own check updates a stream's timestamp *before* it compares the signature,
+    so one forged frame with a far-future timestamp would lock the real sender out; the check
+    installed here verifies the signature (constant time) first, then rejects a timestamp
+    not newer than the last one of that (link, system, component) stream (a replay), and a
+    new stream whose timestamp is more than :data:`SIGNING_NEW_STREAM_WINDOW_S` old. The
+    verdict of the last rejected frame is kept for :func:`signature_verdict`.
+    """
+    sig = mav.signing
+    sig.secret_key = bytes(secret)
+    sig.sign_outgoing = True
+    sig.allow_unsigned_callback = None
+    sig.link_id = link_id & 0xFF
+    sig.timestamp = signing_timestamp_now()
+    sig.stream_timestamps = {}
+    mav.sitl_sig_verdict = ""
+
+    def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        key = sig.secret_key
+        if key is None or len(msgbuf) < 13 + 12:
+            mav.sitl_sig_verdict = "bad_signature"
+            return False
+        expected = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+            mav.sitl_sig_verdict = "bad_signature"
+            return False
+        timestamp = _SIG_TS.unpack(bytes(msgbuf[-12:-6]) + b"\0\0")[0]
+        stream = (msgbuf[-13], src_system, src_component)
+        last = sig.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            mav.sitl_sig_verdict = "replayed"
+            return False
+        if last is None and timestamp + int(SIGNING_NEW_STREAM_WINDOW_S * 1e5) < max(sig.timestamp, signing_timestamp_now()):
+            mav.sitl_sig_verdict = "replayed"
+            return False
+        sig.stream_timestamps[stream] = timestamp
+        return True
+
+    mav.check_signature = check_signature
+
+
+def advance_signing_clock(mav: Any) -> None:
+    """Keep the outgoing signing timestamp at least at wall-clock time (it must not go back)."""
+    now = signing_timestamp_now()
+    if mav.signing.timestamp < now:
+        mav.signing.timestamp = now
+
+
+def signature_verdict(mav: Any, frame_bytes: bytes | bytearray) -> str:
+    """Why a signed link rejected a frame: ``mavlink1``, ``unsigned``, ``replayed`` or ``bad_signature``."""
+    if not frame_bytes or frame_bytes[0] != _MAGIC_V2:
+        return "mavlink1"
+    if len(frame_bytes) < 3 or not frame_bytes[2] & mavlink.MAVLINK_IFLAG_SIGNED:
+        return "unsigned"
+    return getattr(mav, "sitl_sig_verdict", "") or "bad_signature"
