@@ -68,8 +68,9 @@ def test_cli_evaluate_and_bad_policy(trained, capsys):
     from sitl_bridge.cli import main
 
     out, _ = trained
-    assert main(["evaluate", "--policy", str(out), "--scenarios", "paper-step"]) == 0
-    assert "adrc b=15 wc=22.2" in capsys.readouterr().out
+    argv = ["evaluate", "--suite", "quick", "--policy", str(out), "--scenarios", "paper-step", "--no-progress"]
+    assert main([*argv, "--out", str(out.parent / "evaluate")]) == 0
+    assert "adrc-b15" in capsys.readouterr().out
     assert main(["evaluate", "--policy", str(out / "nope")]) == 2
 
 
