@@ -1,7 +1,9 @@
 """Command-line options shared by several commands, each defined once.
 
 Argument types here check values at parse time (a bad value is one line, exit status 2,
-before anything starts): finite positive durations and speeds, UDP ports.
+before anything starts): finite positive durations and speeds, UDP ports, MAVLink addresses,
+probabilities. What needs the file system (an output folder, a signing key, a free port) is
+checked by the command before it starts anything.
 """
 
 from __future__ import annotations
@@ -34,6 +36,39 @@ def positive_float(text: str) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
     return value
+
+
+def udp_port(text: str) -> int:
+    """A UDP port number 1..65535."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a port number 1..65535, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number 1..65535, got {text!r}")
+    return value
+
+
+def probability(text: str) -> float:
+    """A number in 0..1 (excluded 1): a loss rate."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in 0..1, got {text!r}") from None
+    if not (math.isfinite(value) and 0.0 <= value < 1.0):
+        raise argparse.ArgumentTypeError(f"must be a number in 0..1 (1 excluded), got {text!r}")
+    return value
+
+
+def mavlink_url(text: str) -> str:
+    """A MAVLink connection string ``SCHEME:HOST:PORT`` (checked by ``transport.link.parse_url``)."""
+    from sitl_bridge.transport.link import LinkError, parse_url
+
+    try:
+        scheme, host, port = parse_url(text)
+    except LinkError as exc:
+        raise argparse.ArgumentTypeError(str(exc).replace("bad MAVLink address ", "", 1)) from None
+    return f"{scheme}:{host}:{port}"
 
 
 def add_scenario(parser: argparse.ArgumentParser, positional: bool = True) -> None:
@@ -71,6 +106,28 @@ def add_pace(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="with --realtime: hold the last command when an answer is late",
     )
+
+
+def add_exposure(parser: argparse.ArgumentParser, signing: bool = True) -> None:
+    """``--allow-remote`` (and ``--signing-key``)."""
+    parser.add_argument("--allow-remote", action="store_true",
+                        help="accept non-loopback addresses (reachable from other hosts: use --signing-key)")  # fmt: skip
+    if signing:
+        parser.add_argument("--signing-key", metavar="FILE", default=None,
+                            help="MAVLink 2 signing key of the ground-station links: 64 hex digits or a passphrase, one "
+                                 "line (unsigned, wrongly signed and replayed commands are dropped)")  # fmt: skip
+
+
+def signing_key(args: argparse.Namespace):  # noqa: ANN201 - SigningKey, imported lazily (pymavlink)
+    """The key of ``--signing-key`` (None without it); a bad file is a UsageError."""
+    if getattr(args, "signing_key", None) is None:
+        return None
+    from sitl_bridge.transport.link import LinkError, SigningKey
+
+    try:
+        return SigningKey.from_file(args.signing_key)
+    except LinkError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def pace(args: argparse.Namespace) -> tuple[bool, float]:

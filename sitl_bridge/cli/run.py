@@ -10,7 +10,7 @@ from sitl_bridge.builders import resolve_controller
 from sitl_bridge.cli import options
 from sitl_bridge.config import load_scenario
 from sitl_bridge.loop import run_inprocess
-from sitl_bridge.output import default_out_dir, metrics_table, write_run
+from sitl_bridge.output import check_writable, default_out_dir, metrics_table, write_run
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -18,6 +18,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     controller = resolve_controller(scenario, args.controller, args.policy)  # bad input fails here, before any run
     out = Path(args.out) if args.out else default_out_dir(scenario, controller.name)
+    check_writable(out)  # before the run: a run's results are never lost to a bad --out
     if args.transport == "mavlink":
         from sitl_bridge.transport.sitl import run_lockstep  # loads pymavlink only when asked for
 

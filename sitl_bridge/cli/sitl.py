@@ -1,4 +1,9 @@
-"""``sitl-bridge sim``, ``controller`` and ``up``: the SITL processes from the command line."""
+"""``sitl-bridge sim``, ``controller`` and ``up``: the SITL processes from the command line.
+
+Every flag is checked before any process or socket starts: addresses and ports at parse
+time, then the output folder (writable), the signing key (readable, one line) and the ports
+(free). Each problem is one line and exit status 2.
+"""
 
 from __future__ import annotations
 
@@ -9,19 +14,42 @@ from pathlib import Path
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.cli import options
 from sitl_bridge.config import load_scenario
+from sitl_bridge.errors import UsageError
+from sitl_bridge.output import check_writable, default_out_dir
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, DEFAULT_SIM_CONNECT, ControllerOptions, serve_controller
 from sitl_bridge.transport.launch import install_stop_handlers
+from sitl_bridge.transport.link import LinkError, check_udp_port_free, is_loopback, parse_url
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, DEFAULT_SIM_PORT, SimOptions, serve_sim
 from sitl_bridge.transport.sitl import up
 
 log = logging.getLogger(__name__)
 
 
+def _check_exposure(args: argparse.Namespace, urls: list[str]) -> None:
+    """Non-loopback addresses need --allow-remote; say so when the links are not signed."""
+    remote = [u for u in urls if not is_loopback(parse_url(u)[1])]
+    if remote and not args.allow_remote:
+        raise UsageError(f"{remote[0]}: not a loopback address; pass --allow-remote to expose the link to other hosts")
+    if remote and getattr(args, "signing_key", None) is None:
+        log.warning("%s reachable from other hosts without --signing-key: anyone there can command the vehicle",
+                    ", ".join(remote))  # fmt: skip
+
+
+def _check_listen(url: str, flag: str) -> None:
+    scheme, host, port = parse_url(url)
+    if scheme in ("udpin", "udp") and port != 0:
+        try:
+            check_udp_port_free(host, port)
+        except LinkError as exc:
+            raise UsageError(f"{flag} {url}: {exc}") from None
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     """The simulator process (ends with the scenario)."""
-    install_stop_handlers()
     realtime, speed = options.pace(args)
     scenario = load_scenario(args.scenario)
+    _check_exposure(args, [args.url])
+    _check_listen(args.url, "--url")
     opts = SimOptions(
         url=args.url,
         lockstep=args.lockstep,
@@ -32,8 +60,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         tx_loss=args.loss,
         startup_timeout_s=3600.0,
+        allow_remote=args.allow_remote,
     )
-    rep = serve_sim(scenario, opts)
+    install_stop_handlers()
+    try:
+        rep = serve_sim(scenario, opts)
+    except LinkError as exc:
+        raise UsageError(str(exc)) from None
     print(f"sim: {rep.steps} steps, real-time factor {rep.realtime_factor:.1f}, resends {rep.resends}"
           + (f", {rep.reason}" if rep.reason else ""))  # fmt: skip
     return 1 if rep.error else 0
@@ -41,21 +74,36 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def cmd_controller(args: argparse.Namespace) -> int:
     """The autopilot process (runs until Ctrl-C / SIGTERM)."""
-    install_stop_handlers()
     scenario = load_scenario(args.scenario)
     resolve_controller(scenario, args.controller, args.policy)  # bad input: one line, before the links open
+    gcs_urls = list(args.gcs or [DEFAULT_GCS])
+    _check_exposure(args, [args.sim, *gcs_urls])
+    for url in gcs_urls:
+        _check_listen(url, "--gcs")
+    key = options.signing_key(args)
+    if args.tlog is not None:
+        check_writable(Path(args.tlog).parent, "--tlog")
+        if Path(args.tlog).is_dir():
+            raise UsageError(f"--tlog {args.tlog}: is a folder")
     opts = ControllerOptions(
         sim_url=args.sim,
-        gcs_urls=tuple(args.gcs or [DEFAULT_GCS]),
+        gcs_urls=tuple(gcs_urls),
         setpoints=args.setpoints,
         controller_name=args.controller,
         policy=args.policy,
         tlog_path=args.tlog,
         armed=not args.disarmed,
         tx_loss=args.loss,
+        signing_key=key,
+        allow_remote=args.allow_remote,
     )
-    rep = serve_controller(scenario, opts)
-    print(f"controller: {rep.answers} steps answered, {rep.duplicates} duplicates, {rep.failsafes} failsafes")
+    install_stop_handlers()
+    try:
+        rep = serve_controller(scenario, opts)
+    except LinkError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"controller: {rep.answers} steps answered, {rep.duplicates} duplicates, {rep.failsafes} failsafes, "
+          f"{rep.gcs_dropped} ground-station messages dropped")  # fmt: skip
     return 0
 
 
@@ -66,7 +114,14 @@ def cmd_up(args: argparse.Namespace) -> int:
         realtime = True  # a person flies: wall-clock pacing (x --speed), as PX4 SITL does
     scenario = load_scenario(args.scenario)
     resolve_controller(scenario, args.controller, args.policy)  # a bad controller or policy fails here, not in a child
-    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-up"
+    out = Path(args.out) if args.out else default_out_dir(scenario, "", suffix="up")
+    check_writable(out)
+    sim_url = f"udpin:127.0.0.1:{args.sim_port}"
+    _check_exposure(args, [args.gcs] if args.gcs else [])
+    _check_listen(sim_url, "--sim-port")
+    if args.gcs:
+        _check_listen(args.gcs, "--gcs")
+    key = options.signing_key(args)
     result = up(
         scenario,
         out,
@@ -74,18 +129,22 @@ def cmd_up(args: argparse.Namespace) -> int:
         realtime=realtime,
         speed=speed,
         pilot=args.pilot,
-        sim_url=f"udpin:127.0.0.1:{args.sim_port}",
+        sim_url=sim_url,
         controller_name=args.controller,
         policy=args.policy,
         duration_s=args.duration,
         lockstep=args.lockstep,
+        signing_key=key,
+        allow_remote=args.allow_remote,
     )
     if result is None:
+        print("up: the simulator left no record; nothing written but flight.tlog")
         return 1
     rtf = result.extra["lockstep"]["realtime_factor"]
+    faults = result.extra.get("process_faults") or []
     print(
         f"up: {len(result.trace['t_s'])} steps, achieved real-time factor {rtf:.2f}; "
-        f"wrote {out}/flight.tlog, summary.json, trace.csv"
+        f"wrote {out}/flight.tlog, summary.json, trace.csv" + (f"; {'; '.join(faults)}" if faults else "")
     )
     return 1 if result.diverged else 0
 
@@ -94,39 +153,48 @@ def register(subparsers) -> None:
     """Add ``sim``, ``controller`` and ``up`` to the top-level subparsers."""
     p = subparsers.add_parser("sim", help=f"simulator process: JSBSim behind MAVLink HIL (UDP {DEFAULT_SIM_PORT})")
     options.add_scenario(p)
-    p.add_argument("--url", default=DEFAULT_SIM_LISTEN, help=f"where to listen (default {DEFAULT_SIM_LISTEN})")
+    p.add_argument("--url", type=options.mavlink_url, default=DEFAULT_SIM_LISTEN,
+                   help=f"where to listen (default {DEFAULT_SIM_LISTEN})")  # fmt: skip
     options.add_pace(p)
     p.add_argument("--resend-timeout", type=options.positive_float, default=0.01,
                    help="re-send the state after this many s without answer")  # fmt: skip
     p.add_argument("--stall-limit", type=options.positive_float, default=10.0,
                    help="end the run after this many s without answer")  # fmt: skip
     options.add_duration(p)
-    p.add_argument("--loss", type=float, default=0.0, help=argparse.SUPPRESS)
+    options.add_exposure(p, signing=False)
+    p.add_argument("--loss", type=options.probability, default=0.0, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_sim)
 
     p = subparsers.add_parser("controller", help="autopilot process: controller core behind MAVLink")
     options.add_scenario(p, positional=False)
     options.add_controller(p)
-    p.add_argument("--sim", default=DEFAULT_SIM_CONNECT, help=f"simulator link (default {DEFAULT_SIM_CONNECT})")
-    p.add_argument("--gcs", action="append", default=None, help=f"ground-station link, repeatable (default {DEFAULT_GCS})")
+    p.add_argument("--sim", type=options.mavlink_url, default=DEFAULT_SIM_CONNECT,
+                   help=f"simulator link (default {DEFAULT_SIM_CONNECT})")  # fmt: skip
+    p.add_argument("--gcs", type=options.mavlink_url, action="append", default=None,
+                   help=f"ground-station link, repeatable (default {DEFAULT_GCS})")  # fmt: skip
     p.add_argument("--setpoints", choices=("gcs", "scenario"), default="gcs", help="setpoint source (default gcs)")
     p.add_argument("--tlog", default=None, help="telemetry log of the GCS links (default none)")
     p.add_argument("--disarmed", action="store_true", help="start disarmed")
-    p.add_argument("--loss", type=float, default=0.0, help=argparse.SUPPRESS)
+    options.add_exposure(p)
+    p.add_argument("--loss", type=options.probability, default=0.0, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_controller)
 
     p = subparsers.add_parser("up", help="start simulator, autopilot and pilot; fly a scenario")
     options.add_scenario(p)
-    p.add_argument("--gcs", default=DEFAULT_GCS, help=f"ground-station link (default {DEFAULT_GCS})")
+    p.add_argument("--gcs", type=lambda t: options.mavlink_url(t) if t else "", default=DEFAULT_GCS,
+                   help=f"ground-station link (default {DEFAULT_GCS}; '' for none)")  # fmt: skip
     options.add_pace(p)
     p.add_argument(
         "--pilot",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="fly the scenario's commands (default); --no-pilot waits for your ground station and runs in real time",
+        help="fly the scenario's commands (default); --no-pilot waits for your ground station, runs in real time "
+        "and flies until stopped (Ctrl-C) unless --duration is given",
     )
     options.add_out(p, "runs/<scenario>-up")
-    p.add_argument("--sim-port", type=int, default=DEFAULT_SIM_PORT, help=f"simulator UDP port (default {DEFAULT_SIM_PORT})")
+    p.add_argument("--sim-port", type=options.udp_port, default=DEFAULT_SIM_PORT,
+                   help=f"simulator UDP port (default {DEFAULT_SIM_PORT})")  # fmt: skip
     options.add_controller(p)
     options.add_duration(p)
+    options.add_exposure(p)
     p.set_defaults(func=cmd_up)
