@@ -59,6 +59,8 @@ class ControllerOptions:
         As :func:`sitl_bridge.builders.resolve_controller`.
     tlog_path : str or None
         Telemetry log of the GCS links.
+    tlog_append : bool
+        Continue an existing telemetry log (a restarted autopilot).
     armed : bool
     exit_with_sim : bool
         Quit when the simulator announces the end of the run.
@@ -83,6 +85,7 @@ class ControllerOptions:
     controller_name: str | None = None
     policy: str | None = None
     tlog_path: str | None = None
+    tlog_append: bool = False
     armed: bool = True
     exit_with_sim: bool = False
     tx_loss: float = 0.0
@@ -110,7 +113,7 @@ class AutopilotProcess:
         self.opts = opts
         controller = resolve_controller(scenario, opts.controller_name, opts.policy)
         self.stage = ControllerStage(scenario, controller)
-        self.tlog = TlogWriter(opts.tlog_path) if opts.tlog_path else None
+        self.tlog = TlogWriter(opts.tlog_path, append=opts.tlog_append) if opts.tlog_path else None
         self.gcs_links: list[Link] = []
         self.sim_link: Link
         try:

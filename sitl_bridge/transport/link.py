@@ -246,12 +246,15 @@ class LinkStats:
 
 
 class TlogWriter:
-    """A ``.tlog`` file: each packet preceded by its wall-clock time, 8-byte big-endian us."""
+    """A ``.tlog`` file: each packet preceded by its wall-clock time, 8-byte big-endian us.
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    ``append`` continues an existing file (a restarted autopilot) instead of replacing it.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], append: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+        self._f = open(self.path, "ab" if append else "wb")  # noqa: SIM115 - closed by close()
         self.packets = 0
         self._next_flush = time.monotonic() + TLOG_FLUSH_S
         self._failed = False

@@ -157,6 +157,7 @@ def up(
         controller_name=controller_name,
         policy=policy,
         tlog_path=str(out_dir / "flight.tlog"),
+        tlog_append=True,  # a restarted autopilot continues the log (the old one is removed below)
         exit_with_sim=False,
         wait_for_gcs=pilot,
         signing_key=signing_key,
@@ -168,6 +169,7 @@ def up(
              ", signed" if signing_key is not None else "", out_dir)  # fmt: skip
     if unbounded:
         log.info("up: flying until stopped (Ctrl-C or SIGTERM); the scenario's last setpoint and disturbance hold past its end")
+    (out_dir / "flight.tlog").unlink(missing_ok=True)
     live = None
     if write_files:
         ctrl_files = [plan.controller_rows(i) for i in range(MAX_RESTARTS + 1)]
