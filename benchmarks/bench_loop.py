@@ -1,20 +1,29 @@
-"""Benchmark: the in-process loop at 1 kHz (JSBSim + 3-axis ADRC) against bare JSBSim.
+"""Benchmark: the in-process loop at 1 kHz (JSBSim + controller) against bare JSBSim.
 
-Both are measured in the same run, interleaved, best of several repeats, because the
-machine is shared and noisy. Prints steps/s, real-time factor and their ratio.
-Targets (issue 2): >= 50x real time and >= 0.35 of bare JSBSim stepping.
+Every case is measured in the same run, interleaved, best of several repeats, because the
+machine is shared and noisy; each is reported in us a step, x real time and as a ratio to
+bare JSBSim ``run()`` of the same run. ``run_inprocess`` cases are what ``sitl-bridge run``
+does (quantised state, trace recorded) and report the ``realtime_factor`` of its summary.
+The peak memory (RSS) of ``sitl-bridge run`` itself is measured in a child process.
+Targets (issue 12): ``run`` of three-axis with fixed ADRC >= 80x real time and >= 0.30 of
+bare JSBSim; with ddpg-adrc >= 60x.
 
-    python benchmarks/bench_loop.py [--steps N] [--repeats R]
+    python benchmarks/bench_loop.py [--steps N] [--repeats R] [--scenario NAME] [--no-rss]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Callable
 
-from sitl_bridge.builders import make_controller
+from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
-from sitl_bridge.loop import ScenarioLoop
+from sitl_bridge.loop import ScenarioLoop, run_inprocess
 from sitl_bridge.results import Recorder
 from sitl_bridge.sim.fdm import QuadrotorFDM
 
@@ -49,17 +58,20 @@ def jsbsim_with_io(n: int) -> float:
     return dt
 
 
-def loop(n: int, record: bool, quantize: bool) -> float:
-    """Seconds for n control steps of the three-axis scenario (repeated as needed)."""
-    sc = load_scenario("three-axis")
+def loop(scenario: str, controller: str, n: int, record: bool, quantize: bool) -> float:
+    """Seconds for n control steps of ``scenario`` (repeated as needed)."""
+    sc = load_scenario(scenario)
     ident = (lambda s: s) if not quantize else None
     act = (lambda m: m) if not quantize else None
-    lp = ScenarioLoop(sc, make_controller(sc, "adrc"), observe=ident, actuate=act)
-    rec = Recorder() if record else None
+    ctrl = resolve_controller(sc, controller, None)
+    lp = ScenarioLoop(sc, ctrl, observe=ident, actuate=act)
     done = 0
     t_total = 0.0
     while done < n:
         lp.reset()
+        if ctrl.scheduler is not None:
+            ctrl.scheduler.reset()
+        rec = Recorder() if record else None
         m = min(n - done, lp.n_steps)
         t0 = time.perf_counter()
         for _ in range(m):
@@ -70,29 +82,75 @@ def loop(n: int, record: bool, quantize: bool) -> float:
     return t_total
 
 
+def run_wall(scenario: str, controller: str) -> tuple[float, int]:
+    """(wall seconds, steps) of one ``run_inprocess``, as ``sitl-bridge run`` times it."""
+    sc = load_scenario(scenario)
+    r = run_inprocess(sc, resolve_controller(sc, controller, None))
+    return r.wall_time_s, len(r.trace["t_s"])
+
+
+_RSS_CHILD = """
+import resource, sys
+from sitl_bridge.cli import main
+rc = main(sys.argv[1:])
+print("MAXRSS_KB", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, rc)
+"""
+
+
+def peak_rss_mb(argv: list[str]) -> float:
+    """Peak RSS (MB) of a child process running ``sitl-bridge ARGV`` (resource.getrusage)."""
+    p = subprocess.run([sys.executable, "-c", _RSS_CHILD, *argv], capture_output=True, text=True, check=True)
+    line = next(ln for ln in p.stdout.splitlines() if ln.startswith("MAXRSS_KB"))
+    return int(line.split()[1]) / 1024.0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--scenario", default="three-axis")
+    ap.add_argument("--no-rss", action="store_true", help="skip the child-process RSS measurement")
+    ap.add_argument("--json", default=None, help="also write the figures to this file")
     a = ap.parse_args()
-    n = a.steps
-    cases = {
+    n, sc = a.steps, a.scenario
+    steps_cases: dict[str, Callable[[], float]] = {
         "bare JSBSim run()": lambda: bare_jsbsim(n),
         "JSBSim + the loop's property I/O (no controller)": lambda: jsbsim_with_io(n),
-        "loop: ADRC x3, exact state": lambda: loop(n, record=False, quantize=False),
-        "loop: ADRC x3, MAVLink-quantised state (run default)": lambda: loop(n, record=False, quantize=True),
-        "loop: as `sitl-bridge run` (quantised + trace)": lambda: loop(n, record=True, quantize=True),
+        "loop: ADRC x3, exact state": lambda: loop(sc, "adrc", n, record=False, quantize=False),
+        "loop: ADRC x3, quantised state (no trace)": lambda: loop(sc, "adrc", n, record=False, quantize=True),
+        "loop: ADRC x3, quantised + trace": lambda: loop(sc, "adrc", n, record=True, quantize=True),
+        "loop: ddpg-adrc, quantised + trace": lambda: loop(sc, "ddpg-adrc", n, record=True, quantize=True),
     }
-    best = {k: float("inf") for k in cases}
+    runs = max(1, n // load_scenario(sc).n_control_steps)
+    run_cases = {
+        f"run_inprocess {sc} adrc (= sitl-bridge run)": lambda: run_wall(sc, "adrc"),
+        f"run_inprocess {sc} ddpg-adrc": lambda: run_wall(sc, "ddpg-adrc"),
+    }
+    best = {k: float("inf") for k in [*steps_cases, *run_cases]}
     for _ in range(a.repeats):  # interleaved so load changes hit every case alike
-        for k, f in cases.items():
-            best[k] = min(best[k], f())
-    base = n / best["bare JSBSim run()"]
-    print(f"{n} steps at 1 kHz, best of {a.repeats} interleaved repeats")
-    print(f"{'case':<55} {'steps/s':>10} {'x realtime':>11} {'vs bare':>8}")
+        for k, f in steps_cases.items():
+            best[k] = min(best[k], f() / n)
+        for k, g in run_cases.items():
+            for _ in range(runs):
+                wall, m = g()
+                best[k] = min(best[k], wall / m)
+    base = best["bare JSBSim run()"]
+    print(f"{n} steps at 1 kHz ({sc}), best of {a.repeats} interleaved repeats; run_inprocess: best of {a.repeats * runs} runs")
+    print(f"{'case':<52} {'us/step':>8} {'steps/s':>9} {'x realtime':>11} {'vs bare':>8}")
+    doc: dict = {"steps": n, "repeats": a.repeats, "scenario": sc, "cases": {}}
     for k, t in best.items():
-        sps = n / t
-        print(f"{k:<55} {sps:>10.0f} {sps / 1000.0:>11.1f} {sps / base:>8.3f}")
+        us = t * 1e6
+        print(f"{k:<52} {us:>8.2f} {1.0 / t:>9.0f} {1e-3 / t:>11.1f} {base / t:>8.3f}")
+        doc["cases"][k] = {"us_per_step": us, "x_realtime": 1e-3 / t, "vs_bare": base / t}
+    if not a.no_rss:
+        with tempfile.TemporaryDirectory() as tmp:
+            for ctrl in ("adrc", "ddpg-adrc"):
+                mb = peak_rss_mb(["run", sc, "--controller", ctrl, "--out", f"{tmp}/{ctrl}"])
+                print(f"peak RSS of `sitl-bridge run {sc} --controller {ctrl}`: {mb:.0f} MB")
+                doc[f"rss_run_{ctrl}_mb"] = mb
+    if a.json:
+        with open(a.json, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=2)
 
 
 if __name__ == "__main__":

@@ -1,52 +1,84 @@
-"""RL benchmarks: env steps/s, training steps/s, policy inference time per control step.
+"""RL benchmarks: env steps/s against bare JSBSim, training steps/s and peak RSS, inference time.
 
-Run: ``.venv/bin/python benchmarks/bench_rl.py [--policy DIR] [--train-steps N]``. Prints
-one block of figures measured in this run (numpy vs torch inference for 3 axes).
+Run: ``.venv/bin/python benchmarks/bench_rl.py [--policy DIR] [--train-steps N]``. The
+environment cases and a bare-JSBSim baseline are measured in the same run, interleaved, best
+of ``--repeats`` (the machine is shared and noisy); each is reported in agent steps/s,
+control steps/s, us per control step and as the ratio of its control-step rate to bare
+JSBSim ``run()``. "random actions" samples ``action_space`` every step as an agent's
+exploration would (gymnasium's Box.sample is part of that figure); "fixed actions" steps
+pre-drawn actions, the environment alone. The short training run (DDPG, one gradient step
+per agent step) runs in a child process, which reports its own peak RSS
+(``resource.getrusage``). Target (issue 12): the environment at least 2x its steps/s of
+commit ddae0a9.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
+import json
+import subprocess
+import sys
 import time
 
 import numpy as np
 
 
-def bench_env(n_agent_steps: int, action_repeat: int) -> tuple[float, float]:
-    """Agent steps/s and control steps/s of QuadAttitudeEnv with random actions."""
+def bare_jsbsim(n: int) -> float:
+    """Seconds a step of raw FGFDMExec.run() of the quadrotor model at hover (n steps)."""
+    from sitl_bridge.sim.fdm import QuadrotorFDM
+
+    fdm = QuadrotorFDM()
+    fdm.reset()
+    w = fdm.hover_rotor_rad_s
+    fdm.set_rotor_commands(w, w, w, w)
+    run = fdm.jsbsim_exec.run
+    t0 = time.perf_counter()
+    for _ in range(n):
+        run()
+    dt = time.perf_counter() - t0
+    fdm.close()
+    return dt / n
+
+
+def bench_env(n_agent_steps: int, action_repeat: int, random_actions: bool, observation: str = "command_error") -> float:
+    """Seconds per agent step of QuadAttitudeEnv (resets included, as in training)."""
     from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
 
-    env = QuadAttitudeEnv(EnvConfig(action_repeat=action_repeat))
+    env = QuadAttitudeEnv(EnvConfig(action_repeat=action_repeat, observation=observation))
     env.reset(seed=0)
     env.action_space.seed(0)
+    fixed = [env.action_space.sample() for _ in range(256)]
     t0 = time.perf_counter()
-    for _ in range(n_agent_steps):
-        _, _, term, trunc, _ = env.step(env.action_space.sample())
+    for i in range(n_agent_steps):
+        a = env.action_space.sample() if random_actions else fixed[i & 255]
+        _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
     dt = time.perf_counter() - t0
     env.close()
-    return n_agent_steps / dt, n_agent_steps * action_repeat / dt
+    return dt / n_agent_steps
 
 
-def bench_train(n_steps: int) -> tuple[float, str]:
-    """Agent steps/s of DDPG learning (1 gradient step per env step) and the policy folder."""
-    from sitl_bridge.rl.train import TrainConfig, train
+_TRAIN_CHILD = """
+import json, resource, sys, tempfile
+from sitl_bridge.rl.train import TrainConfig, train
+n = int(sys.argv[1])
+tmp = tempfile.mkdtemp(prefix="bench_rl_")
+cfg = TrainConfig(timesteps=n, learning_starts=min(500, n // 2), eval_every=0, eval_scenarios=("paper-step",),
+                  progress_bar=False, runs_dir=tmp)
+card = train(cfg, f"{tmp}/pol")
+print("RESULT", json.dumps({"steps_per_s": n / card["wall_time_s"], "learn_s": card["wall_time_s"], "policy": f"{tmp}/pol",
+      "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+"""
 
-    tmp = tempfile.mkdtemp(prefix="bench_rl_")
-    cfg = TrainConfig(
-        timesteps=n_steps,
-        learning_starts=min(500, n_steps // 2),
-        eval_every=0,
-        eval_scenarios=("paper-step",),
-        progress_bar=False,
-        runs_dir=tmp,
-    )
+
+def bench_train(n_steps: int) -> dict:
+    """Agent steps/s of a short DDPG run, its policy folder and peak RSS, from a child process."""
     t0 = time.perf_counter()
-    card = train(cfg, f"{tmp}/pol")
-    total = time.perf_counter() - t0
-    return n_steps / card["wall_time_s"], f"{tmp}/pol (learn {card['wall_time_s']:.1f} s, total with export/eval {total:.1f} s)"
+    p = subprocess.run([sys.executable, "-c", _TRAIN_CHILD, str(n_steps)], capture_output=True, text=True, check=True)
+    res = json.loads(next(ln for ln in p.stdout.splitlines() if ln.startswith("RESULT"))[7:])
+    res["total_s"] = time.perf_counter() - t0
+    return res
 
 
 def bench_inference(policy_dir: str, n: int = 20000) -> dict[str, float]:
@@ -90,16 +122,48 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", default=None, help="policy folder for inference (default: the one trained here)")
     p.add_argument("--train-steps", type=int, default=3000)
-    p.add_argument("--env-steps", type=int, default=3000)
+    p.add_argument("--env-steps", type=int, default=3000, help="agent steps per case at action repeat 10")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--no-train", action="store_true")
+    p.add_argument("--json", default=None, help="also write the figures to this file")
     a = p.parse_args()
-    for rep in (1, 10):
-        sps, cps = bench_env(a.env_steps if rep > 1 else a.env_steps * 5, rep)
-        print(f"env (no learning), action repeat {rep:>2}: {sps:9.0f} agent steps/s  {cps:9.0f} control steps/s")
-    tps, where = bench_train(a.train_steps)
-    print(f"DDPG training (learning, repeat 10):  {tps:9.0f} agent steps/s  [{where}]")
-    pol = a.policy or where.split(" ")[0]
-    for k, v in bench_inference(pol).items():
-        print(f"inference {k:<34} {v:7.2f} us per control step (3 axes)")
+    n10 = a.env_steps
+    cases = {
+        "env repeat 10, random actions": (10, lambda: bench_env(n10, 10, True)),
+        "env repeat 10, fixed actions": (10, lambda: bench_env(n10, 10, False)),
+        "env repeat 1, random actions": (1, lambda: bench_env(n10 * 5, 1, True)),
+        "env repeat 10, error-rate obs, fixed actions": (10, lambda: bench_env(n10, 10, False, "command_error_rate")),
+    }
+    best = {k: float("inf") for k in cases}
+    base = float("inf")
+    for _ in range(a.repeats):  # interleaved so load changes hit every case alike
+        base = min(base, bare_jsbsim(20000))
+        for k, (_, f) in cases.items():
+            best[k] = min(best[k], f())
+    doc: dict = {"bare_jsbsim_us": base * 1e6, "cases": {}}
+    print(f"bare JSBSim run(): {base * 1e6:.2f} us ({1.0 / base:.0f} steps/s); env cases best of {a.repeats} interleaved")
+    print(f"{'case':<46} {'agent/s':>8} {'control/s':>10} {'us/control':>11} {'vs bare':>8}")
+    for k, (rep, _) in cases.items():
+        t = best[k]
+        per_ctrl = t / rep
+        print(f"{k:<46} {1.0 / t:>8.0f} {1.0 / per_ctrl:>10.0f} {per_ctrl * 1e6:>11.2f} {base / per_ctrl:>8.3f}")
+        doc["cases"][k] = {"agent_steps_per_s": 1.0 / t, "control_steps_per_s": 1.0 / per_ctrl, "vs_bare": base / per_ctrl}
+    pol = a.policy
+    if not a.no_train:
+        tr = bench_train(a.train_steps)
+        print(
+            f"DDPG training, {a.train_steps} steps (learning, repeat 10): {tr['steps_per_s']:.0f} agent steps/s "
+            f"(learn {tr['learn_s']:.1f} s, child total {tr['total_s']:.1f} s), peak RSS {tr['maxrss_kb'] / 1024:.0f} MB"
+        )
+        doc["train"] = tr
+        pol = pol or tr["policy"]
+    if pol:
+        for k, v in bench_inference(pol).items():
+            print(f"inference {k:<34} {v:7.2f} us per control step (3 axes)")
+            doc[k] = v
+    if a.json:
+        with open(a.json, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=2)
 
 
 if __name__ == "__main__":

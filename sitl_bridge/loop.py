@@ -21,6 +21,8 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
+from itertools import repeat
 
 import numpy as np
 
@@ -32,6 +34,8 @@ from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.results import Recorder, RunResult, result_from_trace
 from sitl_bridge.sim.fdm import QuadrotorFDM
 from sitl_bridge.transport.codec import quantize_motors, quantize_state
+
+_new_tuple = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -63,11 +67,17 @@ class ScenarioTables:
 
     def __post_init__(self) -> None:
         # Per-step Python objects built once: indexing numpy scalars in the loop is slow.
-        c = self.commands_rad.tolist()
-        th = [None] * len(c) if self.thrust is None else self.thrust.tolist()
-        sps = tuple(AttitudeSetpoint(r, p, y, t) for (r, p, y), t in zip(c, th))
+        # Built by map/zip in C (an episode of the gymnasium environment builds them anew).
+        r, p, y = self.commands_rad.T.tolist()
+        th = repeat(None, len(r)) if self.thrust is None else self.thrust.tolist()
+        sps = tuple(map(partial(_new_tuple, AttitudeSetpoint), zip(r, p, y, th)))
         object.__setattr__(self, "_setpoints", sps)
-        object.__setattr__(self, "_torques", tuple(tuple(x) for x in self.torques_nm.tolist()))
+        object.__setattr__(self, "_torques", tuple(map(tuple, self.torques_nm.tolist())))
+
+    @property
+    def setpoints(self) -> tuple[AttitudeSetpoint, ...]:
+        """Every control step's setpoint (Python floats), indexed by step."""
+        return self._setpoints
 
     def setpoint(self, k: int) -> AttitudeSetpoint:
         """The setpoint at control step k."""
@@ -240,13 +250,23 @@ class ScenarioLoop:
         self._n_sub = self.simulator_stage.n_sub
         self.k = 0
         self.state: VehicleState | None = None
+        self._observed: VehicleState | None = None
+        self._observed_of: VehicleState | None = None
 
     def reset(self) -> VehicleState:
         """Back to the scenario's start; returns the true initial state."""
         self.state = self.simulator_stage.reset()
-        self.controller_stage.reset(self.observe(self.state))
+        self.controller_stage.reset(self.observed())
         self.k = 0
         return self.state
+
+    def observed(self) -> VehicleState:
+        """What the controller sees of the current state, ``observe(state)``, computed once per state."""
+        state = self.state
+        if self._observed_of is not state:
+            self._observed = self.observe(state)
+            self._observed_of = state
+        return self._observed  # type: ignore[return-value]
 
     def step(self, recorder: Recorder | None = None) -> str:
         """Fly control step k: control from the state at t_k, then physics to t_{k+1}.
@@ -267,7 +287,11 @@ class ScenarioLoop:
         else:
             sp = self.controller_stage.setpoint(k)
             tq = stage.torque(k)
-        out = self.controller.update(self.observe(state), sp)
+        if self._observed_of is state:
+            observed = self._observed
+        else:
+            observed = self.observe(state)
+        out = self.controller.update(observed, sp)
         motors = self.actuate(out[0])
         if recorder is not None:
             recorder.record(state, sp, out, motors, tq)

@@ -258,6 +258,7 @@ class PolicyScheduler:
         self.observation = actor.meta.get("observation", "command_error")
         period_s = float(actor.meta.get("action_period_s", self.dt_s))
         self.repeat = max(1, int(round(period_s / self.dt_s)))
+        self._rate = self.observation == "command_error_rate"
         self.fallback_count = 0
         self.decisions = 0
         # Normalisation folded into layer 0: clip(z) with z = (obs - mean) / std equals
@@ -277,7 +278,7 @@ class PolicyScheduler:
     def reset(self) -> None:
         """Forget the held action and the previous error (start of a run)."""
         self._k = 0
-        self._held: list[tuple[float, float] | None] = [None, None, None]
+        self._held: tuple[tuple[float, float] | None, ...] = (None, None, None)
         self._prev_err = [0.0, 0.0, 0.0]
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
@@ -300,38 +301,46 @@ class PolicyScheduler:
             x += b
         return x.tolist()
 
-    def gains(self, commands_rad, errors_rad):
-        """Per axis (b, w_c) or None (axes the policy does not drive keep their gains)."""
+    def gains(
+        self, commands_rad: tuple[float, float, float], errors_rad: tuple[float, float, float]
+    ) -> tuple[tuple[float, float] | None, ...]:
+        """Per axis (b, w_c) or None (axes the policy does not drive keep their gains).
+
+        Between decisions this only counts the step and hands back the held tuple.
+        """
         k = self._k
         self._k = k + 1
-        rate = self.observation == "command_error_rate"
         if k % self.repeat == 0:
-            lo, hi = self._obs_lo, self._obs_hi
-            rows = []
-            for ax in self.axes:
-                o = [commands_rad[ax], errors_rad[ax]]
-                if rate:
-                    o.append((errors_rad[ax] - self._prev_err[ax]) / self.dt_s if k > 0 else 0.0)
-                # NaN passes through (comparisons are False) and is caught below.
-                rows.append([lo[i] if v < lo[i] else hi[i] if v > hi[i] else v for i, v in enumerate(o)] + [1.0])
-            out = self._infer_rows(rows)
-            self.decisions += 1
-            held: list[tuple[float, float] | None] = [None, None, None]
-            sb, sw = self._span
-            mb, mw = self._mid
-            for ax, (xb, xw) in zip(self.axes, out):
-                b = mb + sb * math.tanh(xb)
-                wc = mw + sw * math.tanh(xw)
-                if b > 0.0 and wc > 0.0 and math.isfinite(b) and math.isfinite(wc):
-                    held[ax] = (b, wc)
-                else:
-                    self.fallback_count += 1
-                    held[ax] = self.fixed_gains[ax]
-            self._held = held
-        if rate:
+            self._decide(k, commands_rad, errors_rad)
+        if self._rate:
             self._prev_err = [float(e) for e in errors_rad]
-        h = self._held
-        return (h[0], h[1], h[2])
+        return self._held
+
+    def _decide(self, k: int, commands_rad: tuple[float, ...], errors_rad: tuple[float, ...]) -> None:
+        """One forward pass for every driven axis; sets the held gains."""
+        lo, hi = self._obs_lo, self._obs_hi
+        rows = []
+        for ax in self.axes:
+            o = [commands_rad[ax], errors_rad[ax]]
+            if self._rate:
+                o.append((errors_rad[ax] - self._prev_err[ax]) / self.dt_s if k > 0 else 0.0)
+            # NaN passes through (comparisons are False) and is caught below.
+            rows.append([lo[i] if v < lo[i] else hi[i] if v > hi[i] else v for i, v in enumerate(o)] + [1.0])
+        out = self._infer_rows(rows)
+        self.decisions += 1
+        held: list[tuple[float, float] | None] = [None, None, None]
+        sb, sw = self._span
+        mb, mw = self._mid
+        tanh, isfinite = math.tanh, math.isfinite
+        for ax, (xb, xw) in zip(self.axes, out):
+            b = mb + sb * tanh(xb)
+            wc = mw + sw * tanh(xw)
+            if b > 0.0 and wc > 0.0 and isfinite(b) and isfinite(wc):
+                held[ax] = (b, wc)
+            else:
+                self.fallback_count += 1
+                held[ax] = self.fixed_gains[ax]
+        self._held = (held[0], held[1], held[2])
 
 
 def load_policy(policy: str | Path | None) -> tuple[Path, ActorNetwork, dict]:

@@ -181,6 +181,9 @@ class QuadAttitudeEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._low = np.array([c.b_bounds[0], c.wc_bounds_rad_s[0]])
         self._high = np.array([c.b_bounds[1], c.wc_bounds_rad_s[1]])
+        self._low_f = (float(c.b_bounds[0]), float(c.wc_bounds_rad_s[0]))
+        self._high_f = (float(c.b_bounds[1]), float(c.wc_bounds_rad_s[1]))
+        self._obs_high = tuple(float(h) for h in self.observation_space.high)
         self._fdms: dict = {}
         self._sched = _HeldGains(c.axis, (self.base.controller.b, self.base.controller.wc))
         self.controller = make_controller(self.base, "ddpg-adrc", self._sched)
@@ -246,29 +249,32 @@ class QuadAttitudeEnv(gym.Env):
 
     def _observed_error(self) -> float:
         loop = self.loop
-        s = loop.observe(loop.state)
+        s = loop.observed()
         ax = self.config.axis
-        cmd = float(loop.tables.commands_rad[min(loop.k, loop.n_steps - 1), ax])
+        cmd = loop.tables.setpoints[min(loop.k, loop.n_steps - 1)][ax]
         y = s.roll_rad if ax == 0 else s.pitch_rad
         return cmd - y
 
     def _obs(self) -> np.ndarray:
         loop = self.loop
         ax = self.config.axis
-        cmd = float(loop.tables.commands_rad[min(loop.k, loop.n_steps - 1), ax])
+        cmd = loop.tables.setpoints[min(loop.k, loop.n_steps - 1)][ax]
         err = self._observed_error()
         if self.config.observation == "command_error":
-            o = np.array([cmd, err], dtype=np.float64)
+            o = (cmd, err)
         else:
-            o = np.array([cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s])
-        hi = self.observation_space.high
-        return np.clip(np.nan_to_num(o), -hi, hi).astype(np.float32)
+            o = (cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s)
+        # np.clip(np.nan_to_num(o), -high, high) on plain floats, then float32
+        clipped = [0.0 if v != v else (h if v > h else -h if v < -h else v) for v, h in zip(o, self._obs_high)]
+        return np.array(clipped, dtype=np.float32)
 
     def gains_from_action(self, action: np.ndarray) -> tuple[float, float]:
         """(b, w_c) for an action in [-1, 1]^2 (clipped)."""
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
-        g = self._low + 0.5 * (a + 1.0) * (self._high - self._low)
-        return float(g[0]), float(g[1])
+        a_b, a_wc = np.asarray(action, dtype=np.float64).reshape(2).tolist()
+        a_b = -1.0 if a_b < -1.0 else 1.0 if a_b > 1.0 else a_b
+        a_wc = -1.0 if a_wc < -1.0 else 1.0 if a_wc > 1.0 else a_wc
+        (lo_b, lo_wc), (hi_b, hi_wc) = self._low_f, self._high_f
+        return lo_b + 0.5 * (a_b + 1.0) * (hi_b - lo_b), lo_wc + 0.5 * (a_wc + 1.0) * (hi_wc - lo_wc)
 
     def step(self, action):
         """Hold the action for ``action_repeat`` control steps; reward eqs. 9-11."""
@@ -277,7 +283,10 @@ class QuadAttitudeEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         self._sched.value = self.gains_from_action(action)
         c = self.config
-        cmds = loop.tables.commands_rad
+        sps = loop.tables.setpoints
+        n_last = loop.n_steps - 1
+        term_rad = self._term_rad
+        extra_r1 = c.r1_weight - 1.0
         total = 0.0
         terminated = False
         reason = ""
@@ -289,18 +298,17 @@ class QuadAttitudeEnv(gym.Env):
                 self._prev_err = self._observed_error()
             reason = loop.step()
             s = loop.state
-            kc = min(loop.k, loop.n_steps - 1)
-            e = cmds[kc]
-            er, ep, ey = float(e[0]) - s.roll_rad, float(e[1]) - s.pitch_rad, wrap_pi(float(e[2]) - s.yaw_rad)
+            e = sps[loop.k if loop.k < n_last else n_last]
+            er, ep, ey = e[0] - s.roll_rad, e[1] - s.pitch_rad, wrap_pi(e[2] - s.yaw_rad)
             worst = max(abs(er), abs(ep), abs(ey))
-            if reason or not (worst <= self._term_rad):
+            if reason or not (worst <= term_rad):
                 terminated = True
                 reason = reason or f"attitude error beyond {c.termination_deg:g} deg at t = {s.t_s:.3f} s"
                 total += step_reward(er, ep, ey, True) if math.isfinite(worst) else TERMINATION_PENALTY - math.pi
                 break
             total += step_reward(er, ep, ey)
-            if c.r1_weight != 1.0:
-                total -= (c.r1_weight - 1.0) * math.sqrt(er * er + ep * ep + ey * ey)
+            if extra_r1 != 0.0:
+                total -= extra_r1 * math.sqrt(er * er + ep * ep + ey * ey)
         truncated = (not terminated) and loop.done
         info = {"b": self._sched.value[0], "wc_rad_s": self._sched.value[1]}
         if reason:
