@@ -351,5 +351,3 @@ def run_inprocess(
         loop.close()
     wall = time.perf_counter() - wall0
     return result_from_trace(scenario, ctrl.name, rec.arrays(), wall, reason, extra={"saturated_steps": ctrl.saturation_count})
-
-
