@@ -74,7 +74,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
         "",
         f"Paired differences against **{spec.reference}** (controller - reference, mean over the runs where neither "
         f"diverged, {pct} % percentile-bootstrap interval, {spec.bootstrap} resamples; `better` = share of runs where "
-        "the controller was better):",
+        "the controller was better; a few runs with large errors weigh on the mean, the median does not):",
         "",
         "| controller | pairs | only it diverged | only ref diverged | ITAE diff [CI] | better | IAE diff [CI] | better |"
         " reward diff [CI] |",
@@ -87,7 +87,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
             if d is None:
                 cells += ["-"] + (["-"] if m != "reward" else [])
                 continue
-            cells.append(f"{_g(d['mean_diff'])} [{_g(d['ci_low'])}, {_g(d['ci_high'])}]")
+            cells.append(f"{_g(d['mean_diff'])} [{_g(d['ci_low'])}, {_g(d['ci_high'])}], median {_g(d['median_diff'])}")
             if m != "reward":
                 cells.append(f"{100 * d['better_fraction']:.0f} %")
         lines.append("| " + " | ".join(cells) + " |")
