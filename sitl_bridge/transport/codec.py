@@ -285,6 +285,8 @@ def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) 
 
 _F32X10 = struct.Struct("<10f")
 _new_tuple = tuple.__new__
+_ROUND_MAGIC = 1.5 * 2.0**52
+_ROUND_LIMIT = 2.0**51
 
 
 def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
@@ -293,22 +295,33 @@ def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
     Computes only the fields :func:`fields_to_state` reads, with one float32 round trip for all
     ten float fields and the integer conversions of :func:`ned_to_lat_lon_e7`,
     :func:`alt_to_mm`, :func:`m_s_to_cm_s`, :func:`s_to_us` and their inverses written out
-    (same operations in the same order): this runs every control step. Bit-for-bit equality
-    with the message path is tested.
+    (same operations in the same order): this runs every control step. ``round(x)`` is
+    ``(x + 1.5 * 2**52) - 1.5 * 2**52`` where ``|x| < 2**51``: the float addition rounds half
+    to even exactly as ``round`` does and the integral float multiplies as the int would
+    (NaN, inf and larger values go through ``round`` and fail or convert as on the wire).
+    Bit-for-bit equality with the message path is tested.
     """
     (t_s, north_m, east_m, _down, vn, ve, vd, qw, qx, qy, qz, _roll, _pitch, _yaw,
      p, q, r, ax, ay, az, _w1, _w2, _w3, _w4, alt_m) = state  # fmt: skip
     lat0, lon0, alt0 = home.lat_deg, home.lon_deg, home.alt_m
     n_per_deg, e_per_deg = home.north_m_per_deg, home.east_m_per_deg
     qw, qx, qy, qz, p, q, r, ax, ay, az = _F32X10.unpack(_F32X10.pack(qw, qx, qy, qz, p, q, r, ax, ay, az))
-    # int16 cm/s, saturated, NaN -> 0 (clamp_int)
+    big, lim = _ROUND_MAGIC, _ROUND_LIMIT
+    # int16 cm/s, saturated, NaN -> 0 (clamp_int); |x| < 32768 where it rounds
     x = vn * 100.0
-    vn = (0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else round(x)) * 0.01
+    vn = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
     x = ve * 100.0
-    ve = (0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else round(x)) * 0.01
+    ve = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
     x = vd * 100.0
-    vd = (0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else round(x)) * 0.01
-    alt = round((alt0 + alt_m) * 1000.0) * 1e-3 - alt0
+    vd = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+    x = (alt0 + alt_m) * 1000.0
+    alt = ((x + big) - big if -lim < x < lim else round(x)) * 1e-3 - alt0
+    x = t_s * 1e6
+    t = ((x + big) - big if -lim < x < lim else round(x)) * 1e-6
+    x = (lat0 + north_m / n_per_deg) * 1e7
+    north = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lat0) * n_per_deg
+    x = (lon0 + east_m / e_per_deg) * 1e7
+    east = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lon0) * e_per_deg
     # quat_to_euler, written out
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     if n == 0.0 or not math.isfinite(n):
@@ -317,10 +330,7 @@ def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
     s = 2.0 * (w * j - k * i)
     nan = math.nan
     return _new_tuple(VehicleState, (
-        round(t_s * 1e6) * 1e-6,
-        (round((lat0 + north_m / n_per_deg) * 1e7) * 1e-7 - lat0) * n_per_deg,
-        (round((lon0 + east_m / e_per_deg) * 1e7) * 1e-7 - lon0) * e_per_deg,
-        -alt, vn, ve, vd, qw, qx, qy, qz,
+        t, north, east, -alt, vn, ve, vd, qw, qx, qy, qz,
         math.atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
         math.asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
         math.atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),

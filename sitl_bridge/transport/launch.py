@@ -160,6 +160,10 @@ class FlightPlan:
         The children keep no rows in memory (an unbounded flight).
     restart_controller : bool
         Start a dead autopilot again (``up``).
+    proxy : tuple, optional
+        ``(front_port, back_port, up, down, seed)``: run a
+        :class:`~sitl_bridge.transport.faults.LossyProxy` between autopilot (which must send
+        to ``front_port``) and simulator (listening on ``back_port``).
     """
 
     scenario: Scenario
@@ -172,6 +176,7 @@ class FlightPlan:
     transport: str = "mavlink-lockstep"
     spill: bool = False
     restart_controller: bool = False
+    proxy: tuple | None = None
 
     @property
     def sim_rows(self) -> Path:
@@ -230,6 +235,15 @@ def _pilot_entry(plan: FlightPlan, level: int) -> None:
     serve_pilot(plan.scenario, plan.pilot_url)
 
 
+def _proxy_entry(plan: FlightPlan, level: int) -> None:
+    from sitl_bridge.transport.faults import serve_proxy
+
+    child_logging(level)
+    install_stop_handlers()
+    watch_parent()
+    serve_proxy(*plan.proxy)
+
+
 def _exit_text(code: int | None) -> str:
     if code is None:
         return "still running"
@@ -263,6 +277,8 @@ def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: flo
     saved_affinity = pin_to_one_cpu() if plan.pin_cpu else None
     notes: list[str] = []
     try:
+        if plan.proxy is not None:
+            processes.append(spawn(_proxy_entry, (plan, level)))
         if plan.sim_first:
             sim_process = spawn(_sim_entry, (plan, level))
             processes.append(sim_process)

@@ -328,8 +328,9 @@ class Link:
     signing_key : SigningKey, optional
         Sign every frame sent; accept only validly signed frames with fresh timestamps.
     pair : bool
-        ``udpin`` only: talk to the first address that sends a good message, drop (and count
-        in ``foreign``) datagrams from any other until :meth:`release_peer`.
+        ``udpin`` only: talk to the first address that sends a good HEARTBEAT (the hello of
+        an autopilot), drop (and count in ``foreign``) datagrams from any other until
+        :meth:`release_peer`. Messages before pairing are dropped too.
     allow_remote : bool
         Accept a non-loopback address (else :class:`LinkError`).
     repair_after_s : float
@@ -546,7 +547,7 @@ class Link:
                         continue
                     trial: list[Any] = []
                     self._parse(data, trial)
-                    if not trial:
+                    if not any(m.get_type() == "HEARTBEAT" for m in trial):
                         stats.foreign += 1
                         continue
                     log.warning("link %s: peer %s:%d silent, re-paired with %s:%d", self.url, *peer, *addr)
@@ -558,6 +559,10 @@ class Link:
                     self._parse(data, out)
                 if len(out) > n_before:
                     if self.peer is None:
+                        if not any(m.get_type() == "HEARTBEAT" for m in out[n_before:]):
+                            del out[n_before:]  # not paired yet: only an autopilot's hello counts
+                            stats.foreign += 1
+                            continue
                         self.peer = addr
                         self.conn.clients = {addr}
                         log.info("link %s: paired with %s:%d", self.url, *addr)

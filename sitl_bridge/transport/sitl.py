@@ -45,6 +45,9 @@ def run_lockstep(
     sim_first: bool = False,
     gcs_urls: tuple[str, ...] = (),
     pin_cpu: bool = True,
+    faults: tuple | None = None,
+    signing_key: SigningKey | None = None,
+    sim_port: int | None = None,
 ) -> RunResult:
     """Fly ``scenario`` through a simulator process and an autopilot process in lockstep over UDP.
 
@@ -67,6 +70,13 @@ def run_lockstep(
     pin_cpu : bool
         Run both processes on one CPU (measured here 5.4x real time pinned against 3.3x
         unpinned on paper-step).
+    faults : tuple, optional
+        ``(up, down)`` :class:`~sitl_bridge.transport.faults.FaultSpec` (or ``(up, down, seed)``):
+        the simulator link goes through a lossy proxy process.
+    signing_key : SigningKey, optional
+        Sign the ground-station links.
+    sim_port : int, optional
+        The simulator's UDP port (default: a free one).
 
     Returns
     -------
@@ -79,12 +89,18 @@ def run_lockstep(
     RuntimeError
         The simulator process failed before it wrote its record.
     """
-    port = free_udp_port()
+    port = sim_port or free_udp_port()
     sim_opts = dataclasses.replace(sim_options or SimOptions(), url=f"udpin:127.0.0.1:{port}",
                                    tx_loss=tx_loss or (sim_options.tx_loss if sim_options else 0.0))  # fmt: skip
     tlog = str(Path(out_dir) / "flight.tlog") if (out_dir is not None and gcs_urls) else None
+    proxy = None
+    ctrl_port = port
+    if faults is not None:
+        ctrl_port = free_udp_port()
+        proxy = (ctrl_port, port, faults[0], faults[1], faults[2] if len(faults) > 2 else 0)
     ctrl_opts = ControllerOptions(
-        sim_url=f"udpout:127.0.0.1:{port}",
+        signing_key=signing_key,
+        sim_url=f"udpout:127.0.0.1:{ctrl_port}",
         gcs_urls=tuple(gcs_urls),
         setpoints="scenario",
         controller_name=controller_name,
@@ -95,7 +111,8 @@ def run_lockstep(
     )
     with tempfile.TemporaryDirectory(prefix="sitl-lockstep-") as tmp:
         plan = FlightPlan(with_duration(scenario, sim_opts.duration_s), sim_opts, ctrl_opts, record_dir=Path(tmp),
-                          sim_first=sim_first, pin_cpu=pin_cpu, transport="mavlink-lockstep")  # fmt: skip
+                          sim_first=sim_first or proxy is not None, pin_cpu=pin_cpu, transport="mavlink-lockstep",
+                          proxy=proxy)  # fmt: skip
         result = fly(plan)
     if result is None:
         raise RuntimeError("simulator process failed; see its log above")
