@@ -198,9 +198,7 @@ class SimulatorStage:
         if tq != self._last_torque:
             fdm.set_disturbance_torque(*tq)
             self._last_torque = tq
-        fdm.set_rotor_commands(*motors)
-        fdm.step(self.n_sub)
-        self.state = fdm.state()
+        self.state = fdm.advance(*motors, self.n_sub)
         return self.state
 
     def close(self) -> None:
@@ -304,9 +302,7 @@ class ScenarioLoop:
         if tq != stage._last_torque:
             fdm.set_disturbance_torque(*tq)
             stage._last_torque = tq
-        fdm.set_rotor_commands(*motors)
-        fdm.step(self._n_sub)
-        self.state = stage.state = fdm.state()
+        self.state = stage.state = fdm.advance(*motors, self._n_sub)
         self.k = k + 1
         return ""
 

@@ -24,7 +24,9 @@ import math
 
 import numpy as np
 
-from sitl_bridge.core.frames import wrap_pi
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+fmod = math.fmod
 
 
 def observer_gains(wo_rad_s: float, dt_s: float) -> tuple[float, float, float]:
@@ -247,10 +249,17 @@ class AdrcAxis:
         this runs three times every control step.
         """
         if self.wrap:
-            y_cont = self._y_cont + wrap_pi(y - self._y_meas_prev)
+            # core.frames.wrap_pi(y - previous y) and wrap_pi(command - y), written out
+            a = fmod(y - self._y_meas_prev + _PI, _TWO_PI)
+            if a <= 0.0:
+                a += _TWO_PI
+            y_cont = self._y_cont + (a - _PI)
             self._y_meas_prev = y
             self._y_cont = y_cont
-            command = y_cont + wrap_pi(command - y)
+            a = fmod(command - y + _PI, _TWO_PI)
+            if a <= 0.0:
+                a += _TWO_PI
+            command = y_cont + (a - _PI)
             y = y_cont
         wc = self.wc_rad_s
         b = self.b

@@ -217,11 +217,11 @@ class AttitudeController:
     def update(self, state: VehicleState, sp: AttitudeSetpoint) -> ControlOutput:
         """One control step from the measured state and the setpoint.
 
-        Plain floats throughout (the state and setpoint are unpacked once, the mixer returns a
-        flat tuple, the ADRC's applied control is stored directly): this runs every step.
+        Plain floats throughout (the fields used are read once, the mixer returns a flat tuple,
+        the ADRC's applied control is stored directly, no NamedTuple is built but the result):
+        this runs every step.
         """
-        (_t, _n, _e, _d, _vn, _ve, vd, _qw, _qx, _qy, _qz, roll, pitch, yaw,
-         p, q, r, _ax, _ay, _az, _w1, _w2, _w3, _w4, alt) = state  # fmt: skip
+        roll, pitch, yaw, alt, vd = state.roll_rad, state.pitch_rad, state.yaw_rad, state.alt_m, state.vd_m_s
         cmd_r, cmd_p, cmd_y, thrust_frac = sp
         ax_r, ax_p, ax_y = self.axes
         if self.scheduler is not None:
@@ -238,9 +238,9 @@ class AttitudeController:
             up = ax_p.update(cmd_p, pitch)
             uy = ax_y.update(cmd_y, yaw)
         else:
-            ur = ax_r.update(cmd_r, roll, p)
-            up = ax_p.update(cmd_p, pitch, q)
-            uy = ax_y.update(cmd_y, yaw, r)
+            ur = ax_r.update(cmd_r, roll, state.p_rad_s)
+            up = ax_p.update(cmd_p, pitch, state.q_rad_s)
+            uy = ax_y.update(cmd_y, yaw, state.r_rad_s)
         if thrust_frac is None:
             thrust = self.altitude.update(alt, -vd, roll, pitch)
         else:

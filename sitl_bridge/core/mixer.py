@@ -73,7 +73,10 @@ class Mixer:
         a3 = qr + qp
         a4 = qp - qr
         half = 0.5 * (fmax - fmin)
-        m = abs(a3) if abs(a3) > abs(a4) else abs(a4)  # spread is 2 m
+        m = abs(a3)
+        m4 = abs(a4)
+        if not m > m4:  # m = max(|a3|, |a4|): the spread is 2 m
+            m = m4
         saturated = False
         if m > half:
             k = half / m
@@ -90,12 +93,18 @@ class Mixer:
         y = 0.25 * u_yaw_nm * self._ct_over_cm
         if y != 0.0:
             # rotors 2, 4 get +y, rotors 1, 3 get -y; keep every rotor inside [fmin, fmax]
+            # room = min(...) of the four headrooms, written out (first of equals, as min)
             if y > 0.0:
-                room = min(fmax - b2, fmax - b4, b1 - fmin, b3 - fmin)
+                room, r2, r3, r4 = fmax - b2, fmax - b4, b1 - fmin, b3 - fmin
             else:
-                room = min(b2 - fmin, b4 - fmin, fmax - b1, fmax - b3)
-            ay = abs(y)
-            if ay > room:
+                room, r2, r3, r4 = b2 - fmin, b4 - fmin, fmax - b1, fmax - b3
+            if r2 < room:
+                room = r2
+            if r3 < room:
+                room = r3
+            if r4 < room:
+                room = r4
+            if abs(y) > room:
                 y = (room if room > 0.0 else 0.0) * (1.0 if y > 0.0 else -1.0)
                 saturated = True
         f1, f2, f3, f4 = b1 - y, b2 + y, b3 - y, b4 + y

@@ -454,6 +454,31 @@ class QuadrotorFDM:
         for _ in range(n):
             run()
 
+    def advance(self, w1: float, w2: float, w3: float, w4: float, n: int = 1) -> VehicleState:
+        """``set_rotor_commands(w1, w2, w3, w4)``, ``step(n)``, then ``state()``, in one call.
+
+        Parameters
+        ----------
+        w1, w2, w3, w4 : float
+            Rotor speed commands, rad/s, rotors 1..4.
+        n : int
+            Number of physics steps.
+
+        Returns
+        -------
+        VehicleState
+            The state after the steps.
+        """
+        s1, s2, s3, s4 = self._cmd_setters
+        s1(w1)
+        s2(w2)
+        s3(w3)
+        s4(w4)
+        run = self._run
+        for _ in range(n):
+            run()
+        return self.state()
+
     def state(self) -> VehicleState:
         """Read the vehicle state, SI units (see :class:`~sitl_bridge.core.types.VehicleState`).
 
@@ -462,8 +487,12 @@ class QuadrotorFDM:
         VehicleState
             Current state.
         """
-        (t, n_ft, e_ft, h_ft, vn, ve, vd, phi, theta, psi, p, q, r, ax, ay, az,
-         w1, w2, w3, w4) = [get() for get in self._state_getters]  # fmt: skip
+        # 20 cached getters called one by one (cheaper than a comprehension: this runs every step)
+        (g_t, g_n, g_e, g_h, g_vn, g_ve, g_vd, g_phi, g_theta, g_psi, g_p, g_q, g_r, g_ax, g_ay, g_az,
+         g_w1, g_w2, g_w3, g_w4) = self._state_getters  # fmt: skip
+        t, n_ft, e_ft, h_ft, vn, ve, vd = g_t(), g_n(), g_e(), g_h(), g_vn(), g_ve(), g_vd()
+        phi, theta, psi, p, q, r = g_phi(), g_theta(), g_psi(), g_p(), g_q(), g_r()
+        ax, ay, az, w1, w2, w3, w4 = g_ax(), g_ay(), g_az(), g_w1(), g_w2(), g_w3(), g_w4()
         if psi > math.pi:
             psi -= 2.0 * math.pi
         qw, qx, qy, qz = euler_to_quat(phi, theta, psi)

@@ -43,7 +43,18 @@ EDGES = [
     {"qw": 0.7071067811865476, "qx": 0.0, "qy": 0.7071067811865476, "qz": 0.0},  # pitch +90 deg
     {"qw": 2.0, "qx": -0.3, "qy": 0.1, "qz": 0.5},  # not unit length
     {"t_s": 0.0015, "north_m": 0.0, "east_m": -0.0, "alt_m": 0.0},
+    {"t_s": 2.5e-6, "alt_m": 0.0025, "vn_m_s": -0.025, "ve_m_s": 327.665, "vd_m_s": -327.675},  # ties: half to even
+    {"t_s": 3e9, "north_m": -1e7, "east_m": 1e6},  # beyond 2**51 us: round() itself
 ]
+
+
+@pytest.mark.parametrize("bad", [{"north_m": math.nan}, {"t_s": math.inf}, {"alt_m": -math.inf}])
+def test_quantize_state_fails_like_the_encoder_on_non_finite_integers(bad: dict) -> None:
+    s = _state(random.Random(2), **bad)
+    with pytest.raises((ValueError, OverflowError)) as wire_exc:
+        codec.state_fields(s)
+    with pytest.raises(type(wire_exc.value)):
+        codec.quantize_state(s)
 
 
 @pytest.mark.parametrize("home", [codec.HOME, Home(-33.9, 151.2, -12.5)])
