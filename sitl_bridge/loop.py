@@ -21,8 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
-from itertools import repeat
+from itertools import chain, repeat
 
 import numpy as np
 
@@ -36,6 +35,17 @@ from sitl_bridge.sim.fdm import QuadrotorFDM
 from sitl_bridge.transport.codec import quantize_motors, quantize_state
 
 _new_tuple = tuple.__new__
+
+
+def _runs(rows: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """Start index and length of each run of bit-identical rows of a float array (n, m)."""
+    n = rows.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=np.intp), []
+    bits = np.ascontiguousarray(rows, dtype=np.float64).view(np.int64)
+    change = np.flatnonzero((bits[1:] != bits[:-1]).any(axis=1)) + 1
+    starts = np.concatenate(([0], change))
+    return starts, np.diff(np.append(starts, n)).tolist()
 
 
 @dataclass(frozen=True)
@@ -66,13 +76,25 @@ class ScenarioTables:
         return cls(t, command_table(scenario.commands, t), torque_table(scenario.disturbances, t), thrust)
 
     def __post_init__(self) -> None:
-        # Per-step Python objects built once: indexing numpy scalars in the loop is slow.
-        # Built by map/zip in C (an episode of the gymnasium environment builds them anew).
-        r, p, y = self.commands_rad.T.tolist()
-        th = repeat(None, len(r)) if self.thrust is None else self.thrust.tolist()
-        sps = tuple(map(partial(_new_tuple, AttitudeSetpoint), zip(r, p, y, th)))
-        object.__setattr__(self, "_setpoints", sps)
-        object.__setattr__(self, "_torques", tuple(map(tuple, self.torques_nm.tolist())))
+        # Per-step Python objects built once: indexing numpy scalars in the loop is slow. A run
+        # of bit-identical rows shares one tuple (steps and torque windows are piecewise
+        # constant; an episode of the gymnasium environment builds these anew).
+        n = len(self.t_s)
+        cols = [self.commands_rad.reshape(n, 3)]
+        if self.thrust is not None:
+            cols.append(self.thrust.reshape(n, 1))
+        rows = np.hstack(cols) if len(cols) > 1 else cols[0]
+        starts, counts = _runs(rows)
+        firsts = rows[starts].tolist()
+        if self.thrust is None:
+            sps = [_new_tuple(AttitudeSetpoint, (r, p, y, None)) for r, p, y in firsts]
+        else:
+            sps = [_new_tuple(AttitudeSetpoint, (r, p, y, t)) for r, p, y, t in firsts]
+        object.__setattr__(self, "_setpoints", tuple(chain.from_iterable(map(repeat, sps, counts))))
+        tq = self.torques_nm.reshape(n, 3)
+        starts, counts = _runs(tq)
+        tqs = map(tuple, tq[starts].tolist())
+        object.__setattr__(self, "_torques", tuple(chain.from_iterable(map(repeat, tqs, counts))))
 
     @property
     def setpoints(self) -> tuple[AttitudeSetpoint, ...]:
@@ -339,8 +361,9 @@ def run_inprocess(
     wall0 = time.perf_counter()
     try:
         loop.reset()
-        while not loop.done:
-            reason = loop.step(rec)
+        step = loop.step
+        for _ in range(loop.n_steps):  # each step advances k by one, or stops the run
+            reason = step(rec)
             if reason:
                 break
     finally:

@@ -88,3 +88,26 @@ def test_cli_run_writes_summary_trace_and_plot(tmp_path):
     dz3 = tr["z3_pitch"][np.searchsorted(t, 1.4)] - tr["z3_pitch"][np.searchsorted(t, 0.9)]
     assert dz3 == pytest.approx(0.25 / 0.01724, rel=0.15)
     assert (out / "response.png").stat().st_size > 10_000
+
+
+def test_scenario_tables_rows_are_bitwise_the_arrays():
+    import struct
+
+    from sitl_bridge.loop import ScenarioTables
+
+    t = np.arange(9) * 1e-3
+    cmds = np.zeros((9, 3))
+    cmds[2:5, 1] = 0.1
+    cmds[5, 0] = -0.0  # -0.0 after 0.0 is a new row, not the same one
+    cmds[6:8, 2] = np.nan
+    tq = np.zeros((9, 3))
+    tq[3:6] = (0.0, 0.05, -0.0)
+    for thrust in (None, np.linspace(0.0, 1.0, 9)):
+        tab = ScenarioTables(t, cmds, tq, thrust)
+        for k in range(9):
+            sp, want = tab.setpoint(k), (*cmds[k].tolist(), None if thrust is None else float(thrust[k]))
+            assert struct.pack("<3d", *sp[:3]) == struct.pack("<3d", *want[:3]) and sp.thrust == want[3]
+            assert struct.pack("<3d", *tab.torque(k)) == struct.pack("<3d", *tq[k].tolist())
+        assert len(tab.setpoints) == 9
+    empty = ScenarioTables(t[:0], cmds[:0], tq[:0], None)
+    assert empty.setpoints == () and empty._torques == ()
