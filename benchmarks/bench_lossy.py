@@ -35,11 +35,11 @@ SETTLE_S = 0.6
 
 
 def settled_error_deg(res: RunResult) -> float:
-    """Largest |attitude - command| over the commanded axes, once settled after each change, deg."""
+    """Largest |attitude - command| over the commanded axes (all three if none), once settled after each change, deg."""
     tr = res.trace
     t = tr["t_s"]
     worst = 0.0
-    for i in res.commanded_axes:
+    for i in res.commanded_axes or range(len(AXES)):
         a = AXES[i]
         cmd = tr[f"{a}_cmd_rad"]
         ok = np.isfinite(cmd)
@@ -53,8 +53,12 @@ def settled_error_deg(res: RunResult) -> float:
 
 
 def itae(res: RunResult) -> float:
-    """Sum of the SI ITAE of the commanded axes."""
-    return float(sum(m.itae for m in res.metrics().values()))
+    """Sum over the commanded axes (all three if none) of the SI ITAE, rad s^2."""
+    from sitl_bridge.core.metrics import tracking_metrics
+
+    e = res.errors_rad()
+    axes = res.commanded_axes or range(len(AXES))
+    return float(sum(tracking_metrics(res.trace["t_s"], e[:, i], res.dt_s).itae for i in axes))
 
 
 def faults(rate: float) -> tuple[FaultSpec, FaultSpec, int]:
@@ -96,7 +100,7 @@ def main() -> None:
                 float(np.nanmax(np.degrees(np.abs(rt.trace[f"{a}_rad"] - rt_ref.trace[f"{a}_rad"])))) for a in AXES
             ) if len(rt.trace["t_s"]) == len(rt_ref.trace["t_s"]) else math.nan  # fmt: skip
             print(f"{name:<11} {rate:>5.2f} | {max_diff(ref, ls):>13.3g} {wall:>7.2f} {ls.extra['lockstep']['resends']:>8} | "
-                  f"{settled_error_deg(rt):>18.3f} {itae(rt):>9.5f} {rt.extra['lockstep']['late_answers']:>8} {dev:>27.3f}",
+                  f"{settled_error_deg(rt):>18.3g} {itae(rt):>9.3g} {rt.extra['lockstep']['late_answers']:>8} {dev:>27.3f}",
                   flush=True)  # fmt: skip
 
 

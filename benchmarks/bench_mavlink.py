@@ -10,7 +10,9 @@ Three figures, each between two real processes over UDP on 127.0.0.1:
 3. full lockstep: ``run_lockstep`` of a scenario at 1 kHz (JSBSim + ADRC in their processes).
 
 Prints steps/s, the real-time factor at 1 kHz, and each lockstep's ratio to the ping-pong.
-Usage: ``python benchmarks/bench_mavlink.py [--steps N] [--scenario NAME]``.
+Also the cost per step of streaming the record to disk as the run goes (issue 10: rows to a
+RowLog every 0.25 s, tlog flushed every 0.25 s) against recording in memory only.
+Usage: ``python benchmarks/bench_mavlink.py [--steps N] [--scenario NAME] [--flush-only]``.
 """
 
 from __future__ import annotations
@@ -128,6 +130,47 @@ def full_lockstep(scenario: str, n: int) -> tuple[float, float]:
     return steps / res.wall_time_s, res.realtime_factor
 
 
+def recording_cost(n: int) -> dict[str, float]:
+    """us per step of the simulator's and autopilot's recording: in memory, streamed, streamed + spilled, tlog."""
+    import tempfile
+
+    from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
+    from sitl_bridge.results import Recorder
+    from sitl_bridge.transport import wire
+    from sitl_bridge.transport.link import TlogWriter
+
+    s = VehicleState(*([0.5] * 25))
+    sp = AttitudeSetpoint(0.1, 0.2, 0.3, None)
+    out = ControlOutput((500.0,) * 4, 10.0, 0.1, 0.2, 0.3, (1.0, 2.0, 3.0), (4.0, 5.0, 6.0), (0.1, 0.2, 0.3))
+    motors, dist = (500.0,) * 4, (0.0, 0.0, 0.0)
+    figures = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, stream, spill in (("memory", False, False), ("streamed", True, False), ("streamed+spill", True, True)):
+            best = float("inf")
+            for rep in range(3):
+                sim, ctrl = Recorder(), Recorder()
+                if stream:
+                    sim.stream_to(f"{tmp}/s{rep}.bin", spill=spill)
+                    ctrl.stream_to(f"{tmp}/c{rep}.bin", spill=spill)
+                t0 = time.perf_counter()
+                for k in range(n):
+                    t = k * 1e-3
+                    sim.record_sim(s._replace(t_s=t), motors, dist)
+                    ctrl.record_control(t, sp, out)
+                sim.close_stream()
+                ctrl.close_stream()
+                best = min(best, time.perf_counter() - t0)
+            figures[label] = best / n * 1e6
+        frame = wire.encode_attitude(s, 0).pack(wire.mavlink.MAVLink(None, 1, 1))
+        tl = TlogWriter(f"{tmp}/x.tlog")
+        t0 = time.perf_counter()
+        for _ in range(n):
+            tl.write(frame)
+        tl.close()
+        figures["tlog write (per packet)"] = (time.perf_counter() - t0) / n * 1e6
+    return figures
+
+
 def _on_one_cpu(fn, *args):
     """Run ``fn`` with this process and the children it spawns pinned to one CPU."""
     saved = os.sched_getaffinity(0)
@@ -142,8 +185,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--scenario", default="paper-step")
+    ap.add_argument("--flush-only", action="store_true", help="only the recording/flush cost")
     args = ap.parse_args()
     n = args.steps
+    rec = recording_cost(max(n, 100_000))
+    for label, us in rec.items():
+        print(f"recording, {label:<28} {us:7.3f} us/step")
+    print(f"streaming overhead                       {rec['streamed'] - rec['memory']:+7.3f} us/step "
+          f"({100 * (rec['streamed'] - rec['memory']) / 1000:+.3f} % of a 1 kHz step)")  # fmt: skip
+    if args.flush_only:
+        return
     pp = ping_pong(n)
     pp1 = _on_one_cpu(ping_pong, n)
     tl = transport_lockstep(n)

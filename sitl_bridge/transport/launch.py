@@ -232,7 +232,7 @@ def _pilot_entry(plan: FlightPlan, level: int) -> None:
     child_logging(level)
     install_stop_handlers()
     watch_parent()
-    serve_pilot(plan.scenario, plan.pilot_url)
+    serve_pilot(plan.scenario, plan.pilot_url, signing_key=getattr(plan.controller_options, "signing_key", None))
 
 
 def _proxy_entry(plan: FlightPlan, level: int) -> None:

@@ -15,17 +15,17 @@ from sitl_bridge.config import Scenario
 from sitl_bridge.loop import ScenarioTables
 from sitl_bridge.transport import wire
 from sitl_bridge.transport.launch import StopFlag
-from sitl_bridge.transport.link import Link
+from sitl_bridge.transport.link import Link, SigningKey
 
 PILOT_SYSID = 255
 PILOT_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 
-def serve_pilot(scenario: Scenario, url: str, arm: bool = True) -> int:
-    """Fly the scenario's commands until stopped; returns the number of setpoints sent."""
+def serve_pilot(scenario: Scenario, url: str, arm: bool = True, signing_key: SigningKey | None = None) -> int:
+    """Fly the scenario's commands until stopped (signed with ``signing_key``); returns the setpoints sent."""
     tables = ScenarioTables.from_scenario(scenario)
     dt_s = scenario.sim.control_dt_s
-    link = Link(url, PILOT_SYSID, PILOT_COMPID, accept_targets=False)
+    link = Link(url, PILOT_SYSID, PILOT_COMPID, accept_targets=False, signing_key=signing_key)
     hb = wire.heartbeat(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
     next_hb = 0.0
     target: int | None = None

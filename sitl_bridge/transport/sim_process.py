@@ -99,7 +99,8 @@ class SimOptions:
     failsafe_hover_s : float
         Real time without lockstep: equal rotors this long (sim time) before the cut, s.
     unbounded : bool
-        Fly until stopped (the scenario's tables hold their last value past the end).
+        Fly until stopped (past the scenario's end: no disturbance torque; the autopilot holds
+        the last setpoint).
     allow_remote : bool
         Listen on a non-loopback address.
     """

@@ -9,8 +9,8 @@ Both build a :class:`~sitl_bridge.transport.launch.FlightPlan` and hand it to
 * :func:`up` (``sitl-bridge up``): simulator, autopilot and (optionally) the pilot; the
   autopilot takes its setpoints from ground stations; ``flight.tlog`` and the run's files are
   written to the output folder. Without the pilot and without a duration it flies until
-  stopped (Ctrl-C, SIGTERM), as PX4 and ArduPilot SITL do: past the scenario's end its tables
-  hold their last value, and the processes keep no rows in memory (they stream them to disk,
+  stopped (Ctrl-C, SIGTERM), as PX4 and ArduPilot SITL do: past the scenario's end its last
+  setpoint holds and its disturbances are over, and the processes keep no rows in memory (they stream them to disk,
   and ``trace.csv`` grows as the flight goes).
 """
 
@@ -185,7 +185,7 @@ def up(
     log.info("up: sim on %s, autopilot -> GCS %s%s%s; output %s", sim_url, gcs_url or "(none)", " + pilot" if pilot else "",
              ", signed" if signing_key is not None else "", out_dir)  # fmt: skip
     if unbounded:
-        log.info("up: flying until stopped (Ctrl-C or SIGTERM); the scenario's last setpoint and disturbance hold past its end")
+        log.info("up: flying until stopped (Ctrl-C or SIGTERM); past the scenario's end its last setpoint holds and its disturbances are over")
     (out_dir / "flight.tlog").unlink(missing_ok=True)
     live = None
     if write_files:
