@@ -293,11 +293,16 @@ class PolicyScheduler:
         return x * np.array(self._span) + np.array(self._mid)
 
     def _infer_rows(self, rows: list[list[float]]) -> list[list[float]]:
-        """Hot path of :meth:`infer` on Python lists (already clipped, with the 1 appended)."""
-        x = np.array(rows) @ self._w0
+        """Hot path of :meth:`infer` on Python lists (already clipped, with the 1 appended).
+
+        ``np.dot`` rather than ``@``: the same BLAS product for 2-D float64 arrays with less
+        dispatch (about 1 us less a decision).
+        """
+        dot, relu = np.dot, np.maximum
+        x = dot(np.array(rows), self._w0)
         for w, b in self._hidden:
-            np.maximum(x, 0.0, out=x)
-            x = x @ w
+            relu(x, 0.0, out=x)
+            x = dot(x, w)
             x += b
         return x.tolist()
 
