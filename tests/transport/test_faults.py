@@ -171,7 +171,8 @@ def test_up_survives_a_dead_autopilot_flies_past_the_end_and_ends_cleanly_when_t
     assert not list(out.glob(".*rows*")) and not list(out.glob(".*report*"))
 
 
-def test_kill_9_of_up_stops_its_children_and_leaves_readable_files(tmp_path) -> None:
+@pytest.mark.parametrize("how", ["kill-9-parent", "kill-9-all", "sigint"])
+def test_killed_or_interrupted_up_leaves_readable_files(tmp_path, how) -> None:
     gcs_port, sim_port = free_udp_port(), free_udp_port()
     out = tmp_path / "run"
     up = _start(["up", "hover", "--no-pilot", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
@@ -181,15 +182,25 @@ def test_kill_9_of_up_stops_its_children_and_leaves_readable_files(tmp_path) -> 
         gcs.wait("ATTITUDE", 30, lambda m: m.time_boot_ms > 2000)
         kids = children(up.pid)
         last_ms = gcs.last_att_ms
-        up.kill()
-        up.wait(5)
         t0 = time.monotonic()
+        if how == "sigint":
+            up.send_signal(signal.SIGINT)
+            text = up.communicate(timeout=30)[0]
+            assert up.returncode == 0 and "Traceback" not in text, text
+        else:
+            up.kill()
+            if how == "kill-9-all":
+                for k in kids:
+                    os.kill(k, signal.SIGKILL)
+            up.wait(5)
         wait_for(lambda: not any(alive(k) for k in kids), 5.0, "the children to exit")
         exit_s = time.monotonic() - t0
     finally:
         _kill_all(up)
-    assert exit_s < 2.0
+    print(f"\n{how}: children gone {exit_s:.2f} s after the signal; last ATTITUDE seen t = {last_ms} ms")
+    assert exit_s < (6.0 if how == "sigint" else 2.0)  # an orphan stops within its parent poll plus its shutdown
     tr = read_trace_csv(out / "trace.csv")
+    print(f"{how}: trace.csv ends at t = {tr['t_s'][-1]:.3f} s")
     assert tr["t_s"][-1] > last_ms * 1e-3 - 1.0, (tr["t_s"][-1], last_ms)
     assert math.isfinite(tr["pitch_rad"][-1])
     log = mavutil.mavlink_connection(str(out / "flight.tlog"), dialect="common")
@@ -197,7 +208,12 @@ def test_kill_9_of_up_stops_its_children_and_leaves_readable_files(tmp_path) -> 
     while (m := log.recv_match()) is not None:
         if m.get_type() == "ATTITUDE":
             last_att = m.time_boot_ms
+    print(f"{how}: flight.tlog ends at ATTITUDE t = {last_att} ms")
     assert last_att is not None and last_att > last_ms - 500
+    if how == "sigint":
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["steps"] == len(tr["t_s"]) and summary["reason"] == "stopped by signal"
+        assert (out / "response.png").is_file()
 
 
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime-no-lockstep"])
@@ -221,6 +237,7 @@ def test_a_dead_autopilot_is_noticed_and_a_restarted_one_resumes(tmp_path, locks
         _kill_all(sim, ctrl, *([ctrl2] if ctrl2 else []))
     assert sim.returncode == 0, text
     assert "sim: 4000 steps" in text, text
+    print("\n" + "\n".join(ln for ln in text.splitlines() if "WARNING" in ln))
     if lockstep:
         assert "lockstep paused at t = " in text and "flight resumed after" in text, text
     else:
@@ -242,6 +259,7 @@ def test_a_dead_simulator_is_reported_and_a_new_one_resumes(tmp_path) -> None:
         t0 = time.monotonic()
         gcs.wait("STATUSTEXT", 5, lambda m: "telemetry lost" in m.text)
         noticed_s = time.monotonic() - t0
+        print(f"\ndead simulator noticed after {noticed_s:.3f} s (wall)")
         gcs.wait("SYS_STATUS", 5, lambda m: not m.onboard_control_sensors_health & 1)
         gcs.wait("HEARTBEAT", 3)  # still serving the ground station
         gcs.conn.mav.param_request_read_send(1, 1, b"ADRC_P_WC", -1)
