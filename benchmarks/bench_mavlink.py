@@ -157,8 +157,12 @@ def recording_cost(n: int) -> dict[str, float]:
                     t = k * 1e-3
                     sim.record_sim(s._replace(t_s=t), motors, dist)
                     ctrl.record_control(t, sp, out)
-                sim.close_stream()
-                ctrl.close_stream()
+                if stream:
+                    sim.close_stream()
+                    ctrl.close_stream()
+                else:  # what the end of a run costs without streaming: the rows to an array once
+                    sim.array()
+                    ctrl.array()
                 best = min(best, time.perf_counter() - t0)
             figures[label] = best / n * 1e6
         frame = wire.encode_attitude(s, 0).pack(wire.mavlink.MAVLink(None, 1, 1))

@@ -185,7 +185,8 @@ def up(
     log.info("up: sim on %s, autopilot -> GCS %s%s%s; output %s", sim_url, gcs_url or "(none)", " + pilot" if pilot else "",
              ", signed" if signing_key is not None else "", out_dir)  # fmt: skip
     if unbounded:
-        log.info("up: flying until stopped (Ctrl-C or SIGTERM); past the scenario's end its last setpoint holds and its disturbances are over")
+        log.info("up: flying until stopped (Ctrl-C or SIGTERM); past the scenario's end its last setpoint holds and "
+                 "its disturbances are over")  # fmt: skip
     (out_dir / "flight.tlog").unlink(missing_ok=True)
     live = None
     if write_files:

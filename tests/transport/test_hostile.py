@@ -58,7 +58,7 @@ class Gcs:
         while True:
             try:
                 data = self.sock.recv(65535)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 return out
             out.extend(m for m in (self.rx.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
 
