@@ -61,7 +61,11 @@ def make_controller(
     scenario: Scenario, name: str | None = None, scheduler: GainScheduler | None = None
 ) -> AttitudeController:
     """Build the scenario's controller (``name`` overrides the scenario's choice)."""
-    return AttitudeController(controller_spec(scenario, name), scenario.sim.control_dt_s, NOMINAL, scheduler)
+    ctrl = AttitudeController(controller_spec(scenario, name), scenario.sim.control_dt_s, NOMINAL, scheduler)
+    bind = getattr(scheduler, "bind", None)
+    if bind is not None:  # schedulers observing the controller's state (extended policy observation)
+        bind(ctrl)
+    return ctrl
 
 
 def best_controller_name(scenario: Scenario, policy: str | None = None) -> str:

@@ -12,7 +12,10 @@ A policy folder (``policies/NAME/``) holds
 
 The ``meta`` document says which observation the actor expects (``"command_error"``: the
 paper's (command, tracking error) in rad of one axis, or ``"command_error_rate"`` with the
-error rate in rad/s added), for how long an action is held (``action_period_s``) and which
+error rate in rad/s added, or ``"extended"``: command, error, error rate, the ESO's z3
+(rad/s^2), z3/b (N), the applied control u (N) and the share of saturated mixer steps since
+the last decision, read from the controller the scheduler is bound to with
+:meth:`PolicyScheduler.bind`), for how long an action is held (``action_period_s``) and which
 axes it drives (``axes``: ``{"roll": "policy", "pitch": "policy", "yaw": "fixed"}`` for the
 shipped policy: trained on pitch, shared by roll because Jxx = Jyy and the mixer is
 symmetric; yaw keeps the scenario's fixed gains).
@@ -41,7 +44,7 @@ DEFAULT_POLICY_NAME = "ddpg-adrc"
 ACTOR_FILE = "actor.npz"
 CARD_JSON = "card.json"
 CARD_MD = "card.md"
-OBSERVATIONS = {"command_error": 2, "command_error_rate": 3}
+OBSERVATIONS = {"command_error": 2, "command_error_rate": 3, "extended": 7}
 AXIS_NAMES = ("roll", "pitch", "yaw")
 
 
@@ -258,7 +261,9 @@ class PolicyScheduler:
         self.observation = actor.meta.get("observation", "command_error")
         period_s = float(actor.meta.get("action_period_s", self.dt_s))
         self.repeat = max(1, int(round(period_s / self.dt_s)))
-        self._rate = self.observation == "command_error_rate"
+        self._rate = self.observation != "command_error"
+        self._extended = self.observation == "extended"
+        self._controller = None
         self.fallback_count = 0
         self.decisions = 0
         # Normalisation folded into layer 0: clip(z) with z = (obs - mean) / std equals
@@ -280,6 +285,12 @@ class PolicyScheduler:
         self._k = 0
         self._held: tuple[tuple[float, float] | None, ...] = (None, None, None)
         self._prev_err = [0.0, 0.0, 0.0]
+        self._sat0 = None
+
+    def bind(self, controller) -> None:
+        """Read the ESO state, applied control and saturation count of ``controller`` (an
+        :class:`~sitl_bridge.core.controller.AttitudeController`) for the extended observation."""
+        self._controller = controller
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
         """(b, w_c) for raw observations of shape (n, n_obs): shape (n, 2)."""
@@ -321,6 +332,18 @@ class PolicyScheduler:
             self._prev_err = [float(e) for e in errors_rad]
         return self._held
 
+    def _extended_obs(self, ax: int, k: int) -> tuple[float, float, float, float]:
+        """(z3, z3/b, u, saturated share since the last decision) of axis ``ax``, as in training."""
+        c = self._controller
+        if c is None:
+            raise RuntimeError("an 'extended' policy needs bind(controller) before use")
+        a = c.axes[ax]
+        z3 = a.eso.z3
+        sat = 0.0
+        if k > 0 and self._sat0 is not None:
+            sat = (c.saturation_count - self._sat0) / self.repeat
+        return z3, z3 / a.b, a.u, sat
+
     def _decide(self, k: int, commands_rad: tuple[float, ...], errors_rad: tuple[float, ...]) -> None:
         """One forward pass for every driven axis; sets the held gains."""
         lo, hi = self._obs_lo, self._obs_hi
@@ -329,8 +352,12 @@ class PolicyScheduler:
             o = [commands_rad[ax], errors_rad[ax]]
             if self._rate:
                 o.append((errors_rad[ax] - self._prev_err[ax]) / self.dt_s if k > 0 else 0.0)
+            if self._extended:
+                o.extend(self._extended_obs(ax, k))
             # NaN passes through (comparisons are False) and is caught below.
             rows.append([lo[i] if v < lo[i] else hi[i] if v > hi[i] else v for i, v in enumerate(o)] + [1.0])
+        if self._extended and self._controller is not None:
+            self._sat0 = self._controller.saturation_count
         out = self._infer_rows(rows)
         self.decisions += 1
         held: list[tuple[float, float] | None] = [None, None, None]

@@ -54,7 +54,12 @@ from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 from sitl_bridge.loop import ScenarioLoop, ScenarioTables
 from sitl_bridge.sim.fdm import QuadrotorFDM
 
-OBSERVATIONS = ("command_error", "command_error_rate")
+OBSERVATIONS = ("command_error", "command_error_rate", "extended")
+#: Size of each observation (see :mod:`sitl_bridge.policy`, which computes the same vectors).
+OBSERVATION_SIZES = {"command_error": 2, "command_error_rate": 3, "extended": 7}
+#: Bounds of the raw observation components (NaN -> 0, then clipped to +-these).
+_OBS_HIGH = (math.pi, math.pi, 1e3, 1e4, 1e3, 1e2, 1.0)
+REWARDS = ("paper", "axis")
 
 
 @dataclass(frozen=True)
@@ -66,7 +71,7 @@ class EnvConfig:
     base_scenario : str
         Shipped scenario name or file giving rates, initial state and fixed gains.
     axis : int
-        Trained axis (0 roll, 1 pitch).
+        Trained axis (0 roll, 1 pitch; -1: roll or pitch at random per episode).
     episode_s : float
         Episode length, s (truncation); ignored with ``randomize=False`` (scenario length).
     action_repeat : int
@@ -83,7 +88,22 @@ class EnvConfig:
     termination_deg : float
         Attitude error that ends an episode with the penalty.
     observation : str
-        ``"command_error"`` (paper) or ``"command_error_rate"``.
+        ``"command_error"`` (paper), ``"command_error_rate"`` or ``"extended"`` (issue 11:
+        command, error, error rate, the ESO's disturbance estimate z3 (rad/s^2), the
+        compensation z3/b (N), the applied control u (N) and the share of the last held
+        steps in which the mixer saturated).
+    reward : str
+        ``"paper"``: eqs. 9-11 on all three axes (R1 scaled by ``r1_weight``); ``"axis"``:
+        ``-r1_weight * |e|`` of the trained axis only (a yaw gust the rotors cannot hold,
+        or the other axis's error, does not reach the agent's reward).
+    campaign : str
+        A campaign file (see :mod:`sitl_bridge.evaluation.campaign`): when set, every
+        episode is a run of that campaign's distribution (payload, gusts on all axes, wind,
+        commands on roll or pitch), drawn by the environment's generator; the step/sweep/
+        payload/gust fields below are then unused.
+    other_gains : (float, float)
+        (b, w_c) of the roll/pitch axis the agent does not drive in an episode (axis = -1);
+        () keeps the scenario's gains.
     randomize : bool
         Draw command, payload and gust per episode; False flies the base scenario.
     sweep_probability : float
@@ -114,6 +134,9 @@ class EnvConfig:
     r1_weight: float = 1.0
     termination_deg: float = 30.0
     observation: str = "command_error"
+    reward: str = "paper"
+    campaign: str = ""
+    other_gains: tuple[float, ...] = ()
     randomize: bool = True
     sweep_probability: float = 0.35
     step_deg: tuple[float, float] = (2.0, 15.0)
@@ -129,8 +152,12 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
-        if self.axis not in (0, 1):
-            raise ValueError("axis must be 0 (roll) or 1 (pitch)")
+        if self.axis not in (-1, 0, 1):
+            raise ValueError("axis must be 0 (roll), 1 (pitch) or -1 (either, per episode)")
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+        if len(self.other_gains) not in (0, 2) or any(not (g > 0) for g in self.other_gains):
+            raise ValueError("other_gains must be () or (b, w_c) > 0")
         if self.action_repeat < 1:
             raise ValueError("action_repeat must be >= 1")
         for name in ("b_bounds", "wc_bounds_rad_s"):
@@ -146,12 +173,15 @@ class EnvConfig:
 class _HeldGains:
     """GainScheduler returning the agent's current (b, w_c) for one axis."""
 
-    def __init__(self, axis: int, gains: tuple[float, float]) -> None:
+    def __init__(self, axis: int, gains: tuple[float, float], other: tuple[float, float] | None = None) -> None:
         self.axis = axis
         self.value = gains
+        self.other = other
 
     def gains(self, commands_rad, errors_rad):
         out = [None, None, None]
+        if self.other is not None:
+            out[1 - self.axis] = self.other
         out[self.axis] = self.value
         return tuple(out)
 
@@ -175,8 +205,8 @@ class QuadAttitudeEnv(gym.Env):
         self.base = scenario if scenario is not None else load_scenario(self.config.base_scenario)
         self.render_mode = render_mode
         c = self.config
-        n_obs = 2 if c.observation == "command_error" else 3
-        high = np.array([math.pi, math.pi, 1e3][:n_obs], dtype=np.float32)
+        n_obs = OBSERVATION_SIZES[c.observation]
+        high = np.array(_OBS_HIGH[:n_obs], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._low = np.array([c.b_bounds[0], c.wc_bounds_rad_s[0]])
@@ -185,7 +215,17 @@ class QuadAttitudeEnv(gym.Env):
         self._high_f = (float(c.b_bounds[1]), float(c.wc_bounds_rad_s[1]))
         self._obs_high = tuple(float(h) for h in self.observation_space.high)
         self._fdms: dict = {}
-        self._sched = _HeldGains(c.axis, (self.base.controller.b, self.base.controller.wc))
+        self._axis = c.axis if c.axis >= 0 else 1
+        other = tuple(c.other_gains) if c.other_gains else None
+        self._sched = _HeldGains(self._axis, (self.base.controller.b, self.base.controller.wc), other)
+        self._campaign = None
+        if c.campaign:
+            from sitl_bridge.evaluation.campaign import _base_tables, load_campaign
+
+            spec = load_campaign(c.campaign)
+            self._campaign = (spec, _base_tables(spec))
+        self._sat0 = 0
+        self._held_steps = 0
         self.controller = make_controller(self.base, "ddpg-adrc", self._sched)
         self._term_rad = math.radians(c.termination_deg)
         self.loop: ScenarioLoop | None = None
@@ -203,8 +243,10 @@ class QuadAttitudeEnv(gym.Env):
         """A randomised episode scenario drawn from the environment's generator."""
         c = self.config
         base = self.base
-        ax = c.axis
+        ax = self._axis
         rng = self.np_random
+        if self._campaign is not None:
+            return self._campaign_scenario()
         if rng.random() < c.sweep_probability:
             cmd = SweepCommand(
                 ax, 0.0, c.episode_s, self._u(c.sweep_f0_hz), self._u(c.sweep_f1_hz),
@@ -227,8 +269,23 @@ class QuadAttitudeEnv(gym.Env):
             base, name=f"{base.name}-random", duration_s=c.episode_s, commands=(cmd,), disturbances=dist, payload=payload
         )
 
+    def _campaign_scenario(self) -> Scenario:
+        """A run of the training campaign: run index drawn from the environment's generator."""
+        from sitl_bridge.config import scenario_from_dict
+        from sitl_bridge.evaluation.campaign import run_document, sample_run
+        from sitl_bridge.evaluation.controllers import ControllerChoice
+
+        spec, tables = self._campaign
+        k = int(self.np_random.integers(0, 2**31 - 1))
+        doc = run_document(spec, sample_run(spec, k), ControllerChoice("adrc", "adrc"), tables)
+        return scenario_from_dict(doc, f"{spec.source}#run{k}")
+
     def _fdm(self, sc: Scenario) -> QuadrotorFDM:
         cfg = fdm_config(sc)
+        if self._campaign is not None:  # continuous payloads and wind: one model per episode (14 ms)
+            for f in self._fdms.values():
+                f.close()
+            self._fdms.clear()
         fdm = self._fdms.get(cfg)
         if fdm is None:
             fdm = QuadrotorFDM(cfg)
@@ -239,31 +296,42 @@ class QuadAttitudeEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode (randomised unless ``config.randomize`` is False)."""
         super().reset(seed=seed)
+        if self.config.axis < 0:
+            self._axis = int(self.np_random.integers(2))
+            self._sched.axis = self._axis
         sc = self.sample_scenario() if self.config.randomize else self.base
         self.scenario = sc
         self.loop = ScenarioLoop(sc, self.controller, tables=ScenarioTables.from_scenario(sc), fdm=self._fdm(sc))
         self._sched.value = (sc.controller.b, sc.controller.wc)
         self.loop.reset()
         self._prev_err = self._observed_error()
+        self._sat0 = self.controller.saturation_count
+        self._held_steps = 0
         return self._obs(), {"scenario": sc.name, "payload": (sc.payload.mass_scale, sc.payload.inertia_scale)}
 
     def _observed_error(self) -> float:
         loop = self.loop
         s = loop.observed()
-        ax = self.config.axis
+        ax = self._axis
         cmd = loop.tables.setpoints[min(loop.k, loop.n_steps - 1)][ax]
         y = s.roll_rad if ax == 0 else s.pitch_rad
         return cmd - y
 
     def _obs(self) -> np.ndarray:
         loop = self.loop
-        ax = self.config.axis
+        ax = self._axis
         cmd = loop.tables.setpoints[min(loop.k, loop.n_steps - 1)][ax]
         err = self._observed_error()
-        if self.config.observation == "command_error":
+        kind = self.config.observation
+        if kind == "command_error":
             o = (cmd, err)
-        else:
+        elif kind == "command_error_rate":
             o = (cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s)
+        else:
+            a = self.controller.axes[ax]
+            z3 = a.eso.z3
+            sat = (self.controller.saturation_count - self._sat0) / self._held_steps if self._held_steps else 0.0
+            o = (cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s, z3, z3 / a.b, a.u, sat)
         # np.clip(np.nan_to_num(o), -high, high) on plain floats, then float32
         clipped = [0.0 if v != v else (h if v > h else -h if v < -h else v) for v, h in zip(o, self._obs_high)]
         return np.array(clipped, dtype=np.float32)
@@ -287,10 +355,15 @@ class QuadAttitudeEnv(gym.Env):
         n_last = loop.n_steps - 1
         term_rad = self._term_rad
         extra_r1 = c.r1_weight - 1.0
+        axis_reward = c.reward == "axis"
+        r1w = c.r1_weight
+        ax = self._axis
         total = 0.0
         terminated = False
         reason = ""
-        rate = c.observation == "command_error_rate"
+        rate = c.observation != "command_error"
+        self._sat0 = self.controller.saturation_count
+        k0 = loop.k
         for _ in range(c.action_repeat):
             if loop.done:
                 break
@@ -300,15 +373,20 @@ class QuadAttitudeEnv(gym.Env):
             s = loop.state
             e = sps[loop.k if loop.k < n_last else n_last]
             er, ep, ey = e[0] - s.roll_rad, e[1] - s.pitch_rad, wrap_pi(e[2] - s.yaw_rad)
-            worst = max(abs(er), abs(ep), abs(ey))
+            # With the axis reward a yaw error (a gust beyond the rotors' yaw authority) does not end the episode.
+            worst = max(abs(er), abs(ep)) if axis_reward else max(abs(er), abs(ep), abs(ey))
             if reason or not (worst <= term_rad):
                 terminated = True
                 reason = reason or f"attitude error beyond {c.termination_deg:g} deg at t = {s.t_s:.3f} s"
                 total += step_reward(er, ep, ey, True) if math.isfinite(worst) else TERMINATION_PENALTY - math.pi
                 break
+            if axis_reward:
+                total -= r1w * abs(ep if ax == 1 else er)
+                continue
             total += step_reward(er, ep, ey)
             if extra_r1 != 0.0:
                 total -= extra_r1 * math.sqrt(er * er + ep * ep + ey * ey)
+        self._held_steps = loop.k - k0
         truncated = (not terminated) and loop.done
         info = {"b": self._sched.value[0], "wc_rad_s": self._sched.value[1]}
         if reason:

@@ -297,7 +297,7 @@ def export_actor(model, vecnorm, env_cfg: EnvConfig, control_dt_s: float, extra_
         clip, eps = float(vecnorm.clip_obs), float(vecnorm.epsilon)
     else:
         mean, var, clip, eps = np.zeros(n_obs), np.ones(n_obs), 1e9, 0.0
-    axis_name = ("roll", "pitch")[env_cfg.axis]
+    axis_name = ("roll", "pitch", "roll+pitch")[env_cfg.axis]
     meta = {
         "format": 1,
         "observation": env_cfg.observation,
