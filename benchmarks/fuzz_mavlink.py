@@ -183,7 +183,14 @@ def build_pool(seed: int, n_random: int = 2000) -> list[tuple[bytes, int]]:
     return pool
 
 
-def fuzz_gcs(port: int, target_frames: int, seconds: float, seed: int, out: mp.Queue, flying) -> None:
+def _pace(t0: float, frames: int, rate: float) -> None:
+    """Sleep so that ``frames`` take at least ``frames / rate`` s since ``t0`` (spread over the flight)."""
+    ahead = t0 + frames / rate - time.monotonic()
+    if ahead > 0:
+        time.sleep(ahead)
+
+
+def fuzz_gcs(port: int, target_frames: int, seconds: float, seed: int, out: mp.Queue, flying, ready, rate: float) -> None:
     """Be the ground station on ``port``: learn the autopilot's address, then flood it."""
     from pymavlink.dialects.v20 import common as m
 
@@ -199,10 +206,15 @@ def fuzz_gcs(port: int, target_frames: int, seconds: float, seed: int, out: mp.Q
     sock.bind(("127.0.0.1", port))
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
     sock.settimeout(60.0)
+    ready.release()
     rx = m.MAVLink(None)
     rx.robust_parsing = True
-    data, peer = sock.recvfrom(65535)  # the autopilot's first telemetry: the flight is on
+    while True:  # the autopilot's streams start with the simulator's first state: the flight is on
+        data, peer = sock.recvfrom(65535)
+        if any(msg.get_type() == "ATTITUDE" for msg in rx.parse_buffer(data) or []):
+            break
     flying.set()
+    t0 = time.monotonic()
     sock.setblocking(False)
     sent_frames = sent = 0
     max_errors_comm = 0
@@ -223,6 +235,8 @@ def fuzz_gcs(port: int, target_frames: int, seconds: float, seed: int, out: mp.Q
             sent_frames += k
         except (BlockingIOError, ConnectionRefusedError):
             time.sleep(0.0005)
+        if i % 64 == 0:
+            _pace(t0, sent_frames, rate)
         if i % 256 == 0:
             while True:
                 try:
@@ -248,10 +262,12 @@ def fuzz_gcs(port: int, target_frames: int, seconds: float, seed: int, out: mp.Q
     out.put({"port": "gcs", "frames": sent_frames, "datagrams": sent, "max_sys_status_errors_comm": max_errors_comm})
 
 
-def fuzz_sim(port: int, target_frames: int, seconds: float, seed: int, flying, out: mp.Queue) -> None:
+def fuzz_sim(port: int, target_frames: int, seconds: float, seed: int, flying, out: mp.Queue, ready, rate: float) -> None:
     """Flood the simulator's port from another address (once the flight has started)."""
     pool = build_pool(seed + 1, n_random=500)
+    ready.release()
     flying.wait(120)
+    t0 = time.monotonic()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
@@ -261,6 +277,8 @@ def fuzz_sim(port: int, target_frames: int, seconds: float, seed: int, flying, o
     while sent_frames < target_frames and time.monotonic() < t_end:
         buf, k = pool[i % len(pool)]
         i += 1
+        if i % 64 == 0:
+            _pace(t0, sent_frames, rate)
         try:
             sock.sendto(buf, ("127.0.0.1", port))
             sent += 1
@@ -277,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None, help="flight duration, s (default: long enough)")
     p.add_argument("--seconds", type=float, default=600.0, help="fuzzing time limit, s")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--realtime-factor", type=float, default=2.0,
+                   help="expected lockstep speed: the frames are spread over duration / this of wall time")  # fmt: skip
     a = p.parse_args(argv)
 
     from sitl_bridge.builders import make_controller
@@ -293,12 +313,17 @@ def main(argv: list[str] | None = None) -> int:
     ctx = mp.get_context("spawn")
     q: mp.Queue = ctx.Queue()
     flying = ctx.Event()
+    ready = ctx.Semaphore(0)
     fuzzers = [
-        ctx.Process(target=fuzz_gcs, args=(gcs_port, gcs_frames, a.seconds, a.seed, q, flying)),
-        ctx.Process(target=fuzz_sim, args=(sim_port, sim_frames, a.seconds, a.seed, flying, q)),
+        ctx.Process(target=fuzz_gcs, args=(gcs_port, gcs_frames, a.seconds, a.seed, q, flying, ready,
+                                           gcs_frames * a.realtime_factor / duration)),
+        ctx.Process(target=fuzz_sim, args=(sim_port, sim_frames, a.seconds, a.seed, flying, q, ready,
+                                           sim_frames * a.realtime_factor / duration)),
     ]
     for f in fuzzers:
         f.start()
+    for _ in fuzzers:  # both have built their frames: the flood starts with the flight
+        ready.acquire(timeout=120)
     t0 = time.perf_counter()
     res = run_lockstep(sc, "adrc", gcs_urls=(f"udpout:127.0.0.1:{gcs_port}",), signing_key=SigningKey.from_passphrase(PASSPHRASE),
                        sim_port=sim_port, pin_cpu=False)  # fmt: skip
@@ -329,9 +354,14 @@ def main(argv: list[str] | None = None) -> int:
         "max_sys_status_errors_comm": next(f for f in figures if f["port"] == "gcs")["max_sys_status_errors_comm"],
         "sim_link": res.extra["sim_link"],
     }
+    failures = [what for what, bad in (
+        ("trace differs from the undisturbed run", diff != 0.0),
+        ("no drop counted in the summary", doc["summary_dropped"]["gcs"] == 0),
+        ("no drop counted in SYS_STATUS", doc["max_sys_status_errors_comm"] == 0),
+    ) if bad]  # fmt: skip
+    doc["failures"] = failures
     print(json.dumps(doc, indent=1))
-    ok = diff == 0.0 and doc["summary_dropped"]["gcs"] > 0 and doc["max_sys_status_errors_comm"] > 0
-    return 0 if ok else 1
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

@@ -256,6 +256,9 @@ class AutopilotProcess:
         rep.handler_errors = ap.handler_errors
         rep.gcs_dropped = ap.dropped_count()
         rep.statustexts = ap.statustexts[-50:]
+        final = ap.sys_status()  # the ground stations see the final counts
+        for link in self.gcs_links:
+            link.send(final)
         for link in [self.sim_link, *self.gcs_links]:
             link.close()
         ap.recorder.close_stream()

@@ -100,7 +100,7 @@ def test_hostile_fields_of_every_handled_message(ap, kind, p, ints, cmd, ptype, 
 
 
 def test_flood_during_a_lockstep_flight_leaves_the_trace_identical() -> None:
-    out = subprocess.run([sys.executable, "benchmarks/fuzz_mavlink.py", "--frames", "60000", "--duration", "2.5",
+    out = subprocess.run([sys.executable, "benchmarks/fuzz_mavlink.py", "--frames", "60000", "--duration", "3",
                           "--seconds", "60"], cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
     doc = json.loads(out.stdout[out.stdout.index("{"):])
     assert out.returncode == 0, (doc, out.stderr[-3000:])
