@@ -130,6 +130,24 @@ def signing_key(args: argparse.Namespace):  # noqa: ANN201 - SigningKey, importe
         raise UsageError(str(exc)) from None
 
 
+def param_assignment(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` with a finite number."""
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not sep or not name or not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"must be NAME=NUMBER, got {text!r}")
+    return name.strip().upper(), number
+
+
+def add_param(parser: argparse.ArgumentParser) -> None:
+    """``--param NAME=VALUE`` (repeatable): start values of autopilot parameters."""
+    parser.add_argument("--param", type=param_assignment, action="append", default=None, metavar="NAME=VALUE",
+                        help="start value of an autopilot parameter, e.g. SR_ATT_HZ=250 (repeatable)")  # fmt: skip
+
+
 def pace(args: argparse.Namespace) -> tuple[bool, float]:
     """(realtime, speed) from the pacing options."""
     speed = 1.0 if args.speed is None else float(args.speed)

@@ -96,6 +96,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         tx_loss=args.loss,
         signing_key=key,
         allow_remote=args.allow_remote,
+        params=_params(args),
     )
     install_stop_handlers()
     try:
@@ -105,6 +106,22 @@ def cmd_controller(args: argparse.Namespace) -> int:
     print(f"controller: {rep.answers} steps answered, {rep.duplicates} duplicates, {rep.failsafes} failsafes, "
           f"{rep.gcs_dropped} ground-station messages dropped")  # fmt: skip
     return 0
+
+
+def _params(args: argparse.Namespace) -> tuple[tuple[str, float], ...]:
+    """``--param NAME=VALUE`` start values, checked against the parameter table now."""
+    from sitl_bridge.transport.params import ParamTable
+
+    table = ParamTable()
+    out = []
+    for name, value in args.param or []:
+        if not table.set(name, value):
+            known = name in table.values
+            why = f"outside {table.spec(name).min_value:g}..{table.spec(name).max_value:g} or not an integer" if known \
+                else "unknown parameter"  # fmt: skip
+            raise UsageError(f"--param {name}={value:g}: {why}")
+        out.append((name, value))
+    return tuple(out)
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -136,6 +153,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         lockstep=args.lockstep,
         signing_key=key,
         allow_remote=args.allow_remote,
+        params=_params(args),
     )
     if result is None:
         print("up: the simulator left no record; nothing written but flight.tlog")
@@ -173,6 +191,7 @@ def register(subparsers) -> None:
     p.add_argument("--gcs", type=options.mavlink_url, action="append", default=None,
                    help=f"ground-station link, repeatable (default {DEFAULT_GCS})")  # fmt: skip
     p.add_argument("--setpoints", choices=("gcs", "scenario"), default="gcs", help="setpoint source (default gcs)")
+    options.add_param(p)
     p.add_argument("--tlog", default=None, help="telemetry log of the GCS links (default none)")
     p.add_argument("--disarmed", action="store_true", help="start disarmed")
     options.add_exposure(p)
@@ -197,4 +216,5 @@ def register(subparsers) -> None:
     options.add_controller(p)
     options.add_duration(p)
     options.add_exposure(p)
+    options.add_param(p)
     p.set_defaults(func=cmd_up)

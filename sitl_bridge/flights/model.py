@@ -246,6 +246,16 @@ class MixerSpec:
         return self.ct * m * m if self.unit == "rad_s" else m
 
 
+def sitl_bridge_frame(source: str) -> Frame:
+    """The project's own quad X (rotor 1 rear-right, 2 rear-left, 3 front-left, 4 front-right,
+    at +-arm; 2 and 4 counter-clockwise) with its own mixer (:func:`sitl_bridge_mixer`)."""
+    from sitl_bridge.core.params import NOMINAL
+
+    a = NOMINAL.arm_m
+    k = NOMINAL.cm_nm_per_rad2_s2 / NOMINAL.ct_n_per_rad2_s2
+    return Frame(((-a, a), (-a, -a), (a, -a), (a, a)), (-k, k, -k, k), "sitl-bridge quad X", source, False, own_mixer=True)
+
+
 def sitl_bridge_mixer() -> MixerSpec:
     """The project's own quad (``core.mixer``): rotor 1 rear-right, 2 rear-left, 3 front-left,
     4 front-right; u_roll = (F2+F3)-(F1+F4) N, u_pitch = (F3+F4)-(F1+F2) N,
@@ -282,6 +292,9 @@ class Frame:
         Where the geometry came from (parameters read, or the default assumed).
     unit_arm : bool
         True when positions are the nominal layout on a unit arm (no real dimensions).
+    own_mixer : bool
+        A sitl-bridge vehicle: motor outputs are rotor speeds (rad/s) and the mixer is the
+        project's own (b in the controller's units).
     """
 
     positions_m: tuple[tuple[float, float], ...]
@@ -289,6 +302,7 @@ class Frame:
     name: str
     source: str
     unit_arm: bool = False
+    own_mixer: bool = False
 
     @property
     def n_motors(self) -> int:
@@ -296,7 +310,10 @@ class Frame:
         return len(self.positions_m)
 
     def mixer(self) -> MixerSpec:
-        """Normalised-output mixer: roll torque -y T, pitch x T, yaw km T per rotor."""
+        """Normalised-output mixer: roll torque -y T, pitch x T, yaw km T per rotor
+        (the project's own mixer, on rotor speeds, for a sitl-bridge vehicle)."""
+        if self.own_mixer:
+            return sitl_bridge_mixer()
         unit = "unit arm" if self.unit_arm else "m"
         return MixerSpec(
             roll=tuple(-y for _, y in self.positions_m),

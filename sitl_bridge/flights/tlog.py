@@ -43,9 +43,13 @@ from sitl_bridge.flights.model import (
     Series,
     make_series,
     quad_x_frame,
+    sitl_bridge_frame,
     wrap_pi,
 )
 from sitl_bridge.flights.ulog import MAV_TYPES
+
+#: STATUSTEXT our own autopilot sends (``transport.autopilot.FRAME_TEXT_PREFIX``; equality tested).
+FRAME_TEXT_PREFIX = "sitl-bridge frame: quad X"
 
 log = logging.getLogger(__name__)
 
@@ -297,7 +301,10 @@ def _convert(msgs: list, path: str) -> FlightLog:
 
     # frame and motors
     frame = None
-    if mav_type == 2:
+    own = next((text for _, text in messages if text.startswith(FRAME_TEXT_PREFIX)), None)
+    if own is not None:
+        frame = sitl_bridge_frame(f"STATUSTEXT '{own}'")
+    elif mav_type == 2:
         frame = quad_x_frame("HEARTBEAT type=2 (quadrotor): default quad X, unit arm (no geometry in telemetry)")
         missing.append(("frame geometry", "telemetry carries no rotor positions: quad X on a unit arm assumed"))
     else:
@@ -321,14 +328,19 @@ def _convert(msgs: list, path: str) -> FlightLog:
         so_p0 = [(m, tt) for m, tt in zip(so, sot) if getattr(m, "port", 0) == 0]
         pwm = np.array([[getattr(m, f"servo{i + 1}_raw") for i in range(n_mot)] for m, _ in so_p0], dtype=float)
         norm = np.clip((pwm - lo) / (hi - lo), 0.0, 1.0)
-        series[S_MOTORS] = make_series(
-            S_MOTORS,
-            np.array([tt for _, tt in so_p0]),
-            norm,
-            "1",
-            f"SERVO_OUTPUT_RAW.servo1..{n_mot}_raw PWM {lo:.0f}..{hi:.0f} ({rsrc})",
-            cols,
-        )
+        if frame is not None and frame.own_mixer:  # sitl-bridge: PWM linear in rotor speed
+            w_max = float(own.rsplit(" w", 1)[1]) if own and " w" in own else 800.0
+            what = f"SERVO_OUTPUT_RAW.servo1..{n_mot}_raw PWM 1000..2000 = 0..{w_max:g} rad/s"
+            series[S_MOTORS] = make_series(S_MOTORS, np.array([tt for _, tt in so_p0]), norm * w_max, "rad/s", what, cols)
+        else:
+            series[S_MOTORS] = make_series(
+                S_MOTORS,
+                np.array([tt for _, tt in so_p0]),
+                norm,
+                "1",
+                f"SERVO_OUTPUT_RAW.servo1..{n_mot}_raw PWM {lo:.0f}..{hi:.0f} ({rsrc})",
+                cols,
+            )
     elif ao:
         pwm = np.array([list(m.actuator)[:n_mot] for m in ao], dtype=float)
         norm = np.clip((pwm - lo) / (hi - lo), 0.0, 1.0)

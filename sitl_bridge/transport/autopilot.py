@@ -28,6 +28,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge import __version__
+from sitl_bridge.core.params import QuadrotorParams
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.loop import ControllerStage, step_index
 from sitl_bridge.results import Recorder
@@ -61,6 +62,7 @@ MSG_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
 MSG_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 MSG_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 MSG_AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+MSG_EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 
 #: Sim-time streams and the parameter that sets their rate.
 STREAM_PARAMS = {
@@ -69,6 +71,7 @@ STREAM_PARAMS = {
     MSG_ATTITUDE_TARGET: "SR_ATT_HZ",
     MSG_GLOBAL_POSITION_INT: "SR_POS_HZ",
     MSG_LOCAL_POSITION_NED: "SR_POS_HZ",
+    MSG_EXTENDED_SYS_STATE: "SR_POS_HZ",
     MSG_SERVO_OUTPUT_RAW: "SR_SERVO_HZ",
     MSG_NAMED_VALUE_FLOAT: "SR_GAINS_HZ",
 }
@@ -87,6 +90,15 @@ MIN_INTERVAL_US = 1000
 MAX_INTERVAL_US = 100_000_000
 #: Largest message id MAVLink 2 can carry (24 bits).
 MAX_MSGID = (1 << 24) - 1
+
+
+#: Start of the STATUSTEXT that tells a log reader our frame (as ArduPilot's "Frame: QUAD").
+FRAME_TEXT_PREFIX = "sitl-bridge frame: quad X"
+
+
+def frame_text(params: QuadrotorParams) -> str:
+    """STATUSTEXT naming our frame: arm, rotor order, and that PWM is linear in rotor speed."""
+    return f"{FRAME_TEXT_PREFIX} {params.arm_m:g} m RR RL FL FR w{params.rotor_max_rad_s:g}"
 
 
 def _hz_to_interval_us(hz: float) -> int:
@@ -114,6 +126,13 @@ class Autopilot:
         Armed at start (the scenarios start in the air).
     sysid, compid : int
         Our MAVLink ids.
+    params : mapping of str to float, optional
+        Start values of parameters (``--param NAME=VALUE``), checked like a PARAM_SET.
+
+    Raises
+    ------
+    ValueError
+        A start value names an unknown parameter or is refused (one line naming it).
     """
 
     def __init__(
@@ -124,6 +143,7 @@ class Autopilot:
         armed: bool = True,
         sysid: int = 1,
         compid: int = 1,
+        params: dict[str, float] | None = None,
     ) -> None:
         if setpoint_source not in ("scenario", "gcs"):
             raise ValueError(f"setpoint_source must be 'scenario' or 'gcs', got {setpoint_source!r}")
@@ -143,6 +163,9 @@ class Autopilot:
                 overrides[nw] = wc
         overrides["TD_WN"] = ctrl.spec.adrc.td_wn_rad_s
         self.params = ParamTable(overrides=overrides)
+        for pname, pvalue in (params or {}).items():
+            if not self.params.set(pname, float(pvalue)):
+                raise ValueError(f"parameter {pname}={pvalue!r}: unknown or refused (names and ranges: PARAM_REQUEST_LIST)")
         self.params.on_change(self._param_changed)
         self.intervals_us: dict[int, int] = {}
         self._next_due_us: dict[int, int] = {}
@@ -183,6 +206,7 @@ class Autopilot:
             self._hold_yaw_rad = observed.yaw_rad
             self.setpoint_in_use = AttitudeSetpoint(0.0, 0.0, observed.yaw_rad, None)
             self.statustext(mavlink.MAV_SEVERITY_INFO, f"autopilot: controller {stage.controller.name} started")
+            self.statustext(mavlink.MAV_SEVERITY_INFO, frame_text(stage.controller.params))
         self.t_us = time_usec
         self.observed = observed
         k = step_index(codec.us_to_s(time_usec), stage.dt_s)
@@ -475,6 +499,9 @@ class Autopilot:
             return [wire.encode_local_position(s, ms)]
         if msgid == MSG_SERVO_OUTPUT_RAW:
             return [wire.encode_servo_output(out.motor_rad_s, t_us)]
+        if msgid == MSG_EXTENDED_SYS_STATE:
+            in_air = self.armed and s.alt_m > IN_AIR_ALT_M
+            return [wire.extended_sys_state(mavlink.MAV_LANDED_STATE_IN_AIR if in_air else mavlink.MAV_LANDED_STATE_ON_GROUND)]
         if msgid == MSG_NAMED_VALUE_FLOAT:
             msgs = []
             for i, axis in enumerate(AXES):

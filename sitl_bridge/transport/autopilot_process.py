@@ -71,6 +71,8 @@ class ControllerOptions:
         Busy-poll the simulator link this long before blocking, s.
     wait_for_gcs : bool
         Do not say hello to the simulator (so it does not start) before a GCS has spoken.
+    params : tuple of (str, float)
+        Start values of parameters (``--param NAME=VALUE``), e.g. stream rates.
     signing_key : SigningKey or None
         Sign the ground-station links (MAVLink 2 signing).
     allow_remote : bool
@@ -96,6 +98,7 @@ class ControllerOptions:
     signing_key: SigningKey | None = None
     allow_remote: bool = False
     sim_timeout_s: float = 0.5
+    params: tuple[tuple[str, float], ...] = ()
 
 
 class AutopilotProcess:
@@ -129,7 +132,7 @@ class AutopilotProcess:
                 self.tlog.close()
             raise
         self.autopilot = Autopilot(self.stage, self.gcs_links, setpoint_source=opts.setpoints, armed=opts.armed,
-                                   sysid=opts.sysid)  # fmt: skip
+                                   sysid=opts.sysid, params=dict(opts.params))  # fmt: skip
         self.report = ControllerReport(controller=controller.name)
         # Lockstep state of the simulator link.
         self.pending: dict[int, list] = {}

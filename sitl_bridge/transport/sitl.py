@@ -141,6 +141,7 @@ def up(
     signing_key: SigningKey | None = None,
     allow_remote: bool = False,
     unbounded: bool | None = None,
+    params: tuple[tuple[str, float], ...] = (),
 ) -> RunResult | None:
     """Start simulator, autopilot and (optionally) the pilot as separate processes; fly; write files.
 
@@ -179,6 +180,7 @@ def up(
         wait_for_gcs=pilot,
         signing_key=signing_key,
         allow_remote=allow_remote,
+        params=tuple(params),
     )
     plan = FlightPlan(with_duration(scenario, duration_s), sim_opts, ctrl_opts, pilot_url=pilot_url, record_dir=out_dir,
                       transport="mavlink-up", spill=True, restart_controller=True)  # fmt: skip

@@ -363,6 +363,11 @@ def heartbeat(mav_type: int, autopilot: int, base_mode: int, custom_mode: int, s
     return _mav.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, system_status, 3)
 
 
+def extended_sys_state(landed_state: int) -> Any:
+    """EXTENDED_SYS_STATE (a multicopter: VTOL state undefined) with MAV_LANDED_STATE ``landed_state``."""
+    return _mav.MAVLink_extended_sys_state_message(_mav.MAV_VTOL_STATE_UNDEFINED, landed_state)
+
+
 def command_ack(command: int, result: int) -> Any:
     """COMMAND_ACK."""
     return _mav.MAVLink_command_ack_message(command, result, 0, 0, 0, 0)
