@@ -308,10 +308,46 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     raise ScenarioError(f"{name_or_path}: not a file and not a shipped scenario ({names})")
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load and validate a scenario file or shipped scenario name."""
+def load_scenario(name_or_path: str | Path, overrides: tuple[str | Path, ...] = ()) -> Scenario:
+    """Load and validate a scenario file or shipped scenario name.
+
+    ``overrides`` are partial scenario files (e.g. the ``identify.toml`` of
+    ``sitl-bridge identify``) merged over it in order: tables merge key by key, every other
+    value replaces the scenario's; the result is validated as a whole, and an error names
+    the overrides too.
+    """
     path = resolve_scenario_path(name_or_path)
     src = str(path)
+    data = _read_toml(path, src)
+    for override in overrides:
+        opath = Path(override)
+        osrc = str(opath)
+        if not opath.is_file():
+            raise ScenarioError(f"{osrc}: override file not found")
+        patch = _read_toml(opath, osrc)
+        _check_shape(patch, osrc)
+        data = _merge(data, patch)
+    if not overrides:
+        return scenario_from_dict(data, src)
+    try:
+        return scenario_from_dict(data, src)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{exc} (with overrides {', '.join(str(o) for o in overrides)})") from None
+
+
+def _merge(base: dict, patch: dict) -> dict:
+    """``patch`` over ``base``: tables merge recursively, other values replace."""
+    out = dict(base)
+    for key, value in patch.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _read_toml(path: Path, src: str) -> dict:
+    """A TOML file's document, refusing files that are too large, binary or not UTF-8."""
     try:
         with path.open("rb") as fh:
             raw = fh.read(MAX_FILE_BYTES + 1)
@@ -334,7 +370,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{src}: invalid TOML: {exc}") from None
     except RecursionError:
         raise ScenarioError(f"{src}: invalid TOML: nested too deeply") from None
-    return scenario_from_dict(data, src)
+    return data
 
 
 def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:

@@ -93,7 +93,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     names = args.controller or (["ddpg-adrc"] if default_policy_dir().is_dir() else []) + ["adrc", "pid"]
     out = _writable_dir(Path(args.out) if args.out else Path("runs") / f"replay-{Path(args.log).stem}")
     try:
-        rep = replay(flight, window, names, out, transport=args.transport, policy=args.policy, collective=args.collective)
+        rep = replay(flight, window, names, out, transport=args.transport, policy=args.policy, collective=args.collective,
+                     overrides=options.overrides(args))
     except FlightLogError as exc:
         raise UsageError(str(exc)) from None
     text = format_report(rep)
@@ -164,6 +165,7 @@ def register(subparsers) -> None:
                    help="controller to fly (repeatable; default ddpg-adrc when a policy exists, adrc, pid)")  # fmt: skip
     p.add_argument("--policy", default=None, help="policy folder for ddpg-adrc")
     p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess")
+    options.add_override(p)
     options.add_out(p, "runs/replay-<log>")
     p.set_defaults(func=cmd_replay)
 

@@ -80,6 +80,17 @@ def add_scenario(parser: argparse.ArgumentParser, positional: bool = True) -> No
         parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help=help_text)
 
 
+def add_override(parser: argparse.ArgumentParser) -> None:
+    """``--override FILE`` (repeatable): partial scenario files merged over the scenario."""
+    parser.add_argument("--override", action="append", default=None, metavar="FILE",
+                        help="partial scenario merged over it, e.g. the identify.toml of `identify` (repeatable)")  # fmt: skip
+
+
+def overrides(args: argparse.Namespace) -> tuple[str, ...]:
+    """The ``--override`` files given (none: empty)."""
+    return tuple(getattr(args, "override", None) or ())
+
+
 def add_controller(parser: argparse.ArgumentParser) -> None:
     """``--controller`` and ``--policy``."""
     parser.add_argument("--controller", default=None, help=f"{', '.join(CONTROLLERS)} (default: best available)")

@@ -15,7 +15,7 @@ from sitl_bridge.output import check_writable, default_out_dir, metrics_table, w
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Fly a scenario and write summary.json, trace.csv and response.png."""
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, options.overrides(args))
     controller = resolve_controller(scenario, args.controller, args.policy)  # bad input fails here, before any run
     out = Path(args.out) if args.out else default_out_dir(scenario, controller.name)
     check_writable(out)  # before the run: a run's results are never lost to a bad --out
@@ -39,6 +39,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("run", help="fly a scenario (in-process or over MAVLink) and write its files")
     options.add_scenario(p)
     options.add_controller(p)
+    options.add_override(p)
     options.add_out(p, "runs/<scenario>-<controller>")
     p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess")
     p.set_defaults(func=cmd_run)

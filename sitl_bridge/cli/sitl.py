@@ -47,7 +47,7 @@ def _check_listen(url: str, flag: str) -> None:
 def cmd_sim(args: argparse.Namespace) -> int:
     """The simulator process (ends with the scenario)."""
     realtime, speed = options.pace(args)
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, options.overrides(args))
     _check_exposure(args, [args.url])
     _check_listen(args.url, "--url")
     opts = SimOptions(
@@ -74,7 +74,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def cmd_controller(args: argparse.Namespace) -> int:
     """The autopilot process (runs until Ctrl-C / SIGTERM)."""
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, options.overrides(args))
     resolve_controller(scenario, args.controller, args.policy)  # bad input: one line, before the links open
     gcs_urls = list(args.gcs or [DEFAULT_GCS])
     _check_exposure(args, [args.sim, *gcs_urls])
@@ -129,7 +129,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     realtime, speed = options.pace(args)
     if not args.pilot:
         realtime = True  # a person flies: wall-clock pacing (x --speed), as PX4 SITL does
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, options.overrides(args))
     resolve_controller(scenario, args.controller, args.policy)  # a bad controller or policy fails here, not in a child
     out = Path(args.out) if args.out else default_out_dir(scenario, "", suffix="up")
     check_writable(out)
@@ -181,6 +181,7 @@ def register(subparsers) -> None:
     options.add_duration(p)
     options.add_exposure(p, signing=False)
     p.add_argument("--loss", type=options.probability, default=0.0, help=argparse.SUPPRESS)
+    options.add_override(p)
     p.set_defaults(func=cmd_sim)
 
     p = subparsers.add_parser("controller", help="autopilot process: controller core behind MAVLink")
@@ -196,6 +197,7 @@ def register(subparsers) -> None:
     p.add_argument("--disarmed", action="store_true", help="start disarmed")
     options.add_exposure(p)
     p.add_argument("--loss", type=options.probability, default=0.0, help=argparse.SUPPRESS)
+    options.add_override(p)
     p.set_defaults(func=cmd_controller)
 
     p = subparsers.add_parser("up", help="start simulator, autopilot and pilot; fly a scenario")
@@ -217,4 +219,5 @@ def register(subparsers) -> None:
     options.add_duration(p)
     options.add_exposure(p)
     options.add_param(p)
+    options.add_override(p)
     p.set_defaults(func=cmd_up)

@@ -206,6 +206,7 @@ def replay(
     transport: str = "inprocess",
     policy: str | None = None,
     collective: str = "hold",
+    overrides: tuple[str, ...] = (),
 ) -> ReplayReport:
     """Fly the window's setpoints with each controller and compare (see the module docstring).
 
@@ -220,6 +221,8 @@ def replay(
     transport : {"inprocess", "mavlink"}
     policy : str, optional
         Policy folder for ``ddpg-adrc``.
+    overrides : tuple of str
+        Partial scenario files merged over the replay's (e.g. ``identify.toml``).
     collective : {"hold", "logged"}
         Our altitude hold, or the log's collective open loop (see
         :func:`~sitl_bridge.flights.export.write_scenario`).
@@ -241,7 +244,7 @@ def replay(
                             math.nan, notes)  # fmt: skip
     recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="attitude")
     scenario_path = write_scenario(flight, window, out_dir / "scenario" / "replay.toml", collective=collective)
-    scenario = load_scenario(scenario_path)
+    scenario = load_scenario(scenario_path, overrides)
     runs: list[ControllerReplay] = []
     for i, name in enumerate(controllers):
         controller = resolve_controller(scenario, name, policy)
