@@ -84,32 +84,52 @@ def bench_train(n_steps: int) -> dict:
 def bench_inference(policy_dir: str, n: int = 20000) -> dict[str, float]:
     """Microseconds per control step for the 3-axis decision: numpy scheduler vs torch actor."""
     import torch
-    from stable_baselines3 import DDPG
+    from stable_baselines3 import DDPG, TD3
 
+    from sitl_bridge.builders import make_controller
+    from sitl_bridge.config import load_scenario
     from sitl_bridge.policy import PolicyScheduler, load_policy
 
     torch.set_num_threads(1)
-    _, actor, _ = load_policy(policy_dir)
+    _, actor, card = load_policy(policy_dir)
     fixed = ((12.0, 22.2), (12.0, 22.2), (2.0, 10.0))
-    sched = PolicyScheduler(actor, fixed, 1e-3)
+    ctrl = make_controller(load_scenario("paper-step"), "adrc")  # what an extended observation reads
+
+    def bound(axes=None):
+        s = PolicyScheduler(actor, fixed, 1e-3, axes)
+        s.bind(ctrl)
+        return s
+
+    sched = bound()
     cmds, errs = (0.0, 0.17, 0.0), (0.001, 0.02, 0.0)
     res = {}
     sched.repeat = 1  # a decision every step: worst case
     t0 = time.perf_counter()
     for _ in range(n):
         sched.gains(cmds, errs)
-    res["numpy_decision_every_step_us"] = (time.perf_counter() - t0) / n * 1e6
-    sched2 = PolicyScheduler(actor, fixed, 1e-3)
+    res[f"numpy_decision_every_step_{len(sched.axes)}_axes_us"] = (time.perf_counter() - t0) / n * 1e6
+    sched3 = bound((0, 1, 2))  # the policy on all three axes, a decision every step (issue 11: < 10 us)
+    sched3.repeat = 1
+    t0 = time.perf_counter()
+    for _ in range(n):
+        sched3.gains(cmds, errs)
+    res["numpy_decision_every_step_3_axes_us"] = (time.perf_counter() - t0) / n * 1e6
+    sched4 = bound((0, 1, 2))  # all three axes at the actor's own action period (deployment)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        sched4.gains(cmds, errs)
+    res[f"numpy_held_{sched4.repeat}_steps_3_axes_us"] = (time.perf_counter() - t0) / n * 1e6
+    sched2 = bound()
     t0 = time.perf_counter()
     for _ in range(n):
         sched2.gains(cmds, errs)
     res[f"numpy_held_{sched2.repeat}_steps_us"] = (time.perf_counter() - t0) / n * 1e6
-    model = DDPG.load(f"{policy_dir}/model.zip", device="cpu")
+    model = (TD3 if card.get("algo") == "td3" else DDPG).load(f"{policy_dir}/model.zip", device="cpu")
     obs = np.zeros((len(sched.axes), actor.n_obs), dtype=np.float32)
     with torch.no_grad():
         t0 = time.perf_counter()
         for _ in range(n // 4):
-            obs[:, 0] = cmds[1]
+            obs[:, 0] = cmds[1]  # the other inputs stay 0: the cost does not depend on them
             obs[:, 1] = errs[1]
             z = actor.normalise(obs).astype(np.float32)
             model.actor(torch.as_tensor(z)).numpy()
@@ -159,7 +179,7 @@ def main() -> None:
         pol = pol or tr["policy"]
     if pol:
         for k, v in bench_inference(pol).items():
-            print(f"inference {k:<34} {v:7.2f} us per control step (3 axes)")
+            print(f"inference {k:<40} {v:7.2f} us per control step")
             doc[k] = v
     if a.json:
         with open(a.json, "w", encoding="utf-8") as fh:

@@ -271,6 +271,7 @@ class PolicyScheduler:
         std = np.sqrt(actor.obs_var + actor.obs_epsilon)
         self._obs_lo = [float(v) for v in actor.obs_mean - actor.obs_clip * std]
         self._obs_hi = [float(v) for v in actor.obs_mean + actor.obs_clip * std]
+        self._bounds = tuple(zip(self._obs_lo, self._obs_hi))
         w0 = actor.weights[0] / std[:, None]
         b0 = actor.biases[0] - (actor.obs_mean / std) @ actor.weights[0]
         self._w0 = np.vstack([w0, b0])
@@ -332,32 +333,38 @@ class PolicyScheduler:
             self._prev_err = [float(e) for e in errors_rad]
         return self._held
 
-    def _extended_obs(self, ax: int, k: int) -> tuple[float, float, float, float]:
-        """(z3, z3/b, u, saturated share since the last decision) of axis ``ax``, as in training."""
-        c = self._controller
-        if c is None:
-            raise RuntimeError("an 'extended' policy needs bind(controller) before use")
-        a = c.axes[ax]
-        z3 = a.eso.z3
-        sat = 0.0
-        if k > 0 and self._sat0 is not None:
-            sat = (c.saturation_count - self._sat0) / self.repeat
-        return z3, z3 / a.b, a.u, sat
-
     def _decide(self, k: int, commands_rad: tuple[float, ...], errors_rad: tuple[float, ...]) -> None:
-        """One forward pass for every driven axis; sets the held gains."""
-        lo, hi = self._obs_lo, self._obs_hi
+        """One forward pass for every driven axis; sets the held gains.
+
+        Extended observation: (command, error, error rate, z3, z3/b, u, saturated share of the
+        steps since the last decision) of each axis, read from the bound controller exactly
+        where :class:`sitl_bridge.rl.env.QuadAttitudeEnv` reads them in training.
+        """
+        bounds = self._bounds
+        ext, rate = self._extended, self._rate
+        if ext:
+            c = self._controller
+            if c is None:
+                raise RuntimeError("an 'extended' policy needs bind(controller) before use")
+            sat = (c.saturation_count - self._sat0) / self.repeat if k > 0 and self._sat0 is not None else 0.0
+            self._sat0 = c.saturation_count
+            caxes = c.axes
+        dt, prev = self.dt_s, self._prev_err
         rows = []
         for ax in self.axes:
-            o = [commands_rad[ax], errors_rad[ax]]
-            if self._rate:
-                o.append((errors_rad[ax] - self._prev_err[ax]) / self.dt_s if k > 0 else 0.0)
-            if self._extended:
-                o.extend(self._extended_obs(ax, k))
+            e = errors_rad[ax]
+            if ext:
+                a = caxes[ax]
+                z3 = a.eso.z3
+                o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0, z3, z3 / a.b, a.u, sat)
+            elif rate:
+                o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0)
+            else:
+                o = (commands_rad[ax], e)
             # NaN passes through (comparisons are False) and is caught below.
-            rows.append([lo[i] if v < lo[i] else hi[i] if v > hi[i] else v for i, v in enumerate(o)] + [1.0])
-        if self._extended and self._controller is not None:
-            self._sat0 = self._controller.saturation_count
+            row = [lo if v < lo else hi if v > hi else v for v, (lo, hi) in zip(o, bounds)]
+            row.append(1.0)
+            rows.append(row)
         out = self._infer_rows(rows)
         self.decisions += 1
         held: list[tuple[float, float] | None] = [None, None, None]

@@ -113,3 +113,31 @@ def search_on_campaign(
         )
     pts.sort(key=lambda d: (d["score"], d["b"], d["wc"]))
     return {"best": best, "score": scores[best], "runs": runs, "campaign": spec.name, "seed": spec.seed, "points": pts}
+
+
+def median_change(a: Sequence[float], b: Sequence[float], confidence: float = 0.95, n_boot: int = 2000, seed: int = 0) -> dict:
+    """Relative change of the median of ``a`` against the median of ``b`` (paired runs), with a
+    paired percentile-bootstrap interval (runs resampled together), and the median per-run ratio.
+
+    Returns ``{"median_a", "median_b", "change", "ci_low", "ci_high", "median_ratio",
+    "ratio_ci_low", "ratio_ci_high", "better_fraction"}``; ``change = median(a)/median(b) - 1``
+    (negative: ``a`` smaller, i.e. better for an error metric).
+    """
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(n_boot, x.size))
+    ch = np.median(x[idx], axis=1) / np.median(y[idx], axis=1) - 1.0
+    r = x / y
+    rr = np.median(r[idx], axis=1)
+    q = 0.5 * (1.0 - confidence)
+    return {
+        "median_a": float(np.median(x)),
+        "median_b": float(np.median(y)),
+        "change": float(np.median(x) / np.median(y) - 1.0),
+        "ci_low": float(np.quantile(ch, q)),
+        "ci_high": float(np.quantile(ch, 1.0 - q)),
+        "median_ratio": float(np.median(r)),
+        "ratio_ci_low": float(np.quantile(rr, q)),
+        "ratio_ci_high": float(np.quantile(rr, 1.0 - q)),
+        "better_fraction": float(np.mean(x < y)),
+    }

@@ -222,7 +222,14 @@ class QuadAttitudeEnv(gym.Env):
         if c.campaign:
             from sitl_bridge.evaluation.campaign import _base_tables, load_campaign
 
-            spec = load_campaign(c.campaign)
+            from pathlib import Path
+
+            from sitl_bridge.paths import scenarios_dir
+
+            path = Path(c.campaign)
+            if not path.is_file() and (scenarios_dir() / path).is_file():  # "campaigns/training.toml"
+                path = scenarios_dir() / path
+            spec = load_campaign(path)
             self._campaign = (spec, _base_tables(spec))
         self._sat0 = 0
         self._held_steps = 0

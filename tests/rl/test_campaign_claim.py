@@ -1,0 +1,54 @@
+"""Issue 11: the shipped policy card's claim against the best constant ADRC on the robustness
+campaign, re-checked on a CI-sized slice (the first runs of the same campaign).
+
+The card (``card.json["campaign_claim"]``) records the full 200-run comparison and the
+per-run figures of its first runs; this flies those runs again (policy and best constant),
+checks the figures are reproduced, and checks that the verdict the card states follows from
+its own numbers with the issue's bar (>= 5 % lower median ITSE and ITAE, CI below zero, no
+more divergences, and better on paper-step/gust/sweep).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from sitl_bridge.paths import scenarios_dir
+from sitl_bridge.policy import default_policy_dir, load_card
+from sitl_bridge.rl.claim import CLAIM_METRICS, MARGIN, fly_pair, summarise_pair
+
+pytestmark = pytest.mark.skipif(not default_policy_dir().is_dir(), reason="no shipped policy")
+
+
+def _claim() -> dict:
+    card = load_card(default_policy_dir())
+    assert "campaign_claim" in card, "the shipped card states no campaign claim"
+    return card["campaign_claim"]
+
+
+def test_card_verdict_follows_from_its_numbers():
+    c = _claim()
+    full = c["test"]
+    bar = (
+        full["diverged_policy"] <= full["diverged_best"]
+        and all(full[m]["change"] <= -MARGIN and full[m]["ci_high"] < 0.0 for m in CLAIM_METRICS)
+    )
+    assert full["beats"] == bar
+    paper = c["paper"]
+    paper_bar = all(paper[s]["policy"][m] < paper[s]["best"][m] for s in paper for m in ("itae", "itse", "iae"))
+    assert c["paper_beats"] == paper_bar
+    assert c["beats_best_constant"] == (bar and paper_bar)
+
+
+def test_slice_of_the_campaign_reproduces_the_card():
+    c = _claim()
+    sl = c["slice"]
+    got = fly_pair(scenarios_dir() / c["campaign"], default_policy_dir(), tuple(c["best"]), sl["runs"])
+    for who in ("policy", "best"):
+        for g, want in zip(got[who], sl["per_run"][who]):
+            assert g["diverged"] == want["diverged"]
+            for m in ("itae", "itse", "iae"):
+                assert g[m] == pytest.approx(want[m], rel=1e-9, abs=1e-12)
+    s = summarise_pair(got, n_boot=500)
+    assert s["beats"] == sl["beats"]
+    for m in CLAIM_METRICS:
+        assert s[m]["change"] == pytest.approx(sl[m]["change"], rel=1e-9, abs=1e-12)
