@@ -32,13 +32,14 @@ RUNS_DIR = Path("runs")
 log = logging.getLogger(__name__)
 
 
-def _json_safe(x):
+def json_safe(x):
+    """``x`` with non-finite floats as None, recursively (JSON has no NaN)."""
     if isinstance(x, float) and not math.isfinite(x):
         return None
     if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
+        return [json_safe(v) for v in x]
     return x
 
 
@@ -233,7 +234,7 @@ def write_run(result: RunResult, out_dir: Path, plot: bool = True) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = result.summary()
-    text = json.dumps(_json_safe(summary), indent=2) + "\n"
+    text = json.dumps(json_safe(summary), indent=2) + "\n"
     _replace_atomically(out_dir / "summary.json", lambda p: p.write_text(text))
     write_trace_csv(result, out_dir / "trace.csv")
     if plot:

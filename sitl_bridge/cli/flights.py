@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 from pathlib import Path
 
 from sitl_bridge.cli import options
@@ -16,6 +15,7 @@ from sitl_bridge.flights.export import choose_window, write_scenario
 from sitl_bridge.flights.identify import AXES
 from sitl_bridge.flights.loader import load_flight
 from sitl_bridge.flights.replay import format_report, plot_overlays, replay, require_replayable
+from sitl_bridge.output import json_safe
 from sitl_bridge.policy import default_policy_dir
 
 log = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     text = format_report(rep)
     (out / "report.md").write_text(text)
-    (out / "results.json").write_text(json.dumps(_json_safe(rep.to_dict()), indent=2) + "\n")
+    (out / "results.json").write_text(json.dumps(json_safe(rep.to_dict()), indent=2) + "\n")
     plot_overlays(rep, flight, out)
     print(text)
     print(f"wrote {out}/report.md, results.json" + (", replay-{roll,pitch,yaw}.png" if rep.controllers else ""))
@@ -124,16 +124,6 @@ def cmd_identify(args: argparse.Namespace) -> int:
             print(f"{axis}: not identifiable: {r.get('reason', '')}")
     print(f"wrote {out} and {out.with_suffix('.toml')}")
     return 0
-
-
-def _json_safe(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
 
 
 def _add_window(p: argparse.ArgumentParser) -> None:
