@@ -328,6 +328,50 @@ class ScenarioLoop:
         self.k = k + 1
         return ""
 
+    def fly(self, n: int, recorder: Recorder | None = None) -> str:
+        """Fly up to ``n`` control steps (not beyond the scenario's end), as ``n`` :meth:`step` calls.
+
+        Returns '' or the reason the run stopped. :meth:`step` with its attribute traffic
+        moved into locals (the same calls in the same order, so the trace is the same bit for
+        bit): this is the loop of ``sitl-bridge run``.
+        """
+        k = self.k
+        n = min(n, self.n_steps - k)
+        if n <= 0:
+            return ""
+        stage = self.simulator_stage
+        setpoints, torques = self._setpoints, self._torques
+        observe, actuate, update = self.observe, self.actuate, self.controller.update
+        advance, set_torque = self.fdm.advance, self.fdm.set_disturbance_torque
+        record = recorder.record if recorder is not None else None
+        lim, n_sub = stage.limit_rad, self._n_sub
+        last_tq = stage._last_torque
+        state = self.state
+        cached, cached_of = self._observed, self._observed_of
+        k_next = k
+        try:
+            for k in range(k, k + n):
+                observed = cached if state is cached_of else observe(state)
+                sp = setpoints[k]
+                tq = torques[k]
+                out = update(observed, sp)
+                motors = actuate(out[0])
+                if record is not None:
+                    record(state, sp, out, motors, tq)
+                if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m):
+                    reason = diverged_reason(state, lim)
+                    if reason:
+                        return reason
+                if tq != last_tq:
+                    set_torque(*tq)
+                    stage._last_torque = last_tq = tq
+                state = advance(*motors, n_sub)
+                k_next = k + 1
+        finally:  # where step() would have left the loop, an exception included
+            self.k = k_next
+            self.state = stage.state = state
+        return ""
+
     @property
     def done(self) -> bool:
         """True when the scenario's duration has been flown."""
@@ -361,11 +405,7 @@ def run_inprocess(
     wall0 = time.perf_counter()
     try:
         loop.reset()
-        step = loop.step
-        for _ in range(loop.n_steps):  # each step advances k by one, or stops the run
-            reason = step(rec)
-            if reason:
-                break
+        reason = loop.fly(loop.n_steps, rec)
     finally:
         loop.close()
     wall = time.perf_counter() - wall0

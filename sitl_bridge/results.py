@@ -14,6 +14,7 @@ import json
 import logging
 import math
 import os
+import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,39 +139,79 @@ def read_rows(path: str | Path, start_row: int = 0) -> np.ndarray:
     return np.frombuffer(data[: n * 8 * ncol], dtype="<f8").reshape(n, ncol).copy()
 
 
+#: Fields of one recorded row as :class:`Recorder` packs it (the objects of a step laid end to
+#: end, no attribute read): the 25 of the VehicleState, the setpoint's three angles, the four
+#: rotor commands, the ControlOutput's thrust and u_roll, u_pitch, u_yaw, then b, wc and z3
+#: per axis, then the disturbance torque. :data:`_RAW_TO_TRACE` picks the trace columns.
+_RAW_FIELDS = (
+    "t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "qw", "qx", "qy", "qz",
+    "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s", "ax_m_s2", "ay_m_s2", "az_m_s2",
+    "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s", "alt_m",
+    "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad",
+    "motor1_cmd_rad_s", "motor2_cmd_rad_s", "motor3_cmd_rad_s", "motor4_cmd_rad_s",
+    "thrust_n", "u_roll", "u_pitch", "u_yaw",
+    "b_roll", "b_pitch", "b_yaw", "wc_roll", "wc_pitch", "wc_yaw", "z3_roll", "z3_pitch", "z3_yaw",
+    "dist_x_nm", "dist_y_nm", "dist_z_nm",
+)  # fmt: skip
+_N_RAW = len(_RAW_FIELDS)
+_RAW_TO_TRACE = np.array([_RAW_FIELDS.index(c) for c in TRACE_COLUMNS])
+_RAW = struct.Struct(f"<{_N_RAW}d")
+_RAW_BYTES = _RAW.size
+_NAN3 = (_NAN, _NAN, _NAN)
+_NAN4 = (_NAN, _NAN, _NAN, _NAN)
+_NAN21 = (_NAN,) * 21
+
+
+def _raw_to_trace(buf: bytes | bytearray | memoryview) -> np.ndarray:
+    """Packed raw rows -> rows of layout :data:`TRACE_COLUMNS` (a new array)."""
+    raw = np.frombuffer(buf, dtype="<f8").reshape(-1, _N_RAW)
+    out = raw[:, _RAW_TO_TRACE]  # a copy: the buffer is not exported after the return
+    del raw
+    return out
+
+
 class Recorder:
     """Collects trace rows (layout :data:`TRACE_COLUMNS`); the array is built once at the end.
 
+    A row is packed into a byte buffer as it is recorded (one ``struct`` call on the step's
+    objects: no per-row Python objects stay alive) and the columns are picked out at the end.
     With :meth:`stream_to` the rows also go to a :class:`RowLog` file as the run goes (every
     :data:`STREAM_FLUSH_S` of wall time), and with ``spill`` they are then dropped from memory
     (an unbounded flight).
     """
 
     def __init__(self) -> None:
-        self.rows: list[tuple] = []
+        self._buf = bytearray()
         self._sink: RowLog | None = None
         self._spill = False
         self._offset = 0  # rows spilled to the sink and dropped from memory
-        self._pending = 0  # index in self.rows of the first row not yet streamed
-        self._check_at = 1 << 62
+        self._pending = 0  # byte offset in self._buf of the first row not yet streamed
+        self._check_at = 1 << 62  # buffer length (bytes) at which to look at the clock
         self._next_flush = 0.0
 
     def __len__(self) -> int:
-        return self._offset + len(self.rows)
+        return self._offset + len(self._buf) // _RAW_BYTES
+
+    @property
+    def rows(self) -> list[tuple]:
+        """The rows held in memory, as tuples of layout :data:`TRACE_COLUMNS` (a copy)."""
+        return [tuple(r) for r in _raw_to_trace(self._buf).tolist()]
 
     def stream_to(self, path: str | os.PathLike[str], spill: bool = False) -> RowLog:
         """Stream every row to ``path`` as the run goes; ``spill`` drops streamed rows from memory."""
         self._sink = RowLog(path)
         self._spill = spill
-        self._sink.append(self.rows)
-        self._pending = len(self.rows)
-        self._check_at = len(self.rows) + 1
+        n = len(self._buf)
+        if n:
+            self._sink.append(_raw_to_trace(self._buf))
+        self._pending = n
+        self._check_at = n + _RAW_BYTES
         self._next_flush = time.monotonic() + STREAM_FLUSH_S
         return self._sink
 
     def _tick(self) -> None:
         # Called every few rows: stream when the flush interval has passed.
-        self._check_at = len(self.rows) + 16
+        self._check_at = len(self._buf) + 16 * _RAW_BYTES
         now = time.monotonic()
         if now >= self._next_flush:
             self._next_flush = now + STREAM_FLUSH_S
@@ -181,15 +222,17 @@ class Recorder:
         sink = self._sink
         if sink is None:
             return
-        rows = self.rows
-        sink.append(rows[self._pending :])
+        buf = self._buf
+        if len(buf) > self._pending:
+            with memoryview(buf) as mv:
+                sink.append(_raw_to_trace(mv[self._pending :]))
         if self._spill:
-            self._offset += len(rows)
-            rows.clear()
+            self._offset += len(buf) // _RAW_BYTES
+            del buf[:]
             self._pending = 0
-            self._check_at = 16
+            self._check_at = 16 * _RAW_BYTES
         else:
-            self._pending = len(rows)
+            self._pending = len(buf)
 
     def close_stream(self) -> None:
         """Flush and close the sink (idempotent)."""
@@ -199,58 +242,46 @@ class Recorder:
 
     def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: tuple) -> None:
         """Append the whole row of one control step (the in-process loop)."""
-        b, wc, z3 = out.b, out.wc, out.z3
-        self.rows.append((
-            s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, sp.roll_rad, sp.pitch_rad, sp.yaw_rad,
-            s.p_rad_s, s.q_rad_s, s.r_rad_s, s.north_m, s.east_m, s.alt_m, s.vd_m_s,
-            s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s, *motors, out.thrust_n,
-            b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
-            dist[0], dist[1], dist[2],
-        ))  # fmt: skip
-        if len(self.rows) >= self._check_at:
+        buf = self._buf
+        buf += _RAW.pack(*s, sp[0], sp[1], sp[2], *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], *dist)
+        if len(buf) >= self._check_at:
             self._tick()
 
     def record_sim(self, s: VehicleState, motors: tuple, dist: tuple) -> None:
         """Append the simulator's part of a row (control columns NaN)."""
+        buf = self._buf
         n = _NAN
-        self.rows.append((
-            s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, n, n, n,
-            s.p_rad_s, s.q_rad_s, s.r_rad_s, s.north_m, s.east_m, s.alt_m, s.vd_m_s,
-            s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s, *motors, n,
-            n, n, n, n, n, n, n, n, n, n, n, n, dist[0], dist[1], dist[2],
-        ))  # fmt: skip
-        if len(self.rows) >= self._check_at:
+        buf += _RAW.pack(*s, n, n, n, *motors, *_NAN4, *_NAN3, *_NAN3, *_NAN3, *dist)
+        if len(buf) >= self._check_at:
             self._tick()
 
     def record_control(self, t_s: float, sp: AttitudeSetpoint, out: ControlOutput) -> None:
         """Append the controller's part of a row (``t_s`` as the controller saw it; the rest NaN)."""
+        buf = self._buf
         n = _NAN
-        b, wc, z3 = out.b, out.wc, out.z3
-        self.rows.append((
-            t_s, n, n, n, sp.roll_rad, sp.pitch_rad, sp.yaw_rad, n, n, n, n, n, n, n, n, n, n, n, n, n, n, n,
-            out.thrust_n, b[0], wc[0], z3[0], out.u_roll, b[1], wc[1], z3[1], out.u_pitch, b[2], wc[2], z3[2], out.u_yaw,
-            n, n, n,
-        ))  # fmt: skip
-        if len(self.rows) >= self._check_at:
+        buf += _RAW.pack(
+            t_s, *_NAN21, n, n, n, sp[0], sp[1], sp[2], *_NAN4, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], *_NAN3
+        )
+        if len(buf) >= self._check_at:
             self._tick()
 
     def clear(self) -> None:
         """Forget every row (the flight restarted)."""
-        self.rows.clear()
+        del self._buf[:]
         self._offset = 0
         self._pending = 0
         if self._sink is not None:
             self._sink.truncate()
-            self._check_at = 16
+            self._check_at = 16 * _RAW_BYTES
 
     def array(self) -> np.ndarray:
         """All rows, shape (n, len(TRACE_COLUMNS)) (read back from the sink if spilled)."""
         if self._offset:
             self.flush()
             return read_rows(self._sink.path) if self._sink is not None else np.zeros((0, len(TRACE_COLUMNS)))
-        if not self.rows:
+        if not self._buf:
             return np.zeros((0, len(TRACE_COLUMNS)))
-        return np.asarray(self.rows, dtype=float)
+        return _raw_to_trace(self._buf)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Column name -> array, shape (n,)."""
