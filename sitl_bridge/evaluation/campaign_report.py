@@ -18,6 +18,7 @@ import numpy as np
 
 from sitl_bridge.evaluation.campaign import CampaignResult
 from sitl_bridge.evaluation.stats import paired, summarise
+from sitl_bridge.output import json_safe
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +50,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
     """Write stats.json, summary.md (and the plots) into the campaign folder; returns the stats."""
     out = result.out_dir
     st = campaign_stats(result)
-    (out / "stats.json").write_text(json.dumps(st, indent=2) + "\n", encoding="utf-8")
+    (out / "stats.json").write_text(json.dumps(json_safe(st), indent=2) + "\n", encoding="utf-8")
     spec = result.spec
     pct = int(round(100 * spec.confidence))
     lines = [

@@ -28,6 +28,7 @@ from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, adrc_
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor, run_all
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
 from sitl_bridge.evaluation.search import GridSpec, best_point, score
+from sitl_bridge.output import json_safe
 from sitl_bridge.policy import load_policy
 
 log = logging.getLogger(__name__)
@@ -279,19 +280,8 @@ def write_results(result: SuiteResult, out_dir: Path) -> Path:
     """Write ``results.json`` (non-finite numbers as null) and return its path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     p = out_dir / "results.json"
-    p.write_text(json.dumps(_finite(result.results_json()), indent=2) + "\n", encoding="utf-8")
+    p.write_text(json.dumps(json_safe(result.results_json()), indent=2) + "\n", encoding="utf-8")
     return p
-
-
-def _finite(x):
-    """JSON-safe copy: NaN and inf become None."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    return x
 
 
 __all__ = ["METRICS", "PAPER_SCENARIOS", "SUITES", "SuiteResult", "SuiteSpec", "run_suite", "write_results"]

@@ -21,6 +21,7 @@ from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.identify import AXES, Identification, identify_flight, identify_trace_csv
 from sitl_bridge.flights.loader import load_flight
 from sitl_bridge.flights.summary import format_info
+from sitl_bridge.output import json_safe
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +129,7 @@ def identify_log(
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     data = ident.to_dict()
-    out.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    out.write_text(json.dumps(json_safe(data), indent=2) + "\n", encoding="utf-8")
     out.with_suffix(".toml").write_text(override_toml(ident, path), encoding="utf-8")
     log.info("wrote %s and %s", out, out.with_suffix(".toml"))
     refused = [r for r in ident.axes.values() if not r.identifiable]
