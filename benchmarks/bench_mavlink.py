@@ -1,18 +1,31 @@
-"""MAVLink lockstep throughput against a bare UDP ping-pong, measured in the same run.
+"""MAVLink lockstep throughput against its floors, measured in the same run (interleaved repeats).
 
-Three figures, each between two real processes over UDP on 127.0.0.1:
+Floors, each between two real processes over UDP on 127.0.0.1, a 100-byte ``struct``
+(12 doubles and an int) packed on one side and unpacked on the other, blocking receives:
 
-1. bare ping-pong: one small datagram each way, blocking receive (the floor of any
-   two-process lockstep step);
-2. transport lockstep: the simulator's and autopilot's MAVLink work only (encode
-   HIL_STATE_QUATERNION + HIL_SENSOR, parse, decode, encode HIL_ACTUATOR_CONTROLS, parse,
-   decode), fixed state, no physics, no controller;
-3. full lockstep: ``run_lockstep`` of a scenario at 1 kHz (JSBSim + ADRC in their processes).
+1. ping-pong, both processes pinned to one CPU (how ``run_lockstep`` runs its processes);
+2. the same with a bare JSBSim ``run()`` of the quadrotor on the "simulator" side: the floor
+   of a two-process lockstep step with physics;
+3. ping-pong across two CPUs (each process pinned to its own CPU): every round trip wakes a
+   sleeping CPU, which costs 100+ us on this VM -- why the lockstep processes are pinned.
 
-Prints steps/s, the real-time factor at 1 kHz, and each lockstep's ratio to the ping-pong.
-Also the cost per step of streaming the record to disk as the run goes (issue 10: rows to a
-RowLog every 0.25 s, tlog flushed every 0.25 s) against recording in memory only.
-Usage: ``python benchmarks/bench_mavlink.py [--steps N] [--scenario NAME] [--flush-only]``.
+Then:
+
+4. transport lockstep: the simulator's and autopilot's MAVLink work only (pack
+   HIL_STATE_QUATERNION + HIL_SENSOR, receive, decode, pack HIL_ACTUATOR_CONTROLS, receive,
+   decode) through :class:`~sitl_bridge.transport.link.Link` on one CPU, no physics, no
+   controller;
+5. full lockstep: ``run_lockstep`` of a scenario at 1 kHz with the default controller
+   (``ddpg-adrc`` with the shipped policy), what ``sitl-bridge run --transport mavlink`` flies.
+
+Other programs (training, evaluation) may load the CPUs: every figure is the best of
+``--repeats`` interleaved rounds, and the lockstep's ratio to the floor is taken within each
+round (the best ratio is printed, with the median). Also the cost per step of streaming the
+record to disk as the run goes (rows to a RowLog every 0.25 s, tlog flushed every 0.25 s)
+against recording in memory only.
+
+Usage: ``python benchmarks/bench_mavlink.py [--steps N] [--repeats R] [--scenario NAME]
+[--controller NAME] [--flush-only] [--no-recording]``.
 """
 
 from __future__ import annotations
@@ -21,103 +34,143 @@ import argparse
 import multiprocessing as mp
 import os
 import socket
+import statistics
+import struct
 import time
 
 from sitl_bridge.transport.link import Link, free_udp_port
 
-#: Busy-poll before blocking in the transport benchmark, s (helps on idle vCPUs, hurts under load).
-SPIN_S = 0.0
+#: The ping-pong message: 12 doubles and an int, 100 bytes.
+_MSG = struct.Struct("<12dI")
+assert _MSG.size == 100
 
 
-def _pong(port: int, n: int) -> None:
+def _cpus() -> list[int]:
+    return sorted(os.sched_getaffinity(0))
+
+
+def _pong(port: int, n: int, cpu: int | None, jsbsim: bool, ready: mp.synchronize.Event) -> None:
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    step = None
+    if jsbsim:
+        from sitl_bridge.sim.fdm import QuadrotorFDM
+
+        fdm = QuadrotorFDM()
+        fdm.reset()
+        step = fdm.jsbsim_exec.run
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", port))
-    for _ in range(n + 1):
-        data, addr = s.recvfrom(2048)
-        s.sendto(data, addr)
+    buf = bytearray(2048)
+    pack, unpack = _MSG.pack, _MSG.unpack_from
+    ready.set()
+    for k in range(n + 1):
+        nbytes, addr = s.recvfrom_into(buf)
+        vals = unpack(buf)
+        if step is not None:
+            step()
+        s.sendto(pack(*vals[:12], k), addr)
     s.close()
 
 
-def ping_pong(n: int) -> float:
-    """Round trips per second of a 64-byte datagram between two processes."""
+def ping_pong(n: int, mode: str) -> float:
+    """us per round trip of the 100-byte struct; ``mode``: ``one-cpu``, ``one-cpu+jsbsim``, ``cross-cpu``."""
+    cpus = _cpus()
+    saved = os.sched_getaffinity(0)
+    here = cpus[0]
+    there: int | None = cpus[0]
+    if mode == "cross-cpu":
+        if len(cpus) < 2:
+            return float("nan")
+        there = cpus[1]
     port = free_udp_port()
     ctx = mp.get_context("spawn")
-    p = ctx.Process(target=_pong, args=(port, n))
-    p.start()
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.settimeout(10.0)
-    payload = b"x" * 64
-    while True:  # wait until the echo side is up
-        s.sendto(payload, ("127.0.0.1", port))
-        try:
-            s.recvfrom(2048)
-            break
-        except TimeoutError:
-            continue
-    t0 = time.perf_counter()
-    for _ in range(n):
-        s.sendto(payload, ("127.0.0.1", port))
-        s.recvfrom(2048)
-    dt = time.perf_counter() - t0
-    p.join(5)
-    s.close()
-    return n / dt
+    ready = ctx.Event()
+    os.sched_setaffinity(0, {here})
+    try:
+        p = ctx.Process(target=_pong, args=(port, n, there, mode.endswith("jsbsim"), ready))
+        p.start()
+        ready.wait(30)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.connect(("127.0.0.1", port))
+        buf = bytearray(2048)
+        pack, unpack = _MSG.pack, _MSG.unpack_from
+        vals = (0.5,) * 12
+        s.send(pack(*vals, 0))
+        s.recv_into(buf)
+        t0 = time.perf_counter()
+        for k in range(n):
+            s.send(pack(*vals, k))
+            s.recv_into(buf)
+            vals = unpack(buf)[:12]
+        dt = time.perf_counter() - t0
+        p.join(10)
+        s.close()
+    finally:
+        os.sched_setaffinity(0, saved)
+    return dt / n * 1e6
 
 
 def _autopilot_echo(port: int, n: int) -> None:
     from sitl_bridge.transport import codec, wire
 
-    link = Link(f"udpout:127.0.0.1:{port}", 1, 1, spin_s=SPIN_S, fast_hil=True)
-    link.send(wire.encode_actuators(0, (0.0,) * 4, True))  # hello
-    pending: dict[int, list] = {}
+    link = Link(f"udpout:127.0.0.1:{port}", 1, 1)
+    link.send(wire.heartbeat(2, 8, 0, 0, 4))  # hello
     answered = 0
+    buf = bytearray(2048)
     while answered < n:
-        for m in link.poll(1.0):
-            t = m.get_type()
-            if t in ("HIL_STATE_QUATERNION", "HIL_SENSOR"):
-                slot = pending.setdefault(m.time_usec, [None, None])
-                slot[0 if t == "HIL_STATE_QUATERNION" else 1] = m
-                if slot[0] is not None and slot[1] is not None:
-                    del pending[m.time_usec]
-                    st = codec.decode_state(slot[0], slot[1])
-                    link.send_packed(wire.pack_actuators(m.time_usec, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
-                    answered += 1
+        got = link.recv_into(buf, 1.0)
+        if got <= 0:
+            continue
+        pair = wire.unpack_state_datagram(buf, got)
+        if pair is None:
+            continue
+        st = codec.decode_state_values(*pair)
+        link.send_packed(wire.pack_actuators(pair[0][0], (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
+        answered += 1
     link.close()
 
 
 def transport_lockstep(n: int) -> float:
-    """Steps/s of the MAVLink HIL exchange alone (codec + pymavlink + UDP, no physics)."""
+    """us per step of the MAVLink HIL exchange alone (codec + framing + UDP, no physics), one CPU."""
     from sitl_bridge.core.types import VehicleState
     from sitl_bridge.transport import codec, wire
 
-    port = free_udp_port()
-    link = Link(f"udpin:127.0.0.1:{port}", 1, 51, spin_s=SPIN_S, fast_hil=True)
-    ctx = mp.get_context("spawn")
-    p = ctx.Process(target=_autopilot_echo, args=(port, n))
-    p.start()
-    while not link.conn.clients:
-        link.poll(0.1)
-    base = VehicleState(0.0, 1.0, 2.0, -10.0, 0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03,
-                        0.0, 0.0, -9.8, 528.0, 528.0, 528.0, 528.0, 10.0)  # fmt: skip
-    t0 = time.perf_counter()
-    for k in range(n):
-        st = base._replace(t_s=k * 1e-3)
-        t_us = codec.s_to_us(st.t_s)
-        link.send_packed(wire.pack_state(st, link.next_seq(2), 1, 51), 2)
-        got = False
-        while not got:
-            for m in link.poll(1.0):
-                if m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_us:
-                    codec.decode_actuators(m)
-                    got = True
-    dt = time.perf_counter() - t0
-    p.join(5)
-    link.close()
-    return n / dt
+    saved = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {_cpus()[0]})
+    try:
+        port = free_udp_port()
+        link = Link(f"udpin:127.0.0.1:{port}", 1, 51, pair=True)
+        ctx = mp.get_context("spawn")
+        p = ctx.Process(target=_autopilot_echo, args=(port, n))
+        p.start()
+        while link.peer is None:
+            link.poll(0.1)
+        base = VehicleState(0.0, 1.0, 2.0, -10.0, 0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03,
+                            0.0, 0.0, -9.8, 528.0, 528.0, 528.0, 528.0, 10.0)  # fmt: skip
+        buf = bytearray(2048)
+        t0 = time.perf_counter()
+        for k in range(n):
+            st = base._replace(t_s=k * 1e-3)
+            t_us = codec.s_to_us(st.t_s)
+            link.send_packed(wire.pack_state(st, link.next_seq(2), 1, 51), 2)
+            while True:
+                got = link.recv_into(buf, 1.0)
+                if got > 0:
+                    act = wire.unpack_actuators_datagram(buf, got)
+                    if act is not None and act[0] == t_us:
+                        codec.decode_actuator_values(act)
+                        break
+        dt = time.perf_counter() - t0
+        p.join(5)
+        link.close()
+    finally:
+        os.sched_setaffinity(0, saved)
+    return dt / n * 1e6
 
 
-def full_lockstep(scenario: str, n: int) -> tuple[float, float]:
-    """(steps/s, real-time factor) of ``run_lockstep`` over ``n`` control steps."""
+def full_lockstep(scenario: str, controller: str | None, n: int) -> float:
+    """us per step of ``run_lockstep`` over ``n`` control steps (its two processes pinned to one CPU)."""
     import dataclasses
 
     from sitl_bridge.config import load_scenario
@@ -125,9 +178,9 @@ def full_lockstep(scenario: str, n: int) -> tuple[float, float]:
 
     sc = load_scenario(scenario)
     sc = dataclasses.replace(sc, duration_s=n / sc.sim.control_rate_hz)
-    res = run_lockstep(sc, "adrc")
+    res = run_lockstep(sc, controller)
     steps = len(res.trace["t_s"])
-    return steps / res.wall_time_s, res.realtime_factor
+    return res.wall_time_s / steps * 1e6
 
 
 def recording_cost(n: int) -> dict[str, float]:
@@ -175,43 +228,46 @@ def recording_cost(n: int) -> dict[str, float]:
     return figures
 
 
-def _on_one_cpu(fn, *args):
-    """Run ``fn`` with this process and the children it spawns pinned to one CPU."""
-    saved = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(saved)})
-    try:
-        return fn(*args)
-    finally:
-        os.sched_setaffinity(0, saved)
+def _row(name: str, us: list[float], extra: str = "") -> str:
+    best = min(us)
+    return f"{name:<40} {best:7.1f} us  (median {statistics.median(us):7.1f})  x{1000.0 / best:6.1f} real time{extra}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--scenario", default="paper-step")
+    ap.add_argument("--controller", default=None, help="default: the best available (ddpg-adrc with the shipped policy)")
     ap.add_argument("--flush-only", action="store_true", help="only the recording/flush cost")
+    ap.add_argument("--no-recording", action="store_true", help="skip the recording/flush cost")
     args = ap.parse_args()
     n = args.steps
-    rec = recording_cost(max(n, 100_000))
-    for label, us in rec.items():
-        print(f"recording, {label:<28} {us:7.3f} us/step")
-    print(f"streaming overhead                       {rec['streamed'] - rec['memory']:+7.3f} us/step "
-          f"({100 * (rec['streamed'] - rec['memory']) / 1000:+.3f} % of a 1 kHz step)")  # fmt: skip
+    if not args.no_recording:
+        rec = recording_cost(max(n, 100_000))
+        for label, us in rec.items():
+            print(f"recording, {label:<28} {us:7.3f} us/step")
+        print(f"streaming overhead                       {rec['streamed'] - rec['memory']:+7.3f} us/step "
+              f"({100 * (rec['streamed'] - rec['memory']) / 1000:+.3f} % of a 1 kHz step)")  # fmt: skip
     if args.flush_only:
         return
-    pp = ping_pong(n)
-    pp1 = _on_one_cpu(ping_pong, n)
-    tl = transport_lockstep(n)
-    tl1 = _on_one_cpu(transport_lockstep, n)
-    fl, rtf = full_lockstep(args.scenario, n)  # run_lockstep pins its two processes to one CPU
-    floor = max(pp, pp1)
-    print(f"bare UDP ping-pong, 2 CPUs          {pp:9.0f} round trips/s  ({1e6 / pp:6.1f} us)")
-    print(f"bare UDP ping-pong, 1 CPU           {pp1:9.0f} round trips/s  ({1e6 / pp1:6.1f} us)")
-    for name, v in (("transport lockstep (HIL), 2 CPUs", tl), ("transport lockstep (HIL), 1 CPU", tl1)):
-        print(f"{name:<35} {v:9.0f} steps/s  ({1e6 / v:6.1f} us)  real-time x{v / 1000:5.1f}  vs ping-pong {v / floor:4.2f}")
-    print(f"{'full lockstep (' + args.scenario + ')':<35} {fl:9.0f} steps/s        ({1e6 / fl:6.1f} us)  real-time x{rtf:5.1f}"
-          f"  vs ping-pong {fl / floor:4.2f}")  # fmt: skip
-    print("targets: >= 10x real time, >= 0.6 of the (faster) ping-pong")
+    figs: dict[str, list[float]] = {k: [] for k in ("pp1", "ppj", "ppx", "tl", "fl")}
+    ratios: list[float] = []
+    for _ in range(args.repeats):
+        figs["pp1"].append(ping_pong(n, "one-cpu"))
+        figs["ppj"].append(ping_pong(n, "one-cpu+jsbsim"))
+        figs["ppx"].append(ping_pong(min(n, 2000), "cross-cpu"))
+        figs["tl"].append(transport_lockstep(n))
+        figs["fl"].append(full_lockstep(args.scenario, args.controller, n))
+        ratios.append(figs["ppj"][-1] / figs["fl"][-1])
+    print(f"best of {args.repeats} interleaved rounds, {n} steps each; CPUs {_cpus()}")
+    print(_row("floor: ping-pong, 1 CPU", figs["pp1"]))
+    print(_row("floor: ping-pong + JSBSim run(), 1 CPU", figs["ppj"]))
+    print(_row("ping-pong across 2 CPUs", figs["ppx"]))
+    print(_row("transport lockstep (HIL, no physics)", figs["tl"]))
+    print(_row(f"full lockstep ({args.scenario}, {args.controller or 'default'})", figs["fl"],
+               f"  = {max(ratios):.2f} of the floor (median {statistics.median(ratios):.2f})"))  # fmt: skip
+    print("target (issue 12): full lockstep >= 15x real time (<= 66.7 us a step)")
 
 
 if __name__ == "__main__":

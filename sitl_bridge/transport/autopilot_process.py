@@ -44,6 +44,12 @@ DEFAULT_SIM_CONNECT = f"udpout:127.0.0.1:{DEFAULT_SIM_PORT}"
 DEFAULT_GCS = "udpout:127.0.0.1:14550"
 #: A state older than the last one counts as a simulator restart only after this silence, s (wall).
 RESTART_GAP_S = 0.2
+#: While flying, the ground-station links and the wall-clock timers are looked at after this many states.
+GCS_EVERY_STEPS = 8
+#: While flying with ground stations, wait at most this long on the simulator link before serving them, s.
+FLYING_WAIT_S = 0.02
+#: Longest wait on the links when nothing is due, s.
+IDLE_WAIT_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -168,9 +174,14 @@ class AutopilotProcess:
                 self.got_state = False
 
     def _on_state_pair(self, t_us: int, state_msg: Any, sensor_msg: Any) -> None:
-        for old in [t for t in self.pending if t <= t_us]:
-            del self.pending[old]
-        if self.last_t_us is not None and t_us == self.last_t_us:
+        self._on_state(t_us, state_msg, sensor_msg, None)
+
+    def _on_state(self, t_us: int, state_msg: Any, sensor_msg: Any, values: tuple | None) -> None:
+        """A complete state: messages (``state_msg``, ``sensor_msg``) or the lean path's ``values``."""
+        if self.pending:
+            for old in [t for t in self.pending if t <= t_us]:
+                del self.pending[old]
+        if t_us == self.last_t_us:
             self.report.duplicates += 1
             if self.cached_answer is not None:
                 self.sim_link.send_packed(self.cached_answer)
@@ -188,48 +199,106 @@ class AutopilotProcess:
         if self.autopilot.sim_lost:
             self.autopilot.sim_lost = False
             self.autopilot.statustext(mavlink.MAV_SEVERITY_NOTICE, f"telemetry back at t = {t_us * 1e-6:.3f} s")
-        if not codec.state_is_valid(state_msg):
+        if values is None:
+            valid = codec.state_is_valid(state_msg)
+        else:
+            valid = wire.state_values_valid(values[0])
+        if not valid:
             self.report.invalid_states += 1
             self.autopilot.extra_dropped += 1
             return
-        observed = codec.decode_state(state_msg, sensor_msg)
+        observed = codec.decode_state(state_msg, sensor_msg) if values is None else codec.decode_state_values(*values)
         out = self.autopilot.on_state(t_us, observed)
-        seq = self.sim_link.next_seq()
-        self.cached_answer = wire.pack_actuators(t_us, out.motor_rad_s, self.autopilot.armed, seq, self.opts.sysid, 1)
+        self.cached_answer = wire.pack_actuators(t_us, out.motor_rad_s, self.autopilot.armed, self.sim_link.next_seq(),
+                                                 self.opts.sysid, 1)  # fmt: skip
         self.sim_link.send_packed(self.cached_answer)
         self.report.answers += 1
         self.last_t_us = t_us
         self.got_state = True
 
+    def on_state_values(self, values: tuple) -> None:
+        """A datagram of HIL_STATE_QUATERNION + HIL_SENSOR on the lean path (never raises)."""
+        try:
+            t_us = values[0][0]
+            self._on_state(t_us, None, None, values)
+        except Exception as exc:  # noqa: BLE001 - no datagram may take the autopilot down
+            self.autopilot.handler_errors += 1
+            if self.autopilot.handler_errors <= 3:
+                log.warning("autopilot: a state from the simulator dropped: %s", exc)
+
+    def _housekeeping(self, now: float, next_hello: float) -> float:
+        """Telemetry-lost check, tlog flush, hello, wall-clock timers; returns the next hello time."""
+        opts = self.opts
+        if self.got_state and now - self.last_state_wall > opts.sim_timeout_s:
+            self.got_state = False
+            self.autopilot.sim_lost = True
+            self.report.sim_losses += 1
+            self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                      f"telemetry lost: no simulator state for {opts.sim_timeout_s:g} s")  # fmt: skip
+            next_hello = now
+        if self.tlog is not None:
+            self.tlog.tick()
+        if now >= next_hello and not (opts.wait_for_gcs and not self.gcs_heard):
+            self.sim_link.send(self._hello)
+            next_hello = now + (1.0 if self.got_state else 0.05)
+        self.autopilot.service(now)
+        return next_hello
+
+    def _serve_gcs(self, link: Link) -> None:
+        for m in link.poll(0.0):
+            self.gcs_heard = True
+            if m.get_type() != "HEARTBEAT":
+                self.autopilot.handle_gcs(link, m)
+
     def run(self) -> ControllerReport:
-        """Serve both links until stopped (or the simulator's end, with ``exit_with_sim``)."""
+        """Serve both links until stopped (or the simulator's end, with ``exit_with_sim``).
+
+        While the simulator flies (states arriving) the loop blocks on the simulator link
+        alone (:meth:`Link.recv_hil`, the lean path) and looks at the ground-station links
+        with a zero-timeout ``select`` every :data:`GCS_EVERY_STEPS` states and whenever the
+        simulator link is quiet for :data:`FLYING_WAIT_S`; the timers (hello, telemetry lost,
+        heartbeats) run at the same moments. Otherwise it blocks on every link with ``select``.
+        """
         opts = self.opts
         sim_link = self.sim_link
         gcs_socks = {link.conn.port: link for link in self.gcs_links}
+        gcs_list = list(gcs_socks)
         all_socks = [sim_link.conn.port, *gcs_socks]
         next_hello = 0.0
+        recv_hil, unpack_state = sim_link.recv_hil, wire.unpack_state_datagram
+        on_state_values = self.on_state_values
+        flying_wait_s = FLYING_WAIT_S if gcs_socks else IDLE_WAIT_S
         while not StopFlag.requested and not self.ended:
-            now = time.monotonic()
-            if self.got_state and now - self.last_state_wall > opts.sim_timeout_s:
-                self.got_state = False
-                self.autopilot.sim_lost = True
-                self.report.sim_losses += 1
-                self.autopilot.statustext(mavlink.MAV_SEVERITY_CRITICAL,
-                                          f"telemetry lost: no simulator state for {opts.sim_timeout_s:g} s")  # fmt: skip
-                next_hello = now
-            if self.tlog is not None:
-                self.tlog.tick()
-            if now >= next_hello and not (opts.wait_for_gcs and not self.gcs_heard):
-                sim_link.send(self._hello)
-                next_hello = now + (1.0 if self.got_state else 0.05)
-            self.autopilot.service(now)
+            next_hello = self._housekeeping(time.monotonic(), next_hello)
+            if self.got_state and opts.spin_s <= 0.0:
+                # Flying: the lean path, GCS and timers every few states.
+                for _ in range(GCS_EVERY_STEPS):
+                    values = recv_hil(flying_wait_s, unpack_state, 2)
+                    if values is not None:
+                        on_state_values(values)
+                        continue
+                    if sim_link.backlog:
+                        for m in sim_link.take_backlog():
+                            self.on_sim_message(m)
+                        if self.ended:
+                            break
+                        continue
+                    break  # quiet: timers and ground stations now
+                if gcs_list:
+                    try:
+                        ready = select.select(gcs_list, [], [], 0.0)[0]
+                    except InterruptedError:
+                        continue
+                    for sock in ready:
+                        self._serve_gcs(gcs_socks[sock])
+                continue
             # Lockstep partner waiting: spin briefly on the sim link, then block on everything.
             msgs = sim_link.poll(opts.spin_s) if self.got_state and opts.spin_s > 0 else []
             try:
                 if msgs:
-                    ready = select.select(list(gcs_socks), [], [], 0.0)[0] if gcs_socks else []
+                    ready = select.select(gcs_list, [], [], 0.0)[0] if gcs_socks else []
                 else:
-                    ready = select.select(all_socks, [], [], 0.05)[0]
+                    ready = select.select(all_socks, [], [], IDLE_WAIT_S)[0]
             except InterruptedError:
                 continue
             for sock in ready:
@@ -237,10 +306,7 @@ class AutopilotProcess:
                 if link is None:
                     msgs.extend(sim_link.poll(0.0))
                     continue
-                for m in link.poll(0.0):
-                    self.gcs_heard = True
-                    if m.get_type() != "HEARTBEAT":
-                        self.autopilot.handle_gcs(link, m)
+                self._serve_gcs(link)
             for m in msgs:
                 self.on_sim_message(m)
         return self.report

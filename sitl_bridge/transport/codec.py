@@ -183,6 +183,7 @@ class StateFields(NamedTuple):
 
 
 _F32X16 = struct.Struct("<16f")
+_new_tuple = tuple.__new__
 
 
 def state_fields(state: VehicleState, home: Home = HOME) -> StateFields:
@@ -283,8 +284,44 @@ def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) 
     return fields_to_state(f, home)
 
 
+def decode_state_values(hsq: tuple, sensor: tuple, home: Home = HOME) -> VehicleState:
+    """:func:`decode_state` of the flat payload values (wire order) of the two messages.
+
+    The lockstep's lean path (:func:`~sitl_bridge.transport.wire.unpack_state_datagram`):
+    :func:`fields_to_state`'s operations in the same order, on the values straight from the
+    payload structs, without field tuples (equality with :func:`decode_state` is tested).
+    """
+    (t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz) = hsq[:14]
+    alt_m = alt_mm * 1e-3 - home.alt_m
+    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
+    nan = math.nan
+    return _new_tuple(VehicleState, (
+        t_us * 1e-6, (lat_e7 * 1e-7 - home.lat_deg) * home.north_m_per_deg,
+        (lon_e7 * 1e-7 - home.lon_deg) * home.east_m_per_deg, -alt_m,
+        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz, roll, pitch, yaw, p, q, r,
+        sensor[1], sensor[2], sensor[3], nan, nan, nan, nan, alt_m,
+    ))  # fmt: skip
+
+
+def decode_actuator_values(values: tuple) -> tuple[float, float, float, float]:
+    """:func:`decode_actuators`'s rotor commands from ``(time_usec, flags, c0, c1, c2, c3, mode)``.
+
+    The simulator's lean path (:func:`~sitl_bridge.transport.wire.unpack_actuators_datagram`);
+    :func:`control_to_rotor` written out (equality with :func:`decode_actuators` is tested).
+    """
+    if not values[6] & MODE_FLAG_SAFETY_ARMED:
+        return (0.0, 0.0, 0.0, 0.0)
+    m = ROTOR_MAX_RAD_S
+    c1, c2, c3, c4 = values[2:6]
+    return (
+        (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
+        (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
+        (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
+        (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
+    )
+
+
 _F32X10 = struct.Struct("<10f")
-_new_tuple = tuple.__new__
 _ROUND_MAGIC = 1.5 * 2.0**52
 _ROUND_LIMIT = 2.0**51
 

@@ -43,6 +43,7 @@ import select
 import socket
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -62,6 +63,8 @@ TLOG_FLUSH_S = 0.25
 SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
 _MAGIC_V1 = 0xFE
 _UDP_MAX = 65535
+_DONTWAIT = socket.MSG_DONTWAIT
+_TIMEVAL = struct.Struct("@ll")
 
 
 class LinkError(ValueError):
@@ -374,21 +377,21 @@ class Link:
         if self.scheme == "udpin" and port != 0:
             check_udp_port_free(host, port)
         try:
-            self.conn = mavutil.mavlink_connection(
-                self.url, source_system=source_system, source_component=source_component, autoreconnect=True
-            )
+            if self.scheme in ("udpin", "udpout"):
+                self.conn: Any = _UdpConn(self.scheme, host, port)
+            else:
+                self.conn = mavutil.mavlink_connection(
+                    self.url, source_system=source_system, source_component=source_component, autoreconnect=True
+                )
         except OSError as exc:
             raise LinkError(f"{url}: cannot open: {exc.strerror or exc}") from None
-        self._datagrams = hasattr(self.conn, "udp_server")
+        self._datagrams = isinstance(self.conn, _UdpConn)
         self._sock: socket.socket | None = self.conn.port if self._datagrams else None
-        if self.scheme == "udpout":
-            # Bind our end to loopback (not 0.0.0.0) and accept datagrams from the peer only.
-            try:
-                self.conn.port.bind((DEFAULT_HOST if is_loopback(host) else "0.0.0.0", 0))
-                self.conn.port.connect((host, port))
-            except OSError as exc:
-                self.conn.close()
-                raise LinkError(f"{url}: cannot open: {exc.strerror or exc}") from None
+        self._connected = self.scheme == "udpout"
+        #: The receive timeout set on the socket (SO_RCVTIMEO) for :meth:`recv_hil`, s (0: none).
+        self._rcvtimeo = 0.0
+        #: Messages of datagrams :meth:`recv_hil` handed to the general parser, for the caller.
+        self.backlog: list[Any] = []
         # Our own MAVLink 2 codec object (common dialect), whatever dialect mavutil defaulted to.
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
@@ -478,14 +481,14 @@ class Link:
         try:
             if sock is None:
                 self.conn.write(buf)
-            elif self.scheme == "udpout":
-                sock.send(buf)
+            elif self._connected:
+                sock.send(buf, _DONTWAIT)
             elif self.pair:
                 if self.peer is not None:
-                    sock.sendto(buf, self.peer)
+                    sock.sendto(buf, _DONTWAIT, self.peer)
             else:
                 for addr in tuple(self.conn.clients):
-                    sock.sendto(buf, addr)
+                    sock.sendto(buf, _DONTWAIT, addr)
         except (BlockingIOError, ConnectionRefusedError):
             self.stats.refused += 1
         except Exception as exc:  # noqa: BLE001
@@ -529,7 +532,7 @@ class Link:
         stats = self.stats
         for _ in range(1000):
             try:
-                data, addr = sock.recvfrom(_UDP_MAX)
+                data, addr = sock.recvfrom(_UDP_MAX, _DONTWAIT)
             except BlockingIOError:
                 break
             except ConnectionRefusedError:
@@ -539,39 +542,95 @@ class Link:
                 stats.errors += 1
                 log.debug("recv failed on %s: %s", self.url, exc)
                 break
-            if self.pair:
-                peer = self.peer
-                if peer is not None and addr != peer:
-                    if time.monotonic() - self.last_rx_wall < self.repair_after_s:
+            self._handle_datagram(data, addr, out)
+
+    def recv_hil(self, timeout_s: float, decode: Callable[[bytes], Any], n_messages: int) -> Any:
+        """Wait up to ``timeout_s`` for one datagram; its lean decoding, or None.
+
+        The lockstep's receive (UDP links only): one blocking ``recvfrom`` that ends on data
+        or after the socket's receive timeout (SO_RCVTIMEO, set only when ``timeout_s``
+        changes; the kernel rounds it up to its clock tick), no ``select``, no read ending in
+        EAGAIN. A datagram from the paired peer (any, if the link does not pair) that
+        ``decode`` accepts (``wire.unpack_state_datagram``, ``wire.unpack_actuators_datagram``:
+        not None) counts ``n_messages`` good messages and its decoding is returned. Any
+        other datagram goes through the same checks as in :meth:`poll` (pairing, CRC,
+        targets, counting what is dropped); its good messages are appended to
+        :attr:`backlog` for the caller, and None is returned, as on a timeout.
+        """
+        sock = self._sock
+        if timeout_s <= 0.0:
+            flags = _DONTWAIT
+        else:
+            flags = 0
+            if timeout_s != self._rcvtimeo:
+                sec = int(timeout_s)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _TIMEVAL.pack(sec, max(1, int((timeout_s - sec) * 1e6))))
+                self._rcvtimeo = timeout_s
+        try:
+            if self._connected:
+                data = sock.recv(_UDP_MAX, flags)
+                addr = None
+            else:
+                data, addr = sock.recvfrom(_UDP_MAX, flags)
+        except BlockingIOError:
+            return None
+        except ConnectionRefusedError:
+            self.stats.refused += 1
+            return None
+        except Exception as exc:  # noqa: BLE001
+            self.stats.errors += 1
+            log.debug("recv failed on %s: %s", self.url, exc)
+            return None
+        if (addr is None or not self.pair or addr == self.peer) and self._tlog is None:
+            value = decode(data)
+            if value is not None:
+                self.stats.rx_messages += n_messages
+                self.last_rx_wall = time.monotonic()
+                return value
+        self._handle_datagram(data, addr, self.backlog)
+        return None
+
+    def take_backlog(self) -> list[Any]:
+        """The messages :meth:`recv_hil` left in :attr:`backlog` (emptied)."""
+        out, self.backlog = self.backlog, []
+        return out
+
+    def _handle_datagram(self, data: bytes, addr: Any, out: list[Any]) -> None:
+        """Pairing, foreign-datagram counting and parsing of one received datagram."""
+        stats = self.stats
+        if self.pair:
+            peer = self.peer
+            if peer is not None and addr != peer:
+                if time.monotonic() - self.last_rx_wall < self.repair_after_s:
+                    stats.foreign += 1
+                    return
+                trial: list[Any] = []
+                self._parse(data, trial)
+                if not any(m.get_type() == "HEARTBEAT" for m in trial):
+                    stats.foreign += 1
+                    return
+                log.warning("link %s: peer %s:%d silent, re-paired with %s:%d", self.url, *peer, *addr)
+                self.peer = None
+                out.extend(trial)
+                n_before = len(out) - len(trial)
+            else:
+                n_before = len(out)
+                self._parse(data, out)
+            if len(out) > n_before:
+                if self.peer is None:
+                    if not any(m.get_type() == "HEARTBEAT" for m in out[n_before:]):
+                        del out[n_before:]  # not paired yet: only an autopilot's hello counts
                         stats.foreign += 1
-                        continue
-                    trial: list[Any] = []
-                    self._parse(data, trial)
-                    if not any(m.get_type() == "HEARTBEAT" for m in trial):
-                        stats.foreign += 1
-                        continue
-                    log.warning("link %s: peer %s:%d silent, re-paired with %s:%d", self.url, *peer, *addr)
-                    self.peer = None
-                    out.extend(trial)
-                    n_before = len(out) - len(trial)
-                else:
-                    n_before = len(out)
-                    self._parse(data, out)
-                if len(out) > n_before:
-                    if self.peer is None:
-                        if not any(m.get_type() == "HEARTBEAT" for m in out[n_before:]):
-                            del out[n_before:]  # not paired yet: only an autopilot's hello counts
-                            stats.foreign += 1
-                            continue
-                        self.peer = addr
-                        self.conn.clients = {addr}
-                        log.info("link %s: paired with %s:%d", self.url, *addr)
-                    self.last_rx_wall = time.monotonic()
-                continue
-            if self.scheme == "udpin" and addr not in self.conn.clients:
-                self.conn.clients.add(addr)
-            self.last_rx_wall = time.monotonic()
-            self._parse(data, out)
+                        return
+                    self.peer = addr
+                    self.conn.clients = {addr}
+                    log.info("link %s: paired with %s:%d", self.url, *addr)
+                self.last_rx_wall = time.monotonic()
+            return
+        if self.scheme == "udpin" and addr not in self.conn.clients:
+            self.conn.clients.add(addr)
+        self.last_rx_wall = time.monotonic()
+        self._parse(data, out)
 
     def _read_stream(self, out: list[Any]) -> None:
         for _ in range(1000):
@@ -674,6 +733,36 @@ class Link:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _UdpConn:
+    """A UDP socket owned by the link (what it used of pymavlink's ``mavutil`` UDP connection).
+
+    ``udpin`` binds ``host:port`` (SO_REUSEADDR, as pymavlink; :func:`check_udp_port_free`
+    refuses a port in use first) and learns its clients from what it receives; ``udpout``
+    binds its local end to loopback (to 0.0.0.0 for a remote peer) and *connects* to the
+    peer, so the kernel drops datagrams from anyone else. The socket is blocking: reads and
+    writes that must not wait pass MSG_DONTWAIT; :meth:`Link.recv_hil` blocks with a
+    receive timeout.
+    """
+
+    def __init__(self, scheme: str, host: str, port: int) -> None:
+        self.port = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.clients: set[tuple[str, int]] = set()
+        self.udp_server = scheme == "udpin"
+        try:
+            if scheme == "udpin":
+                self.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self.port.bind((host, port))
+            else:
+                self.port.bind((DEFAULT_HOST if is_loopback(host) else "0.0.0.0", 0))
+                self.port.connect((host, port))
+        except OSError:
+            self.port.close()
+            raise
+
+    def close(self) -> None:
+        self.port.close()
 
 
 def check_udp_port_free(host: str, port: int) -> None:

@@ -187,52 +187,94 @@ def serve_sim(
         last_answer_k = -1
         failsafe_since_k: int | None = None
         timeout_steps = max(1, round(opts.controller_timeout_s / dt_s))
+        lockstep = opts.lockstep
+        resend_s = opts.resend_timeout_s
+        sysid, compid = link.source_system, link.source_component
+        pack_state, recv_hil = wire.pack_state, link.recv_hil
+        unpack_actuators, decode_actuators = wire.unpack_actuators_datagram, codec.decode_actuator_values
         for k in steps:
             if StopFlag.requested:
                 report.reason = "stopped by signal"
                 break
             t_us = codec.s_to_us(state.t_s)
-            packed = wire.pack_state(state, link.next_seq(2), link.source_system, link.source_component)
+            packed = pack_state(state, link.next_seq(2), sysid, compid)
             link.send_packed(packed, 2)
-            now = time.perf_counter()
-            sent_at = now
-            resend_at = now + opts.resend_timeout_s
-            stall_at = now + opts.stall_limit_s
-            step_deadline = pace0 + (k + 1) * dt_s / opts.speed if (opts.realtime and not opts.lockstep) else math.inf
-            answer = None
-            while answer is None:
-                now = time.perf_counter()
-                wait_s = min(resend_at, stall_at, step_deadline) - now
-                for m in link.poll(wait_s) if wait_s > 0 else link.poll(0.0):
-                    if m.get_type() != "HIL_ACTUATOR_CONTROLS":
-                        continue
-                    if m.time_usec == t_us:
-                        answer = m
-                    elif not opts.lockstep and m.time_usec < t_us:
-                        last_motors = codec.decode_actuators(m).motor_rad_s  # late answer of an older step
+            answer = None  # the rotor commands answering t_us
+            if lockstep:
+                # One blocking receive per datagram (socket receive timeout); timers only when
+                # something other than the answer came back.
+                sent_at = time.perf_counter()
+                resend_at = sent_at + resend_s
+                stall_at = sent_at + opts.stall_limit_s
+                wait_s = resend_s
+                while True:
+                    act = recv_hil(wait_s, unpack_actuators, 1)
+                    if act is not None:
+                        if act[0] == t_us:
+                            answer = decode_actuators(act)
+                            break
                         report.stale_answers += 1
-                    else:
-                        report.stale_answers += 1
-                if answer is not None or StopFlag.requested:
-                    break
+                    elif link.backlog:
+                        for m in link.take_backlog():
+                            if m.get_type() != "HIL_ACTUATOR_CONTROLS":
+                                continue
+                            if m.time_usec == t_us:
+                                answer = codec.decode_actuators(m).motor_rad_s
+                            else:
+                                report.stale_answers += 1
+                        if answer is not None:
+                            break
+                    if StopFlag.requested:
+                        break
+                    now = time.perf_counter()
+                    if lost_at_wall is None and now - sent_at >= opts.controller_timeout_s:
+                        lost_at_wall = now
+                        report.controller_losses += 1
+                        log.warning("sim: lockstep paused at t = %.3f s: no answer from the autopilot for %.2f s; "
+                                    "waiting for it (a restarted autopilot resumes the flight)", state.t_s,
+                                    opts.controller_timeout_s)  # fmt: skip
+                    if now >= stall_at:
+                        raise LockstepStallError(
+                            f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
+                        )
+                    if now >= resend_at:
+                        link.send_packed(packed, 2)
+                        report.resends += 1
+                        resend_at = now + resend_s
+                    wait_s = min(resend_at, stall_at) - now
+            else:
                 now = time.perf_counter()
-                if now >= step_deadline:
-                    report.late_answers += 1
-                    break
-                if opts.lockstep and lost_at_wall is None and now - sent_at >= opts.controller_timeout_s:
-                    lost_at_wall = now
-                    report.controller_losses += 1
-                    log.warning("sim: lockstep paused at t = %.3f s: no answer from the autopilot for %.2f s; "
-                                "waiting for it (a restarted autopilot resumes the flight)", state.t_s,
-                                opts.controller_timeout_s)  # fmt: skip
-                if now >= stall_at:
-                    raise LockstepStallError(
-                        f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
-                    )
-                if now >= resend_at:
-                    link.send_packed(packed, 2)
-                    report.resends += 1
-                    resend_at = now + opts.resend_timeout_s
+                sent_at = now
+                resend_at = now + opts.resend_timeout_s
+                stall_at = now + opts.stall_limit_s
+                step_deadline = pace0 + (k + 1) * dt_s / opts.speed if opts.realtime else math.inf
+                while answer is None:
+                    now = time.perf_counter()
+                    wait_s = min(resend_at, stall_at, step_deadline) - now
+                    for m in link.poll(wait_s) if wait_s > 0 else link.poll(0.0):
+                        if m.get_type() != "HIL_ACTUATOR_CONTROLS":
+                            continue
+                        if m.time_usec == t_us:
+                            answer = codec.decode_actuators(m).motor_rad_s
+                        elif m.time_usec < t_us:
+                            last_motors = codec.decode_actuators(m).motor_rad_s  # late answer of an older step
+                            report.stale_answers += 1
+                        else:
+                            report.stale_answers += 1
+                    if answer is not None or StopFlag.requested:
+                        break
+                    now = time.perf_counter()
+                    if now >= step_deadline:
+                        report.late_answers += 1
+                        break
+                    if now >= stall_at:
+                        raise LockstepStallError(
+                            f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
+                        )
+                    if now >= resend_at:
+                        link.send_packed(packed, 2)
+                        report.resends += 1
+                        resend_at = now + opts.resend_timeout_s
             if answer is None and StopFlag.requested:
                 report.reason = "stopped by signal"
                 break
@@ -242,7 +284,7 @@ def serve_sim(
                 log.warning("sim: autopilot answering again at t = %.3f s: flight resumed after %.2f s", state.t_s, paused_s)
                 lost_at_wall = None
             if answer is not None:
-                motors = codec.decode_actuators(answer).motor_rad_s
+                motors = answer
                 last_answer_k = k
                 if failsafe_since_k is not None:
                     log.warning("sim: autopilot back at t = %.3f s: failsafe ended", state.t_s)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import math
 import struct
 import time
 from typing import Any
@@ -34,8 +35,9 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.core.frames import euler_to_quat
+from sitl_bridge.core.params import G_M_S2
 from sitl_bridge.core.types import AttitudeSetpoint, VehicleState
-from sitl_bridge.sim.sensors import HOME, Home
+from sitl_bridge.sim.sensors import HOME, MAG_NED_GAUSS, Home, isa_pressure_hpa, isa_temperature_c
 from sitl_bridge.transport import codec
 
 _mav = mavlink
@@ -44,6 +46,15 @@ _MAGIC_V2 = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8
 _CRC = struct.Struct("<H")
 _x25crc = mavlink.x25crc
+try:  # what pymavlink's x25crc uses when it is there (C)
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - pymavlink's pure Python CRC
+
+    def _mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
+        c = _x25crc()
+        c.crc = crc
+        c.accumulate(bytes(data))
+        return int(c.crc)
 
 
 class WireMessage:
@@ -134,6 +145,44 @@ HIL_SENSOR = SPECS[mavlink.MAVLINK_MSG_ID_HIL_SENSOR]
 HIL_ACTUATOR_CONTROLS = SPECS[mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS]
 
 
+# Lean lockstep paths: one precompiled struct per message, no message objects.
+_ID_HSQ = HIL_STATE_QUATERNION.msgid
+_ID_SENSOR = HIL_SENSOR.msgid
+_ID_ACT = HIL_ACTUATOR_CONTROLS.msgid
+assert max(_ID_HSQ, _ID_SENSOR, _ID_ACT) < 0x10000
+_EXTRA_HSQ = HIL_STATE_QUATERNION.crc_extra
+_EXTRA_SENSOR = HIL_SENSOR.crc_extra
+_EXTRA_ACT = HIL_ACTUATOR_CONTROLS.crc_extra
+_HSQ_PACK = HIL_STATE_QUATERNION.unpacker.pack
+_SENSOR_PACK = HIL_SENSOR.unpacker.pack
+_HSQ_SIZE = HIL_STATE_QUATERNION.size
+_SENSOR_SIZE = HIL_SENSOR.size
+_ACT_SIZE = HIL_ACTUATOR_CONTROLS.size
+_HSQ_UNPACK = HIL_STATE_QUATERNION.unpacker.unpack_from
+_SENSOR_UNPACK = HIL_SENSOR.unpacker.unpack_from
+#: What the simulator reads of HIL_ACTUATOR_CONTROLS: time_usec, flags, controls[0..3] (mode apart).
+_ACT_HEAD = struct.Struct("<QQ4f")
+_ACT_HEAD_UNPACK = _ACT_HEAD.unpack_from
+_ACT_MODE_AT = HIL_ACTUATOR_CONTROLS.size - 1
+_ACT_PACK = HIL_ACTUATOR_CONTROLS.unpacker.pack
+#: Bytes 7..9 of a frame header: the message id, 24 bits little-endian.
+_MSGID_HSQ = bytes((_ID_HSQ & 0xFF, _ID_HSQ >> 8, 0))
+_MSGID_SENSOR = bytes((_ID_SENSOR & 0xFF, _ID_SENSOR >> 8, 0))
+_MSGID_ACT = bytes((_ID_ACT & 0xFF, _ID_ACT >> 8, 0))
+_CRC_UNPACK = _CRC.unpack_from
+_MAG_NED = MAG_NED_GAUSS
+_G = G_M_S2
+_SENSOR_FIELDS = codec.HIL_SENSOR_FIELDS_ALL
+_hypot = math.hypot
+_clamp = codec.clamp_int
+_isa_pressure_hpa = isa_pressure_hpa
+_isa_temperature_c = isa_temperature_c
+_ROTOR_MAX = codec.ROTOR_MAX_RAD_S
+_FLAG_LOCKSTEP = codec.FLAG_LOCKSTEP
+_MODE_DISARMED = codec.MODE_FLAG_CUSTOM_MODE_ENABLED | codec.MODE_FLAG_HIL_ENABLED
+_MODE_ARMED = _MODE_DISARMED | codec.MODE_FLAG_SAFETY_ARMED
+
+
 def frame(spec: _Spec, flat_values: tuple | list, seq: int, src_system: int, src_component: int) -> bytes:
     """One unsigned MAVLink 2 frame from the flat field values in wire order.
 
@@ -181,6 +230,71 @@ def parse_datagram(data: bytes) -> list[WireMessage] | None:
     return out
 
 
+def unpack_state_datagram(data: bytes) -> tuple[tuple, tuple] | None:
+    """The field values of a datagram that is exactly HIL_STATE_QUATERNION + HIL_SENSOR, else None.
+
+    The autopilot's lean path: both frames unsigned MAVLink 2 with good CRCs, in that order,
+    with the same ``time_usec``, nothing else in the datagram. Returns the flat values of both payloads in wire order
+    (``attitude_quaternion`` as four values), as pymavlink unpacks them (tested), for
+    :func:`~sitl_bridge.transport.codec.decode_state_values`. Anything else (one half only,
+    other messages, signed frames, a bad CRC) returns None: the caller hands the datagram to
+    the general parser, which counts and drops what is bad.
+    """
+    n = len(data)
+    if n < 24 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_HSQ:
+        return None
+    p1 = data[1]
+    e1 = 12 + p1
+    if p1 > _HSQ_SIZE or n < e1 + 12 or data[e1] != 0xFD or data[e1 + 2] != 0 or data[e1 + 7 : e1 + 10] != _MSGID_SENSOR:
+        return None
+    p2 = data[e1 + 1]
+    if p2 > _SENSOR_SIZE or n != e1 + 12 + p2:
+        return None
+    if _mcrf4xx(data[1 : e1 - 2] + _EXTRA_HSQ, 0xFFFF) != _CRC_UNPACK(data, e1 - 2)[0]:
+        return None
+    if _mcrf4xx(data[e1 + 1 : n - 2] + _EXTRA_SENSOR, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
+        return None
+    hsq = _HSQ_UNPACK(data, 10) if p1 == _HSQ_SIZE else _HSQ_UNPACK(data[10 : 10 + p1] + bytes(_HSQ_SIZE - p1))
+    if p2 == _SENSOR_SIZE:
+        sensor = _SENSOR_UNPACK(data, e1 + 10)
+    else:
+        sensor = _SENSOR_UNPACK(data[e1 + 10 : e1 + 10 + p2] + bytes(_SENSOR_SIZE - p2))
+    if hsq[0] != sensor[0]:
+        return None  # halves of two states: paired by time stamp on the general path
+    return hsq, sensor
+
+
+def unpack_actuators_datagram(data: bytes) -> tuple | None:
+    """``(time_usec, flags, c0, c1, c2, c3, mode)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
+
+    The simulator's lean path (unsigned MAVLink 2, CRC checked; values as pymavlink unpacks
+    them, tested): only the fields it reads, for
+    :func:`~sitl_bridge.transport.codec.decode_actuator_values`. Anything else returns None.
+    """
+    n = len(data)
+    if n < 13 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_ACT:
+        return None
+    plen = data[1]
+    if plen > _ACT_SIZE or n != 12 + plen:
+        return None
+    if _mcrf4xx(data[1 : n - 2] + _EXTRA_ACT, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
+        return None
+    if plen == _ACT_SIZE:
+        return (*_ACT_HEAD_UNPACK(data, 10), data[10 + _ACT_MODE_AT])
+    payload = data[10 : 10 + plen] + bytes(_ACT_SIZE - plen)
+    return (*_ACT_HEAD_UNPACK(payload), payload[_ACT_MODE_AT])
+
+
+def state_values_valid(hsq: tuple) -> bool:
+    """:func:`~sitl_bridge.transport.codec.state_is_valid` on the values of :func:`unpack_state_datagram`."""
+    qw, qx, qy, qz, p, q, r = hsq[1:8]
+    n = qw * qw + qx * qx + qy * qy + qz * qz
+    return _isfinite(n) and n > 0.5 and _isfinite(p) and _isfinite(q) and _isfinite(r)
+
+
+_isfinite = math.isfinite
+
+
 # ---------------------------------------------------------------- message builders
 
 
@@ -194,22 +308,52 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
     """VehicleState -> the bytes of HIL_STATE_QUATERNION + HIL_SENSOR (two frames, seq, seq+1).
 
     Byte for byte what pymavlink packs from :func:`encode_state` (tested), without building
-    message objects (the lockstep hot path).
+    message objects (the lockstep hot path): the wire values of
+    :func:`~sitl_bridge.transport.codec.state_fields` computed with the same operations in
+    the same order, written out (no field tuples), and the float32 rounding done by the
+    payload's own ``struct`` (packing a double as ``f`` rounds it exactly as the codec's round
+    trip does).
     """
-    f = codec.state_fields(state, home)
-    hsq = (
-        f.time_usec, *f.q, f.rates[0], f.rates[1], f.rates[2], f.lat_e7, f.lon_e7, f.alt_mm,
-        f.vel_cm_s[0], f.vel_cm_s[1], f.vel_cm_s[2], f.ground_speed_cm_s, f.ground_speed_cm_s,
-        f.acc_mg[0], f.acc_mg[1], f.acc_mg[2],
+    (t_s, north_m, east_m, _down, vn, ve, vd, w, x, y, z, _roll, _pitch, _yaw,
+     p, q, r, ax, ay, az, _w1, _w2, _w3, _w4, alt_m) = state  # fmt: skip
+    alt_amsl_m = home.alt_m + alt_m
+    # magnetometer_gauss: sensors.ned_to_frd(q, MAG_NED_GAUSS), written out
+    mn, me, md = _MAG_NED
+    mx = (1 - 2 * (y * y + z * z)) * mn + (2 * (x * y + w * z)) * me + (2 * (x * z - w * y)) * md
+    my = (2 * (x * y - w * z)) * mn + (1 - 2 * (x * x + z * z)) * me + (2 * (y * z + w * x)) * md
+    mz = (2 * (x * z + w * y)) * mn + (2 * (y * z - w * x)) * me + (1 - 2 * (x * x + y * y)) * md
+    gs = _hypot(vn, ve) * 100.0
+    t_us = round(t_s * 1e6)
+    # codec.clamp_int where it saturates or meets NaN; round() inside the range (as clamp_int does)
+    x_ = vn * 100.0
+    cvn = round(x_) if -32768.0 < x_ < 32767.0 else _clamp(x_, -32768, 32767)
+    x_ = ve * 100.0
+    cve = round(x_) if -32768.0 < x_ < 32767.0 else _clamp(x_, -32768, 32767)
+    x_ = vd * 100.0
+    cvd = round(x_) if -32768.0 < x_ < 32767.0 else _clamp(x_, -32768, 32767)
+    x_ = ax / _G * 1000.0
+    gx = round(x_) if -32768.0 < x_ < 32767.0 else _clamp(x_, -32768, 32767)
+    x_ = ay / _G * 1000.0
+    gy = round(x_) if -32768.0 < x_ < 32767.0 else _clamp(x_, -32768, 32767)
+    x_ = az / _G * 1000.0
+    gz = round(x_) if -32768.0 < x_ < 32767.0 else _clamp(x_, -32768, 32767)
+    ias = round(gs) if 0.0 < gs < 65535.0 else _clamp(gs, 0, 65535)
+    hsq = _HSQ_PACK(
+        t_us, w, x, y, z, p, q, r,
+        round((home.lat_deg + north_m / home.north_m_per_deg) * 1e7),
+        round((home.lon_deg + east_m / home.east_m_per_deg) * 1e7),
+        round(alt_amsl_m * 1000.0), cvn, cve, cvd, ias, ias, gx, gy, gz,
+    ).rstrip(b"\0") or b"\0"  # fmt: skip
+    sensor = _SENSOR_PACK(
+        t_us, ax, ay, az, p, q, r, mx, my, mz, _isa_pressure_hpa(alt_amsl_m), 0.0, alt_amsl_m,
+        _isa_temperature_c(alt_amsl_m), _SENSOR_FIELDS, 0,
+    ).rstrip(b"\0") or b"\0"  # fmt: skip
+    h1 = _HEADER.pack(_MAGIC_V2, len(hsq), 0, 0, seq & 0xFF, src_system, src_component, _ID_HSQ, 0) + hsq
+    h2 = _HEADER.pack(_MAGIC_V2, len(sensor), 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0) + sensor
+    return (
+        h1 + _CRC.pack(_mcrf4xx(h1[1:] + _EXTRA_HSQ, 0xFFFF))
+        + h2 + _CRC.pack(_mcrf4xx(h2[1:] + _EXTRA_SENSOR, 0xFFFF))
     )  # fmt: skip
-    sensor = (
-        f.time_usec, f.acc_m_s2[0], f.acc_m_s2[1], f.acc_m_s2[2], f.rates[0], f.rates[1], f.rates[2],
-        f.mag_gauss[0], f.mag_gauss[1], f.mag_gauss[2], f.abs_pressure_hpa, 0.0, f.pressure_alt_m,
-        f.temperature_c, codec.HIL_SENSOR_FIELDS_ALL, 0,
-    )  # fmt: skip
-    return frame(HIL_STATE_QUATERNION, hsq, seq, src_system, src_component) + frame(
-        HIL_SENSOR, sensor, seq + 1, src_system, src_component
-    )
 
 
 def fields_to_messages(f: codec.StateFields) -> tuple[Any, Any]:
@@ -269,10 +413,25 @@ def pack_actuators(
     src_component: int,
     lockstep: bool = True,
 ) -> bytes:
-    """The bytes of :func:`encode_actuators`'s message, packed directly (tested equal)."""
-    controls, mode, flags = codec.actuator_fields(motor_rad_s, armed, lockstep)
-    return frame(HIL_ACTUATOR_CONTROLS, (time_usec, flags, *controls, mode), seq, src_system, src_component)
+    """The bytes of :func:`encode_actuators`'s message, packed directly (tested equal).
 
+    :func:`~sitl_bridge.transport.codec.actuator_fields` written out (``rotor_to_control`` per
+    rotor, the float32 rounding done by the payload's struct): this runs every step.
+    """
+    w1, w2, w3, w4 = motor_rad_s[:4]
+    m = _ROTOR_MAX
+    c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
+    payload = _ACT_PACK(
+        time_usec, _FLAG_LOCKSTEP if lockstep else 0,
+        (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
+        (c2 if c2 < 1.0 else 1.0) if c2 > 0.0 else 0.0,
+        (c3 if c3 < 1.0 else 1.0) if c3 > 0.0 else 0.0,
+        (c4 if c4 < 1.0 else 1.0) if c4 > 0.0 else 0.0,
+        0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        _MODE_ARMED if armed else _MODE_DISARMED,
+    ).rstrip(b"\0") or b"\0"  # fmt: skip
+    body = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0) + payload
+    return body + _CRC.pack(_mcrf4xx(body[1:] + _EXTRA_ACT, 0xFFFF))
 
 
 def encode_attitude_target_set(sp: AttitudeSetpoint, time_boot_ms: int, target_system: int = 1, target_component: int = 1) -> Any:

@@ -86,3 +86,52 @@ def test_anything_else_falls_back_to_pymavlink() -> None:
         assert wire.parse_datagram(data) is None or data == b""
     assert wire.parse_datagram(b"") == []
     assert [m.get_type() for m in wire.parse_datagram(good + good)] == ["HIL_ACTUATOR_CONTROLS"] * 2
+
+
+def test_lean_state_path_gives_pymavlink_fields_and_decode_state() -> None:
+    r = random.Random(6)
+    rx = mavlink.MAVLink(None)
+    for k in range(300):
+        s = _state(r)
+        if k % 50 == 0:  # saturated integer fields, zero trailing bytes
+            s = s._replace(vn_m_s=1e4, ve_m_s=-1e4, vd_m_s=float("nan"), az_m_s2=0.0, ax_m_s2=1e6)
+        data = wire.pack_state(s, k % 256, 1, 51)
+        hsq, sensor = rx.parse_buffer(data)
+        values = wire.unpack_state_datagram(data)
+        assert values is not None
+        flat = [hsq.time_usec, *hsq.attitude_quaternion] + [getattr(hsq, f) for f in hsq.fieldnames[2:]]
+        assert list(values[0]) == flat
+        assert list(values[1]) == [getattr(sensor, f) for f in sensor.fieldnames]
+        assert wire.state_values_valid(values[0]) == codec.state_is_valid(hsq)
+        a, b = codec.decode_state_values(*values), codec.decode_state(hsq, sensor)
+        assert all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
+        assert type(a) is type(b)
+
+
+def test_lean_paths_refuse_anything_else() -> None:
+    s = _state(random.Random(7))
+    good = wire.pack_state(s, 0, 1, 51)
+    hsq_len = good[1] + 12
+    act = wire.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
+    hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
+    for data in (good[:hsq_len], good[hsq_len:], good + hb, good[:-1], good[:-1] + bytes([good[-1] ^ 1]),
+                 good[hsq_len:] + good[:hsq_len], bytes([good[0], good[1], 1]) + good[3:], act, hb, b"", b"\xfd" * 40):
+        assert wire.unpack_state_datagram(data) is None
+    for data in (act + act, act[:-1], act[:-1] + bytes([act[-1] ^ 1]), good, hb, b"", act[:5]):
+        assert wire.unpack_actuators_datagram(data) is None
+    bad_q = wire.pack_state(s._replace(qw=0.0, qx=0.0, qy=0.0, qz=0.0), 0, 1, 51)
+    assert not wire.state_values_valid(wire.unpack_state_datagram(bad_q)[0])
+
+
+@pytest.mark.parametrize("armed", [True, False])
+def test_lean_actuator_path_gives_decode_actuators(armed: bool) -> None:
+    r = random.Random(8)
+    rx = mavlink.MAVLink(None)
+    for k in range(200):
+        motors = tuple(r.choice([0.0, 800.0, r.uniform(0, 900), -5.0, math.nan]) for _ in range(4))
+        t_us = r.randrange(0, 2**40)
+        data = wire.pack_actuators(t_us, motors, armed, k % 256, 1, 1, lockstep=bool(k % 2))
+        (ref,) = rx.parse_buffer(data)
+        values = wire.unpack_actuators_datagram(data)
+        assert values == (ref.time_usec, ref.flags, *ref.controls[:4], ref.mode)
+        assert codec.decode_actuator_values(values) == codec.decode_actuators(ref).motor_rad_s
