@@ -28,11 +28,21 @@ import numpy as np
 from sitl_bridge.builders import fdm_config, make_controller
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.controller import AttitudeController
+from sitl_bridge.core.frames import quat_to_euler
 from sitl_bridge.core.profiles import command_table, hold, torque_table
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.results import Recorder, RunResult, result_from_trace
-from sitl_bridge.sim.fdm import QuadrotorFDM
-from sitl_bridge.transport.codec import quantize_motors, quantize_state
+from sitl_bridge.sim.fdm import FT_TO_M, QuadrotorFDM
+from sitl_bridge.sim.sensors import HOME, Home
+from sitl_bridge.transport.codec import (
+    _F32X4,
+    _F32X10,
+    _ROUND_LIMIT,
+    _ROUND_MAGIC,
+    ROTOR_MAX_RAD_S,
+    quantize_motors,
+    quantize_state,
+)
 
 _new_tuple = tuple.__new__
 
@@ -46,6 +56,112 @@ def _runs(rows: np.ndarray) -> tuple[np.ndarray, list[int]]:
     change = np.flatnonzero((bits[1:] != bits[:-1]).any(axis=1)) + 1
     starts = np.concatenate(([0], change))
     return starts, np.diff(np.append(starts, n)).tolist()
+
+
+def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[[tuple], tuple]:
+    """``quantize_motors``, ``fdm.advance`` and ``quantize_state`` of the new state in one call.
+
+    Returns ``advance(motor_rad_s) -> (motors, state, observed)``: the rotor commands the FDM
+    got (:func:`~sitl_bridge.transport.codec.quantize_motors`), the true state after
+    ``n_sub`` physics steps (:meth:`QuadrotorFDM.state`) and what the controller sees of it
+    (:func:`~sitl_bridge.transport.codec.quantize_state`). The three are written out here
+    on the values read from JSBSim (the same operations in the same order, so every number
+    is the same bit for bit; the reference traces and the lockstep equality test check it),
+    with their constants bound once: this is the in-process loop's hot path.
+    """
+    (s1, s2, s3, s4), getters, run = fdm.io()
+    (g_t, g_n, g_e, g_h, g_vn, g_ve, g_vd, g_phi, g_theta, g_psi, g_p, g_q, g_r, g_ax, g_ay, g_az,
+     g_w1, g_w2, g_w3, g_w4) = getters  # fmt: skip
+    lat0, lon0, alt0 = home.lat_deg, home.lon_deg, home.alt_m
+    n_per_deg, e_per_deg = home.north_m_per_deg, home.east_m_per_deg
+    m = ROTOR_MAX_RAD_S
+    pack4, unpack4 = _F32X4.pack, _F32X4.unpack
+    pack10, unpack10 = _F32X10.pack, _F32X10.unpack
+    big, lim = _ROUND_MAGIC, _ROUND_LIMIT
+    ft = FT_TO_M
+    pi, two_pi = math.pi, 2.0 * math.pi
+    cos, sin, sqrt, atan2, asin, isfinite = math.cos, math.sin, math.sqrt, math.atan2, math.asin, math.isfinite
+    nan = math.nan
+    new = _new_tuple
+    vs = VehicleState
+    steps = range(n_sub)
+
+    def advance(motor_rad_s: tuple) -> tuple:
+        # codec.quantize_motors
+        w1, w2, w3, w4 = motor_rad_s[:4]
+        c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
+        c1, c2, c3, c4 = unpack4(pack4(
+            (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
+            (c2 if c2 < 1.0 else 1.0) if c2 > 0.0 else 0.0,
+            (c3 if c3 < 1.0 else 1.0) if c3 > 0.0 else 0.0,
+            (c4 if c4 < 1.0 else 1.0) if c4 > 0.0 else 0.0,
+        ))  # fmt: skip
+        motors = (
+            (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
+            (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
+            (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
+            (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
+        )
+        # QuadrotorFDM.advance
+        s1(motors[0])
+        s2(motors[1])
+        s3(motors[2])
+        s4(motors[3])
+        for _ in steps:
+            run()
+        # QuadrotorFDM.state
+        t, n_ft, e_ft, h_ft, vn, ve, vd = g_t(), g_n(), g_e(), g_h(), g_vn(), g_ve(), g_vd()
+        phi, theta, psi, p, q, r = g_phi(), g_theta(), g_psi(), g_p(), g_q(), g_r()
+        ax, ay, az, w1, w2, w3, w4 = g_ax(), g_ay(), g_az(), g_w1(), g_w2(), g_w3(), g_w4()
+        if psi > pi:
+            psi -= two_pi
+        # core.frames.euler_to_quat
+        cr, sr = cos(0.5 * phi), sin(0.5 * phi)
+        cp, sp = cos(0.5 * theta), sin(0.5 * theta)
+        cy, sy = cos(0.5 * psi), sin(0.5 * psi)
+        qw = cr * cp * cy + sr * sp * sy
+        qx = sr * cp * cy - cr * sp * sy
+        qy = cr * sp * cy + sr * cp * sy
+        qz = cr * cp * sy - sr * sp * cy
+        alt_m = h_ft * ft
+        north_m, east_m = n_ft * ft, e_ft * ft
+        vn, ve, vd = vn * ft, ve * ft, vd * ft
+        ax, ay, az = ax * ft, ay * ft, az * ft
+        state = new(vs, (
+            t, north_m, east_m, -alt_m, vn, ve, vd, qw, qx, qy, qz, phi, theta, psi, p, q, r,
+            ax, ay, az, w1, w2, w3, w4, alt_m,
+        ))  # fmt: skip
+        # codec.quantize_state
+        qw, qx, qy, qz, p, q, r, ax, ay, az = unpack10(pack10(qw, qx, qy, qz, p, q, r, ax, ay, az))
+        x = vn * 100.0
+        vn = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+        x = ve * 100.0
+        ve = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+        x = vd * 100.0
+        vd = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+        x = (alt0 + alt_m) * 1000.0
+        alt = ((x + big) - big if -lim < x < lim else round(x)) * 1e-3 - alt0
+        x = t * 1e6
+        t = ((x + big) - big if -lim < x < lim else round(x)) * 1e-6
+        x = (lat0 + north_m / n_per_deg) * 1e7
+        north = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lat0) * n_per_deg
+        x = (lon0 + east_m / e_per_deg) * 1e7
+        east = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lon0) * e_per_deg
+        n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if n == 0.0 or not isfinite(n):
+            quat_to_euler(qw, qx, qy, qz)  # raises with its message
+        w, i, j, k = qw / n, qx / n, qy / n, qz / n
+        s = 2.0 * (w * j - k * i)
+        observed = new(vs, (
+            t, north, east, -alt, vn, ve, vd, qw, qx, qy, qz,
+            atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
+            asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
+            atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
+            p, q, r, ax, ay, az, nan, nan, nan, nan, alt,
+        ))  # fmt: skip
+        return motors, state, observed
+
+    return advance
 
 
 @dataclass(frozen=True)
@@ -335,8 +451,8 @@ class ScenarioLoop:
         moved into locals (the same calls in the same order, so the trace is the same bit for
         bit): this is the loop of ``sitl-bridge run``.
         """
-        k = self.k
-        n = min(n, self.n_steps - k)
+        k0 = self.k
+        n = min(n, self.n_steps - k0)
         if n <= 0:
             return ""
         stage = self.simulator_stage
@@ -348,9 +464,39 @@ class ScenarioLoop:
         last_tq = stage._last_torque
         state = self.state
         cached, cached_of = self._observed, self._observed_of
-        k_next = k
+        k_next = k0
+        fdm = self.fdm
+        fused = (
+            observe is quantize_state
+            and actuate is quantize_motors
+            and type(fdm).advance is QuadrotorFDM.advance
+            and type(fdm).state is QuadrotorFDM.state
+        )
         try:
-            for k in range(k, k + n):
+            if fused:  # the default: the codec's rounding both ways, fused with the FDM I/O
+                adv = fused_advance(fdm, n_sub)
+                observed = cached if state is cached_of else observe(state)
+                for k in range(k0, k0 + n):
+                    sp = setpoints[k]
+                    tq = torques[k]
+                    out = update(observed, sp)
+                    if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m):
+                        reason = diverged_reason(state, lim)
+                        if reason:
+                            if record is not None:
+                                record(state, sp, out, actuate(out[0]), tq)
+                            return reason
+                    if tq != last_tq:
+                        set_torque(*tq)
+                        stage._last_torque = last_tq = tq
+                    motors, new_state, observed = adv(out[0])
+                    if record is not None:
+                        record(state, sp, out, motors, tq)
+                    state = new_state
+                    k_next = k + 1
+                self._observed, self._observed_of = observed, state
+                return ""
+            for k in range(k0, k0 + n):
                 observed = cached if state is cached_of else observe(state)
                 sp = setpoints[k]
                 tq = torques[k]

@@ -505,6 +505,16 @@ class QuadrotorFDM:
             w1, w2, w3, w4, alt,
         ))  # fmt: skip
 
+    def io(self) -> tuple[tuple, tuple, object]:
+        """The per-step interface as bound callables, for a caller's own hot loop.
+
+        Returns ``(rotor command setters 1..4, state getters in the order of
+        :meth:`state`'s JSBSim reads, run)``: ``advance`` is the four setters, ``run`` n
+        times, then :meth:`state` of the getters' values (JSBSim units: ft, ft/s, ft/s^2,
+        rad, rad/s; yaw in [0, 2 pi)). Invalid after :meth:`close`.
+        """
+        return self._cmd_setters, self._state_getters, self._run
+
     @property
     def config(self) -> FDMConfig:
         """The configuration this plant was built with."""
