@@ -276,6 +276,21 @@ class PolicyScheduler:
         b0 = actor.biases[0] - (actor.obs_mean / std) @ actor.weights[0]
         self._w0 = np.vstack([w0, b0])
         self._hidden = [(w.copy(), b.copy()) for w, b in zip(actor.weights[1:], actor.biases[1:])]
+        # Every bias folded into its matrix: each hidden layer gets one more unit that is the
+        # constant 1 (weights 0, bias 1; ReLU(1) = 1), so a layer is one product and one ReLU.
+        n_layers = len(actor.weights)
+        folded = []
+        m = self._w0
+        for i in range(n_layers):
+            if i > 0:
+                w, bias = actor.weights[i], actor.biases[i]
+                m = np.vstack([w, bias])
+            if i < n_layers - 1:
+                one = np.zeros((m.shape[0], 1))
+                one[-1, 0] = 1.0
+                m = np.hstack([m, one])
+            folded.append(np.ascontiguousarray(m))
+        self._folded = tuple(folded)
         span = 0.5 * (actor.action_high - actor.action_low)
         self._span = (float(span[0]), float(span[1]))
         self._mid = (float(actor.action_low[0] + span[0]), float(actor.action_low[1] + span[1]))
@@ -311,11 +326,11 @@ class PolicyScheduler:
         dispatch (about 1 us less a decision).
         """
         dot, relu = np.dot, np.maximum
-        x = dot(np.array(rows), self._w0)
-        for w, b in self._hidden:
+        first, *rest = self._folded
+        x = dot(np.array(rows), first)
+        for w in rest:
             relu(x, 0.0, out=x)
             x = dot(x, w)
-            x += b
         return x.tolist()
 
     def gains(

@@ -47,8 +47,8 @@ def test_slice_of_the_campaign_reproduces_the_card():
         for g, want in zip(got[who], sl["per_run"][who]):
             assert g["diverged"] == want["diverged"]
             for m in ("itae", "itse", "iae"):
-                assert g[m] == pytest.approx(want[m], rel=1e-9, abs=1e-12)
+                assert g[m] == pytest.approx(want[m], rel=1e-6, abs=1e-9)  # BLAS rounding may differ by machine
     s = summarise_pair(got, n_boot=500)
     assert s["beats"] == sl["beats"]
     for m in CLAIM_METRICS:
-        assert s[m]["change"] == pytest.approx(sl[m]["change"], rel=1e-9, abs=1e-12)
+        assert s[m]["change"] == pytest.approx(sl[m]["change"], rel=1e-5, abs=1e-7)

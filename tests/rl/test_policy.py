@@ -99,9 +99,12 @@ def test_shipped_policy_gives_finite_in_bounds_actions():
     d = default_policy_dir()
     if not d.is_dir():
         pytest.skip("no shipped policy")
+    from sitl_bridge.builders import make_controller
     from sitl_bridge.config import load_scenario
 
-    sched = load_scheduler(None, load_scenario("paper-step"))
+    sc = load_scenario("paper-step")
+    sched = load_scheduler(None, sc)
+    make_controller(sc, "ddpg-adrc", sched)  # binds it: an "extended" actor reads the ESO state
     lo, hi = sched.actor.action_low, sched.actor.action_high
     rng = np.random.default_rng(0)
     for _ in range(200):
@@ -112,4 +115,4 @@ def test_shipped_policy_gives_finite_in_bounds_actions():
         for ax in sched.axes:
             assert np.all(np.isfinite(g[ax])) and lo[0] <= g[ax][0] <= hi[0] and lo[1] <= g[ax][1] <= hi[1]
     assert sched.fallback_count == 0
-    assert load_actor(d).n_obs in (2, 3)
+    assert load_actor(d).n_obs in (2, 3, 7)
