@@ -117,13 +117,10 @@ def _autopilot_echo(port: int, n: int) -> None:
     link = Link(f"udpout:127.0.0.1:{port}", 1, 1)
     link.send(wire.heartbeat(2, 8, 0, 0, 4))  # hello
     answered = 0
-    buf = bytearray(2048)
     while answered < n:
-        got = link.recv_into(buf, 1.0)
-        if got <= 0:
-            continue
-        pair = wire.unpack_state_datagram(buf, got)
+        pair = link.recv_hil(1.0, wire.unpack_state_datagram, 2)
         if pair is None:
+            link.take_backlog()
             continue
         st = codec.decode_state_values(*pair)
         link.send_packed(wire.pack_actuators(pair[0][0], (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
@@ -148,19 +145,17 @@ def transport_lockstep(n: int) -> float:
             link.poll(0.1)
         base = VehicleState(0.0, 1.0, 2.0, -10.0, 0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03,
                             0.0, 0.0, -9.8, 528.0, 528.0, 528.0, 528.0, 10.0)  # fmt: skip
-        buf = bytearray(2048)
         t0 = time.perf_counter()
         for k in range(n):
             st = base._replace(t_s=k * 1e-3)
             t_us = codec.s_to_us(st.t_s)
             link.send_packed(wire.pack_state(st, link.next_seq(2), 1, 51), 2)
             while True:
-                got = link.recv_into(buf, 1.0)
-                if got > 0:
-                    act = wire.unpack_actuators_datagram(buf, got)
-                    if act is not None and act[0] == t_us:
-                        codec.decode_actuator_values(act)
-                        break
+                act = link.recv_hil(1.0, wire.unpack_actuators_datagram, 1)
+                if act is not None and act[0] == t_us:
+                    codec.decode_actuator_values(act)
+                    break
+                link.take_backlog()
         dt = time.perf_counter() - t0
         p.join(5)
         link.close()

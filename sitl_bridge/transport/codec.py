@@ -184,6 +184,7 @@ class StateFields(NamedTuple):
 
 _F32X16 = struct.Struct("<16f")
 _new_tuple = tuple.__new__
+_sqrt, _isfinite, _atan2, _asin = math.sqrt, math.isfinite, math.atan2, math.asin
 
 
 def state_fields(state: VehicleState, home: Home = HOME) -> StateFields:
@@ -293,13 +294,21 @@ def decode_state_values(hsq: tuple, sensor: tuple, home: Home = HOME) -> Vehicle
     """
     (t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz) = hsq[:14]
     alt_m = alt_mm * 1e-3 - home.alt_m
-    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
+    # quat_to_euler, written out (same operations)
+    n = _sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if n == 0.0 or not _isfinite(n):
+        quat_to_euler(qw, qx, qy, qz)  # raises with its message
+    w, i, j, k = qw / n, qx / n, qy / n, qz / n
+    s = 2.0 * (w * j - k * i)
     nan = math.nan
     return _new_tuple(VehicleState, (
         t_us * 1e-6, (lat_e7 * 1e-7 - home.lat_deg) * home.north_m_per_deg,
         (lon_e7 * 1e-7 - home.lon_deg) * home.east_m_per_deg, -alt_m,
-        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz, roll, pitch, yaw, p, q, r,
-        sensor[1], sensor[2], sensor[3], nan, nan, nan, nan, alt_m,
+        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz,
+        _atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
+        _asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
+        _atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
+        p, q, r, sensor[1], sensor[2], sensor[3], nan, nan, nan, nan, alt_m,
     ))  # fmt: skip
 
 
