@@ -1,12 +1,16 @@
-"""MAVLink links: a thin, never-crashing wrapper around ``mavutil.mavlink_connection``.
+"""MAVLink links: never-crashing endpoints on plain UDP sockets (TCP through ``mavutil``).
 
 * Connection strings ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT`` (and the rest
   of what pymavlink accepts); a missing host means 127.0.0.1 (``udpin::4560`` or
-  ``udpin:4560``).
+  ``udpin:4560``). UDP links own their socket (no ``mavutil`` connection object); TCP links
+  go through ``mavutil.mavlink_connection``.
 * :meth:`Link.poll` is non-blocking (or waits up to a timeout with ``select``), reads every
   pending datagram and returns the good messages. Garbage, bad CRC, unknown message ids and
   messages addressed to another system/component are counted in :attr:`Link.stats` and
   dropped. Socket errors are logged and counted, never raised.
+* :meth:`Link.recv_hil` is the lockstep's receive: one blocking read with a receive timeout,
+  and the lean decoding of :mod:`~sitl_bridge.transport.wire` for the one datagram shape the
+  loop expects; anything else goes through the same checks as :meth:`Link.poll`.
 * Optional telemetry log (``.tlog``): each packet, sent or received, preceded by an 8-byte
   big-endian wall-clock timestamp in microseconds, which ``mavutil.mavlink_connection(path)``
   reads back. It is flushed at least every :data:`TLOG_FLUSH_S` of wall time, so a killed
@@ -88,9 +92,7 @@ def parse_url(url: str) -> tuple[str, str, int]:
     norm = normalize_url(url)
     parts = norm.split(":")
     if len(parts) != 3 or parts[0] not in SCHEMES:
-        raise LinkError(
-            f"bad MAVLink address {url!r}: expected SCHEME:HOST:PORT with SCHEME one of {', '.join(SCHEMES)}"
-        )
+        raise LinkError(f"bad MAVLink address {url!r}: expected SCHEME:HOST:PORT with SCHEME one of {', '.join(SCHEMES)}")
     scheme, host, port_text = parts
     if host == "localhost":
         host = DEFAULT_HOST
@@ -367,9 +369,7 @@ class Link:
         scheme, host, port = parse_url(url)
         if not is_loopback(host):
             if not allow_remote:
-                raise LinkError(
-                    f"{url}: {host} is not a loopback address; pass --allow-remote to expose the link to other hosts"
-                )
+                raise LinkError(f"{url}: {host} is not a loopback address; pass --allow-remote to expose the link to other hosts")
             if signing_key is None:
                 log.warning("link %s is reachable from other hosts and NOT signed: anyone there can command the vehicle", url)
         self.scheme = "udpin" if scheme == "udp" else scheme

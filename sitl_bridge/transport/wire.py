@@ -397,7 +397,6 @@ def fields_to_messages(f: codec.StateFields) -> tuple[Any, Any]:
     return hsq, sensor
 
 
-
 def encode_actuators(time_usec: int, motor_rad_s: tuple[float, ...], armed: bool, lockstep: bool = True) -> Any:
     """Rotor commands -> HIL_ACTUATOR_CONTROLS answering the state of ``time_usec``."""
     controls, mode, flags = codec.actuator_fields(motor_rad_s, armed, lockstep)
@@ -448,7 +447,6 @@ def encode_attitude_target_set(sp: AttitudeSetpoint, time_boot_ms: int, target_s
     )
 
 
-
 def encode_attitude_target(sp: AttitudeSetpoint, time_boot_ms: int) -> Any:
     """Setpoint in use -> ATTITUDE_TARGET."""
     q = euler_to_quat(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
@@ -458,9 +456,6 @@ def encode_attitude_target(sp: AttitudeSetpoint, time_boot_ms: int) -> Any:
     return _mav.MAVLink_attitude_target_message(
         time_boot_ms & 0xFFFFFFFF, mask, list(q), 0.0, 0.0, 0.0, 0.0 if sp.thrust is None else sp.thrust
     )
-
-
-
 
 
 def encode_attitude(state: VehicleState, time_boot_ms: int) -> Any:

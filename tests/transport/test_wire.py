@@ -114,8 +114,19 @@ def test_lean_paths_refuse_anything_else() -> None:
     hsq_len = good[1] + 12
     act = wire.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
     hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
-    for data in (good[:hsq_len], good[hsq_len:], good + hb, good[:-1], good[:-1] + bytes([good[-1] ^ 1]),
-                 good[hsq_len:] + good[:hsq_len], bytes([good[0], good[1], 1]) + good[3:], act, hb, b"", b"\xfd" * 40):
+    for data in (
+        good[:hsq_len],
+        good[hsq_len:],
+        good + hb,
+        good[:-1],
+        good[:-1] + bytes([good[-1] ^ 1]),
+        good[hsq_len:] + good[:hsq_len],
+        bytes([good[0], good[1], 1]) + good[3:],
+        act,
+        hb,
+        b"",
+        b"\xfd" * 40,
+    ):
         assert wire.unpack_state_datagram(data) is None
     for data in (act + act, act[:-1], act[:-1] + bytes([act[-1] ^ 1]), good, hb, b"", act[:5]):
         assert wire.unpack_actuators_datagram(data) is None
