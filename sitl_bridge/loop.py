@@ -31,7 +31,7 @@ from sitl_bridge.core.controller import AttitudeController
 from sitl_bridge.core.frames import quat_to_euler
 from sitl_bridge.core.profiles import command_table, hold, torque_table
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
-from sitl_bridge.results import Recorder, RunResult, result_from_trace
+from sitl_bridge.results import _RAW, Recorder, RunResult, result_from_trace
 from sitl_bridge.sim.fdm import FT_TO_M, QuadrotorFDM
 from sitl_bridge.sim.sensors import HOME, Home
 from sitl_bridge.transport.codec import (
@@ -61,7 +61,8 @@ def _runs(rows: np.ndarray) -> tuple[np.ndarray, list[int]]:
 def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[[tuple], tuple]:
     """``quantize_motors``, ``fdm.advance`` and ``quantize_state`` of the new state in one call.
 
-    Returns ``advance(motor_rad_s) -> (motors, state, observed)``: the rotor commands the FDM
+    Returns ``advance(motor_rad_s) -> (motors, state, observed)`` (``motor_rad_s`` four
+    rotor speed commands, rad/s, as :class:`ControlOutput` has them): the rotor commands the FDM
     got (:func:`~sitl_bridge.transport.codec.quantize_motors`), the true state after
     ``n_sub`` physics steps (:meth:`QuadrotorFDM.state`) and what the controller sees of it
     (:func:`~sitl_bridge.transport.codec.quantize_state`). The three are written out here
@@ -88,7 +89,7 @@ def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[
 
     def advance(motor_rad_s: tuple) -> tuple:
         # codec.quantize_motors
-        w1, w2, w3, w4 = motor_rad_s[:4]
+        w1, w2, w3, w4 = motor_rad_s
         c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
         c1, c2, c3, c4 = unpack4(pack4(
             (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
@@ -96,17 +97,15 @@ def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[
             (c3 if c3 < 1.0 else 1.0) if c3 > 0.0 else 0.0,
             (c4 if c4 < 1.0 else 1.0) if c4 > 0.0 else 0.0,
         ))  # fmt: skip
-        motors = (
-            (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
-            (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
-            (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
-            (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
-        )
+        c1 = (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0
+        c2 = (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0
+        c3 = (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0
+        c4 = (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0
         # QuadrotorFDM.advance
-        s1(motors[0])
-        s2(motors[1])
-        s3(motors[2])
-        s4(motors[3])
+        s1(c1)
+        s2(c2)
+        s3(c3)
+        s4(c4)
         for _ in steps:
             run()
         # QuadrotorFDM.state
@@ -159,7 +158,7 @@ def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[
             atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
             p, q, r, ax, ay, az, nan, nan, nan, nan, alt,
         ))  # fmt: skip
-        return motors, state, observed
+        return (c1, c2, c3, c4), state, observed
 
     return advance
 
@@ -458,6 +457,9 @@ class ScenarioLoop:
         stage = self.simulator_stage
         setpoints, torques = self._setpoints, self._torques
         observe, actuate, update = self.observe, self.actuate, self.controller.update
+        ctrl = self.controller
+        if type(ctrl) is AttitudeController and "update" not in vars(ctrl) and ctrl._flat_adrc:
+            update = ctrl._update_adrc  # what update() calls (one call less)
         advance, set_torque = self.fdm.advance, self.fdm.set_disturbance_torque
         record = recorder.record if recorder is not None else None
         lim, n_sub = stage.limit_rad, self._n_sub
@@ -476,6 +478,10 @@ class ScenarioLoop:
             if fused:  # the default: the codec's rounding both ways, fused with the FDM I/O
                 adv = fused_advance(fdm, n_sub)
                 observed = cached if state is cached_of else observe(state)
+                buf = None
+                if recorder is not None and type(recorder) is Recorder:
+                    # Recorder.record written out
+                    buf, pack = recorder._buf, _RAW.pack
                 for k in range(k0, k0 + n):
                     sp = setpoints[k]
                     tq = torques[k]
@@ -486,12 +492,18 @@ class ScenarioLoop:
                             if record is not None:
                                 record(state, sp, out, actuate(out[0]), tq)
                             return reason
-                    if tq != last_tq:
+                    if tq is not last_tq and tq != last_tq:
                         set_torque(*tq)
                         stage._last_torque = last_tq = tq
                     motors, new_state, observed = adv(out[0])
                     if record is not None:
-                        record(state, sp, out, motors, tq)
+                        if buf is not None:
+                            buf += pack(*state, sp[0], sp[1], sp[2], *motors, out[1], out[2], out[3], out[4],
+                                        *out[5], *out[6], *out[7], *tq)  # fmt: skip
+                            if len(buf) >= recorder._check_at:
+                                recorder._tick()
+                        else:
+                            record(state, sp, out, motors, tq)
                     state = new_state
                     k_next = k + 1
                 self._observed, self._observed_of = observed, state

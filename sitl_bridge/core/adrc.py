@@ -221,6 +221,8 @@ class AdrcAxis:
             raise ValueError(f"ADRC w_c must be finite and > 0, got {wc_rad_s}")
         self.b = b
         self.wc_rad_s = wc_rad_s
+        self._wc2 = wc_rad_s * wc_rad_s  # the PD law's w_c^2 and 2 w_c, computed once
+        self._2wc = 2.0 * wc_rad_s
 
     def set_td_bandwidth(self, wn_rad_s: float) -> None:
         """Change the TD natural frequency, keeping its state."""
@@ -287,7 +289,7 @@ class AdrcAxis:
             r = r_new
         else:
             r, rdot = command, 0.0
-        u = (wc * wc * (r - z1) + 2.0 * wc * (rdot - z2) - z3) / b
+        u = (self._wc2 * (r - z1) + self._2wc * (rdot - z2) - z3) / b  # wc * wc, 2.0 * wc
         self.u = u
         self._bu_prev = b * u
         return u

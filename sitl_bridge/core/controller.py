@@ -17,11 +17,14 @@ from sitl_bridge.core.altitude import AltitudeGains, AltitudeHold
 from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.mixer import Mixer
 from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RATE, DEFAULT_R, MpcAxis, input_limits
-from sitl_bridge.core.params import NOMINAL, QuadrotorParams
+from sitl_bridge.core.params import G_M_S2, NOMINAL, QuadrotorParams
 from sitl_bridge.core.pid import PidAxis, PidGains
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 
 _new_tuple = tuple.__new__
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+fmod, cos, sqrt = math.fmod, math.cos, math.sqrt
 
 #: Fixed-gain ADRC of the paper (w_c = 22.2 rad/s; b 12..15 for roll/pitch).
 PAPER_WC_RAD_S = 22.2
@@ -189,6 +192,19 @@ class AttitudeController:
         self.mixer = Mixer(params)
         self.altitude = AltitudeHold(params.mass_kg, dt_s, spec.altitude)
         self.saturation_count = 0
+        # The ADRC step written out (update_adrc): the three axes with the TD on and only
+        # yaw wrapping, as built above.
+        self._flat_adrc = (
+            self.is_adrc
+            and all(ax.use_td for ax in self.axes)
+            and [ax.wrap for ax in self.axes]
+            == [
+                False,
+                False,
+                True,
+            ]
+        )
+        self._hh = 0.5 * dt_s * dt_s
 
     @property
     def name(self) -> str:
@@ -219,8 +235,10 @@ class AttitudeController:
 
         Plain floats throughout (the fields used are read once, the mixer returns a flat tuple,
         the ADRC's applied control is stored directly, no NamedTuple is built but the result):
-        this runs every step.
+        this runs every step. The ADRC controllers take :meth:`_update_adrc`.
         """
+        if self._flat_adrc:
+            return self._update_adrc(state, sp)
         roll, pitch, yaw, alt, vd = state.roll_rad, state.pitch_rad, state.yaw_rad, state.alt_m, state.vd_m_s
         cmd_r, cmd_p, cmd_y, thrust_frac = sp
         ax_r, ax_p, ax_y = self.axes
@@ -266,4 +284,174 @@ class AttitudeController:
         return _new_tuple(ControlOutput, (
             (w1, w2, w3, w4), thrust_n, u_r, u_p, u_y,
             (b_r, b_p, b_y), (ax_r.wc_rad_s, ax_p.wc_rad_s, ax_y.wc_rad_s), z3,
+        ))  # fmt: skip
+
+    def _update_adrc(self, state: VehicleState, sp: AttitudeSetpoint) -> ControlOutput:
+        """:meth:`update` of the ADRC controllers with every call written out.
+
+        :meth:`AdrcAxis.update` three times (yaw wrapping), :meth:`AltitudeHold.update`,
+        :meth:`Mixer.mix_flat` and :meth:`AdrcAxis.set_applied`, the same operations in the
+        same order on the same objects' state (so the numbers are the same bit for bit, as
+        the reference traces and the tests of each part check): this runs every step.
+        """
+        (_, _, _, _, _, _, vd, _, _, _, _, roll, pitch, yaw, _, _, _, _, _, _, _, _, _, _, alt) = state
+        cmd_r, cmd_p, cmd_y, thrust_frac = sp
+        ax_r, ax_p, ax_y = self.axes
+        if self.scheduler is not None:
+            g_r, g_p, g_y = self.scheduler.gains((cmd_r, cmd_p, cmd_y), (cmd_r - roll, cmd_p - pitch, wrap_pi(cmd_y - yaw)))
+            # Unchanged gains (a held action) need no new validation.
+            if g_r is not None and (g_r[0] != ax_r.b or g_r[1] != ax_r.wc_rad_s):
+                ax_r.set_gains(g_r[0], g_r[1])
+            if g_p is not None and (g_p[0] != ax_p.b or g_p[1] != ax_p.wc_rad_s):
+                ax_p.set_gains(g_p[0], g_p[1])
+            if g_y is not None and (g_y[0] != ax_y.b or g_y[1] != ax_y.wc_rad_s):
+                ax_y.set_gains(g_y[0], g_y[1])
+        h, hh = self.dt_s, self._hh
+        # roll: AdrcAxis.update(cmd_r, roll)
+        wc_r, b_r, eso = ax_r.wc_rad_s, ax_r.b, ax_r.eso
+        wo = ax_r.wo_ratio * wc_r
+        if wo != eso._wo:
+            eso.set_bandwidth(wo)
+        z3 = eso.z3
+        z2 = eso.z2
+        acc = z3 + ax_r._bu_prev
+        z1 = eso.z1 + h * z2 + hh * acc
+        z2 = z2 + h * acc
+        err = roll - z1
+        eso.z1 = z1 = z1 + eso._l1 * err
+        eso.z2 = z2 = z2 + eso._l2 * err
+        eso.z3 = z3_r = z3 + eso._l3 * err
+        td = ax_r.td
+        r, rdot = td.r, td.rdot
+        td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * cmd_r
+        td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * cmd_r
+        ur = (ax_r._wc2 * (r_new - z1) + ax_r._2wc * (rdot - z2) - z3_r) / b_r
+        # pitch: AdrcAxis.update(cmd_p, pitch)
+        wc_p, b_p, eso = ax_p.wc_rad_s, ax_p.b, ax_p.eso
+        wo = ax_p.wo_ratio * wc_p
+        if wo != eso._wo:
+            eso.set_bandwidth(wo)
+        z3 = eso.z3
+        z2 = eso.z2
+        acc = z3 + ax_p._bu_prev
+        z1 = eso.z1 + h * z2 + hh * acc
+        z2 = z2 + h * acc
+        err = pitch - z1
+        eso.z1 = z1 = z1 + eso._l1 * err
+        eso.z2 = z2 = z2 + eso._l2 * err
+        eso.z3 = z3_p = z3 + eso._l3 * err
+        td = ax_p.td
+        r, rdot = td.r, td.rdot
+        td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * cmd_p
+        td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * cmd_p
+        up = (ax_p._wc2 * (r_new - z1) + ax_p._2wc * (rdot - z2) - z3_p) / b_p
+        # yaw: AdrcAxis.update(cmd_y, yaw), wrapped
+        a = fmod(yaw - ax_y._y_meas_prev + _PI, _TWO_PI)
+        if a <= 0.0:
+            a += _TWO_PI
+        y_cont = ax_y._y_cont + (a - _PI)
+        ax_y._y_meas_prev = yaw
+        ax_y._y_cont = y_cont
+        a = fmod(cmd_y - yaw + _PI, _TWO_PI)
+        if a <= 0.0:
+            a += _TWO_PI
+        command = y_cont + (a - _PI)
+        wc_y, b_y, eso = ax_y.wc_rad_s, ax_y.b, ax_y.eso
+        wo = ax_y.wo_ratio * wc_y
+        if wo != eso._wo:
+            eso.set_bandwidth(wo)
+        z3 = eso.z3
+        z2 = eso.z2
+        acc = z3 + ax_y._bu_prev
+        z1 = eso.z1 + h * z2 + hh * acc
+        z2 = z2 + h * acc
+        err = y_cont - z1
+        eso.z1 = z1 = z1 + eso._l1 * err
+        eso.z2 = z2 = z2 + eso._l2 * err
+        eso.z3 = z3_y = z3 + eso._l3 * err
+        td = ax_y.td
+        r, rdot = td.r, td.rdot
+        td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * command
+        td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * command
+        uy = (ax_y._wc2 * (r_new - z1) + ax_y._2wc * (rdot - z2) - z3_y) / b_y
+        mixer = self.mixer
+        fmin, fmax = mixer.f_min_n, mixer.f_max_n
+        if thrust_frac is None:
+            # AltitudeHold.update(alt, -vd, roll, pitch)
+            al = self.altitude
+            climb = -vd
+            err = al.alt_ref_m - alt
+            i = al.integral_m_s2 + al._ki_dt * err
+            lim = al._i_lim
+            if i > lim:
+                i = lim
+            elif i < -lim:
+                i = -lim
+            al.integral_m_s2 = i
+            acc = al._kp * err - al._kd * climb + i
+            tilt = cos(roll) * cos(pitch)
+            comp = 1.0 / tilt if tilt * al._max_comp > 1.0 else al._max_comp
+            thrust = al.mass_kg * (G_M_S2 + acc) * comp
+            if not thrust > 0.0:
+                thrust = 0.0
+        else:
+            thrust = 4.0 * fmax * min(1.0, max(0.0, thrust_frac))
+        # Mixer.mix_flat(thrust, ur, up, uy)
+        qr, qp = 0.25 * ur, 0.25 * up
+        a3 = qr + qp
+        a4 = qp - qr
+        half = mixer._half
+        m = abs(a3)
+        m4 = abs(a4)
+        if not m > m4:
+            m = m4
+        saturated = False
+        if m > half:
+            k = half / m
+            a3 *= k
+            a4 *= k
+            m = half
+            saturated = True
+        c = 0.25 * thrust
+        if c < fmin + m:
+            c, saturated = fmin + m, True
+        elif c > fmax - m:
+            c, saturated = fmax - m, True
+        b1, b2, b3, b4 = c - a3, c - a4, c + a3, c + a4
+        y = 0.25 * uy * mixer._ct_over_cm
+        if y != 0.0:
+            if y > 0.0:
+                room, r2, r3, r4 = fmax - b2, fmax - b4, b1 - fmin, b3 - fmin
+            else:
+                room, r2, r3, r4 = b2 - fmin, b4 - fmin, fmax - b1, fmax - b3
+            if r2 < room:
+                room = r2
+            if r3 < room:
+                room = r3
+            if r4 < room:
+                room = r4
+            if abs(y) > room:
+                y = (room if room > 0.0 else 0.0) * (1.0 if y > 0.0 else -1.0)
+                saturated = True
+        f1, f2, f3, f4 = b1 - y, b2 + y, b3 - y, b4 + y
+        f1 = fmin if f1 < fmin else (fmax if f1 > fmax else f1)
+        f2 = fmin if f2 < fmin else (fmax if f2 > fmax else f2)
+        f3 = fmin if f3 < fmin else (fmax if f3 > fmax else f3)
+        f4 = fmin if f4 < fmin else (fmax if f4 > fmax else f4)
+        ict = mixer._inv_ct
+        u_r = (f2 + f3) - (f1 + f4)
+        u_p = (f3 + f4) - (f1 + f2)
+        u_y = mixer._cm_over_ct * (f2 + f4 - f1 - f3)
+        if saturated:
+            self.saturation_count += 1
+        # AdrcAxis.set_applied per axis
+        ax_r.u = u_r
+        ax_r._bu_prev = b_r * u_r
+        ax_p.u = u_p
+        ax_p._bu_prev = b_p * u_p
+        ax_y.u = u_y
+        ax_y._bu_prev = b_y * u_y
+        return _new_tuple(ControlOutput, (
+            (sqrt(f1 * ict), sqrt(f2 * ict), sqrt(f3 * ict), sqrt(f4 * ict)), f1 + f2 + f3 + f4, u_r, u_p, u_y,
+            (b_r, b_p, b_y), (wc_r, wc_p, wc_y), (z3_r, z3_p, z3_y),
         ))  # fmt: skip

@@ -54,6 +54,7 @@ class Mixer:
         self._inv_ct = 1.0 / self.ct
         self._ct_over_cm = self.ct / self.cm
         self._cm_over_ct = self.cm / self.ct
+        self._half = 0.5 * (self.f_max_n - self.f_min_n)
 
     def mix(self, thrust_n: float, u_roll_n: float, u_pitch_n: float, u_yaw_nm: float) -> MixerOutput:
         """Allocate; all inputs finite. Returns the rotor commands and what they apply."""
@@ -72,7 +73,7 @@ class Mixer:
         # roll/pitch part per rotor: a1 = -a3, a2 = -a4
         a3 = qr + qp
         a4 = qp - qr
-        half = 0.5 * (fmax - fmin)
+        half = self._half  # 0.5 * (fmax - fmin)
         m = abs(a3)
         m4 = abs(a4)
         if not m > m4:  # m = max(|a3|, |a4|): the spread is 2 m
