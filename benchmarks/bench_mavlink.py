@@ -20,7 +20,7 @@ Then:
 
 Other programs (training, evaluation) may load the CPUs: every figure is the best of
 ``--repeats`` interleaved rounds, and the lockstep's ratio to the floor is taken within each
-round (the best ratio is printed, with the median). Also the cost per step of streaming the
+round too (its median is printed beside the ratio of the bests). Also the cost per step of streaming the
 record to disk as the run goes (rows to a RowLog every 0.25 s, tlog flushed every 0.25 s)
 against recording in memory only.
 
@@ -260,8 +260,9 @@ def main() -> None:
     print(_row("floor: ping-pong + JSBSim run(), 1 CPU", figs["ppj"]))
     print(_row("ping-pong across 2 CPUs", figs["ppx"]))
     print(_row("transport lockstep (HIL, no physics)", figs["tl"]))
+    ratio = min(figs["ppj"]) / min(figs["fl"])
     print(_row(f"full lockstep ({args.scenario}, {args.controller or 'default'})", figs["fl"],
-               f"  = {max(ratios):.2f} of the floor (median {statistics.median(ratios):.2f})"))  # fmt: skip
+               f"  = {ratio:.2f} of the floor (best/best; per round, median {statistics.median(ratios):.2f})"))  # fmt: skip
     print("target (issue 12): full lockstep >= 15x real time (<= 66.7 us a step)")
 
 

@@ -181,6 +181,20 @@ _ROTOR_MAX = codec.ROTOR_MAX_RAD_S
 _FLAG_LOCKSTEP = codec.FLAG_LOCKSTEP
 _MODE_DISARMED = codec.MODE_FLAG_CUSTOM_MODE_ENABLED | codec.MODE_FLAG_HIL_ENABLED
 _MODE_ARMED = _MODE_DISARMED | codec.MODE_FLAG_SAFETY_ARMED
+_CRC_PACK = _CRC.pack
+# Whole frames (header + payload, CRC apart) in one struct where the payload length is known:
+# HIL_ACTUATOR_CONTROLS ends in ``mode``, never 0 (MAVLink 2 cuts trailing zero bytes only);
+# HIL_SENSOR ends in fields_updated (0x1FFF: its two high bytes and ``id`` are cut);
+# HIL_STATE_QUATERNION when zacc's high byte is not 0.
+assert _MODE_DISARMED & 0xFF and _MODE_ARMED & 0xFF
+assert _SENSOR_FIELDS >> 8 and not _SENSOR_FIELDS >> 16
+_HEADER_FMT = _HEADER.format
+_ACT_FRAME_PACK = struct.Struct(_HEADER_FMT + HIL_ACTUATOR_CONTROLS.unpacker.format[1:]).pack
+_HSQ_FRAME_PACK = struct.Struct(_HEADER_FMT + HIL_STATE_QUATERNION.unpacker.format[1:]).pack
+_SENSOR_FRAME_FMT = _HEADER_FMT + HIL_SENSOR.unpacker.format[1:]
+assert _SENSOR_FRAME_FMT.endswith("IB")
+_SENSOR_FRAME_PACK = struct.Struct(_SENSOR_FRAME_FMT[:-2] + "H").pack  # fields_updated's low 16 bits
+_SENSOR_PLEN = HIL_SENSOR.size - 3
 
 
 def frame(spec: _Spec, flat_values: tuple | list, seq: int, src_system: int, src_component: int) -> bytes:
@@ -338,22 +352,27 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
     x_ = az / _G * 1000.0
     gz = round(x_) if -32768.0 < x_ < 32767.0 else _clamp(x_, -32768, 32767)
     ias = round(gs) if 0.0 < gs < 65535.0 else _clamp(gs, 0, 65535)
-    hsq = _HSQ_PACK(
-        t_us, w, x, y, z, p, q, r,
-        round((home.lat_deg + north_m / home.north_m_per_deg) * 1e7),
-        round((home.lon_deg + east_m / home.east_m_per_deg) * 1e7),
-        round(alt_amsl_m * 1000.0), cvn, cve, cvd, ias, ias, gx, gy, gz,
-    ).rstrip(b"\0") or b"\0"  # fmt: skip
-    sensor = _SENSOR_PACK(
-        t_us, ax, ay, az, p, q, r, mx, my, mz, _isa_pressure_hpa(alt_amsl_m), 0.0, alt_amsl_m,
-        _isa_temperature_c(alt_amsl_m), _SENSOR_FIELDS, 0,
-    ).rstrip(b"\0") or b"\0"  # fmt: skip
-    h1 = _HEADER.pack(_MAGIC_V2, len(hsq), 0, 0, seq & 0xFF, src_system, src_component, _ID_HSQ, 0) + hsq
-    h2 = _HEADER.pack(_MAGIC_V2, len(sensor), 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0) + sensor
-    return (
-        h1 + _CRC.pack(_mcrf4xx(h1[1:] + _EXTRA_HSQ, 0xFFFF))
-        + h2 + _CRC.pack(_mcrf4xx(h2[1:] + _EXTRA_SENSOR, 0xFFFF))
+    lat_e7 = round((home.lat_deg + north_m / home.north_m_per_deg) * 1e7)
+    lon_e7 = round((home.lon_deg + east_m / home.east_m_per_deg) * 1e7)
+    alt_mm = round(alt_amsl_m * 1000.0)
+    pres, temp = _isa_pressure_hpa(alt_amsl_m), _isa_temperature_c(alt_amsl_m)
+    seq1 = seq & 0xFF
+    if not 0 <= gz <= 255:
+        # The payload's last byte (zacc's high byte) is not zero: the whole payload goes out, and
+        # both frames are one struct each (HIL_SENSOR always ends in fields_updated's 0x1F).
+        f1 = _HSQ_FRAME_PACK(
+            _MAGIC_V2, _HSQ_SIZE, 0, 0, seq1, src_system, src_component, _ID_HSQ, 0,
+            t_us, w, x, y, z, p, q, r, lat_e7, lon_e7, alt_mm, cvn, cve, cvd, ias, ias, gx, gy, gz,
+        )  # fmt: skip
+    else:
+        hsq = _HSQ_PACK(t_us, w, x, y, z, p, q, r, lat_e7, lon_e7, alt_mm, cvn, cve, cvd, ias, ias, gx, gy, gz)
+        hsq = hsq.rstrip(b"\0") or b"\0"
+        f1 = _HEADER.pack(_MAGIC_V2, len(hsq), 0, 0, seq1, src_system, src_component, _ID_HSQ, 0) + hsq
+    f2 = _SENSOR_FRAME_PACK(
+        _MAGIC_V2, _SENSOR_PLEN, 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
+        t_us, ax, ay, az, p, q, r, mx, my, mz, pres, 0.0, alt_amsl_m, temp, _SENSOR_FIELDS,
     )  # fmt: skip
+    return f1 + _CRC_PACK(_mcrf4xx(f1[1:] + _EXTRA_HSQ, 0xFFFF)) + f2 + _CRC_PACK(_mcrf4xx(f2[1:] + _EXTRA_SENSOR, 0xFFFF))
 
 
 def fields_to_messages(f: codec.StateFields) -> tuple[Any, Any]:
@@ -420,7 +439,8 @@ def pack_actuators(
     w1, w2, w3, w4 = motor_rad_s[:4]
     m = _ROTOR_MAX
     c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
-    payload = _ACT_PACK(
+    body = _ACT_FRAME_PACK(
+        _MAGIC_V2, _ACT_SIZE, 0, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0,
         time_usec, _FLAG_LOCKSTEP if lockstep else 0,
         (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
         (c2 if c2 < 1.0 else 1.0) if c2 > 0.0 else 0.0,
@@ -428,9 +448,8 @@ def pack_actuators(
         (c4 if c4 < 1.0 else 1.0) if c4 > 0.0 else 0.0,
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         _MODE_ARMED if armed else _MODE_DISARMED,
-    ).rstrip(b"\0") or b"\0"  # fmt: skip
-    body = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0) + payload
-    return body + _CRC.pack(_mcrf4xx(body[1:] + _EXTRA_ACT, 0xFFFF))
+    )  # fmt: skip
+    return body + _CRC_PACK(_mcrf4xx(body[1:] + _EXTRA_ACT, 0xFFFF))
 
 
 def encode_attitude_target_set(sp: AttitudeSetpoint, time_boot_ms: int, target_system: int = 1, target_component: int = 1) -> Any:
