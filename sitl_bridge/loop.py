@@ -86,6 +86,7 @@ def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[
     new = _new_tuple
     vs = VehicleState
     steps = range(n_sub)
+    one = n_sub == 1
 
     def advance(motor_rad_s: tuple) -> tuple:
         # codec.quantize_motors
@@ -106,8 +107,11 @@ def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[
         s2(c2)
         s3(c3)
         s4(c4)
-        for _ in steps:
+        if one:
             run()
+        else:
+            for _ in steps:
+                run()
         # QuadrotorFDM.state
         t, n_ft, e_ft, h_ft, vn, ve, vd = g_t(), g_n(), g_e(), g_h(), g_vn(), g_ve(), g_vd()
         phi, theta, psi, p, q, r = g_phi(), g_theta(), g_psi(), g_p(), g_q(), g_r()
@@ -210,11 +214,21 @@ class ScenarioTables:
         starts, counts = _runs(tq)
         tqs = map(tuple, tq[starts].tolist())
         object.__setattr__(self, "_torques", tuple(chain.from_iterable(map(repeat, tqs, counts))))
+        # (roll, pitch, yaw command, torque x, y, z) a step, for the trace rows
+        both = np.hstack([self.commands_rad.reshape(n, 3), tq])
+        starts, counts = _runs(both)
+        rows6 = map(tuple, both[starts].tolist())
+        object.__setattr__(self, "_inputs", tuple(chain.from_iterable(map(repeat, rows6, counts))))
 
     @property
     def setpoints(self) -> tuple[AttitudeSetpoint, ...]:
         """Every control step's setpoint (Python floats), indexed by step."""
         return self._setpoints
+
+    @property
+    def inputs(self) -> tuple[tuple[float, ...], ...]:
+        """Every control step's (roll, pitch, yaw command, disturbance x, y, z) as one tuple."""
+        return self._inputs
 
     def setpoint(self, k: int) -> AttitudeSetpoint:
         """The setpoint at control step k."""
@@ -480,8 +494,9 @@ class ScenarioLoop:
                 observed = cached if state is cached_of else observe(state)
                 buf = None
                 if recorder is not None and type(recorder) is Recorder:
-                    # Recorder.record written out
-                    buf, pack = recorder._buf, _RAW.pack
+                    # Recorder.record written out; Recorder._tick when its check is due
+                    buf, pack, inputs = recorder._buf, _RAW.pack, self.tables.inputs
+                    due = max(1, -((len(buf) - recorder._check_at) // _RAW.size))
                 for k in range(k0, k0 + n):
                     sp = setpoints[k]
                     tq = torques[k]
@@ -498,10 +513,13 @@ class ScenarioLoop:
                     motors, new_state, observed = adv(out[0])
                     if record is not None:
                         if buf is not None:
-                            buf += pack(*state, sp[0], sp[1], sp[2], *motors, out[1], out[2], out[3], out[4],
-                                        *out[5], *out[6], *out[7], *tq)  # fmt: skip
-                            if len(buf) >= recorder._check_at:
-                                recorder._tick()
+                            buf += pack(*state, *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7],
+                                        *inputs[k])  # fmt: skip
+                            due -= 1
+                            if not due:
+                                if len(buf) >= recorder._check_at:
+                                    recorder._tick()
+                                due = max(1, -((len(buf) - recorder._check_at) // _RAW.size))
                         else:
                             record(state, sp, out, motors, tq)
                     state = new_state

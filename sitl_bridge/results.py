@@ -140,18 +140,19 @@ def read_rows(path: str | Path, start_row: int = 0) -> np.ndarray:
 
 
 #: Fields of one recorded row as :class:`Recorder` packs it (the objects of a step laid end to
-#: end, no attribute read): the 25 of the VehicleState, the setpoint's three angles, the four
-#: rotor commands, the ControlOutput's thrust and u_roll, u_pitch, u_yaw, then b, wc and z3
-#: per axis, then the disturbance torque. :data:`_RAW_TO_TRACE` picks the trace columns.
+#: end, no attribute read): the 25 of the VehicleState, the four rotor commands, the
+#: ControlOutput's thrust and u_roll, u_pitch, u_yaw, then b, wc and z3 per axis, then the
+#: step's scenario inputs: the setpoint's three angles and the disturbance torque (the loop has
+#: them as one tuple a step, :attr:`sitl_bridge.loop.ScenarioTables.inputs`).
+#: :data:`_RAW_TO_TRACE` picks the trace columns.
 _RAW_FIELDS = (
     "t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "qw", "qx", "qy", "qz",
     "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s", "ax_m_s2", "ay_m_s2", "az_m_s2",
     "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s", "alt_m",
-    "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad",
     "motor1_cmd_rad_s", "motor2_cmd_rad_s", "motor3_cmd_rad_s", "motor4_cmd_rad_s",
     "thrust_n", "u_roll", "u_pitch", "u_yaw",
     "b_roll", "b_pitch", "b_yaw", "wc_roll", "wc_pitch", "wc_yaw", "z3_roll", "z3_pitch", "z3_yaw",
-    "dist_x_nm", "dist_y_nm", "dist_z_nm",
+    "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad", "dist_x_nm", "dist_y_nm", "dist_z_nm",
 )  # fmt: skip
 _N_RAW = len(_RAW_FIELDS)
 _RAW_TO_TRACE = np.array([_RAW_FIELDS.index(c) for c in TRACE_COLUMNS])
@@ -243,7 +244,7 @@ class Recorder:
     def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: tuple) -> None:
         """Append the whole row of one control step (the in-process loop)."""
         buf = self._buf
-        buf += _RAW.pack(*s, sp[0], sp[1], sp[2], *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], *dist)
+        buf += _RAW.pack(*s, *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], sp[0], sp[1], sp[2], *dist)
         if len(buf) >= self._check_at:
             self._tick()
 
@@ -251,7 +252,7 @@ class Recorder:
         """Append the simulator's part of a row (control columns NaN)."""
         buf = self._buf
         n = _NAN
-        buf += _RAW.pack(*s, n, n, n, *motors, *_NAN4, *_NAN3, *_NAN3, *_NAN3, *dist)
+        buf += _RAW.pack(*s, *motors, *_NAN4, *_NAN3, *_NAN3, *_NAN3, n, n, n, *dist)
         if len(buf) >= self._check_at:
             self._tick()
 
@@ -260,7 +261,7 @@ class Recorder:
         buf = self._buf
         n = _NAN
         buf += _RAW.pack(
-            t_s, *_NAN21, n, n, n, sp[0], sp[1], sp[2], *_NAN4, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], *_NAN3
+            t_s, *_NAN21, n, n, n, *_NAN4, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], sp[0], sp[1], sp[2], *_NAN3
         )
         if len(buf) >= self._check_at:
             self._tick()
