@@ -23,7 +23,7 @@ from collections.abc import Callable
 
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
-from sitl_bridge.loop import ScenarioLoop, run_inprocess
+from sitl_bridge.loop import ScenarioLoop, fused_advance, run_inprocess
 from sitl_bridge.results import Recorder
 from sitl_bridge.sim.fdm import QuadrotorFDM
 
@@ -58,8 +58,44 @@ def jsbsim_with_io(n: int) -> float:
     return dt
 
 
+def jsbsim_fused_io(n: int) -> float:
+    """Seconds for n steps of what ``fly`` does around JSBSim: rotor commands quantised and
+    written, run(), state read and quantised (:func:`~sitl_bridge.loop.fused_advance`)."""
+    fdm = QuadrotorFDM()
+    fdm.reset()
+    w = fdm.hover_rotor_rad_s
+    adv, m = fused_advance(fdm, 1), (w, w, w, w)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        adv(m)
+    dt = time.perf_counter() - t0
+    fdm.close()
+    return dt
+
+
+def fly(scenario: str, controller: str, n: int, record: bool) -> float:
+    """Seconds for n control steps of ``ScenarioLoop.fly`` (the loop of ``run``), repeated as needed."""
+    sc = load_scenario(scenario)
+    ctrl = resolve_controller(sc, controller, None)
+    lp = ScenarioLoop(sc, ctrl)
+    done = 0
+    t_total = 0.0
+    while done < n:
+        lp.reset()
+        if ctrl.scheduler is not None:
+            ctrl.scheduler.reset()
+        rec = Recorder() if record else None
+        m = min(n - done, lp.n_steps)
+        t0 = time.perf_counter()
+        lp.fly(m, rec)
+        t_total += time.perf_counter() - t0
+        done += m
+    lp.close()
+    return t_total
+
+
 def loop(scenario: str, controller: str, n: int, record: bool, quantize: bool) -> float:
-    """Seconds for n control steps of ``scenario`` (repeated as needed)."""
+    """Seconds for n ``ScenarioLoop.step`` calls of ``scenario`` (the gymnasium env's path), repeated as needed."""
     sc = load_scenario(scenario)
     ident = (lambda s: s) if not quantize else None
     act = (lambda m: m) if not quantize else None
@@ -116,10 +152,12 @@ def main() -> None:
     steps_cases: dict[str, Callable[[], float]] = {
         "bare JSBSim run()": lambda: bare_jsbsim(n),
         "JSBSim + the loop's property I/O (no controller)": lambda: jsbsim_with_io(n),
-        "loop: ADRC x3, exact state": lambda: loop(sc, "adrc", n, record=False, quantize=False),
-        "loop: ADRC x3, quantised state (no trace)": lambda: loop(sc, "adrc", n, record=False, quantize=True),
-        "loop: ADRC x3, quantised + trace": lambda: loop(sc, "adrc", n, record=True, quantize=True),
-        "loop: ddpg-adrc, quantised + trace": lambda: loop(sc, "ddpg-adrc", n, record=True, quantize=True),
+        "JSBSim + fused I/O and quantisation (fly's)": lambda: jsbsim_fused_io(n),
+        "step(): ADRC x3, exact state": lambda: loop(sc, "adrc", n, record=False, quantize=False),
+        "step(): ADRC x3, quantised + trace": lambda: loop(sc, "adrc", n, record=True, quantize=True),
+        "fly(): ADRC x3, quantised (no trace)": lambda: fly(sc, "adrc", n, record=False),
+        "fly(): ADRC x3, quantised + trace": lambda: fly(sc, "adrc", n, record=True),
+        "fly(): ddpg-adrc, quantised + trace": lambda: fly(sc, "ddpg-adrc", n, record=True),
     }
     runs = max(1, n // load_scenario(sc).n_control_steps)
     run_cases = {
@@ -142,6 +180,24 @@ def main() -> None:
         us = t * 1e6
         print(f"{k:<52} {us:>8.2f} {1.0 / t:>9.0f} {1e-3 / t:>11.1f} {base / t:>8.3f}")
         doc["cases"][k] = {"us_per_step": us, "x_realtime": 1e-3 / t, "vs_bare": base / t}
+    k_adrc, k_ddpg = f"run_inprocess {sc} adrc (= sitl-bridge run)", f"run_inprocess {sc} ddpg-adrc"
+    t_adrc, t_ddpg = best[k_adrc], best[k_ddpg]
+    print(
+        f"targets (issue 12): adrc {1e-3 / t_adrc:.1f}x (>= 80) and {base / t_adrc:.3f} of bare (>= 0.30); "
+        f"ddpg-adrc {1e-3 / t_ddpg:.1f}x (>= 60)"
+    )
+    parts = {
+        "JSBSim run()": base,
+        "rotor/state I/O + quantisation": best["JSBSim + fused I/O and quantisation (fly's)"] - base,
+        "controller + loop": best["fly(): ADRC x3, quantised (no trace)"] - best["JSBSim + fused I/O and quantisation (fly's)"],
+        "trace recording": best["fly(): ADRC x3, quantised + trace"] - best["fly(): ADRC x3, quantised (no trace)"],
+        "policy (ddpg-adrc over adrc)": best["fly(): ddpg-adrc, quantised + trace"] - best["fly(): ADRC x3, quantised + trace"],
+    }
+    print(
+        "breakdown of fly() a step (differences of the cases above): "
+        + ", ".join(f"{k} {v * 1e6:.2f} us" for k, v in parts.items())
+    )
+    doc["breakdown_us"] = {k: v * 1e6 for k, v in parts.items()}
     if not a.no_rss:
         with tempfile.TemporaryDirectory() as tmp:
             for ctrl in ("adrc", "ddpg-adrc"):

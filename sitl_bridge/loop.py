@@ -134,14 +134,15 @@ def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[
             t, north_m, east_m, -alt_m, vn, ve, vd, qw, qx, qy, qz, phi, theta, psi, p, q, r,
             ax, ay, az, w1, w2, w3, w4, alt_m,
         ))  # fmt: skip
-        # codec.quantize_state
+        # codec.quantize_state (float constants where it compares with ints: the same values, no
+        # int-float comparison)
         qw, qx, qy, qz, p, q, r, ax, ay, az = unpack10(pack10(qw, qx, qy, qz, p, q, r, ax, ay, az))
         x = vn * 100.0
-        vn = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+        vn = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
         x = ve * 100.0
-        ve = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+        ve = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
         x = vd * 100.0
-        vd = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+        vd = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
         x = (alt0 + alt_m) * 1000.0
         alt = ((x + big) - big if -lim < x < lim else round(x)) * 1e-3 - alt0
         x = t * 1e6

@@ -298,7 +298,10 @@ class AttitudeController:
         cmd_r, cmd_p, cmd_y, thrust_frac = sp
         ax_r, ax_p, ax_y = self.axes
         if self.scheduler is not None:
-            g_r, g_p, g_y = self.scheduler.gains((cmd_r, cmd_p, cmd_y), (cmd_r - roll, cmd_p - pitch, wrap_pi(cmd_y - yaw)))
+            a = fmod(cmd_y - yaw + _PI, _TWO_PI)  # core.frames.wrap_pi, written out
+            if a <= 0.0:
+                a += _TWO_PI
+            g_r, g_p, g_y = self.scheduler.gains((cmd_r, cmd_p, cmd_y), (cmd_r - roll, cmd_p - pitch, a - _PI))
             # Unchanged gains (a held action) need no new validation.
             if g_r is not None and (g_r[0] != ax_r.b or g_r[1] != ax_r.wc_rad_s):
                 ax_r.set_gains(g_r[0], g_r[1])
