@@ -555,13 +555,19 @@ class Link:
         not None) counts ``n_messages`` good messages and its decoding is returned. Any
         other datagram goes through the same checks as in :meth:`poll` (pairing, CRC,
         targets, counting what is dropped); its good messages are appended to
-        :attr:`backlog` for the caller, and None is returned, as on a timeout.
+        :attr:`backlog` for the caller, and None is returned, as on a timeout. With ``spin_s``
+        the link busy-polls that long before it blocks, as :meth:`poll` does.
         """
         sock = self._sock
         if timeout_s <= 0.0:
             flags = _DONTWAIT
         else:
             flags = 0
+            if self.spin_s > 0.0:  # busy-poll first (spin_s), then block for the rest
+                t_end = time.perf_counter() + min(self.spin_s, timeout_s)
+                while not self._readable_now() and time.perf_counter() < t_end:
+                    pass
+                timeout_s = max(timeout_s - self.spin_s, 1e-6)
             if timeout_s != self._rcvtimeo:
                 sec = int(timeout_s)
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _TIMEVAL.pack(sec, max(1, int((timeout_s - sec) * 1e6))))
@@ -589,6 +595,12 @@ class Link:
                 return value
         self._handle_datagram(data, addr, self.backlog)
         return None
+
+    def _readable_now(self) -> bool:
+        try:
+            return bool(select.select([self._sock], [], [], 0.0)[0])
+        except (OSError, ValueError):
+            return False
 
     def take_backlog(self) -> list[Any]:
         """The messages :meth:`recv_hil` left in :attr:`backlog` (emptied)."""
