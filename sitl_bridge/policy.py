@@ -345,7 +345,7 @@ class PolicyScheduler:
         if k % self.repeat == 0:
             self._decide(k, commands_rad, errors_rad)
         if self._rate:
-            self._prev_err = [float(e) for e in errors_rad]
+            self._prev_err = errors_rad if type(errors_rad) is tuple else [float(e) for e in errors_rad]
         return self._held
 
     def _decide(self, k: int, commands_rad: tuple[float, ...], errors_rad: tuple[float, ...]) -> None:
