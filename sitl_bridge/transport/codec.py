@@ -353,13 +353,14 @@ def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
     n_per_deg, e_per_deg = home.north_m_per_deg, home.east_m_per_deg
     qw, qx, qy, qz, p, q, r, ax, ay, az = _F32X10.unpack(_F32X10.pack(qw, qx, qy, qz, p, q, r, ax, ay, az))
     big, lim = _ROUND_MAGIC, _ROUND_LIMIT
-    # int16 cm/s, saturated, NaN -> 0 (clamp_int); |x| < 32768 where it rounds
+    # int16 cm/s, saturated, NaN -> 0 (clamp_int); |x| < 32768 where it rounds (float bounds: no
+    # int-float comparison, the same values)
     x = vn * 100.0
-    vn = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+    vn = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
     x = ve * 100.0
-    ve = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+    ve = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
     x = vd * 100.0
-    vd = (0.0 if x != x else 32767 if x >= 32767 else -32768 if x <= -32768 else (x + big) - big) * 0.01
+    vd = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
     x = (alt0 + alt_m) * 1000.0
     alt = ((x + big) - big if -lim < x < lim else round(x)) * 1e-3 - alt0
     x = t_s * 1e6
