@@ -115,7 +115,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     try:
         data = identify_log(args.log, tuple(args.axis or AXES), out, strict=args.strict)
     except FlightLogError as exc:
-        raise UsageError(f"not identifiable: {exc}") from None
+        raise UsageError(str(exc)) from None
     for axis, r in data.items():
         if r.get("identifiable"):
             print(f"{axis}: b = {r['b']:.4g} per {r.get('b_unit', '')}, R^2 {r['r2']:.3f}, delay {r['delay_s'] * 1e3:.1f} ms, "

@@ -135,5 +135,6 @@ def identify_log(
     refused = [r for r in ident.axes.values() if not r.identifiable]
     if refused and (strict or len(refused) == len(ident.axes)):
         r = refused[0]
-        raise FlightLogError(f"{path}: {r.axis}: {r.reason}")
+        reason = r.reason if r.reason.startswith("not identifiable") else f"not identifiable: {r.reason}"
+        raise FlightLogError(f"{path}: {r.axis}: {reason}")
     return data
