@@ -30,7 +30,8 @@ CLAIM_METRICS = ("itse", "itae")
 def fly_pair(campaign: str | Path, policy: str | Path, best: tuple[float, float], runs: int, jobs: int = 1) -> dict:
     """Per-run figures ``{"policy": [...], "best": [...]}`` (each ``{"itae", "itse", "iae", "diverged"}``)."""
     spec = load_campaign(campaign)
-    pol = [dataclasses.replace(t, policy=str(policy)) for t in campaign_tasks(spec, ControllerChoice("ddpg-adrc", "ddpg-adrc"), runs)]
+    policy_choice = ControllerChoice("ddpg-adrc", "ddpg-adrc")
+    pol = [dataclasses.replace(t, policy=str(policy)) for t in campaign_tasks(spec, policy_choice, runs)]
     cst = campaign_tasks(spec, ControllerChoice(adrc_key(*best), "adrc", float(best[0]), float(best[1])), runs)
     tasks = [dataclasses.replace(t, task_id=str(i)) for i, t in enumerate(pol + cst)]
     out: list = [None] * len(tasks)
@@ -59,7 +60,9 @@ def summarise_pair(per_run: dict, margin: float = MARGIN, seed: int = 0, n_boot:
     return res
 
 
-def campaign_claim(campaign: str | Path, policy: str | Path, best: tuple[float, float], runs: int, jobs: int = 1, seed: int = 0) -> dict:
+def campaign_claim(
+    campaign: str | Path, policy: str | Path, best: tuple[float, float], runs: int, jobs: int = 1, seed: int = 0
+) -> dict:
     """:func:`fly_pair` then :func:`summarise_pair`; the per-run figures under ``per_run``."""
     per_run = fly_pair(campaign, policy, best, runs, jobs)
     return {"campaign": str(campaign), "best": list(best), **summarise_pair(per_run, seed=seed), "per_run": per_run}

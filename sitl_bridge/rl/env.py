@@ -220,10 +220,9 @@ class QuadAttitudeEnv(gym.Env):
         self._sched = _HeldGains(self._axis, (self.base.controller.b, self.base.controller.wc), other)
         self._campaign = None
         if c.campaign:
-            from sitl_bridge.evaluation.campaign import _base_tables, load_campaign
-
             from pathlib import Path
 
+            from sitl_bridge.evaluation.campaign import _base_tables, load_campaign
             from sitl_bridge.paths import scenarios_dir
 
             path = Path(c.campaign)
