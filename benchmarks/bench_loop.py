@@ -21,26 +21,13 @@ import tempfile
 import time
 from collections.abc import Callable
 
+from baselines import bare_jsbsim
+
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.loop import ScenarioLoop, fused_advance, run_inprocess
 from sitl_bridge.results import Recorder
 from sitl_bridge.sim.fdm import QuadrotorFDM
-
-
-def bare_jsbsim(n: int) -> float:
-    """Seconds for n raw FGFDMExec.run() calls of the quadrotor model at hover."""
-    fdm = QuadrotorFDM()
-    fdm.reset()
-    w = fdm.hover_rotor_rad_s
-    fdm.set_rotor_commands(w, w, w, w)
-    run = fdm.jsbsim_exec.run
-    t0 = time.perf_counter()
-    for _ in range(n):
-        run()
-    dt = time.perf_counter() - t0
-    fdm.close()
-    return dt
 
 
 def jsbsim_with_io(n: int) -> float:

@@ -21,23 +21,7 @@ import sys
 import time
 
 import numpy as np
-
-
-def bare_jsbsim(n: int) -> float:
-    """Seconds a step of raw FGFDMExec.run() of the quadrotor model at hover (n steps)."""
-    from sitl_bridge.sim.fdm import QuadrotorFDM
-
-    fdm = QuadrotorFDM()
-    fdm.reset()
-    w = fdm.hover_rotor_rad_s
-    fdm.set_rotor_commands(w, w, w, w)
-    run = fdm.jsbsim_exec.run
-    t0 = time.perf_counter()
-    for _ in range(n):
-        run()
-    dt = time.perf_counter() - t0
-    fdm.close()
-    return dt / n
+from baselines import bare_jsbsim
 
 
 def bench_env(n_agent_steps: int, action_repeat: int, random_actions: bool, observation: str = "command_error") -> float:
@@ -157,7 +141,7 @@ def main() -> None:
     best = {k: float("inf") for k in cases}
     base = float("inf")
     for _ in range(a.repeats):  # interleaved so load changes hit every case alike
-        base = min(base, bare_jsbsim(20000))
+        base = min(base, bare_jsbsim(20000) / 20000)
         for k, (_, f) in cases.items():
             best[k] = min(best[k], f())
     doc: dict = {"bare_jsbsim_us": base * 1e6, "cases": {}}
