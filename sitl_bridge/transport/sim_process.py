@@ -65,6 +65,11 @@ SIM_COMPID = 51
 class LockstepStallError(RuntimeError):
     """No answer from the autopilot for longer than the stall limit."""
 
+    @classmethod
+    def at(cls, t_s: float, limit_s: float) -> LockstepStallError:
+        """The stall of the step at sim time ``t_s`` after ``limit_s`` of wall time."""
+        return cls(f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {t_s:.3f} s within {limit_s:g} s")
+
 
 @dataclass(frozen=True)
 class SimOptions:
@@ -234,9 +239,7 @@ def serve_sim(
                                     "waiting for it (a restarted autopilot resumes the flight)", state.t_s,
                                     opts.controller_timeout_s)  # fmt: skip
                     if now >= stall_at:
-                        raise LockstepStallError(
-                            f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
-                        )
+                        raise LockstepStallError.at(state.t_s, opts.stall_limit_s)
                     if now >= resend_at:
                         link.send_packed(packed, 2)
                         report.resends += 1
@@ -268,9 +271,7 @@ def serve_sim(
                         report.late_answers += 1
                         break
                     if now >= stall_at:
-                        raise LockstepStallError(
-                            f"lockstep stall: no HIL_ACTUATOR_CONTROLS for t = {state.t_s:.3f} s within {opts.stall_limit_s:g} s"
-                        )
+                        raise LockstepStallError.at(state.t_s, opts.stall_limit_s)
                     if now >= resend_at:
                         link.send_packed(packed, 2)
                         report.resends += 1
