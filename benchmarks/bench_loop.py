@@ -51,10 +51,10 @@ def jsbsim_fused_io(n: int) -> float:
     fdm = QuadrotorFDM()
     fdm.reset()
     w = fdm.hover_rotor_rad_s
-    adv, m = fused_advance(fdm, 1), (w, w, w, w)
+    adv = fused_advance(fdm, 1)
     t0 = time.perf_counter()
     for _ in range(n):
-        adv(m)
+        adv(w, w, w, w)
     dt = time.perf_counter() - t0
     fdm.close()
     return dt

@@ -27,6 +27,7 @@ import numpy as np
 
 from sitl_bridge.builders import fdm_config, make_controller
 from sitl_bridge.config import Scenario
+from sitl_bridge.core.adrc_kernel import AdrcKernel, adrc_kernel
 from sitl_bridge.core.controller import AttitudeController
 from sitl_bridge.core.frames import quat_to_euler
 from sitl_bridge.core.profiles import command_table, hold, torque_table
@@ -36,7 +37,6 @@ from sitl_bridge.sim.fdm import FT_TO_M, QuadrotorFDM
 from sitl_bridge.sim.sensors import HOME, Home
 from sitl_bridge.transport.codec import (
     _F32X4,
-    _F32X10,
     _ROUND_LIMIT,
     _ROUND_MAGIC,
     ROTOR_MAX_RAD_S,
@@ -45,6 +45,11 @@ from sitl_bridge.transport.codec import (
 )
 
 _new_tuple = tuple.__new__
+
+
+def _control_output(o: tuple) -> ControlOutput:
+    """The :class:`ControlOutput` of an :class:`~sitl_bridge.core.adrc_kernel.AdrcKernel` step's flat tuple."""
+    return _new_tuple(ControlOutput, ((o[0], o[1], o[2], o[3]), o[4], o[5], o[6], o[7], o[8:11], o[11:14], o[14:17]))
 
 
 def _runs(rows: np.ndarray) -> tuple[np.ndarray, list[int]]:
@@ -58,39 +63,37 @@ def _runs(rows: np.ndarray) -> tuple[np.ndarray, list[int]]:
     return starts, np.diff(np.append(starts, n)).tolist()
 
 
-def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[[tuple], tuple]:
-    """``quantize_motors``, ``fdm.advance`` and ``quantize_state`` of the new state in one call.
+def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[..., tuple]:
+    """``quantize_motors``, ``fdm.advance`` and the fields of ``quantize_state`` an ADRC reads, in one call.
 
-    Returns ``advance(motor_rad_s) -> (motors, state, observed)`` (``motor_rad_s`` four
-    rotor speed commands, rad/s, as :class:`ControlOutput` has them): the rotor commands the FDM
-    got (:func:`~sitl_bridge.transport.codec.quantize_motors`), the true state after
-    ``n_sub`` physics steps (:meth:`QuadrotorFDM.state`) and what the controller sees of it
-    (:func:`~sitl_bridge.transport.codec.quantize_state`). The three are written out here
-    on the values read from JSBSim (the same operations in the same order, so every number
-    is the same bit for bit; the reference traces and the lockstep equality test check it),
-    with their constants bound once: this is the in-process loop's hot path.
+    Returns ``advance(w1, w2, w3, w4) -> (c1, c2, c3, c4, state, roll_rad, pitch_rad, yaw_rad,
+    vd_m_s, alt_m)``: for four rotor speed commands (rad/s) the commands the FDM got
+    (:func:`~sitl_bridge.transport.codec.quantize_motors`), the true state after ``n_sub``
+    physics steps (:meth:`QuadrotorFDM.state`) and, of what the controller sees of it
+    (:func:`~sitl_bridge.transport.codec.quantize_state`), the attitude, down velocity and
+    height, which is all :func:`~sitl_bridge.core.adrc_kernel.adrc_kernel` reads. The
+    operations are those of the three functions, in the same order on the values read from
+    JSBSim (every number is the same bit for bit; the reference traces, the lockstep equality
+    test and ``tests/test_loop.py`` check it), with their constants bound once: this is the
+    in-process loop's hot path. A controller that reads more takes ``quantize_state(state)``.
     """
     (s1, s2, s3, s4), getters, run = fdm.io()
     (g_t, g_n, g_e, g_h, g_vn, g_ve, g_vd, g_phi, g_theta, g_psi, g_p, g_q, g_r, g_ax, g_ay, g_az,
      g_w1, g_w2, g_w3, g_w4) = getters  # fmt: skip
-    lat0, lon0, alt0 = home.lat_deg, home.lon_deg, home.alt_m
-    n_per_deg, e_per_deg = home.north_m_per_deg, home.east_m_per_deg
+    alt0 = home.alt_m
     m = ROTOR_MAX_RAD_S
     pack4, unpack4 = _F32X4.pack, _F32X4.unpack
-    pack10, unpack10 = _F32X10.pack, _F32X10.unpack
     big, lim = _ROUND_MAGIC, _ROUND_LIMIT
     ft = FT_TO_M
     pi, two_pi = math.pi, 2.0 * math.pi
     cos, sin, sqrt, atan2, asin, isfinite = math.cos, math.sin, math.sqrt, math.atan2, math.asin, math.isfinite
-    nan = math.nan
     new = _new_tuple
     vs = VehicleState
     steps = range(n_sub)
     one = n_sub == 1
 
-    def advance(motor_rad_s: tuple) -> tuple:
+    def advance(w1: float, w2: float, w3: float, w4: float) -> tuple:
         # codec.quantize_motors
-        w1, w2, w3, w4 = motor_rad_s
         c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
         c1, c2, c3, c4 = unpack4(pack4(
             (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
@@ -127,43 +130,30 @@ def fused_advance(fdm: QuadrotorFDM, n_sub: int, home: Home = HOME) -> Callable[
         qy = cr * sp * cy + sr * cp * sy
         qz = cr * cp * sy - sr * sp * cy
         alt_m = h_ft * ft
-        north_m, east_m = n_ft * ft, e_ft * ft
-        vn, ve, vd = vn * ft, ve * ft, vd * ft
-        ax, ay, az = ax * ft, ay * ft, az * ft
+        vd *= ft
         state = new(vs, (
-            t, north_m, east_m, -alt_m, vn, ve, vd, qw, qx, qy, qz, phi, theta, psi, p, q, r,
-            ax, ay, az, w1, w2, w3, w4, alt_m,
+            t, n_ft * ft, e_ft * ft, -alt_m, vn * ft, ve * ft, vd, qw, qx, qy, qz, phi, theta, psi, p, q, r,
+            ax * ft, ay * ft, az * ft, w1, w2, w3, w4, alt_m,
         ))  # fmt: skip
-        # codec.quantize_state (float constants where it compares with ints: the same values, no
-        # int-float comparison)
-        qw, qx, qy, qz, p, q, r, ax, ay, az = unpack10(pack10(qw, qx, qy, qz, p, q, r, ax, ay, az))
-        x = vn * 100.0
-        vn = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
-        x = ve * 100.0
-        ve = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
+        # codec.quantize_state: the quaternion through float32, vd and the height rounded
+        # (float constants where it compares with ints: the same values, no int-float comparison)
+        qw, qx, qy, qz = unpack4(pack4(qw, qx, qy, qz))
         x = vd * 100.0
         vd = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
         x = (alt0 + alt_m) * 1000.0
         alt = ((x + big) - big if -lim < x < lim else round(x)) * 1e-3 - alt0
-        x = t * 1e6
-        t = ((x + big) - big if -lim < x < lim else round(x)) * 1e-6
-        x = (lat0 + north_m / n_per_deg) * 1e7
-        north = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lat0) * n_per_deg
-        x = (lon0 + east_m / e_per_deg) * 1e7
-        east = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lon0) * e_per_deg
         n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         if n == 0.0 or not isfinite(n):
             quat_to_euler(qw, qx, qy, qz)  # raises with its message
         w, i, j, k = qw / n, qx / n, qy / n, qz / n
         s = 2.0 * (w * j - k * i)
-        observed = new(vs, (
-            t, north, east, -alt, vn, ve, vd, qw, qx, qy, qz,
+        return (
+            c1, c2, c3, c4, state,
             atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
             asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
             atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
-            p, q, r, ax, ay, az, nan, nan, nan, nan, alt,
-        ))  # fmt: skip
-        return (c1, c2, c3, c4), state, observed
+            vd, alt,
+        )  # fmt: skip
 
     return advance
 
@@ -402,9 +392,16 @@ class ScenarioLoop:
         self.state: VehicleState | None = None
         self._observed: VehicleState | None = None
         self._observed_of: VehicleState | None = None
+        # fly's: the fused FDM I/O (built once per FDM) and, of the state a stretch ended at,
+        # the fields an ADRC reads of its observation (state, roll, pitch, yaw, vd, alt)
+        self._fused: Callable[..., tuple] | None = None
+        self._fused_of: QuadrotorFDM | None = None
+        self._slim: tuple = (None,)
+        self._held_kernel: AdrcKernel | None = None  # fly(hold=True)'s
 
     def reset(self) -> VehicleState:
         """Back to the scenario's start; returns the true initial state."""
+        self._held_kernel = None
         self.state = self.simulator_stage.reset()
         self.controller_stage.reset(self.observed())
         self.k = 0
@@ -428,6 +425,7 @@ class ScenarioLoop:
         same calls in the same order, so a lockstep run still gives the same numbers): this
         is the in-process hot path.
         """
+        self._held_kernel = None
         k = self.k
         state = self.state
         stage = self.simulator_stage
@@ -458,12 +456,29 @@ class ScenarioLoop:
         self.k = k + 1
         return ""
 
-    def fly(self, n: int, recorder: Recorder | None = None) -> str:
+    def fly(
+        self,
+        n: int,
+        recorder: Recorder | None = None,
+        on_step: Callable[[VehicleState, int], str] | None = None,
+        hold: bool = False,
+    ) -> str:
         """Fly up to ``n`` control steps (not beyond the scenario's end), as ``n`` :meth:`step` calls.
 
-        Returns '' or the reason the run stopped. :meth:`step` with its attribute traffic
-        moved into locals (the same calls in the same order, so the trace is the same bit for
-        bit): this is the loop of ``sitl-bridge run``.
+        Returns '' or the reason the run stopped. ``on_step(state, k)``, if given, is called
+        after each step with the new true state and its step index k (the loop's own
+        :attr:`state` and :attr:`k` are set when ``fly`` returns); a non-empty string it
+        returns stops the flight there and is returned (the gymnasium environment's reward
+        and termination). ``hold=True`` promises that nothing changes the controller before
+        the next ``fly`` of this loop (reading it is fine: its state is written back every
+        time), so that call goes on with this one's ADRC kernel instead of building it again
+        (the environment's short stretches); :meth:`reset` and :meth:`step` end the promise.
+
+        :meth:`step` with its attribute traffic moved into locals (the same calls in the same
+        order, so the trace is the same bit for bit): this is the loop of ``sitl-bridge run``. With the default observation and
+        actuation (the codec's rounding), the FDM I/O is :func:`fused_advance`, and an ADRC
+        controller (the default) steps as :func:`~sitl_bridge.core.adrc_kernel.adrc_kernel`,
+        which owns the controller's state until the stretch ends.
         """
         k0 = self.k
         n = min(n, self.n_steps - k0)
@@ -473,9 +488,10 @@ class ScenarioLoop:
         setpoints, torques = self._setpoints, self._torques
         observe, actuate, update = self.observe, self.actuate, self.controller.update
         ctrl = self.controller
-        if type(ctrl) is AttitudeController and "update" not in vars(ctrl) and ctrl._flat_adrc:
+        flat = type(ctrl) is AttitudeController and "update" not in vars(ctrl) and ctrl._flat_adrc
+        if flat:
             update = ctrl._update_adrc  # what update() calls (one call less)
-        advance, set_torque = self.fdm.advance, self.fdm.set_disturbance_torque
+        set_torque = self.fdm.set_disturbance_torque
         record = recorder.record if recorder is not None else None
         lim, n_sub = stage.limit_rad, self._n_sub
         last_tq = stage._last_torque
@@ -489,65 +505,133 @@ class ScenarioLoop:
             and type(fdm).advance is QuadrotorFDM.advance
             and type(fdm).state is QuadrotorFDM.state
         )
-        try:
-            if fused:  # the default: the codec's rounding both ways, fused with the FDM I/O
-                adv = fused_advance(fdm, n_sub)
-                observed = cached if state is cached_of else observe(state)
-                buf = None
-                if recorder is not None and type(recorder) is Recorder:
-                    # Recorder.record written out; Recorder._tick when its check is due
-                    buf, pack, inputs = recorder._buf, _RAW.pack, self.tables.inputs
-                    due = max(1, -((len(buf) - recorder._check_at) // _RAW.size))
+        if not fused:
+            advance = fdm.advance
+            try:
                 for k in range(k0, k0 + n):
+                    observed = cached if state is cached_of else observe(state)
                     sp = setpoints[k]
                     tq = torques[k]
                     out = update(observed, sp)
+                    motors = actuate(out[0])
+                    if record is not None:
+                        record(state, sp, out, motors, tq)
                     if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m):
                         reason = diverged_reason(state, lim)
                         if reason:
+                            return reason
+                    if tq != last_tq:
+                        set_torque(*tq)
+                        stage._last_torque = last_tq = tq
+                    state = advance(*motors, n_sub)
+                    k_next = k + 1
+                    if on_step is not None:
+                        stop = on_step(state, k_next)
+                        if stop:
+                            return stop
+            finally:  # where step() would have left the loop, an exception included
+                self.k = k_next
+                self.state = stage.state = state
+            return ""
+        # The default: the codec's rounding both ways, fused with the FDM I/O.
+        adv = self._fused
+        if adv is None or self._fused_of is not fdm:
+            adv = self._fused = fused_advance(fdm, n_sub)
+            self._fused_of = fdm
+        slim = self._slim
+        observed = None if slim[0] is state else cached if state is cached_of else observe(state)
+        buf = None
+        if recorder is not None and type(recorder) is Recorder:
+            # Recorder.record written out; Recorder._tick when its check is due
+            buf, pack, inputs = recorder._buf, _RAW.pack, self.tables.inputs
+            due = max(1, -((len(buf) - recorder._check_at) // _RAW.size))
+        kernel = None
+        if flat:
+            kernel = self._held_kernel if hold else None
+            if kernel is None:
+                kernel = adrc_kernel(ctrl)
+            self._held_kernel = kernel if hold else None
+        try:
+            if kernel is not None:
+                step = kernel.step
+                if observed is None:  # where the last stretch ended
+                    _, roll, pitch, yaw, vd, alt = slim
+                else:
+                    roll, pitch, yaw, vd, alt = observed[11], observed[12], observed[13], observed[6], observed[24]
+                for k in range(k0, k0 + n):
+                    sp = setpoints[k]
+                    tq = torques[k]
+                    o = step(roll, pitch, yaw, vd, alt, *sp)
+                    if not (-lim <= state[11] <= lim and -lim <= state[12] <= lim and state[24] == state[24]):
+                        reason = diverged_reason(state, lim)
+                        if reason:
                             if record is not None:
+                                out = _control_output(o)
                                 record(state, sp, out, actuate(out[0]), tq)
                             return reason
                     if tq is not last_tq and tq != last_tq:
                         set_torque(*tq)
                         stage._last_torque = last_tq = tq
-                    motors, new_state, observed = adv(out[0])
-                    if record is not None:
-                        if buf is not None:
-                            buf += pack(*state, *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7],
-                                        *inputs[k])  # fmt: skip
-                            due -= 1
-                            if not due:
-                                if len(buf) >= recorder._check_at:
-                                    recorder._tick()
-                                due = max(1, -((len(buf) - recorder._check_at) // _RAW.size))
-                        else:
-                            record(state, sp, out, motors, tq)
+                    c1, c2, c3, c4, new_state, roll, pitch, yaw, vd, alt = adv(o[0], o[1], o[2], o[3])
+                    if buf is not None:
+                        buf += pack(*state, c1, c2, c3, c4, *o[4:], *inputs[k])
+                        due -= 1
+                        if not due:
+                            if len(buf) >= recorder._check_at:
+                                recorder._tick()
+                            due = max(1, -((len(buf) - recorder._check_at) // _RAW.size))
+                    elif record is not None:
+                        record(state, sp, _control_output(o), (c1, c2, c3, c4), tq)
                     state = new_state
                     k_next = k + 1
-                self._observed, self._observed_of = observed, state
+                    if on_step is not None:
+                        stop = on_step(state, k_next)
+                        if stop:
+                            self._slim = (state, roll, pitch, yaw, vd, alt)
+                            return stop
+                self._slim = (state, roll, pitch, yaw, vd, alt)
                 return ""
+            if observed is None:
+                observed = observe(state)
             for k in range(k0, k0 + n):
-                observed = cached if state is cached_of else observe(state)
                 sp = setpoints[k]
                 tq = torques[k]
                 out = update(observed, sp)
-                motors = actuate(out[0])
-                if record is not None:
-                    record(state, sp, out, motors, tq)
                 if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m):
                     reason = diverged_reason(state, lim)
                     if reason:
+                        if record is not None:
+                            record(state, sp, out, actuate(out[0]), tq)
                         return reason
-                if tq != last_tq:
+                if tq is not last_tq and tq != last_tq:
                     set_torque(*tq)
                     stage._last_torque = last_tq = tq
-                state = advance(*motors, n_sub)
+                c1, c2, c3, c4, new_state, *_ = adv(*out[0])
+                observed = observe(new_state)
+                if buf is not None:
+                    buf += pack(*state, c1, c2, c3, c4, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7],
+                                *inputs[k])  # fmt: skip
+                    due -= 1
+                    if not due:
+                        if len(buf) >= recorder._check_at:
+                            recorder._tick()
+                        due = max(1, -((len(buf) - recorder._check_at) // _RAW.size))
+                elif record is not None:
+                    record(state, sp, out, (c1, c2, c3, c4), tq)
+                state = new_state
                 k_next = k + 1
+                if on_step is not None:
+                    stop = on_step(state, k_next)
+                    if stop:
+                        return stop
+            return ""
         finally:  # where step() would have left the loop, an exception included
+            if kernel is not None:
+                kernel.store()
             self.k = k_next
             self.state = stage.state = state
-        return ""
+            if k_next != k0:  # the observed state of the new state is computed when asked for
+                self._observed_of = None
 
     @property
     def done(self) -> bool:

@@ -32,7 +32,15 @@ PAPER_B = 12.0
 
 
 class GainScheduler(Protocol):
-    """Chooses (b, w_c) per axis every control step (the DDPG policy implements this)."""
+    """Chooses (b, w_c) per axis every control step (the DDPG policy implements this).
+
+    ``gains`` is called once per step, before the axes update. It may read, of the controller
+    it serves, each axis's ``b``, ``wc_rad_s``, ``u`` and ``eso.z3`` and the controller's
+    ``saturation_count`` (what the extended observation reads): these are current when it is
+    called, also from :func:`~sitl_bridge.core.adrc_kernel.adrc_kernel`, which keeps the rest
+    of the state to itself until its ``store``. Returning the very tuple of the previous call
+    means "unchanged" (it is not checked again).
+    """
 
     def gains(
         self, commands_rad: tuple[float, float, float], errors_rad: tuple[float, float, float]

@@ -49,7 +49,7 @@ from gymnasium import spaces
 from sitl_bridge.builders import fdm_config, make_controller
 from sitl_bridge.config import PayloadConfig, Scenario, load_scenario
 from sitl_bridge.core.frames import wrap_pi
-from sitl_bridge.core.metrics import TERMINATION_PENALTY, step_reward
+from sitl_bridge.core.metrics import BONUS_LOOSE, BONUS_LOOSE_RAD, BONUS_TIGHT, BONUS_TIGHT_RAD, TERMINATION_PENALTY, step_reward
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 from sitl_bridge.loop import ScenarioLoop, ScenarioTables
 from sitl_bridge.sim.fdm import QuadrotorFDM
@@ -171,19 +171,49 @@ class EnvConfig:
 
 
 class _HeldGains:
-    """GainScheduler returning the agent's current (b, w_c) for one axis."""
+    """GainScheduler returning the agent's current (b, w_c) for one axis.
+
+    The answer is one tuple, built again only when ``value``, ``axis`` or ``other`` change
+    (the same tuple tells the controller the gains are unchanged).
+    """
 
     def __init__(self, axis: int, gains: tuple[float, float], other: tuple[float, float] | None = None) -> None:
-        self.axis = axis
-        self.value = gains
-        self.other = other
+        self._axis = axis
+        self._value = gains
+        self._other = other
+        self._build()
+
+    def _build(self) -> None:
+        out: list[tuple[float, float] | None] = [None, None, None]
+        if self._other is not None:
+            out[1 - self._axis] = self._other
+        out[self._axis] = self._value
+        self._held = (out[0], out[1], out[2])
+
+    @property
+    def axis(self) -> int:
+        return self._axis
+
+    @axis.setter
+    def axis(self, axis: int) -> None:
+        self._axis = axis
+        self._build()
+
+    @property
+    def value(self) -> tuple[float, float]:
+        return self._value
+
+    @value.setter
+    def value(self, gains: tuple[float, float]) -> None:
+        self._value = gains
+        self._build()
+
+    @property
+    def other(self) -> tuple[float, float] | None:
+        return self._other
 
     def gains(self, commands_rad, errors_rad):
-        out = [None, None, None]
-        if self.other is not None:
-            out[1 - self.axis] = self.other
-        out[self.axis] = self.value
-        return tuple(out)
+        return self._held
 
 
 class QuadAttitudeEnv(gym.Env):
@@ -316,10 +346,20 @@ class QuadAttitudeEnv(gym.Env):
         return self._obs(), {"scenario": sc.name, "payload": (sc.payload.mass_scale, sc.payload.inertia_scale)}
 
     def _observed_error(self) -> float:
+        """Command minus attitude of the trained axis, as the controller sees the current state (rad)."""
         loop = self.loop
         s = loop.observed()
         ax = self._axis
         cmd = loop.tables.setpoints[min(loop.k, loop.n_steps - 1)][ax]
+        y = s.roll_rad if ax == 0 else s.pitch_rad
+        return cmd - y
+
+    def _observed_error_of(self, state, k: int) -> float:
+        """:meth:`_observed_error` of an earlier true state ``state`` of step ``k``."""
+        loop = self.loop
+        s = loop.observed() if state is loop.state else loop.observe(state)
+        ax = self._axis
+        cmd = loop.tables.setpoints[min(k, loop.n_steps - 1)][ax]
         y = s.roll_rad if ax == 0 else s.pitch_rad
         return cmd - y
 
@@ -367,31 +407,75 @@ class QuadAttitudeEnv(gym.Env):
         total = 0.0
         terminated = False
         reason = ""
-        rate = c.observation != "command_error"
         self._sat0 = self.controller.saturation_count
         k0 = loop.k
-        for _ in range(c.action_repeat):
-            if loop.done:
-                break
-            if rate:
-                self._prev_err = self._observed_error()
-            reason = loop.step()
+        s0 = loop.state
+        before = [s0, s0]  # the true state before the latest step, and after it
+
+        track = c.observation != "command_error"  # the error rate needs the state before the last step
+        sqrt, fmod, isfinite = math.sqrt, math.fmod, math.isfinite
+        pi, two_pi = math.pi, 2.0 * math.pi
+        tight, loose = BONUS_TIGHT_RAD, BONUS_LOOSE_RAD
+
+        def on_step(s, k):
+            # eqs. 9-11 on the true attitude after the step against the setpoint of step k
+            # (core.frames.wrap_pi and core.metrics.step_reward written out: this runs every
+            # control step of training; tests/rl/test_env_fast_path.py holds it to them)
+            nonlocal total, terminated, reason
+            if track:
+                before[0] = before[1]
+                before[1] = s
+            e = sps[k if k < n_last else n_last]
+            er, ep = e[0] - s[11], e[1] - s[12]
+            a = fmod(e[2] - s[13] + pi, two_pi)
+            if a <= 0.0:
+                a += two_pi
+            ey = a - pi
+            # max() of the absolute errors, NaN handling included (a NaN first stays)
+            worst = abs(er)
+            m = abs(ep)
+            if m > worst:
+                worst = m
+            if not axis_reward:
+                m = abs(ey)
+                if m > worst:
+                    worst = m
+            if not (worst <= term_rad):
+                terminated = True
+                reason = f"attitude error beyond {c.termination_deg:g} deg at t = {s.t_s:.3f} s"
+                total += step_reward(er, ep, ey, True) if isfinite(worst) else TERMINATION_PENALTY - pi
+                return reason
+            if axis_reward:
+                total -= r1w * abs(ep if ax == 1 else er)
+                return ""
+            n2 = sqrt(er * er + ep * ep + ey * ey)
+            r = -n2
+            if worst <= tight:
+                r += BONUS_TIGHT
+            elif worst <= loose:
+                r += BONUS_LOOSE
+            total += r
+            if extra_r1 != 0.0:
+                total -= extra_r1 * n2
+            return ""
+
+        stop = loop.fly(c.action_repeat, None, on_step, hold=True)  # nothing here changes the controller between steps
+        diverged = bool(stop) and not terminated  # a step that did not advance
+        if diverged:
+            terminated = True
+            reason = stop
             s = loop.state
             e = sps[loop.k if loop.k < n_last else n_last]
             er, ep, ey = e[0] - s.roll_rad, e[1] - s.pitch_rad, wrap_pi(e[2] - s.yaw_rad)
-            # With the axis reward a yaw error (a gust beyond the rotors' yaw authority) does not end the episode.
             worst = max(abs(er), abs(ep)) if axis_reward else max(abs(er), abs(ep), abs(ey))
-            if reason or not (worst <= term_rad):
-                terminated = True
-                reason = reason or f"attitude error beyond {c.termination_deg:g} deg at t = {s.t_s:.3f} s"
-                total += step_reward(er, ep, ey, True) if math.isfinite(worst) else TERMINATION_PENALTY - math.pi
-                break
-            if axis_reward:
-                total -= r1w * abs(ep if ax == 1 else er)
-                continue
-            total += step_reward(er, ep, ey)
-            if extra_r1 != 0.0:
-                total -= extra_r1 * math.sqrt(er * er + ep * ep + ey * ey)
+            total += step_reward(er, ep, ey, True) if math.isfinite(worst) else TERMINATION_PENALTY - math.pi
+        if c.observation != "command_error":
+            # The error rate's previous error: what the controller saw before the last step
+            # it took (the current state if that step diverged; unchanged if none was taken).
+            if diverged:
+                self._prev_err = self._observed_error_of(loop.state, loop.k)
+            elif loop.k > k0:
+                self._prev_err = self._observed_error_of(before[0], loop.k - 1)
         self._held_steps = loop.k - k0
         truncated = (not terminated) and loop.done
         info = {"b": self._sched.value[0], "wc_rad_s": self._sched.value[1]}
