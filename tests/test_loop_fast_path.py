@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl_bridge.builders import make_controller
+from sitl_bridge.builders import make_controller, resolve_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.loop import ScenarioLoop
@@ -42,6 +42,43 @@ def test_fly_equals_step_bit_for_bit(name, ctrl):
     assert np.array_equal(_bits(a.state), _bits(b.state))
     assert np.array_equal(_bits(a.observed()), _bits(b.observed()))
     assert a.controller.saturation_count == b.controller.saturation_count
+
+
+def test_fly_with_the_shipped_policy_equals_step_bit_for_bit():
+    """ddpg-adrc: the kernel calls the policy every step and takes its gains every 10 ms."""
+    sc = dataclasses.replace(load_scenario("paper-gust"), duration_s=1.2)
+    a = ScenarioLoop(sc, resolve_controller(sc, "ddpg-adrc", None))
+    b = ScenarioLoop(sc, resolve_controller(sc, "ddpg-adrc", None))
+    ra, rb = Recorder(), Recorder()
+    a.reset()
+    b.reset()
+    assert a.fly(333, ra) == ""
+    assert a.fly(10_000, ra) == ""
+    while not b.done:
+        assert b.step(rb) == ""
+    assert a.controller.scheduler.decisions == b.controller.scheduler.decisions > 100
+    assert np.array_equal(_bits(ra.array()), _bits(rb.array()))
+    assert len(set(ra.arrays()["b_pitch"].tolist())) > 10  # the gains did change
+    assert a.controller.saturation_count == b.controller.saturation_count
+
+
+def test_held_kernel_carries_over_and_step_ends_it():
+    """fly(hold=True) in short stretches, a step() between them, equals step() throughout."""
+    sc = dataclasses.replace(load_scenario("three-axis"), duration_s=1.0)
+    a, b = ScenarioLoop(sc, make_controller(sc, "adrc")), ScenarioLoop(sc, make_controller(sc, "adrc"))
+    ra, rb = Recorder(), Recorder()
+    a.reset()
+    b.reset()
+    stretches = 0
+    while not a.done:
+        assert a.fly(7, ra, hold=True) == ""
+        stretches += 1
+        if stretches % 5 == 0 and not a.done:
+            assert a.step(ra) == ""  # the per-step path in between: the kernel must be built again
+    while not b.done:
+        assert b.step(rb) == ""
+    assert np.array_equal(_bits(ra.array()), _bits(rb.array()))
+    assert np.array_equal(_bits(a.state), _bits(b.state))
 
 
 def test_fly_stops_where_step_stops():
