@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -121,6 +123,43 @@ def bench_inference(policy_dir: str, n: int = 20000) -> dict[str, float]:
     return res
 
 
+_BASELINE_CHILD = """
+import json, sys
+tree, bench, n10 = sys.argv[1], sys.argv[2], int(sys.argv[3])
+sys.path[:0] = [tree, bench]
+import sitl_bridge
+assert sitl_bridge.__file__.startswith(tree), sitl_bridge.__file__
+from bench_rl import env_cases
+print("RESULT", json.dumps({k: f() for k, (_, f) in env_cases(n10).items()}))
+"""
+
+
+def env_cases(n10: int) -> dict:
+    """The environment cases: name -> (action repeat, callable giving seconds per agent step)."""
+    return {
+        "env repeat 10, random actions": (10, lambda: bench_env(n10, 10, True)),
+        "env repeat 10, fixed actions": (10, lambda: bench_env(n10, 10, False)),
+        "env repeat 1, random actions": (1, lambda: bench_env(n10 * 5, 1, True)),
+        "env repeat 10, error-rate obs, fixed actions": (10, lambda: bench_env(n10, 10, False, "command_error_rate")),
+    }
+
+
+def baseline_tree(rev: str, dest: str) -> str:
+    """The package of commit ``rev`` of this repository extracted under ``dest`` (``git archive``)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    tar = subprocess.run(["git", "-C", root, "archive", rev, "sitl_bridge", "aircraft", "policies", "scenarios"],
+                         capture_output=True, check=True).stdout  # fmt: skip
+    subprocess.run(["tar", "-x", "-C", dest], input=tar, check=True)
+    return dest
+
+
+def bench_baseline(tree: str, n10: int) -> dict[str, float]:
+    """Seconds per agent step of each environment case of the package in ``tree``, from a child process."""
+    bench = os.path.dirname(os.path.abspath(__file__))
+    p = subprocess.run([sys.executable, "-c", _BASELINE_CHILD, tree, bench, str(n10)], capture_output=True, text=True, check=True)
+    return json.loads(next(ln for ln in p.stdout.splitlines() if ln.startswith("RESULT"))[7:])
+
+
 def main() -> None:
     """Run all benchmarks and print the figures."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -130,28 +169,39 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--no-train", action="store_true")
     p.add_argument("--json", default=None, help="also write the figures to this file")
+    p.add_argument(
+        "--baseline-rev", default=None, help="also measure the environment of this commit (e.g. ddae0a9), interleaved"
+    )
     a = p.parse_args()
     n10 = a.env_steps
-    cases = {
-        "env repeat 10, random actions": (10, lambda: bench_env(n10, 10, True)),
-        "env repeat 10, fixed actions": (10, lambda: bench_env(n10, 10, False)),
-        "env repeat 1, random actions": (1, lambda: bench_env(n10 * 5, 1, True)),
-        "env repeat 10, error-rate obs, fixed actions": (10, lambda: bench_env(n10, 10, False, "command_error_rate")),
-    }
+    cases = env_cases(n10)
     best = {k: float("inf") for k in cases}
+    old = {k: float("inf") for k in cases}
     base = float("inf")
-    for _ in range(a.repeats):  # interleaved so load changes hit every case alike
-        base = min(base, bare_jsbsim(20000) / 20000)
-        for k, (_, f) in cases.items():
-            best[k] = min(best[k], f())
+    with tempfile.TemporaryDirectory(prefix="bench_rl_base_") as tmp:
+        tree = baseline_tree(a.baseline_rev, tmp) if a.baseline_rev else None
+        for _ in range(a.repeats):  # interleaved so load changes hit every case alike
+            base = min(base, bare_jsbsim(20000) / 20000)
+            for k, (_, f) in cases.items():
+                best[k] = min(best[k], f())
+            if tree is not None:
+                for k, t in bench_baseline(tree, n10).items():
+                    old[k] = min(old[k], t)
     doc: dict = {"bare_jsbsim_us": base * 1e6, "cases": {}}
     print(f"bare JSBSim run(): {base * 1e6:.2f} us ({1.0 / base:.0f} steps/s); env cases best of {a.repeats} interleaved")
-    print(f"{'case':<46} {'agent/s':>8} {'control/s':>10} {'us/control':>11} {'vs bare':>8}")
+    print(f"{'case':<46} {'agent/s':>8} {'control/s':>10} {'us/control':>11} {'vs bare':>8}" + ("  vs base" if tree else ""))
     for k, (rep, _) in cases.items():
         t = best[k]
         per_ctrl = t / rep
-        print(f"{k:<46} {1.0 / t:>8.0f} {1.0 / per_ctrl:>10.0f} {per_ctrl * 1e6:>11.2f} {base / per_ctrl:>8.3f}")
+        vs_old = f"  {old[k] / t:>6.2f}x" if tree else ""
+        print(f"{k:<46} {1.0 / t:>8.0f} {1.0 / per_ctrl:>10.0f} {per_ctrl * 1e6:>11.2f} {base / per_ctrl:>8.3f}{vs_old}")
         doc["cases"][k] = {"agent_steps_per_s": 1.0 / t, "control_steps_per_s": 1.0 / per_ctrl, "vs_bare": base / per_ctrl}
+        if tree:
+            doc["cases"][k]["baseline_agent_steps_per_s"] = 1.0 / old[k]
+            doc["cases"][k]["vs_baseline"] = old[k] / t
+    if tree:
+        print(f"baseline {a.baseline_rev}: " + ", ".join(f"{k} {1.0 / old[k]:.0f}/s" for k in cases))
+        print("target (issue 12): the environment at least 2x its steps/s of ddae0a9")
     pol = a.policy
     if not a.no_train:
         tr = bench_train(a.train_steps)

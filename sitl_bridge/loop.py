@@ -21,6 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from itertools import chain, repeat
 
 import numpy as np
@@ -205,21 +206,24 @@ class ScenarioTables:
         starts, counts = _runs(tq)
         tqs = map(tuple, tq[starts].tolist())
         object.__setattr__(self, "_torques", tuple(chain.from_iterable(map(repeat, tqs, counts))))
-        # (roll, pitch, yaw command, torque x, y, z) a step, for the trace rows
-        both = np.hstack([self.commands_rad.reshape(n, 3), tq])
-        starts, counts = _runs(both)
-        rows6 = map(tuple, both[starts].tolist())
-        object.__setattr__(self, "_inputs", tuple(chain.from_iterable(map(repeat, rows6, counts))))
 
     @property
     def setpoints(self) -> tuple[AttitudeSetpoint, ...]:
         """Every control step's setpoint (Python floats), indexed by step."""
         return self._setpoints
 
-    @property
+    @cached_property
     def inputs(self) -> tuple[tuple[float, ...], ...]:
-        """Every control step's (roll, pitch, yaw command, disturbance x, y, z) as one tuple."""
-        return self._inputs
+        """Every control step's (roll, pitch, yaw command, disturbance x, y, z) as one tuple.
+
+        For the trace rows; built when first asked for (the gymnasium environment records
+        no trace).
+        """
+        n = len(self.t_s)
+        both = np.hstack([self.commands_rad.reshape(n, 3), self.torques_nm.reshape(n, 3)])
+        starts, counts = _runs(both)
+        rows6 = map(tuple, both[starts].tolist())
+        return tuple(chain.from_iterable(map(repeat, rows6, counts)))
 
     def setpoint(self, k: int) -> AttitudeSetpoint:
         """The setpoint at control step k."""
@@ -406,6 +410,18 @@ class ScenarioLoop:
         self.controller_stage.reset(self.observed())
         self.k = 0
         return self.state
+
+    def set_axis_gains(self, axis: int, b: float, wc_rad_s: float) -> None:
+        """Give one ADRC axis (0 roll, 1 pitch, 2 yaw) new (b, w_c) from the next step on.
+
+        As a gain scheduler's answer sets them (:meth:`AdrcAxis.set_gains`): the controller's
+        ``fixed_gains``, which :meth:`reset` restores, stay. A kernel held by ``fly(hold=True)``
+        takes them too (this is not a change the promise excludes).
+        """
+        if self._held_kernel is not None:
+            self._held_kernel.set_gains(axis, b, wc_rad_s)
+        else:
+            self.controller.axes[axis].set_gains(b, wc_rad_s)
 
     def observed(self) -> VehicleState:
         """What the controller sees of the current state, ``observe(state)``, computed once per state."""

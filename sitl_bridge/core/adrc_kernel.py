@@ -32,7 +32,7 @@ _TWO_PI = 2.0 * math.pi
 
 
 class AdrcKernel(NamedTuple):
-    """The two functions of :func:`adrc_kernel`.
+    """The three functions of :func:`adrc_kernel`.
 
     Attributes
     ----------
@@ -47,10 +47,15 @@ class AdrcKernel(NamedTuple):
     store : callable
         ``store()`` writes the state back into the controller's parts (idempotent). Call it
         before anything else reads or changes the controller.
+    set_gains : callable
+        ``set_gains(axis, b, wc_rad_s)``: new gains for one axis (0 roll, 1 pitch, 2 yaw) from
+        the next step on, as a gain scheduler's answer would set them
+        (:meth:`AdrcAxis.set_gains`; the controller's ``fixed_gains`` stay).
     """
 
     step: Callable[..., tuple]
     store: Callable[[], None]
+    set_gains: Callable[[int, float, float], None]
 
 
 def adrc_kernel(ctrl: AttitudeController) -> AdrcKernel:
@@ -242,8 +247,8 @@ def adrc_kernel(ctrl: AttitudeController) -> AdrcKernel:
             br, bp, by, wcr, wcp, wcy, z3r, z3p, z3y,
         )  # fmt: skip
 
-    def _new_gains(gs: tuple) -> None:
-        # New (b, w_c) from the scheduler: AttitudeController._update_adrc's checks, then the
+    def _new_gains(gs: tuple | list) -> None:
+        # New (b, w_c) from the scheduler (or set_gains): AttitudeController._update_adrc's checks, then the
         # constants the step reads are read again.
         nonlocal br, wcr, wc2r, twr, l1r, l2r, l3r, bp, wcp, wc2p, twp, l1p, l2p, l3p
         nonlocal by, wcy, wc2y, twy, l1y, l2y, l3y
@@ -270,4 +275,9 @@ def adrc_kernel(ctrl: AttitudeController) -> AdrcKernel:
                 e_y.set_bandwidth(wo)
             l1y, l2y, l3y = e_y._l1, e_y._l2, e_y._l3
 
-    return AdrcKernel(step, store)
+    def set_gains(axis: int, b: float, wc_rad_s: float) -> None:
+        gs: list[tuple[float, float] | None] = [None, None, None]
+        gs[axis] = (b, wc_rad_s)
+        _new_gains(gs)
+
+    return AdrcKernel(step, store, set_gains)

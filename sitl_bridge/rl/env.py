@@ -2,8 +2,9 @@
 
 The environment flies the very loop of ``sitl-bridge run`` (:class:`sitl_bridge.loop.
 ScenarioLoop`: JSBSim plant, MAVLink-codec quantisation, ADRC, mixer, 5 ms rotor lag); the
-agent's action sets the trained axis's (b, w_c) through a gain scheduler, exactly where the
-deployed :class:`sitl_bridge.policy.PolicyScheduler` sets them.
+agent's action sets the trained axis's (b, w_c) before the held steps
+(:meth:`~sitl_bridge.loop.ScenarioLoop.set_axis_gains`), exactly where a decision of the
+deployed :class:`sitl_bridge.policy.PolicyScheduler` takes effect.
 
 Default (the paper's configuration, Section 3.3)
 ------------------------------------------------
@@ -170,50 +171,26 @@ class EnvConfig:
             raise ValueError("payloads must not be empty")
 
 
-class _HeldGains:
-    """GainScheduler returning the agent's current (b, w_c) for one axis.
+class _BoundedBox(spaces.Box):
+    """gymnasium's Box for a float box bounded on every side, with a lean :meth:`sample`.
 
-    The answer is one tuple, built again only when ``value``, ``axis`` or ``other`` change
-    (the same tuple tells the controller the gains are unchanged).
+    ``Box.sample`` sorts the coordinates into four interval kinds with boolean masks on every
+    call (about 20 us, the size of a held step of the environment); for a box bounded on every
+    side only its uniform branch draws, and this does that draw alone: the same generator call
+    on the same bounds, so the same samples (tests/rl/test_env_fast_path.py checks it against
+    ``Box.sample``).
     """
 
-    def __init__(self, axis: int, gains: tuple[float, float], other: tuple[float, float] | None = None) -> None:
-        self._axis = axis
-        self._value = gains
-        self._other = other
-        self._build()
+    def __init__(self, low, high, shape=None, dtype=np.float32, seed=None) -> None:  # noqa: ANN001 - Box's
+        super().__init__(low, high, shape, dtype, seed)
+        if self.dtype.kind != "f" or not self.is_bounded("both"):
+            raise ValueError("_BoundedBox needs a float box bounded on every side")
 
-    def _build(self) -> None:
-        out: list[tuple[float, float] | None] = [None, None, None]
-        if self._other is not None:
-            out[1 - self._axis] = self._other
-        out[self._axis] = self._value
-        self._held = (out[0], out[1], out[2])
-
-    @property
-    def axis(self) -> int:
-        return self._axis
-
-    @axis.setter
-    def axis(self, axis: int) -> None:
-        self._axis = axis
-        self._build()
-
-    @property
-    def value(self) -> tuple[float, float]:
-        return self._value
-
-    @value.setter
-    def value(self, gains: tuple[float, float]) -> None:
-        self._value = gains
-        self._build()
-
-    @property
-    def other(self) -> tuple[float, float] | None:
-        return self._other
-
-    def gains(self, commands_rad, errors_rad):
-        return self._held
+    def sample(self, mask: None = None, probability: None = None) -> np.ndarray:
+        """A uniform sample of the box (as ``Box.sample``)."""
+        if mask is not None or probability is not None:
+            return super().sample(mask, probability)  # Box's own error
+        return self.np_random.uniform(low=self.low, high=self.high, size=self.shape).astype(self.dtype)
 
 
 class QuadAttitudeEnv(gym.Env):
@@ -238,7 +215,7 @@ class QuadAttitudeEnv(gym.Env):
         n_obs = OBSERVATION_SIZES[c.observation]
         high = np.array(_OBS_HIGH[:n_obs], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.action_space = _BoundedBox(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._low = np.array([c.b_bounds[0], c.wc_bounds_rad_s[0]])
         self._high = np.array([c.b_bounds[1], c.wc_bounds_rad_s[1]])
         self._low_f = (float(c.b_bounds[0]), float(c.wc_bounds_rad_s[0]))
@@ -246,8 +223,8 @@ class QuadAttitudeEnv(gym.Env):
         self._obs_high = tuple(float(h) for h in self.observation_space.high)
         self._fdms: dict = {}
         self._axis = c.axis if c.axis >= 0 else 1
-        other = tuple(c.other_gains) if c.other_gains else None
-        self._sched = _HeldGains(self._axis, (self.base.controller.b, self.base.controller.wc), other)
+        self._other = tuple(c.other_gains) if c.other_gains else None
+        self._gains = (self.base.controller.b, self.base.controller.wc)  # the trained axis's (b, w_c) now
         self._campaign = None
         if c.campaign:
             from pathlib import Path
@@ -262,7 +239,10 @@ class QuadAttitudeEnv(gym.Env):
             self._campaign = (spec, _base_tables(spec))
         self._sat0 = 0
         self._held_steps = 0
-        self.controller = make_controller(self.base, "ddpg-adrc", self._sched)
+        # The agent's gains go straight into the loop (ScenarioLoop.set_axis_gains) before the
+        # held steps: where a gain scheduler's answer would take effect, without asking one
+        # every control step.
+        self.controller = make_controller(self.base, "adrc")
         self._term_rad = math.radians(c.termination_deg)
         self.loop: ScenarioLoop | None = None
         self.scenario = self.base
@@ -334,12 +314,14 @@ class QuadAttitudeEnv(gym.Env):
         super().reset(seed=seed)
         if self.config.axis < 0:
             self._axis = int(self.np_random.integers(2))
-            self._sched.axis = self._axis
         sc = self.sample_scenario() if self.config.randomize else self.base
         self.scenario = sc
         self.loop = ScenarioLoop(sc, self.controller, tables=ScenarioTables.from_scenario(sc), fdm=self._fdm(sc))
-        self._sched.value = (sc.controller.b, sc.controller.wc)
         self.loop.reset()
+        self._gains = (sc.controller.b, sc.controller.wc)
+        self.loop.set_axis_gains(self._axis, *self._gains)
+        if self._other is not None:
+            self.loop.set_axis_gains(1 - self._axis, *self._other)
         self._prev_err = self._observed_error()
         self._sat0 = self.controller.saturation_count
         self._held_steps = 0
@@ -395,7 +377,8 @@ class QuadAttitudeEnv(gym.Env):
         loop = self.loop
         if loop is None:
             raise RuntimeError("call reset() before step()")
-        self._sched.value = self.gains_from_action(action)
+        self._gains = self.gains_from_action(action)
+        loop.set_axis_gains(self._axis, *self._gains)
         c = self.config
         sps = loop.tables.setpoints
         n_last = loop.n_steps - 1
@@ -478,7 +461,7 @@ class QuadAttitudeEnv(gym.Env):
                 self._prev_err = self._observed_error_of(before[0], loop.k - 1)
         self._held_steps = loop.k - k0
         truncated = (not terminated) and loop.done
-        info = {"b": self._sched.value[0], "wc_rad_s": self._sched.value[1]}
+        info = {"b": self._gains[0], "wc_rad_s": self._gains[1]}
         if reason:
             info["reason"] = reason
         return self._obs(), float(total * c.reward_scale), terminated, truncated, info

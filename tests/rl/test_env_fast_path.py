@@ -1,5 +1,6 @@
-"""``QuadAttitudeEnv.step`` (one ``ScenarioLoop.fly`` with a per-step reward hook) equals the
-step it replaced (a ``ScenarioLoop.step`` call per control step), bit for bit.
+"""``QuadAttitudeEnv.step`` (one ``ScenarioLoop.fly`` with a per-step reward hook, the agent's
+gains set on the loop) equals the step it replaced (a gain scheduler answering every control
+step, a ``ScenarioLoop.step`` call per control step), bit for bit.
 
 The reference below is the environment's step before the speed work of issue 12, kept here
 verbatim in substance: the observation, reward, flags, info and the controller's state after
@@ -15,14 +16,46 @@ import math
 import numpy as np
 import pytest
 
+from sitl_bridge.builders import make_controller
 from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.metrics import TERMINATION_PENALTY, step_reward
 from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
 
 
+class _HeldGains:
+    """The environment's gain scheduler before issue 12: the agent's (b, w_c) every step."""
+
+    def __init__(self, axis: int, gains: tuple[float, float], other: tuple[float, float] | None = None) -> None:
+        self.axis = axis
+        self.value = gains
+        self.other = other
+
+    def gains(self, commands_rad, errors_rad):
+        out = [None, None, None]
+        if self.other is not None:
+            out[1 - self.axis] = self.other
+        out[self.axis] = self.value
+        return tuple(out)
+
+
+def _reference_env(cfg: EnvConfig) -> QuadAttitudeEnv:
+    env = QuadAttitudeEnv(cfg)
+    sched = _HeldGains(env._axis, env._gains, tuple(cfg.other_gains) or None)
+    env.controller = make_controller(env.base, "ddpg-adrc", sched)
+    env._ref_sched = sched
+    return env
+
+
+def _reference_reset(env: QuadAttitudeEnv, seed: int):
+    out = env.reset(seed=seed)
+    env._ref_sched.axis = env._axis
+    env._ref_sched.value = (env.scenario.controller.b, env.scenario.controller.wc)
+    return out
+
+
 def _reference_step(env: QuadAttitudeEnv, action):
     loop = env.loop
-    env._sched.value = env.gains_from_action(action)
+    env._ref_sched.value = env.gains_from_action(action)
     c = env.config
     sps = loop.tables.setpoints
     n_last = loop.n_steps - 1
@@ -56,7 +89,7 @@ def _reference_step(env: QuadAttitudeEnv, action):
             total -= extra_r1 * math.sqrt(er * er + ep * ep + ey * ey)
     env._held_steps = loop.k - k0
     truncated = (not terminated) and loop.done
-    info = {"b": env._sched.value[0], "wc_rad_s": env._sched.value[1]}
+    info = {"b": env._ref_sched.value[0], "wc_rad_s": env._ref_sched.value[1]}
     if reason:
         info["reason"] = reason
     return env._obs(), float(total * c.reward_scale), terminated, truncated, info
@@ -78,18 +111,20 @@ CASES = {
     "extended, divergence": EnvConfig(episode_s=1.5, action_repeat=10, observation="extended", termination_deg=179.0,
                                       gust_probability=1.0, gust_torque_nm=(3.0, 4.0), gust_duration_s=(0.6, 0.8)),  # fmt: skip
     "repeat 1": EnvConfig(episode_s=0.3, action_repeat=1, observation="command_error_rate"),
+    "either axis, other gains": EnvConfig(episode_s=1.0, action_repeat=10, axis=-1, other_gains=(14.0, 30.0),
+                                          observation="extended"),  # fmt: skip
 }
 
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_step_equals_the_per_step_reference(name: str) -> None:
     cfg = CASES[name]
-    fast, ref = QuadAttitudeEnv(cfg), QuadAttitudeEnv(cfg)
+    fast, ref = QuadAttitudeEnv(cfg), _reference_env(cfg)
     rng = np.random.default_rng(7)
     reasons: list[str] = []
     for episode in range(4):
         o1, _ = fast.reset(seed=episode)
-        o2, _ = ref.reset(seed=episode)
+        o2, _ = _reference_reset(ref, episode)
         assert np.array_equal(o1, o2)
         for _ in range(400):
             a = rng.uniform(-1.0, 1.0, size=2).astype(np.float32)
@@ -105,3 +140,20 @@ def test_step_equals_the_per_step_reference(name: str) -> None:
         assert any(r.startswith("attitude error beyond") for r in reasons), reasons
     if name == "extended, divergence":
         assert any(r.startswith("attitude beyond") for r in reasons), reasons  # the loop's own divergence
+
+
+def test_action_space_samples_as_gymnasium_box() -> None:
+    """The environment's action space draws exactly what gymnasium's Box.sample draws."""
+    from gymnasium import spaces
+
+    env = QuadAttitudeEnv(CASES["paper"])
+    ours = env.action_space
+    theirs = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    assert isinstance(ours, spaces.Box) and ours == theirs
+    ours.seed(11)
+    theirs.seed(11)
+    a = np.array([ours.sample() for _ in range(500)])
+    b = np.array([theirs.sample() for _ in range(500)])
+    assert a.dtype == b.dtype == np.float32 and np.array_equal(a, b)
+    assert a.min() >= -1.0 and a.max() <= 1.0 and a.std() > 0.4
+    env.close()
