@@ -9,7 +9,6 @@ atomically (written beside, then renamed), so a reader never sees half a summary
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -75,16 +74,25 @@ def _replace_atomically(path: Path, write: Callable[[Path], None]) -> None:
     os.replace(tmp, path)
 
 
+_CSV_CHUNK_ROWS = 8192
+
+
 def write_trace_csv(result: RunResult, path: Path) -> None:
-    """One row per control step, columns :data:`sitl_bridge.results.TRACE_COLUMNS` (replaced atomically)."""
+    """One row per control step, columns :data:`sitl_bridge.results.TRACE_COLUMNS` (replaced atomically).
+
+    Every value is ``repr`` of its float (the shortest text that reads back to the same
+    double); lines end in CRLF, as ``csv.writer`` writes them. Formatted a block of rows at a
+    time (Python floats of one block only: a long flight's trace is not held twice).
+    """
     cols = [result.trace[c] for c in TRACE_COLUMNS]
+    n = len(cols[0]) if cols else 0
 
     def write(p: Path) -> None:
         with p.open("w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(TRACE_COLUMNS)
-            for row in zip(*cols):
-                w.writerow([repr(float(v)) for v in row])
+            f.write(",".join(TRACE_COLUMNS) + "\r\n")
+            for i in range(0, n, _CSV_CHUNK_ROWS):
+                block = np.column_stack([c[i : i + _CSV_CHUNK_ROWS] for c in cols]).astype(float).tolist()
+                f.write("".join(",".join(map(repr, row)) + "\r\n" for row in block))
 
     _replace_atomically(path, write)
 
@@ -183,8 +191,35 @@ def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
     return {name: np.atleast_1d(data[name]) for name in data.dtype.names}
 
 
+#: Points per line of a plot above which :func:`envelope` thins the line (the figure is 880 px wide).
+PLOT_MAX_POINTS = 8000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = PLOT_MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """A line of at most about ``max_points`` points that draws as ``(t, y)`` does at screen resolution.
+
+    Short lines come back as they are. A longer one is cut into ``max_points / 2`` runs of
+    consecutive samples and keeps each run's smallest and largest value, in time order (the
+    min/max envelope: every peak stays), so the plot of a long flight costs what a short one's
+    does. NaN samples are taken as they come (a run with one keeps it: the gap stays).
+    """
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    per = -(-n // (max_points // 2))
+    m = n // per
+    body = np.asarray(y[: m * per]).reshape(m, per)
+    base = np.arange(m) * per
+    lo, hi = base + np.argmin(body, axis=1), base + np.argmax(body, axis=1)
+    idx = np.sort(np.concatenate([lo, hi, np.arange(m * per, n)]))
+    return t[idx], y[idx]
+
+
 def plot_response(result: RunResult, path: Path) -> None:
-    """Command and response per commanded axis (paper Fig. 6a) and the gains (Fig. 6b)."""
+    """Command and response per commanded axis (paper Fig. 6a) and the gains (Fig. 6b).
+
+    Lines of long flights are thinned to their min/max :func:`envelope`.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -197,8 +232,8 @@ def plot_response(result: RunResult, path: Path) -> None:
     t = tr["t_s"]
     for row, i in enumerate(axes_idx):
         a = AXES[i]
-        ax[row, 0].plot(t, np.degrees(tr[f"{a}_cmd_rad"]), "k--", lw=1.0, label="command")
-        ax[row, 0].plot(t, np.degrees(tr[f"{a}_rad"]), lw=1.4, label=result.controller)
+        ax[row, 0].plot(*envelope(t, np.degrees(tr[f"{a}_cmd_rad"])), "k--", lw=1.0, label="command")
+        ax[row, 0].plot(*envelope(t, np.degrees(tr[f"{a}_rad"])), lw=1.4, label=result.controller)
         ax[row, 0].set_ylabel(f"{a} (deg)")
         ax[row, 0].grid(alpha=0.3)
         ax[row, 0].legend(loc="best", fontsize=8)
@@ -208,8 +243,8 @@ def plot_response(result: RunResult, path: Path) -> None:
     for i in axes_idx:
         a = AXES[i]
         if np.isfinite(tr[f"wc_{a}"]).any():
-            g.plot(t, tr[f"wc_{a}"], lw=1.2, label=f"w_c {a} (rad/s)")
-            gr.plot(t, tr[f"b_{a}"], lw=1.2, ls=":", label=f"b {a}")
+            g.plot(*envelope(t, tr[f"wc_{a}"]), lw=1.2, label=f"w_c {a} (rad/s)")
+            gr.plot(*envelope(t, tr[f"b_{a}"]), lw=1.2, ls=":", label=f"b {a}")
             shown = True
     if shown:
         g.set_ylabel("w_c (rad/s)")

@@ -16,9 +16,10 @@ import math
 import os
 import struct
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -119,24 +120,67 @@ class RowLog:
                 log.error("cannot close %s: %s", self.path, exc)
 
 
-def read_rows(path: str | Path, start_row: int = 0) -> np.ndarray:
+def read_rows(path: str | Path, start_row: int = 0, columns: np.ndarray | None = None) -> np.ndarray:
     """The whole rows of a :class:`RowLog` file from ``start_row`` on, shape (n, n_columns).
 
-    A missing or headerless file gives no rows; a torn last row is left out.
+    A missing or headerless file gives no rows; a torn last row is left out. The rows are
+    read straight into the returned array (no second copy). With ``columns`` (indices), only
+    those columns come back, shape (n, len(columns)) (see :func:`iter_rows`).
     """
+    if columns is not None:
+        parts = list(iter_rows(path, columns, start_row))
+        return np.concatenate(parts) if len(parts) > 1 else parts[0] if parts else np.zeros((0, len(columns)))
     p = Path(path)
     try:
         with open(p, "rb") as f:
-            head = f.read(_ROWLOG_HEADER)
-            if len(head) < _ROWLOG_HEADER or head[:8] != _ROWLOG_MAGIC:
+            ncol, n = _open_rows(f, start_row)
+            if ncol == 0:
                 return np.zeros((0, len(TRACE_COLUMNS)))
-            ncol = int.from_bytes(head[8:12], "little")
-            f.seek(_ROWLOG_HEADER + start_row * ncol * 8)
-            data = f.read()
+            out = np.empty((n, ncol), dtype="<f8")
+            got = f.readinto(memoryview(out).cast("B")) if n else 0
+            return out[: got // (8 * ncol)]  # fewer if the file shrank meanwhile
     except OSError:
         return np.zeros((0, len(TRACE_COLUMNS)))
-    n = len(data) // (8 * ncol)
-    return np.frombuffer(data[: n * 8 * ncol], dtype="<f8").reshape(n, ncol).copy()
+
+
+def iter_rows(path: str | Path, columns: np.ndarray, start_row: int = 0, chunk_rows: int = 16384) -> Iterator[np.ndarray]:
+    """The rows of a :class:`RowLog` file from ``start_row`` on, ``columns`` only, a chunk at a time.
+
+    Yields arrays of shape (<= chunk_rows, len(columns)) (new arrays), so that a long flight's
+    file never sits in memory whole; nothing for a missing or headerless file.
+    """
+    cols = np.asarray(columns, dtype=np.intp)
+    try:
+        with open(Path(path), "rb") as f:
+            ncol, n = _open_rows(f, start_row)
+            if ncol == 0 or n == 0:
+                return
+            chunk = np.empty((min(n, chunk_rows), ncol), dtype="<f8")
+            done = 0
+            while done < n:
+                m = min(len(chunk), n - done)
+                got = f.readinto(memoryview(chunk[:m]).cast("B")) // (8 * ncol)
+                if got:
+                    yield chunk[:got, cols]
+                done += got
+                if got < m:
+                    return
+    except OSError:
+        return
+
+
+def _open_rows(f: BinaryIO, start_row: int) -> tuple[int, int]:
+    """Check a RowLog header and seek to ``start_row``: (columns, whole rows from there); (0, 0) if no RowLog."""
+    head = f.read(_ROWLOG_HEADER)
+    if len(head) < _ROWLOG_HEADER or head[:8] != _ROWLOG_MAGIC:
+        return 0, 0
+    ncol = int.from_bytes(head[8:12], "little")
+    if ncol <= 0:
+        return 0, 0
+    offset = _ROWLOG_HEADER + start_row * ncol * 8
+    n = max(0, os.fstat(f.fileno()).st_size - offset) // (8 * ncol)
+    f.seek(offset)
+    return ncol, n
 
 
 #: Fields of one recorded row as :class:`Recorder` packs it (the objects of a step laid end to
@@ -324,17 +368,51 @@ def merge_records(sim_rows: np.ndarray, control_rows: np.ndarray | None, dt_s: f
         Simulator rows without a controller row (their control columns stay NaN).
     """
     rows = np.array(sim_rows, dtype=float, copy=True)
-    if rows.shape[0] == 0:
-        return rows, 0
+    if control_rows is None or not len(control_rows):
+        return rows, rows.shape[0]
+    found = fill_control(rows, control_rows[:, 0], control_rows[:, _CONTROL_IDX], dt_s)
+    return rows, int(rows.shape[0] - found.sum())
+
+
+#: Columns of a controller row file that :func:`fill_control` needs: ``t_s``, then the control columns.
+CONTROL_READ_COLUMNS = np.concatenate(([COLUMN_INDEX["t_s"]], _CONTROL_IDX))
+
+
+def fill_control(rows: np.ndarray, control_t_s: np.ndarray, control_values: np.ndarray, dt_s: float) -> int:
+    """Fill the control columns of simulator ``rows`` in place from the controller's, step by step.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (n, len(TRACE_COLUMNS))
+        Simulator rows (changed in place).
+    control_t_s : ndarray, shape (m,)
+        Time of each controller row, s.
+    control_values : ndarray, shape (m, len(CONTROL_COLUMNS))
+        The control columns of each controller row; of a step recorded twice, the last counts.
+    dt_s : float
+        Control step, s.
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+        The simulator rows that got a controller row (the others stay as they were).
+        Controller rows given in pieces, in order, give the same rows as given at once.
+    """
+    n = rows.shape[0]
+    if n == 0 or len(control_t_s) == 0:
+        return np.zeros(n, dtype=bool)
     k_sim = np.rint(rows[:, 0] / dt_s).astype(np.int64)
-    found = np.zeros(rows.shape[0], dtype=bool)
-    if control_rows is not None and len(control_rows):
-        k_ctrl = np.rint(control_rows[:, 0] / dt_s).astype(np.int64)
-        last = {int(k): i for i, k in enumerate(k_ctrl)}
-        idx = np.array([last.get(int(k), -1) for k in k_sim])
-        found = idx >= 0
-        rows[np.ix_(found, _CONTROL_IDX)] = control_rows[np.ix_(idx[found], _CONTROL_IDX)]
-    return rows, int((~found).sum())
+    k_ctrl = np.rint(np.asarray(control_t_s) / dt_s).astype(np.int64)
+    # The last row of each step: the first of the reversed rows.
+    steps, first_rev = np.unique(k_ctrl[::-1], return_index=True)
+    last = len(k_ctrl) - 1 - first_rev
+    pos = np.minimum(np.searchsorted(steps, k_sim), len(steps) - 1)
+    found = steps[pos] == k_sim
+    at = np.flatnonzero(found)
+    src = last[pos[at]]
+    for j, c in enumerate(_CONTROL_IDX.tolist()):  # a column at a time: no (n, 16) temporary
+        rows[at, c] = control_values[src, j]
+    return found
 
 
 @dataclass

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from sitl_bridge.config import Scenario
-from sitl_bridge.results import RunResult, columns, merge_records, read_rows, result_from_trace
+from sitl_bridge.results import CONTROL_READ_COLUMNS, RunResult, columns, fill_control, iter_rows, read_rows, result_from_trace
 from sitl_bridge.transport.reports import ControllerReport, SimReport
 
 log = logging.getLogger(__name__)
@@ -371,14 +371,20 @@ def merge_flight(plan: FlightPlan, incarnations: int = 1, notes: list[str] | Non
                                sim_s=len(sim_rows) * scenario.sim.control_dt_s)  # fmt: skip
         if not any(n.startswith("simulator died") for n in faults):
             faults.append("simulator left no report")
-    parts = [read_rows(plan.controller_rows(i)) for i in range(incarnations)]
-    parts = [p for p in parts if len(p)]
-    control_rows = np.concatenate(parts) if parts else None
+    # The controllers' rows, only the columns the merge takes, a chunk at a time, into the
+    # simulator's rows in place (a long flight's rows are never held twice); later
+    # incarnations' rows win for a step recorded twice.
+    dt_s = scenario.sim.control_dt_s
+    found = np.zeros(len(sim_rows), dtype=bool)
+    for i in range(incarnations):
+        for part in iter_rows(plan.controller_rows(i), CONTROL_READ_COLUMNS):
+            found |= fill_control(sim_rows, part[:, 0], part[:, 1:], dt_s)
+    missing = int(len(sim_rows) - found.sum())
     controller_report = ControllerReport()
     reports = [r for r in (_read_report(plan.controller_report(i), ControllerReport) for i in range(incarnations)) if r]
     if reports:
         controller_report = reports[-1]
-    rows, missing = merge_records(sim_rows, control_rows, scenario.sim.control_dt_s)
+    rows = sim_rows
     ctrl_summary = controller_report.to_dict()
     ctrl_summary.pop("statustexts")
     extra = {
