@@ -8,7 +8,7 @@ controller (``ScenarioLoop.fly``, the loop of ``sitl-bridge run``) can do better
 :func:`adrc_kernel` reads the state and every constant into local variables of a closure once,
 steps on plain floats, and :meth:`AdrcKernel.store` writes the state back at the end. The
 operations are those of :meth:`AttitudeController._update_adrc` in the same order, so every
-number is the same bit for bit (``tests/core/test_adrc_kernel.py`` flies the two side by side).
+number is the same bit for bit (``tests/core/test_controller_flat_path.py`` flies the two side by side).
 
 With a gain scheduler (the DDPG policy), the state is written back before every call of its
 ``gains`` (the extended observation reads the observer's z3, the applied u, b and the
