@@ -491,10 +491,11 @@ class ScenarioLoop:
         (the environment's short stretches); :meth:`reset` and :meth:`step` end the promise.
 
         :meth:`step` with its attribute traffic moved into locals (the same calls in the same
-        order, so the trace is the same bit for bit): this is the loop of ``sitl-bridge run``. With the default observation and
-        actuation (the codec's rounding), the FDM I/O is :func:`fused_advance`, and an ADRC
-        controller (the default) steps as :func:`~sitl_bridge.core.adrc_kernel.adrc_kernel`,
-        which owns the controller's state until the stretch ends.
+        order, so the trace is the same bit for bit): this is the loop of ``sitl-bridge run``.
+        With the default observation and actuation (the codec's rounding), the FDM I/O is
+        :func:`fused_advance`, and an ADRC controller (the default) steps as
+        :func:`~sitl_bridge.core.adrc_kernel.adrc_kernel`, which owns the controller's state
+        until the stretch ends.
         """
         k0 = self.k
         n = min(n, self.n_steps - k0)
