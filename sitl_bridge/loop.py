@@ -431,6 +431,14 @@ class ScenarioLoop:
             self._observed_of = state
         return self._observed  # type: ignore[return-value]
 
+    def observed_attitude(self) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) of :meth:`observed`, rad: kept from :meth:`fly` when its stretch ended here."""
+        slim = self._slim
+        if slim[0] is self.state:
+            return slim[1], slim[2], slim[3]
+        o = self.observed()
+        return o.roll_rad, o.pitch_rad, o.yaw_rad
+
     def step(self, recorder: Recorder | None = None) -> str:
         """Fly control step k: control from the state at t_k, then physics to t_{k+1}.
 

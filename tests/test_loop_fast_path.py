@@ -35,12 +35,14 @@ def test_fly_equals_step_bit_for_bit(name, ctrl):
     b.reset()
     assert a.fly(700, ra) == ""  # in two pieces: the state carries over between calls
     assert a.fly(10_000, ra) == ""
+    att = a.observed_attitude()  # from fly's last stretch (before observed() computes it anew)
     while not b.done:
         assert b.step(rb) == ""
     assert a.k == b.k == a.n_steps
     assert np.array_equal(_bits(ra.array()), _bits(rb.array()))
     assert np.array_equal(_bits(a.state), _bits(b.state))
     assert np.array_equal(_bits(a.observed()), _bits(b.observed()))
+    assert att == a.observed_attitude() == b.observed_attitude() == tuple(b.observed()[11:14])
     assert a.controller.saturation_count == b.controller.saturation_count
 
 

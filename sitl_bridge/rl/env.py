@@ -330,11 +330,9 @@ class QuadAttitudeEnv(gym.Env):
     def _observed_error(self) -> float:
         """Command minus attitude of the trained axis, as the controller sees the current state (rad)."""
         loop = self.loop
-        s = loop.observed()
         ax = self._axis
         cmd = loop.tables.setpoints[min(loop.k, loop.n_steps - 1)][ax]
-        y = s.roll_rad if ax == 0 else s.pitch_rad
-        return cmd - y
+        return cmd - loop.observed_attitude()[ax]
 
     def _observed_error_of(self, state, k: int) -> float:
         """:meth:`_observed_error` of an earlier true state ``state`` of step ``k``."""
