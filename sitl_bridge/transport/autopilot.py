@@ -198,7 +198,11 @@ class Autopilot:
     # ------------------------------------------------------------ control
 
     def on_state(self, time_usec: int, observed: VehicleState) -> ControlOutput:
-        """One control step for a new simulator state; returns the controller output."""
+        """One control step for a new simulator state; returns the controller output.
+
+        The scenario's setpoint is the one :meth:`ControllerStage.control` picks itself (that of
+        :meth:`ControllerStage.setpoint`); ``codec.us_to_s`` is written out: this runs every step.
+        """
         stage = self.stage
         if not self.initialised:
             stage.reset(observed)
@@ -209,9 +213,11 @@ class Autopilot:
             self.statustext(mavlink.MAV_SEVERITY_INFO, frame_text(stage.controller.params))
         self.t_us = time_usec
         self.observed = observed
-        k = step_index(codec.us_to_s(time_usec), stage.dt_s)
-        sp = self._choose_setpoint(k, observed)
-        sp, out = stage.control(k, observed, sp)
+        k = step_index(time_usec * 1e-6, stage.dt_s)
+        if self.setpoint_source == "scenario":
+            sp, out = stage.control(k, observed)
+        else:
+            sp, out = stage.control(k, observed, self._choose_setpoint(k, observed))
         self.setpoint_in_use = sp
         if not self.armed:
             out = out._replace(motor_rad_s=(0.0, 0.0, 0.0, 0.0))
@@ -223,8 +229,7 @@ class Autopilot:
         return out
 
     def _choose_setpoint(self, k: int, observed: VehicleState) -> AttitudeSetpoint:
-        if self.setpoint_source == "scenario":
-            return self.stage.setpoint(k)
+        """The setpoint of a step with setpoints from the ground stations (hold, follow, failsafe)."""
         if self.gcs_setpoint is None:
             return AttitudeSetpoint(0.0, 0.0, self._hold_yaw_rad, None)
         timeout_us = round(self.params["COM_SP_LOSS_T"] * 1e6)

@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import Scenario
+from sitl_bridge.core.types import VehicleState
 from sitl_bridge.loop import ControllerStage
 from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.autopilot import Autopilot
@@ -174,53 +175,54 @@ class AutopilotProcess:
                 self.got_state = False
 
     def _on_state_pair(self, t_us: int, state_msg: Any, sensor_msg: Any) -> None:
-        self._on_state(t_us, state_msg, sensor_msg, None)
+        observed = codec.decode_state(state_msg, sensor_msg) if codec.state_is_valid(state_msg) else None
+        self._on_state(t_us, observed)
 
-    def _on_state(self, t_us: int, state_msg: Any, sensor_msg: Any, values: tuple | None) -> None:
-        """A complete state: messages (``state_msg``, ``sensor_msg``) or the lean path's ``values``."""
+    def _on_state(self, t_us: int, observed: VehicleState | None) -> None:
+        """A complete state at ``t_us``, decoded (None: not valid, counted and dropped)."""
         if self.pending:
             for old in [t for t in self.pending if t <= t_us]:
                 del self.pending[old]
-        if t_us == self.last_t_us:
+        last_t_us = self.last_t_us
+        if t_us == last_t_us:
             self.report.duplicates += 1
             if self.cached_answer is not None:
                 self.sim_link.send_packed(self.cached_answer)
             return
         now = time.monotonic()
-        if self.last_t_us is not None and t_us < self.last_t_us:
-            if now - self.last_state_wall < RESTART_GAP_S and not self.autopilot.sim_lost:
+        ap = self.autopilot
+        if last_t_us is not None and t_us < last_t_us:
+            if now - self.last_state_wall < RESTART_GAP_S and not ap.sim_lost:
                 self.report.stale_states += 1  # a late datagram of a lossy link
                 return
-            log.warning("autopilot: sim time went back (%d -> %d us): simulator restarted", self.last_t_us, t_us)
+            log.warning("autopilot: sim time went back (%d -> %d us): simulator restarted", last_t_us, t_us)
             self.report.restarts += 1
-            self.autopilot.initialised = False
-            self.autopilot.recorder.clear()
+            ap.initialised = False
+            ap.recorder.clear()
         self.last_state_wall = now
-        if self.autopilot.sim_lost:
-            self.autopilot.sim_lost = False
-            self.autopilot.statustext(mavlink.MAV_SEVERITY_NOTICE, f"telemetry back at t = {t_us * 1e-6:.3f} s")
-        if values is None:
-            valid = codec.state_is_valid(state_msg)
-        else:
-            valid = wire.state_values_valid(values[0])
-        if not valid:
+        if ap.sim_lost:
+            ap.sim_lost = False
+            ap.statustext(mavlink.MAV_SEVERITY_NOTICE, f"telemetry back at t = {t_us * 1e-6:.3f} s")
+        if observed is None:
             self.report.invalid_states += 1
-            self.autopilot.extra_dropped += 1
+            ap.extra_dropped += 1
             return
-        observed = codec.decode_state(state_msg, sensor_msg) if values is None else codec.decode_state_values(*values)
-        out = self.autopilot.on_state(t_us, observed)
-        self.cached_answer = wire.pack_actuators(t_us, out.motor_rad_s, self.autopilot.armed, self.sim_link.next_seq(),
-                                                 self.opts.sysid, 1)  # fmt: skip
-        self.sim_link.send_packed(self.cached_answer)
+        out = ap.on_state(t_us, observed)
+        link = self.sim_link
+        self.cached_answer = answer = wire.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1)
+        link.send_packed(answer)
         self.report.answers += 1
         self.last_t_us = t_us
         self.got_state = True
 
     def on_state_values(self, values: tuple) -> None:
-        """A datagram of HIL_STATE_QUATERNION + HIL_SENSOR on the lean path (never raises)."""
+        """``(time_usec, observed)`` of a state datagram on the lean path (never raises).
+
+        What :func:`~sitl_bridge.transport.wire.decode_state_datagram` returns (``observed``
+        None: the state is not valid).
+        """
         try:
-            t_us = values[0][0]
-            self._on_state(t_us, None, None, values)
+            self._on_state(values[0], values[1])
         except Exception as exc:  # noqa: BLE001 - no datagram may take the autopilot down
             self.autopilot.handler_errors += 1
             if self.autopilot.handler_errors <= 3:
@@ -265,7 +267,7 @@ class AutopilotProcess:
         gcs_list = list(gcs_socks)
         all_socks = [sim_link.conn.port, *gcs_socks]
         next_hello = 0.0
-        recv_hil, unpack_state = sim_link.recv_hil, wire.unpack_state_datagram
+        recv_hil, decode_state = sim_link.recv_hil, wire.decode_state_datagram
         on_state_values = self.on_state_values
         flying_wait_s = FLYING_WAIT_S if gcs_socks else IDLE_WAIT_S
         while not StopFlag.requested and not self.ended:
@@ -273,7 +275,7 @@ class AutopilotProcess:
             if self.got_state and opts.spin_s <= 0.0:
                 # Flying: the lean path, GCS and timers every few states.
                 for _ in range(GCS_EVERY_STEPS):
-                    values = recv_hil(flying_wait_s, unpack_state, 2)
+                    values = recv_hil(flying_wait_s, decode_state, 2)
                     if values is not None:
                         on_state_values(values)
                         continue

@@ -163,6 +163,13 @@ _SENSOR_UNPACK = HIL_SENSOR.unpacker.unpack_from
 #: What the simulator reads of HIL_ACTUATOR_CONTROLS: time_usec, flags, controls[0..3] (mode apart).
 _ACT_HEAD = struct.Struct("<QQ4f")
 _ACT_HEAD_UNPACK = _ACT_HEAD.unpack_from
+#: What the autopilot reads of HIL_STATE_QUATERNION (time_usec .. vz) and HIL_SENSOR (time_usec .. zacc).
+_HSQ_HEAD = struct.Struct("<Q4ffffiiihhh")
+_SENSOR_HEAD = struct.Struct("<Qfff")
+assert HIL_STATE_QUATERNION.unpacker.format.startswith(_HSQ_HEAD.format)
+assert HIL_SENSOR.unpacker.format.startswith(_SENSOR_HEAD.format)
+_HSQ_HEAD_UNPACK, _HSQ_HEAD_SIZE = _HSQ_HEAD.unpack_from, _HSQ_HEAD.size
+_SENSOR_HEAD_UNPACK, _SENSOR_HEAD_SIZE = _SENSOR_HEAD.unpack_from, _SENSOR_HEAD.size
 _ACT_MODE_AT = HIL_ACTUATOR_CONTROLS.size - 1
 _ACT_PACK = HIL_ACTUATOR_CONTROLS.unpacker.pack
 #: Bytes 7..9 of a frame header: the message id, 24 bits little-endian.
@@ -278,6 +285,64 @@ def unpack_state_datagram(data: bytes) -> tuple[tuple, tuple] | None:
     return hsq, sensor
 
 
+def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleState | None] | None:
+    """``(time_usec, observed)`` of a datagram that is exactly HIL_STATE_QUATERNION + HIL_SENSOR, else None.
+
+    The autopilot's lean path in one call: :func:`unpack_state_datagram`'s checks (the same
+    datagrams are accepted), :func:`state_values_valid` and
+    :func:`~sitl_bridge.transport.codec.decode_state_values`, written out with the same
+    operations in the same order (equality with them is tested). Only the fields the decoding
+    reads are unpacked (HIL_STATE_QUATERNION up to ``vz``, HIL_SENSOR up to ``zacc``).
+    ``observed`` is None when the state is not valid (no usable quaternion or rates): the
+    caller counts it. This runs every control step.
+    """
+    n = len(data)
+    if n < 24 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_HSQ:
+        return None
+    p1 = data[1]
+    e1 = 12 + p1
+    if p1 > _HSQ_SIZE or n < e1 + 12 or data[e1] != 0xFD or data[e1 + 2] != 0 or data[e1 + 7 : e1 + 10] != _MSGID_SENSOR:
+        return None
+    p2 = data[e1 + 1]
+    if p2 > _SENSOR_SIZE or n != e1 + 12 + p2:
+        return None
+    if _mcrf4xx(data[1 : e1 - 2] + _EXTRA_HSQ, 0xFFFF) != _CRC_UNPACK(data, e1 - 2)[0]:
+        return None
+    if _mcrf4xx(data[e1 + 1 : n - 2] + _EXTRA_SENSOR, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
+        return None
+    if p1 >= _HSQ_HEAD_SIZE:
+        t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz = _HSQ_HEAD_UNPACK(data, 10)
+    else:
+        t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz = _HSQ_HEAD_UNPACK(
+            data[10 : 10 + p1] + bytes(_HSQ_HEAD_SIZE - p1)
+        )
+    if p2 >= _SENSOR_HEAD_SIZE:
+        t2, ax, ay, az = _SENSOR_HEAD_UNPACK(data, e1 + 10)
+    else:
+        t2, ax, ay, az = _SENSOR_HEAD_UNPACK(data[e1 + 10 : e1 + 10 + p2] + bytes(_SENSOR_HEAD_SIZE - p2))
+    if t_us != t2:
+        return None  # halves of two states: paired by time stamp on the general path
+    # state_values_valid
+    n2 = qw * qw + qx * qx + qy * qy + qz * qz
+    if not (_isfinite(n2) and n2 > 0.5 and _isfinite(p) and _isfinite(q) and _isfinite(r)):
+        return t_us, None
+    # codec.decode_state_values (its quat_to_euler written out; the norm is finite and not 0 here)
+    alt_m = alt_mm * 1e-3 - home.alt_m
+    n = _sqrt(n2)
+    w, i, j, k = qw / n, qx / n, qy / n, qz / n
+    s = 2.0 * (w * j - k * i)
+    nan = _nan
+    return t_us, _new_tuple(VehicleState, (
+        t_us * 1e-6, (lat_e7 * 1e-7 - home.lat_deg) * home.north_m_per_deg,
+        (lon_e7 * 1e-7 - home.lon_deg) * home.east_m_per_deg, -alt_m,
+        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz,
+        _atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
+        _asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
+        _atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
+        p, q, r, ax, ay, az, nan, nan, nan, nan, alt_m,
+    ))  # fmt: skip
+
+
 def unpack_actuators_datagram(data: bytes) -> tuple | None:
     """``(time_usec, flags, c0, c1, c2, c3, mode)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
 
@@ -307,6 +372,8 @@ def state_values_valid(hsq: tuple) -> bool:
 
 
 _isfinite = math.isfinite
+_sqrt, _atan2, _asin, _nan = math.sqrt, math.atan2, math.asin, math.nan
+_new_tuple = tuple.__new__
 
 
 # ---------------------------------------------------------------- message builders
