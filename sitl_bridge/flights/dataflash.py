@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl_bridge.core.frames import wrap_pi_array
 from sitl_bridge.flights.errors import FlightLogError, one_line, quiet
 from sitl_bridge.flights.model import (
     S_ARMED,
@@ -41,7 +42,6 @@ from sitl_bridge.flights.model import (
     Series,
     make_series,
     quad_x_frame,
-    wrap_pi,
 )
 
 log = logging.getLogger(__name__)
@@ -251,11 +251,11 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
         t = tcol("ATT")
         e = np.radians(np.column_stack([col("ATT", "Roll"), col("ATT", "Pitch"), col("ATT", "Yaw")]))
         series[S_ATTITUDE_EULER] = make_series(
-            S_ATTITUDE_EULER, t, wrap_pi(e), "rad", "ATT.Roll/Pitch/Yaw deg (yaw 0..360 wrapped)", ("roll", "pitch", "yaw")
+            S_ATTITUDE_EULER, t, wrap_pi_array(e), "rad", "ATT.Roll/Pitch/Yaw deg (yaw 0..360 wrapped)", ("roll", "pitch", "yaw")
         )
         d = np.radians(np.column_stack([col("ATT", "DesRoll"), col("ATT", "DesPitch"), col("ATT", "DesYaw")]))
         series[S_ATTITUDE_SP_EULER] = make_series(
-            S_ATTITUDE_SP_EULER, t, wrap_pi(d), "rad", "ATT.DesRoll/DesPitch/DesYaw deg", ("roll", "pitch", "yaw")
+            S_ATTITUDE_SP_EULER, t, wrap_pi_array(d), "rad", "ATT.DesRoll/DesPitch/DesYaw deg", ("roll", "pitch", "yaw")
         )
     else:
         missing.append(("attitude_q", "no ATT messages: attitude replay unavailable"))

@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from sitl_bridge import __version__
+from sitl_bridge.core.frames import wrap_pi_array
 from sitl_bridge.core.params import G_M_S2, NOMINAL
 from sitl_bridge.flights.errors import FlightLogError
-from sitl_bridge.flights.model import S_THRUST_SP, FlightLog, wrap_pi
+from sitl_bridge.flights.model import S_THRUST_SP, FlightLog
 from sitl_bridge.flights.segments import Segment, find_segments
 
 #: Largest roll/pitch setpoint written, deg (the autopilot refuses steeper setpoints).
@@ -155,7 +156,7 @@ def write_scenario(
     inside = (sp.t_s > t0) & (sp.t_s < t1)
     t_rel = np.concatenate([[0.0], sp.t_s[inside] - t0])
     euler = np.vstack([sp.at(np.array([t0])), sp.values[inside]])
-    euler = wrap_pi(euler)
+    euler = wrap_pi_array(euler)
     euler_deg = np.degrees(euler)
     euler_deg[:, :2] = np.clip(euler_deg[:, :2], -MAX_TILT_DEG, MAX_TILT_DEG)
     if collective not in ("hold", "logged"):
@@ -170,7 +171,7 @@ def write_scenario(
         for k in range(t_rel.size):
             th = "" if thrust is None else f"{thrust[k]:.6f}"
             writer.writerow([f"{t_rel[k]:.6f}", f"{euler_deg[k, 0]:.6f}", f"{euler_deg[k, 1]:.6f}", f"{euler_deg[k, 2]:.6f}", th])
-    a0 = np.degrees(wrap_pi(att.at(np.array([t0]))[0]))
+    a0 = np.degrees(wrap_pi_array(att.at(np.array([t0]))[0]))
     a0[:2] = np.clip(a0[:2], -MAX_TILT_DEG, MAX_TILT_DEG)
     stem = Path(flight.path).stem
     name = safe_name(name or f"replay-{stem}-{window.label}")

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sitl_bridge.core.frames import euler_to_quat_array, quat_to_euler_array, wrap_pi_array
+
 #: Attitude quaternion (N, 4) w, x, y, z body FRD -> NED.
 S_ATTITUDE_Q = "attitude_q"
 #: Attitude setpoint quaternion (N, 4).
@@ -61,52 +63,6 @@ STANDARD_SERIES = (
     S_LANDED,
     S_MODE,
 )
-
-
-def wrap_pi(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi], rad."""
-    a = np.asarray(a, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-
-
-def quat_to_euler(q: np.ndarray) -> np.ndarray:
-    """Quaternions (N, 4) w, x, y, z -> roll, pitch, yaw (N, 3) ZYX, rad, wrapped."""
-    q = np.asarray(q, dtype=float).reshape(-1, 4)
-    n = np.linalg.norm(q, axis=1, keepdims=True)
-    n[n == 0.0] = 1.0
-    w, x, y, z = (q / n).T
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return wrap_pi(np.column_stack([roll, pitch, yaw]))
-
-
-def euler_to_quat(e: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (N, 3) ZYX, rad -> quaternions (N, 4) w, x, y, z with w >= 0."""
-    e = np.asarray(e, dtype=float).reshape(-1, 3)
-    cr, sr = np.cos(e[:, 0] / 2), np.sin(e[:, 0] / 2)
-    cp, sp = np.cos(e[:, 1] / 2), np.sin(e[:, 1] / 2)
-    cy, sy = np.cos(e[:, 2] / 2), np.sin(e[:, 2] / 2)
-    q = np.column_stack(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
-    q[q[:, 0] < 0] *= -1.0
-    return q
-
-
-def quat_error_angle(q_sp: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Rotation angle between two attitudes (N, 4) each, rad in [0, pi] (sign-invariant)."""
-    a = np.asarray(q_sp, dtype=float).reshape(-1, 4)
-    b = np.asarray(q, dtype=float).reshape(-1, 4)
-    na = np.linalg.norm(a, axis=1)
-    nb = np.linalg.norm(b, axis=1)
-    dot = np.abs(np.sum(a * b, axis=1)) / np.where(na * nb == 0, 1.0, na * nb)
-    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
 def median_rate_hz(t_s: np.ndarray) -> float:
@@ -452,14 +408,15 @@ class FlightLog:
         q = self.get(S_ATTITUDE_Q)
         if q is None:
             return None
-        return Series(S_ATTITUDE_EULER, q.t_s, quat_to_euler(q.values), "rad", q.source, q.rate_hz, ("roll", "pitch", "yaw"))
+        euler = quat_to_euler_array(q.values)
+        return Series(S_ATTITUDE_EULER, q.t_s, euler, "rad", q.source, q.rate_hz, ("roll", "pitch", "yaw"))
 
     def setpoint_euler(self) -> Series | None:
         """Attitude setpoint as roll, pitch, yaw (N, 3), rad, wrapped (quaternion preferred)."""
         q = self.get(S_ATTITUDE_SP_Q)
         if q is not None:
             return Series(
-                S_ATTITUDE_SP_EULER, q.t_s, quat_to_euler(q.values), "rad", q.source, q.rate_hz, ("roll", "pitch", "yaw")
+                S_ATTITUDE_SP_EULER, q.t_s, quat_to_euler_array(q.values), "rad", q.source, q.rate_hz, ("roll", "pitch", "yaw")
             )
         return self.get(S_ATTITUDE_SP_EULER)
 
@@ -471,7 +428,8 @@ class FlightLog:
         e = self.get(S_ATTITUDE_SP_EULER)
         if e is None:
             return None
-        return Series(S_ATTITUDE_SP_Q, e.t_s, euler_to_quat(e.values), "quaternion", e.source, e.rate_hz, ("w", "x", "y", "z"))
+        q = euler_to_quat_array(e.values)
+        return Series(S_ATTITUDE_SP_Q, e.t_s, q, "quaternion", e.source, e.rate_hz, ("w", "x", "y", "z"))
 
     def attitude_quaternion(self) -> Series | None:
         """Attitude quaternion (N, 4), from the logged Euler angles when the log has no q."""
@@ -481,7 +439,7 @@ class FlightLog:
         e = self.get(S_ATTITUDE_EULER)
         if e is None:
             return None
-        return Series(S_ATTITUDE_Q, e.t_s, euler_to_quat(e.values), "quaternion", e.source, e.rate_hz, ("w", "x", "y", "z"))
+        return Series(S_ATTITUDE_Q, e.t_s, euler_to_quat_array(e.values), "quaternion", e.source, e.rate_hz, ("w", "x", "y", "z"))
 
     def setpoints_on_grid(self, t0: float, t1: float, rate_hz: float) -> SetpointGrid:
         """Logged setpoints held at their previous value on a uniform grid ``t0..t1``.
@@ -508,7 +466,7 @@ class FlightLog:
         e = self.setpoint_euler()
         euler = None
         if e is not None:
-            euler = wrap_pi(e.at(t))
+            euler = wrap_pi_array(e.at(t))
             src["euler"] = e.source
         th = self.get(S_THRUST_SP)
         thrust = None

@@ -28,10 +28,11 @@ import numpy as np
 
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
+from sitl_bridge.core.frames import euler_to_quat_array, quat_error_angle, wrap_pi_array
 from sitl_bridge.core.types import AXES
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.export import Window, write_scenario
-from sitl_bridge.flights.model import FlightLog, euler_to_quat, quat_error_angle, wrap_pi
+from sitl_bridge.flights.model import FlightLog
 from sitl_bridge.flights.tracking import TrackingResult, recorded_tracking
 from sitl_bridge.loop import run_inprocess
 from sitl_bridge.results import RunResult
@@ -151,8 +152,11 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
     t_sim = tr["t_s"]
     sim_att = np.stack([tr[f"{a}_rad"] for a in AXES], axis=1)
     sim_cmd = np.stack([tr[f"{a}_cmd_rad"] for a in AXES], axis=1)
-    err = wrap_pi(sim_cmd - sim_att)
-    qe = np.degrees(quat_error_angle(euler_to_quat(sim_cmd), euler_to_quat(sim_att))) if t_sim.size else np.array([math.nan])
+    err = wrap_pi_array(sim_cmd - sim_att)
+    if t_sim.size:
+        qe = np.degrees(quat_error_angle(euler_to_quat_array(sim_cmd), euler_to_quat_array(sim_att)))
+    else:
+        qe = np.array([math.nan])
     si = result.metrics()
     att = flight.attitude_euler()
     m = (att.t_s >= window.start_s) & (att.t_s <= window.start_s + t_sim.size * dt - dt)
@@ -160,7 +164,7 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
     logged = att.values[m]
     k = np.clip(np.rint(t_log / dt).astype(int), 0, max(t_sim.size - 1, 0))
     sim_at_log = sim_att[k] if t_sim.size else np.full_like(logged, math.nan)
-    diff = np.degrees(wrap_pi(sim_at_log - logged))
+    diff = np.degrees(wrap_pi_array(sim_at_log - logged))
     rate = att.rate_hz
     grid = np.arange(0.0, t_log[-1] if t_log.size else 0.0, 1.0 / rate) if rate > 0 else np.zeros(0)
     log_grid = sim_grid = np.zeros((0, 3))

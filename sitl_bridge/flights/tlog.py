@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl_bridge.core.frames import wrap_pi_array
 from sitl_bridge.flights.dataflash import COPTER_MODES
 from sitl_bridge.flights.dataflash import RATE_MODES as COPTER_RATE_MODES
 from sitl_bridge.flights.errors import FlightLogError, one_line, quiet
@@ -44,7 +45,6 @@ from sitl_bridge.flights.model import (
     make_series,
     quad_x_frame,
     sitl_bridge_frame,
-    wrap_pi,
 )
 from sitl_bridge.flights.ulog import MAV_TYPES
 
@@ -235,7 +235,7 @@ def _convert(msgs: list, path: str) -> FlightLog:
     if att:
         e = np.array([[m.roll, m.pitch, m.yaw] for m in att], dtype=float)
         series[S_ATTITUDE_EULER] = make_series(
-            S_ATTITUDE_EULER, at, wrap_pi(e), "rad", "ATTITUDE.roll/pitch/yaw", ("roll", "pitch", "yaw")
+            S_ATTITUDE_EULER, at, wrap_pi_array(e), "rad", "ATTITUDE.roll/pitch/yaw", ("roll", "pitch", "yaw")
         )
         r = np.array([[m.rollspeed, m.pitchspeed, m.yawspeed] for m in att], dtype=float)
         series[S_RATES] = make_series(S_RATES, at, r, "rad/s", "ATTITUDE.rollspeed/pitchspeed/yawspeed", ("p", "q", "r"))

@@ -15,8 +15,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from sitl_bridge.core.frames import quat_error_angle, wrap_pi_array
 from sitl_bridge.flights.errors import FlightLogError
-from sitl_bridge.flights.model import S_RATES, S_RATES_SP, FlightLog, quat_error_angle, wrap_pi
+from sitl_bridge.flights.model import S_RATES, S_RATES_SP, FlightLog
 from sitl_bridge.flights.segments import Segment
 
 log = logging.getLogger(__name__)
@@ -143,7 +144,7 @@ def recorded_tracking(
         t = att.t_s[m]
         if t.size < 2:
             raise FlightLogError(f"{flight.path}: fewer than 2 attitude samples in {t0:.2f}..{t1:.2f} s")
-        err = np.degrees(wrap_pi(sp.at(t) - att.values[m]))
+        err = np.degrees(wrap_pi_array(sp.at(t) - att.values[m]))
         q_sp = flight.setpoint_quaternion()
         q = flight.attitude_quaternion()
         qe = np.degrees(quat_error_angle(q_sp.at(t), q.values[(q.t_s >= t0) & (q.t_s <= t1) & (q.t_s >= sp.t_s[0])]))

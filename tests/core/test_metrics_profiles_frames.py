@@ -7,7 +7,15 @@ import sys
 import numpy as np
 import pytest
 
-from sitl_bridge.core.frames import euler_to_quat, quat_to_euler, wrap_pi
+from sitl_bridge.core.frames import (
+    euler_to_quat,
+    euler_to_quat_array,
+    quat_error_angle,
+    quat_to_euler,
+    quat_to_euler_array,
+    wrap_pi,
+    wrap_pi_array,
+)
 from sitl_bridge.core.metrics import paper_metrics, rewards, step_reward, tracking_metrics
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 
@@ -59,6 +67,22 @@ def test_frames_round_trip_and_wrap():
     # pitch 10 deg nose up: body x axis points up in NED (negative down component)
     qw, qx, qy, qz = euler_to_quat(0.0, math.radians(10), 0.0)
     assert qy > 0 and qx == 0 and qz == 0
+
+
+def test_array_frames_are_the_scalar_ones_per_row():
+    rng = np.random.default_rng(5)
+    e = np.column_stack([rng.uniform(-3, 3, 500), rng.uniform(-1.5, 1.5, 500), rng.uniform(-3.1, 3.1, 500)])
+    q = euler_to_quat_array(e)
+    for row, qr in zip(e, q):
+        want = np.array(euler_to_quat(*row))
+        assert np.allclose(qr, want if want[0] >= 0 else -want, atol=1e-15)  # the array version keeps w >= 0
+    assert np.allclose(quat_to_euler_array(q), [quat_to_euler(*r) for r in q], atol=1e-14)
+    a = rng.uniform(-20, 20, 500)
+    assert np.allclose(wrap_pi_array(a), [wrap_pi(v) for v in a], atol=1e-13)
+    assert wrap_pi_array(np.pi) == pytest.approx(np.pi) and wrap_pi_array(-np.pi) == pytest.approx(np.pi)
+    # the angle between two attitudes: a pure yaw of 0.3 rad, sign-invariant
+    q0, q1 = euler_to_quat_array([[0.0, 0.0, 0.0]]), euler_to_quat_array([[0.0, 0.0, 0.3]])
+    assert quat_error_angle(q0, q1)[0] == pytest.approx(0.3) and quat_error_angle(q0, -q1)[0] == pytest.approx(0.3)
 
 
 def test_core_imports_no_io_libraries():

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from conftest import ARDU_BIN, PX4_S250, PX4_SITL
 
+from sitl_bridge.core.frames import wrap_pi_array
 from sitl_bridge.flights import FlightLog, find_segments, in_air_windows
-from sitl_bridge.flights.model import make_series, wrap_pi
+from sitl_bridge.flights.model import make_series
 from sitl_bridge.flights.tracking import recorded_tracking
 
 
@@ -55,7 +56,7 @@ def test_rate_case_tracks_rates(flight) -> None:
 
 def _synthetic(yaw_deg: list[float], t: list[float]) -> FlightLog:
     e = np.radians(np.column_stack([np.zeros(len(t)), np.zeros(len(t)), yaw_deg]))
-    s = make_series("attitude_sp_euler", np.array(t), wrap_pi(e), "rad", "test")
+    s = make_series("attitude_sp_euler", np.array(t), wrap_pi_array(e), "rad", "test")
     th = make_series("thrust_sp", np.array(t), np.full(len(t), 0.5), "1", "test")
     return FlightLog("mem", "test", "none", "", "multicopter", "test", None, {}, {s.name: s, th.name: th}, (), t[-1])
 
