@@ -190,6 +190,8 @@ def up(
         log.info("up: flying until stopped (Ctrl-C or SIGTERM); past the scenario's end its last setpoint holds and "
                  "its disturbances are over")  # fmt: skip
     (out_dir / "flight.tlog").unlink(missing_ok=True)
+    for f in plan.record_files():  # what a killed earlier flight into this folder left
+        f.unlink(missing_ok=True)
     live = None
     if write_files:
         ctrl_files = [plan.controller_rows(i) for i in range(MAX_RESTARTS + 1)]
