@@ -196,6 +196,11 @@ class _BoundedBox(spaces.Box):
 class QuadAttitudeEnv(gym.Env):
     """ADRC gain scheduling of one attitude axis on the JSBSim quadrotor.
 
+    The loop keeps the controller's ADRC step between agent steps
+    (``ScenarioLoop.fly(hold=True)``): read ``controller`` freely, but change its gains only
+    through actions (or ``loop.set_axis_gains``); a change made on the controller's own
+    objects between steps would be overwritten.
+
     Parameters
     ----------
     config : EnvConfig, optional
