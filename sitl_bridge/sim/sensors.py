@@ -61,14 +61,23 @@ def lat_lon_deg_to_ned(lat_deg: float, lon_deg: float, home: Home = HOME) -> tup
     return (lat_deg - home.lat_deg) * home.north_m_per_deg, (lon_deg - home.lon_deg) * home.east_m_per_deg
 
 
+#: ISA troposphere: sea-level pressure (hPa), the pressure law's coefficient (1/m) and exponent,
+#: sea-level temperature (deg C), lapse rate (K/m). A caller that writes the two laws out uses these.
+ISA_P0_HPA = 1013.25
+ISA_P_COEF_PER_M = 2.25577e-5
+ISA_P_EXP = 5.25588
+ISA_T0_C = 15.0
+ISA_LAPSE_K_PER_M = 0.0065
+
+
 def isa_pressure_hpa(alt_amsl_m: float) -> float:
     """ISA static pressure at an altitude AMSL (troposphere), hPa."""
-    return 1013.25 * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
+    return ISA_P0_HPA * (1.0 - ISA_P_COEF_PER_M * alt_amsl_m) ** ISA_P_EXP
 
 
 def isa_temperature_c(alt_amsl_m: float) -> float:
     """ISA temperature at an altitude AMSL (troposphere), deg C."""
-    return 15.0 - 0.0065 * alt_amsl_m
+    return ISA_T0_C - ISA_LAPSE_K_PER_M * alt_amsl_m
 
 
 def ned_to_frd(q: tuple[float, float, float, float], v: tuple[float, float, float]) -> tuple[float, float, float]:

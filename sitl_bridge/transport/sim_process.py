@@ -197,11 +197,18 @@ def serve_sim(
         sysid, compid = link.source_system, link.source_component
         pack_state, recv_hil = wire.pack_state, link.recv_hil
         unpack_actuators, decode_actuators = wire.unpack_actuators_datagram, codec.decode_actuator_values
+        record_sim, torque, diverged = recorder.record_sim, stage.torque, stage.diverged
+        # SimulatorStage.advance written out below (this runs every step): the FDM's rotor
+        # command setters, run() n_sub times, state(); the disturbance torque set when it changes.
+        fdm, n_sub = stage.fdm, stage.n_sub
+        (set_w1, set_w2, set_w3, set_w4), _, run = fdm.io()
+        read_state = fdm.state
+        applied_torque = (0.0, 0.0, 0.0)  # what stage.reset() left
         for k in steps:
             if StopFlag.requested:
                 report.reason = "stopped by signal"
                 break
-            t_us = codec.s_to_us(state.t_s)
+            t_us = round(state.t_s * 1e6)  # codec.s_to_us
             packed = pack_state(state, link.next_seq(2), sysid, compid)
             link.send_packed(packed, 2)
             answer = None  # the rotor commands answering t_us
@@ -307,13 +314,24 @@ def serve_sim(
                 report.failsafe_steps += 1
             else:
                 motors = last_motors
-            recorder.record_sim(state, motors, stage.torque(k))
-            reason = stage.diverged(state)
+            tq = torque(k)
+            record_sim(state, motors, tq)
+            reason = diverged(state)
             if reason:
                 report.reason = reason
                 report.diverged = True
                 break
-            state = stage.advance(k, motors)
+            if tq != applied_torque:
+                fdm.set_disturbance_torque(*tq)
+                applied_torque = tq
+            w1, w2, w3, w4 = motors
+            set_w1(w1)
+            set_w2(w2)
+            set_w3(w3)
+            set_w4(w4)
+            for _ in range(n_sub):
+                run()
+            state = read_state()
             if opts.realtime:
                 debt = pace0 + (k + 1) * dt_s / opts.speed - time.perf_counter()
                 if debt > 0.0:

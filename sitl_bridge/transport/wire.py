@@ -37,7 +37,16 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_bridge.core.frames import euler_to_quat
 from sitl_bridge.core.params import G_M_S2
 from sitl_bridge.core.types import AttitudeSetpoint, VehicleState
-from sitl_bridge.sim.sensors import HOME, MAG_NED_GAUSS, Home, isa_pressure_hpa, isa_temperature_c
+from sitl_bridge.sim.sensors import (
+    HOME,
+    ISA_LAPSE_K_PER_M,
+    ISA_P0_HPA,
+    ISA_P_COEF_PER_M,
+    ISA_P_EXP,
+    ISA_T0_C,
+    MAG_NED_GAUSS,
+    Home,
+)
 from sitl_bridge.transport import codec
 
 _mav = mavlink
@@ -182,8 +191,6 @@ _G = G_M_S2
 _SENSOR_FIELDS = codec.HIL_SENSOR_FIELDS_ALL
 _hypot = math.hypot
 _clamp = codec.clamp_int
-_isa_pressure_hpa = isa_pressure_hpa
-_isa_temperature_c = isa_temperature_c
 _ROTOR_MAX = codec.ROTOR_MAX_RAD_S
 _FLAG_LOCKSTEP = codec.FLAG_LOCKSTEP
 _MODE_DISARMED = codec.MODE_FLAG_CUSTOM_MODE_ENABLED | codec.MODE_FLAG_HIL_ENABLED
@@ -398,11 +405,13 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
     (t_s, north_m, east_m, _down, vn, ve, vd, w, x, y, z, _roll, _pitch, _yaw,
      p, q, r, ax, ay, az, _w1, _w2, _w3, _w4, alt_m) = state  # fmt: skip
     alt_amsl_m = home.alt_m + alt_m
-    # magnetometer_gauss: sensors.ned_to_frd(q, MAG_NED_GAUSS), written out
+    # magnetometer_gauss: sensors.ned_to_frd(q, MAG_NED_GAUSS), written out; each product once, and
+    # float 1.0, 2.0 for its int 1, 2 (the same values: an int operand is converted exactly)
     mn, me, md = _MAG_NED
-    mx = (1 - 2 * (y * y + z * z)) * mn + (2 * (x * y + w * z)) * me + (2 * (x * z - w * y)) * md
-    my = (2 * (x * y - w * z)) * mn + (1 - 2 * (x * x + z * z)) * me + (2 * (y * z + w * x)) * md
-    mz = (2 * (x * z + w * y)) * mn + (2 * (y * z - w * x)) * me + (1 - 2 * (x * x + y * y)) * md
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
+    mx = (1.0 - 2.0 * (yy + zz)) * mn + 2.0 * (xy + wz) * me + 2.0 * (xz - wy) * md
+    my = 2.0 * (xy - wz) * mn + (1.0 - 2.0 * (xx + zz)) * me + 2.0 * (yz + wx) * md
+    mz = 2.0 * (xz + wy) * mn + 2.0 * (yz - wx) * me + (1.0 - 2.0 * (xx + yy)) * md
     gs = _hypot(vn, ve) * 100.0
     t_us = round(t_s * 1e6)
     # codec.clamp_int where it saturates or meets NaN; round() inside the range (as clamp_int does)
@@ -422,7 +431,9 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
     lat_e7 = round((home.lat_deg + north_m / home.north_m_per_deg) * 1e7)
     lon_e7 = round((home.lon_deg + east_m / home.east_m_per_deg) * 1e7)
     alt_mm = round(alt_amsl_m * 1000.0)
-    pres, temp = _isa_pressure_hpa(alt_amsl_m), _isa_temperature_c(alt_amsl_m)
+    # sensors.isa_pressure_hpa and isa_temperature_c, written out
+    pres = ISA_P0_HPA * (1.0 - ISA_P_COEF_PER_M * alt_amsl_m) ** ISA_P_EXP
+    temp = ISA_T0_C - ISA_LAPSE_K_PER_M * alt_amsl_m
     seq1 = seq & 0xFF
     if not 0 <= gz <= 255:
         # The payload's last byte (zacc's high byte) is not zero: the whole payload goes out, and
