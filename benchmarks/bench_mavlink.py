@@ -13,8 +13,9 @@ Then:
 
 4. transport lockstep: the simulator's and autopilot's MAVLink work only (pack
    HIL_STATE_QUATERNION + HIL_SENSOR, receive, decode, pack HIL_ACTUATOR_CONTROLS, receive,
-   decode) through :class:`~sitl_bridge.transport.link.Link` on one CPU, no physics, no
-   controller;
+   decode, with the processes' one-call decoders ``wire.decode_state_datagram`` and
+   ``wire.decode_actuators_datagram``) through :class:`~sitl_bridge.transport.link.Link` on
+   one CPU, no physics, no controller;
 5. full lockstep: ``run_lockstep`` of a scenario at 1 kHz with the default controller
    (``ddpg-adrc`` with the shipped policy), what ``sitl-bridge run --transport mavlink`` flies.
 
@@ -112,18 +113,18 @@ def ping_pong(n: int, mode: str) -> float:
 
 
 def _autopilot_echo(port: int, n: int) -> None:
-    from sitl_bridge.transport import codec, wire
+    from sitl_bridge.transport import wire
 
     link = Link(f"udpout:127.0.0.1:{port}", 1, 1)
     link.send(wire.heartbeat(2, 8, 0, 0, 4))  # hello
     answered = 0
     while answered < n:
-        pair = link.recv_hil(1.0, wire.unpack_state_datagram, 2)
-        if pair is None:
+        got = link.recv_hil(1.0, wire.decode_state_datagram, 2)
+        if got is None:
             link.take_backlog()
             continue
-        st = codec.decode_state_values(*pair)
-        link.send_packed(wire.pack_actuators(pair[0][0], (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
+        t_us, st = got
+        link.send_packed(wire.pack_actuators(t_us, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
         answered += 1
     link.close()
 
@@ -151,9 +152,8 @@ def transport_lockstep(n: int) -> float:
             t_us = codec.s_to_us(st.t_s)
             link.send_packed(wire.pack_state(st, link.next_seq(2), 1, 51), 2)
             while True:
-                act = link.recv_hil(1.0, wire.unpack_actuators_datagram, 1)
+                act = link.recv_hil(1.0, wire.decode_actuators_datagram, 1)
                 if act is not None and act[0] == t_us:
-                    codec.decode_actuator_values(act)
                     break
                 link.take_backlog()
         dt = time.perf_counter() - t0

@@ -196,7 +196,7 @@ def serve_sim(
         resend_s = opts.resend_timeout_s
         sysid, compid = link.source_system, link.source_component
         pack_state, recv_hil = wire.pack_state, link.recv_hil
-        unpack_actuators, decode_actuators = wire.unpack_actuators_datagram, codec.decode_actuator_values
+        decode_actuators = wire.decode_actuators_datagram
         record_sim, torque, diverged = recorder.record_sim, stage.torque, stage.diverged
         # SimulatorStage.advance written out below (this runs every step): the FDM's rotor
         # command setters, run() n_sub times, state(); the disturbance torque set when it changes.
@@ -220,10 +220,10 @@ def serve_sim(
                 stall_at = sent_at + opts.stall_limit_s
                 wait_s = resend_s
                 while True:
-                    act = recv_hil(wait_s, unpack_actuators, 1)
+                    act = recv_hil(wait_s, decode_actuators, 1)
                     if act is not None:
                         if act[0] == t_us:
-                            answer = decode_actuators(act)
+                            answer = act[1]
                             break
                         report.stale_answers += 1
                     elif link.backlog:

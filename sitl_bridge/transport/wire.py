@@ -172,6 +172,8 @@ _SENSOR_UNPACK = HIL_SENSOR.unpacker.unpack_from
 #: What the simulator reads of HIL_ACTUATOR_CONTROLS: time_usec, flags, controls[0..3] (mode apart).
 _ACT_HEAD = struct.Struct("<QQ4f")
 _ACT_HEAD_UNPACK = _ACT_HEAD.unpack_from
+#: The same without flags: time_usec, controls[0..3].
+_ACT_CONTROLS_UNPACK = struct.Struct("<Q8x4f").unpack_from
 #: What the autopilot reads of HIL_STATE_QUATERNION (time_usec .. vz) and HIL_SENSOR (time_usec .. zacc).
 _HSQ_HEAD = struct.Struct("<Q4ffffiiihhh")
 _SENSOR_HEAD = struct.Struct("<Qfff")
@@ -193,6 +195,7 @@ _hypot = math.hypot
 _clamp = codec.clamp_int
 _ROTOR_MAX = codec.ROTOR_MAX_RAD_S
 _FLAG_LOCKSTEP = codec.FLAG_LOCKSTEP
+_SAFETY_ARMED = codec.MODE_FLAG_SAFETY_ARMED
 _MODE_DISARMED = codec.MODE_FLAG_CUSTOM_MODE_ENABLED | codec.MODE_FLAG_HIL_ENABLED
 _MODE_ARMED = _MODE_DISARMED | codec.MODE_FLAG_SAFETY_ARMED
 _CRC_PACK = _CRC.pack
@@ -369,6 +372,40 @@ def unpack_actuators_datagram(data: bytes) -> tuple | None:
         return (*_ACT_HEAD_UNPACK(data, 10), data[10 + _ACT_MODE_AT])
     payload = data[10 : 10 + plen] + bytes(_ACT_SIZE - plen)
     return (*_ACT_HEAD_UNPACK(payload), payload[_ACT_MODE_AT])
+
+
+def decode_actuators_datagram(data: bytes) -> tuple[int, tuple[float, float, float, float]] | None:
+    """``(time_usec, motor_rad_s)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
+
+    The simulator's lean path in one call: :func:`unpack_actuators_datagram`'s checks (the
+    same datagrams are accepted) and :func:`~sitl_bridge.transport.codec.decode_actuator_values`
+    (disarmed: zeros), written out with the same operations (equality with them is tested);
+    ``flags`` is not read. This runs every control step.
+    """
+    n = len(data)
+    if n < 13 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_ACT:
+        return None
+    plen = data[1]
+    if plen > _ACT_SIZE or n != 12 + plen:
+        return None
+    if _mcrf4xx(data[1 : n - 2] + _EXTRA_ACT, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
+        return None
+    if plen == _ACT_SIZE:
+        t_us, c1, c2, c3, c4 = _ACT_CONTROLS_UNPACK(data, 10)
+        mode = data[10 + _ACT_MODE_AT]
+    else:
+        payload = data[10 : 10 + plen] + bytes(_ACT_SIZE - plen)
+        t_us, c1, c2, c3, c4 = _ACT_CONTROLS_UNPACK(payload)
+        mode = payload[_ACT_MODE_AT]
+    if not mode & _SAFETY_ARMED:
+        return t_us, (0.0, 0.0, 0.0, 0.0)
+    m = _ROTOR_MAX
+    return t_us, (
+        (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
+        (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
+        (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
+        (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
+    )
 
 
 def state_values_valid(hsq: tuple) -> bool:

@@ -1,10 +1,12 @@
-"""The autopilot's one-call lean state path against the lean unpacking, validity check and decoding."""
+"""The one-call lean paths (the autopilot's state, the simulator's actuators) against the lean unpacking,
+checks and decoding they stand for."""
 
 from __future__ import annotations
 
 import math
 import random
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.core.frames import euler_to_quat
@@ -104,3 +106,33 @@ def test_decode_state_datagram_refuses_what_unpack_refuses() -> None:
     ):
         assert wire.unpack_state_datagram(data) is None
         assert wire.decode_state_datagram(data) is None
+
+
+@pytest.mark.parametrize("armed", [True, False])
+def test_decode_actuators_datagram_is_unpack_and_decode(armed: bool) -> None:
+    r = random.Random(13)
+    rx = mavlink.MAVLink(None)
+    for k in range(300):
+        motors = tuple(r.choice([0.0, 800.0, 1e9, -5.0, r.uniform(0, 900), math.nan]) for _ in range(4))
+        t_us = r.randrange(0, 2**40)
+        data = wire.pack_actuators(t_us, motors, armed, k % 256, 1, 1, lockstep=k % 2 == 0)
+        got = wire.decode_actuators_datagram(data)
+        values = wire.unpack_actuators_datagram(data)
+        assert got == (values[0], codec.decode_actuator_values(values))
+        assert got == (t_us, codec.decode_actuators(rx.parse_buffer(data)[0]).motor_rad_s)
+    # payload cut inside the controls (trailing zeros): zero-filled
+    short = wire.frame(wire.HIL_ACTUATOR_CONTROLS, [7, 0, 0.5, 0.0, 0.0, 0.0] + [0.0] * 12 + [0], 0, 1, 1)
+    assert short[1] < 28
+    assert wire.decode_actuators_datagram(short) == (7, (0.0, 0.0, 0.0, 0.0))
+    values = wire.unpack_actuators_datagram(short)
+    assert values is not None and codec.decode_actuator_values(values) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_decode_actuators_datagram_refuses_what_unpack_refuses() -> None:
+    act = wire.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
+    good = wire.pack_state(_state(random.Random(14)), 0, 1, 51)
+    hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
+    for data in (act + act, act[:-1], act[:-1] + bytes([act[-1] ^ 1]), bytes([act[0], act[1], 1]) + act[3:], good, hb, b"",
+                 act[:5], b"\xfd" * 40):  # fmt: skip
+        assert wire.unpack_actuators_datagram(data) is None
+        assert wire.decode_actuators_datagram(data) is None
