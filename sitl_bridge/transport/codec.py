@@ -288,9 +288,11 @@ def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) 
 def decode_state_values(hsq: tuple, sensor: tuple, home: Home = HOME) -> VehicleState:
     """:func:`decode_state` of the flat payload values (wire order) of the two messages.
 
-    The lockstep's lean path (:func:`~sitl_bridge.transport.wire.unpack_state_datagram`):
-    :func:`fields_to_state`'s operations in the same order, on the values straight from the
-    payload structs, without field tuples (equality with :func:`decode_state` is tested).
+    The readable form of the lockstep's lean decoding (on the values of
+    :func:`~sitl_bridge.transport.wire.unpack_state_datagram`): :func:`fields_to_state`'s
+    operations in the same order, on the values straight from the payload structs (equality
+    with :func:`decode_state` is tested). The autopilot process runs it written out in
+    :func:`~sitl_bridge.transport.wire.decode_state_datagram`, which is tested against it.
     """
     (t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz) = hsq[:14]
     alt_m = alt_mm * 1e-3 - home.alt_m
@@ -315,8 +317,11 @@ def decode_state_values(hsq: tuple, sensor: tuple, home: Home = HOME) -> Vehicle
 def decode_actuator_values(values: tuple) -> tuple[float, float, float, float]:
     """:func:`decode_actuators`'s rotor commands from ``(time_usec, flags, c0, c1, c2, c3, mode)``.
 
-    The simulator's lean path (:func:`~sitl_bridge.transport.wire.unpack_actuators_datagram`);
-    :func:`control_to_rotor` written out (equality with :func:`decode_actuators` is tested).
+    The readable form of the simulator's lean decoding (on the values of
+    :func:`~sitl_bridge.transport.wire.unpack_actuators_datagram`); :func:`control_to_rotor`
+    written out (equality with :func:`decode_actuators` is tested). The simulator process
+    runs it inside :func:`~sitl_bridge.transport.wire.decode_actuators_datagram`, which is
+    tested against it.
     """
     if not values[6] & MODE_FLAG_SAFETY_ARMED:
         return (0.0, 0.0, 0.0, 0.0)

@@ -551,7 +551,7 @@ class Link:
         or after the socket's receive timeout (SO_RCVTIMEO, set only when ``timeout_s``
         changes; the kernel rounds it up to its clock tick), no ``select``, no read ending in
         EAGAIN. A datagram from the paired peer (any, if the link does not pair) that
-        ``decode`` accepts (``wire.unpack_state_datagram``, ``wire.unpack_actuators_datagram``:
+        ``decode`` accepts (``wire.decode_state_datagram``, ``wire.decode_actuators_datagram``:
         not None) counts ``n_messages`` good messages and its decoding is returned. Any
         other datagram goes through the same checks as in :meth:`poll` (pairing, CRC,
         targets, counting what is dropped); its good messages are appended to

@@ -264,8 +264,10 @@ def parse_datagram(data: bytes) -> list[WireMessage] | None:
 def unpack_state_datagram(data: bytes) -> tuple[tuple, tuple] | None:
     """The field values of a datagram that is exactly HIL_STATE_QUATERNION + HIL_SENSOR, else None.
 
-    The autopilot's lean path: both frames unsigned MAVLink 2 with good CRCs, in that order,
-    with the same ``time_usec``, nothing else in the datagram. Returns the flat values of both payloads in wire order
+    The readable form of the autopilot's lean path (the process calls
+    :func:`decode_state_datagram`, tested against this): both frames unsigned MAVLink 2 with
+    good CRCs, in that order, with the same ``time_usec``, nothing else in the datagram.
+    Returns the flat values of both payloads in wire order
     (``attitude_quaternion`` as four values), as pymavlink unpacks them (tested), for
     :func:`~sitl_bridge.transport.codec.decode_state_values`. Anything else (one half only,
     other messages, signed frames, a bad CRC) returns None: the caller hands the datagram to
@@ -356,9 +358,10 @@ def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleS
 def unpack_actuators_datagram(data: bytes) -> tuple | None:
     """``(time_usec, flags, c0, c1, c2, c3, mode)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
 
-    The simulator's lean path (unsigned MAVLink 2, CRC checked; values as pymavlink unpacks
-    them, tested): only the fields it reads, for
+    The readable form of the simulator's lean path (unsigned MAVLink 2, CRC checked; values
+    as pymavlink unpacks them, tested): only the fields it reads, for
     :func:`~sitl_bridge.transport.codec.decode_actuator_values`. Anything else returns None.
+    The process itself calls :func:`decode_actuators_datagram`, tested against the two.
     """
     n = len(data)
     if n < 13 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_ACT:
