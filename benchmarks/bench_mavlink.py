@@ -39,7 +39,8 @@ import statistics
 import struct
 import time
 
-from sitl_bridge.transport.link import Link, free_udp_port
+from sitl_bridge.transport.addresses import free_udp_port
+from sitl_bridge.transport.link import Link
 
 #: The ping-pong message: 12 doubles and an int, 100 bytes.
 _MSG = struct.Struct("<12dI")
@@ -185,7 +186,7 @@ def recording_cost(n: int) -> dict[str, float]:
     from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
     from sitl_bridge.results import Recorder
     from sitl_bridge.transport import wire
-    from sitl_bridge.transport.link import TlogWriter
+    from sitl_bridge.transport.tlog_writer import TlogWriter
 
     s = VehicleState(*([0.5] * 25))
     sp = AttitudeSetpoint(0.1, 0.2, 0.3, None)

@@ -145,7 +145,7 @@ def build_pool(seed: int, n_random: int = 2000) -> list[tuple[bytes, int]]:
     """Datagrams (each 1..8 frames) of every kind; the fuzzer cycles through them with fresh noise."""
     from pymavlink.dialects.v20 import common as m
 
-    from sitl_bridge.transport.link import SigningKey
+    from sitl_bridge.transport.signing import SigningKey
 
     rng = random.Random(seed)
     key = SigningKey.from_passphrase(PASSPHRASE)
@@ -194,7 +194,7 @@ def fuzz_gcs(port: int, target_frames: int, seconds: float, seed: int, out: mp.Q
     """Be the ground station on ``port``: learn the autopilot's address, then flood it."""
     from pymavlink.dialects.v20 import common as m
 
-    from sitl_bridge.transport.link import SigningKey
+    from sitl_bridge.transport.signing import SigningKey
 
     pool = build_pool(seed)
     hostile = hostile_messages()
@@ -302,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     from sitl_bridge.builders import make_controller
     from sitl_bridge.config import load_scenario
     from sitl_bridge.loop import run_inprocess
-    from sitl_bridge.transport.link import SigningKey, free_udp_port
+    from sitl_bridge.transport.addresses import free_udp_port
+    from sitl_bridge.transport.signing import SigningKey
     from sitl_bridge.transport.sitl import run_lockstep
 
     gcs_frames, sim_frames = (a.frames * 3) // 4, a.frames - (a.frames * 3) // 4

@@ -61,8 +61,8 @@ def probability(text: str) -> float:
 
 
 def mavlink_url(text: str) -> str:
-    """A MAVLink connection string ``SCHEME:HOST:PORT`` (checked by ``transport.link.parse_url``)."""
-    from sitl_bridge.transport.link import LinkError, parse_url
+    """A MAVLink connection string ``SCHEME:HOST:PORT`` (checked by ``transport.addresses.parse_url``)."""
+    from sitl_bridge.transport.addresses import LinkError, parse_url
 
     try:
         scheme, host, port = parse_url(text)
@@ -133,7 +133,8 @@ def signing_key(args: argparse.Namespace):  # noqa: ANN201 - SigningKey, importe
     """The key of ``--signing-key`` (None without it); a bad file is a UsageError."""
     if getattr(args, "signing_key", None) is None:
         return None
-    from sitl_bridge.transport.link import LinkError, SigningKey
+    from sitl_bridge.transport.addresses import LinkError
+    from sitl_bridge.transport.signing import SigningKey
 
     try:
         return SigningKey.from_file(args.signing_key)

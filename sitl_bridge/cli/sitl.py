@@ -16,9 +16,9 @@ from sitl_bridge.cli import options
 from sitl_bridge.config import load_scenario
 from sitl_bridge.errors import UsageError
 from sitl_bridge.output import check_writable, default_out_dir
+from sitl_bridge.transport.addresses import LinkError, check_udp_port_free, is_loopback, parse_url
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, DEFAULT_SIM_CONNECT, ControllerOptions, serve_controller
 from sitl_bridge.transport.launch import install_stop_handlers
-from sitl_bridge.transport.link import LinkError, check_udp_port_free, is_loopback, parse_url
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, DEFAULT_SIM_PORT, SimOptions, serve_sim
 from sitl_bridge.transport.sitl import up
 

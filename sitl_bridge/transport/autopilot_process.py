@@ -35,9 +35,11 @@ from sitl_bridge.loop import ControllerStage
 from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.autopilot import Autopilot
 from sitl_bridge.transport.launch import StopFlag
-from sitl_bridge.transport.link import Link, LinkStats, SigningKey, TlogWriter
+from sitl_bridge.transport.link import Link, LinkStats
 from sitl_bridge.transport.reports import ControllerReport
+from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_PORT, END_TEXT, save_report
+from sitl_bridge.transport.tlog_writer import TlogWriter
 
 log = logging.getLogger(__name__)
 

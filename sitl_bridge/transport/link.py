@@ -1,9 +1,9 @@
 """MAVLink links: never-crashing endpoints on plain UDP sockets (TCP through ``mavutil``).
 
-* Connection strings ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT`` (and the rest
-  of what pymavlink accepts); a missing host means 127.0.0.1 (``udpin::4560`` or
-  ``udpin:4560``). UDP links own their socket (no ``mavutil`` connection object); TCP links
-  go through ``mavutil.mavlink_connection``.
+* Connection strings ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``
+  (:mod:`~sitl_bridge.transport.addresses` checks them; a missing host means 127.0.0.1). UDP
+  links own their socket (no ``mavutil`` connection object); TCP links go through
+  ``mavutil.mavlink_connection``.
 * :meth:`Link.poll` is non-blocking (or waits up to a timeout with ``select``), reads every
   pending datagram and returns the good messages. Garbage, bad CRC, unknown message ids and
   messages addressed to another system/component are counted in :attr:`Link.stats` and
@@ -11,10 +11,8 @@
 * :meth:`Link.recv_hil` is the lockstep's receive: one blocking read with a receive timeout,
   and the lean decoding of :mod:`~sitl_bridge.transport.wire` for the one datagram shape the
   loop expects; anything else goes through the same checks as :meth:`Link.poll`.
-* Optional telemetry log (``.tlog``): each packet, sent or received, preceded by an 8-byte
-  big-endian wall-clock timestamp in microseconds, which ``mavutil.mavlink_connection(path)``
-  reads back. It is flushed at least every :data:`TLOG_FLUSH_S` of wall time, so a killed
-  process leaves it readable up to its last fraction of a second.
+* Optional telemetry log (``.tlog``, :class:`~sitl_bridge.transport.tlog_writer.TlogWriter`):
+  each packet, sent or received, with its wall-clock time, flushed at least every 0.25 s.
 
 Exposure
 --------
@@ -30,7 +28,7 @@ it a good message (the simulator and its autopilot), counting datagrams from any
 
 Signing
 -------
-With a :class:`SigningKey` every frame sent is MAVLink 2 signed and every frame received
+With a :class:`~sitl_bridge.transport.signing.SigningKey` every frame sent is MAVLink 2 signed and every frame received
 must carry a valid signature with a fresh timestamp
 (:func:`~sitl_bridge.transport.wire.install_signing`); unsigned, wrongly signed and replayed
 frames are dropped and counted. The key never appears in a ``repr``, a log or a report.
@@ -38,8 +36,6 @@ frames are dropped and counted. The key never appears in a ``repr``, a log or a 
 
 from __future__ import annotations
 
-import hashlib
-import ipaddress
 import logging
 import os
 import random
@@ -49,155 +45,22 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_bridge.transport import wire
+from sitl_bridge.transport.addresses import DEFAULT_HOST, LinkError, check_udp_port_free, is_loopback, parse_url
+from sitl_bridge.transport.signing import SigningKey
+from sitl_bridge.transport.tlog_writer import TlogWriter
 
 log = logging.getLogger(__name__)
 
-DEFAULT_HOST = "127.0.0.1"
-_TLOG_TS = struct.Struct(">Q")
-#: A tlog is flushed to the OS at least this often (wall time), s.
-TLOG_FLUSH_S = 0.25
-#: Connection schemes a :class:`Link` accepts.
-SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
 _MAGIC_V1 = 0xFE
 _UDP_MAX = 65535
 _DONTWAIT = socket.MSG_DONTWAIT
 _TIMEVAL = struct.Struct("@ll")
-
-
-class LinkError(ValueError):
-    """A connection string that cannot be used (malformed, or exposed without permission)."""
-
-
-def parse_url(url: str) -> tuple[str, str, int]:
-    """Check a connection string and split it: ``(scheme, host, port)``.
-
-    Accepted: ``SCHEME:HOST:PORT`` with a scheme of :data:`SCHEMES`, an IPv4 address or
-    ``localhost`` (an empty host means 127.0.0.1) and a port 1..65535 (0, "any free port", only
-    for the listening schemes ``udpin``, ``udp`` and ``tcpin``).
-
-    Raises
-    ------
-    LinkError
-        With a message naming the problem.
-    """
-    if not isinstance(url, str) or not url:
-        raise LinkError(f"bad MAVLink address {url!r}: expected SCHEME:HOST:PORT, e.g. udpout:127.0.0.1:14550")
-    norm = normalize_url(url)
-    parts = norm.split(":")
-    if len(parts) != 3 or parts[0] not in SCHEMES:
-        raise LinkError(f"bad MAVLink address {url!r}: expected SCHEME:HOST:PORT with SCHEME one of {', '.join(SCHEMES)}")
-    scheme, host, port_text = parts
-    if host == "localhost":
-        host = DEFAULT_HOST
-    try:
-        ipaddress.IPv4Address(host)
-    except ValueError:
-        raise LinkError(f"bad MAVLink address {url!r}: host {host!r} is not an IPv4 address or localhost") from None
-    if not port_text.isdigit():
-        raise LinkError(f"bad MAVLink address {url!r}: port {port_text!r} is not a number")
-    port = int(port_text)
-    low = 0 if scheme in ("udpin", "udp", "tcpin") else 1
-    if not low <= port <= 65535:
-        raise LinkError(f"bad MAVLink address {url!r}: port {port} outside {low}..65535")
-    return scheme, host, port
-
-
-def is_loopback(host: str) -> bool:
-    """Whether an IPv4 address is on the loopback network (127.0.0.0/8)."""
-    return ipaddress.IPv4Address(host).is_loopback
-
-
-class SigningKey:
-    """A MAVLink 2 signing key (32 bytes) that never shows itself.
-
-    Parameters
-    ----------
-    secret : bytes
-        Exactly 32 bytes.
-    """
-
-    __slots__ = ("_secret",)
-
-    def __init__(self, secret: bytes) -> None:
-        if not isinstance(secret, (bytes, bytearray)) or len(secret) != 32:
-            raise LinkError("a MAVLink signing key has 32 bytes")
-        self._secret = bytes(secret)
-
-    @classmethod
-    def from_passphrase(cls, passphrase: str) -> SigningKey:
-        """SHA-256 of a passphrase, as MAVProxy's ``signing setup`` and QGroundControl do."""
-        return cls(hashlib.sha256(passphrase.encode("utf-8")).digest())
-
-    @classmethod
-    def from_file(cls, path: str | os.PathLike[str]) -> SigningKey:
-        """Read a key file: 64 hexadecimal digits (the key itself) or a passphrase (one line).
-
-        Raises
-        ------
-        LinkError
-            Missing, unreadable, empty or binary file (the message names the file, never its
-            content).
-        """
-        p = Path(path)
-        try:
-            raw = p.read_bytes()
-        except OSError as exc:
-            raise LinkError(f"--signing-key {p}: cannot read: {exc.strerror or exc}") from None
-        if len(raw) > 4096:
-            raise LinkError(f"--signing-key {p}: too long for a key file (at most 4096 bytes)")
-        try:
-            text = raw.decode("utf-8").strip()
-        except UnicodeDecodeError:
-            raise LinkError(f"--signing-key {p}: not a text file (64 hex digits or a passphrase)") from None
-        if not text or "\n" in text:
-            raise LinkError(f"--signing-key {p}: expected one line (64 hex digits or a passphrase)")
-        if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
-            return cls(bytes.fromhex(text))
-        return cls.from_passphrase(text)
-
-    @property
-    def secret(self) -> bytes:
-        """The 32 key bytes (for the signing code only)."""
-        return self._secret
-
-    def __repr__(self) -> str:
-        return "SigningKey(<secret>)"
-
-    __str__ = __repr__
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, SigningKey) and other._secret == self._secret
-
-    def __hash__(self) -> int:
-        return hash(self._secret)
-
-    def __getstate__(self) -> bytes:
-        return self._secret
-
-    def __setstate__(self, state: bytes) -> None:
-        self._secret = state
-
-
-def normalize_url(url: str) -> str:
-    """Fill in 127.0.0.1 where a connection string has no host (``udpin::4560``, ``udpin:4560``)."""
-    for scheme in ("udpin", "udpout", "udp", "tcp", "tcpin", "udpbcast"):
-        prefix = scheme + ":"
-        if url.startswith(prefix):
-            rest = url[len(prefix) :]
-            parts = rest.split(":")
-            if len(parts) == 1 and parts[0].isdigit():
-                return f"{prefix}{DEFAULT_HOST}:{parts[0]}"
-            if len(parts) == 2 and parts[0] == "":
-                return f"{prefix}{DEFAULT_HOST}:{parts[1]}"
-            return url
-    return url
 
 
 @dataclass
@@ -248,59 +111,6 @@ class LinkStats:
             self.bad_data + self.unknown_id + self.wrong_target + self.errors + self.mavlink1 + self.unsigned
             + self.bad_signature + self.replayed + self.foreign
         )  # fmt: skip
-
-
-class TlogWriter:
-    """A ``.tlog`` file: each packet preceded by its wall-clock time, 8-byte big-endian us.
-
-    ``append`` continues an existing file (a restarted autopilot) instead of replacing it.
-    """
-
-    def __init__(self, path: str | os.PathLike[str], append: bool = False) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "ab" if append else "wb")  # noqa: SIM115 - closed by close()
-        self.packets = 0
-        self._next_flush = time.monotonic() + TLOG_FLUSH_S
-        self._failed = False
-
-    def write(self, packet: bytes | bytearray) -> None:
-        """Append one packet (never raises); flushes every :data:`TLOG_FLUSH_S` of wall time."""
-        if self._f.closed:
-            return
-        try:
-            now = time.time()
-            self._f.write(_TLOG_TS.pack(int(now * 1e6)) + bytes(packet))
-            self.packets += 1
-            if self.packets & 63 == 0 and time.monotonic() >= self._next_flush:
-                self._f.flush()
-                self._next_flush = time.monotonic() + TLOG_FLUSH_S
-        except (OSError, ValueError) as exc:
-            if not self._failed:
-                log.warning("tlog write failed: %s", exc)
-            self._failed = True
-
-    def tick(self) -> None:
-        """Flush if the flush interval has passed (call it from an idle loop)."""
-        if not self._f.closed and time.monotonic() >= self._next_flush:
-            self.flush()
-            self._next_flush = time.monotonic() + TLOG_FLUSH_S
-
-    def flush(self) -> None:
-        """Flush to the OS (never raises)."""
-        if not self._f.closed:
-            try:
-                self._f.flush()
-            except (OSError, ValueError) as exc:
-                log.warning("tlog flush failed: %s", exc)
-
-    def close(self) -> None:
-        """Close (idempotent)."""
-        if not self._f.closed:
-            try:
-                self._f.close()
-            except OSError as exc:
-                log.warning("tlog close failed: %s", exc)
 
 
 class Link:
@@ -775,31 +585,3 @@ class _UdpConn:
 
     def close(self) -> None:
         self.port.close()
-
-
-def check_udp_port_free(host: str, port: int) -> None:
-    """Raise :class:`LinkError` if UDP ``host:port`` cannot be bound now.
-
-    pymavlink binds with SO_REUSEADDR, with which Linux lets two UDP sockets share a port (and
-    gives the datagrams to one of them); this probe binds without it, so a port held by anyone
-    is refused.
-    """
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind((host, port))
-    except OSError as exc:
-        raise LinkError(f"UDP {host}:{port} is not available: {exc.strerror or exc}") from None
-    finally:
-        s.close()
-
-
-def free_udp_port(host: str = DEFAULT_HOST) -> int:
-    """An ephemeral UDP port that is free right now (for tests and ``up``)."""
-    import socket
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-    finally:
-        s.close()

@@ -15,7 +15,8 @@ from sitl_bridge.config import Scenario
 from sitl_bridge.loop import ScenarioTables
 from sitl_bridge.transport import wire
 from sitl_bridge.transport.launch import StopFlag
-from sitl_bridge.transport.link import Link, SigningKey
+from sitl_bridge.transport.link import Link
+from sitl_bridge.transport.signing import SigningKey
 
 PILOT_SYSID = 255
 PILOT_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER

@@ -26,9 +26,10 @@ from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario
 from sitl_bridge.output import LiveTrace, write_run
 from sitl_bridge.results import RunResult
+from sitl_bridge.transport.addresses import free_udp_port, parse_url
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, ControllerOptions
 from sitl_bridge.transport.launch import MAX_RESTARTS, FlightPlan, fly
-from sitl_bridge.transport.link import SigningKey, free_udp_port, parse_url
+from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, SimOptions
 
 log = logging.getLogger(__name__)

@@ -21,7 +21,7 @@ from sitl_bridge.flights.replay import replay
 from sitl_bridge.flights.segments import in_air_windows
 from sitl_bridge.flights.tlog import FRAME_TEXT_PREFIX
 from sitl_bridge.transport import autopilot
-from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.sitl import up
 
 STREAMS = (("SR_ATT_HZ", 250.0), ("SR_SERVO_HZ", 250.0))

@@ -21,7 +21,7 @@ import pytest
 from pymavlink import mavutil
 
 from sitl_bridge.output import read_trace_csv
-from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.addresses import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-m", "sitl_bridge"]

@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.config import load_scenario
+from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.autopilot_process import AutopilotProcess, ControllerOptions
-from sitl_bridge.transport.link import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 FLOATS = st.one_of(st.floats(width=32, allow_nan=True, allow_infinity=True),

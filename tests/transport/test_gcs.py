@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.params import default_specs
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -16,8 +16,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.config import load_scenario
 from sitl_bridge.transport import wire
+from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.autopilot_process import AutopilotProcess, ControllerOptions
-from sitl_bridge.transport.link import Link, SigningKey, free_udp_port
+from sitl_bridge.transport.link import Link
+from sitl_bridge.transport.signing import SigningKey
 
 NAN, INF = math.nan, math.inf
 HOSTILE = (NAN, INF, -INF, 1e38, -1e38, 3.4e38, -1.0, 0.5, 2.0, 16777216.0, -2.0**31)
@@ -282,7 +284,7 @@ def test_signing_key_never_shows(autopilot, caplog, tmp_path) -> None:
 
 @pytest.mark.parametrize("content", [b"", b"\n", b"two\nlines\n", b"\xff\xfe\x00binary", b"x" * 5000])
 def test_bad_key_files_are_refused(tmp_path, content) -> None:
-    from sitl_bridge.transport.link import LinkError
+    from sitl_bridge.transport.addresses import LinkError
 
     p = tmp_path / "key"
     p.write_bytes(content)
@@ -311,7 +313,7 @@ def test_sockets_bind_loopback_and_udpout_accepts_its_peer_only() -> None:
 
 
 def test_remote_addresses_need_allow_remote(caplog) -> None:
-    from sitl_bridge.transport.link import LinkError
+    from sitl_bridge.transport.addresses import LinkError
 
     with pytest.raises(LinkError, match="--allow-remote"):
         Link("udpin:0.0.0.0:0", 1, 1)

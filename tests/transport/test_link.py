@@ -8,7 +8,8 @@ import time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_bridge.transport.link import Link, free_udp_port, normalize_url
+from sitl_bridge.transport.addresses import free_udp_port, normalize_url
+from sitl_bridge.transport.link import Link
 
 
 def _poll_until(link: Link, n: int, timeout_s: float = 2.0) -> list:

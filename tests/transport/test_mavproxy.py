@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.params import default_specs
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from sitl_bridge.config import load_scenario
-from sitl_bridge.transport.link import free_udp_port
+from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.sitl import up
 
 
