@@ -25,7 +25,8 @@ from baselines import bare_jsbsim
 
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
-from sitl_bridge.loop import ScenarioLoop, fused_advance, run_inprocess
+from sitl_bridge.loop import ScenarioLoop, run_inprocess
+from sitl_bridge.transport.codec import controller_view, quantize_motors
 from sitl_bridge.results import Recorder
 from sitl_bridge.sim.fdm import QuadrotorFDM
 
@@ -47,14 +48,14 @@ def jsbsim_with_io(n: int) -> float:
 
 def jsbsim_fused_io(n: int) -> float:
     """Seconds for n steps of what ``fly`` does around JSBSim: rotor commands quantised and
-    written, run(), state read and quantised (:func:`~sitl_bridge.loop.fused_advance`)."""
+    written, run(), state read, the controller's view of it (the MAVLink rounding)."""
     fdm = QuadrotorFDM()
     fdm.reset()
     w = fdm.hover_rotor_rad_s
-    adv = fused_advance(fdm, 1)
+    adv = fdm.advance
     t0 = time.perf_counter()
     for _ in range(n):
-        adv(w, w, w, w)
+        controller_view(adv(*quantize_motors((w, w, w, w)), 1))
     dt = time.perf_counter() - t0
     fdm.close()
     return dt
@@ -84,7 +85,7 @@ def fly(scenario: str, controller: str, n: int, record: bool) -> float:
 def loop(scenario: str, controller: str, n: int, record: bool, quantize: bool) -> float:
     """Seconds for n ``ScenarioLoop.step`` calls of ``scenario`` (the gymnasium env's path), repeated as needed."""
     sc = load_scenario(scenario)
-    ident = (lambda s: s) if not quantize else None
+    ident = (lambda s: (s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s, s.vd_m_s, s.alt_m)) if not quantize else None
     act = (lambda m: m) if not quantize else None
     ctrl = resolve_controller(sc, controller, None)
     lp = ScenarioLoop(sc, ctrl, observe=ident, actuate=act)

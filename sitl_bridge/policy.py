@@ -370,7 +370,7 @@ class PolicyScheduler:
             e = errors_rad[ax]
             if ext:
                 a = caxes[ax]
-                z3 = a.eso.z3
+                z3 = a.z3
                 o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0, z3, z3 / a.b, a.u, sat)
             elif rate:
                 o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0)

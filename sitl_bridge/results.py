@@ -286,9 +286,18 @@ class Recorder:
             self._sink.close()
 
     def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: tuple) -> None:
-        """Append the whole row of one control step (the in-process loop)."""
+        """Append the whole row of one control step from named types (:meth:`record_flat`)."""
+        self.record_flat(s, motors, (out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7]), (sp[0], sp[1], sp[2], *dist))
+
+    def record_flat(self, s: VehicleState, motors: tuple, control: tuple, inputs: tuple) -> None:
+        """Append the whole row of one control step (the in-process loop).
+
+        ``control`` is the controller step's tail from the collective on (thrust N, u per axis,
+        b, w_c, z3 per axis: ``STEP_OUTPUT_FIELDS[4:]`` of ``core.controller``), ``inputs`` the
+        step's (roll, pitch, yaw command rad, disturbance torque x, y, z N m).
+        """
         buf = self._buf
-        buf += _RAW.pack(*s, *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], sp[0], sp[1], sp[2], *dist)
+        buf += _RAW.pack(*s, *motors, *control, *inputs)
         if len(buf) >= self._check_at:
             self._tick()
 

@@ -93,7 +93,7 @@ def test_cli_run_writes_summary_trace_and_plot(tmp_path):
 def test_scenario_tables_rows_are_bitwise_the_arrays():
     import struct
 
-    from sitl_bridge.loop import ScenarioTables
+    from sitl_bridge.stages import ScenarioTables
 
     t = np.arange(9) * 1e-3
     cmds = np.zeros((9, 3))
@@ -110,4 +110,4 @@ def test_scenario_tables_rows_are_bitwise_the_arrays():
             assert struct.pack("<3d", *tab.torque(k)) == struct.pack("<3d", *tq[k].tolist())
         assert len(tab.setpoints) == 9
     empty = ScenarioTables(t[:0], cmds[:0], tq[:0], None)
-    assert empty.setpoints == () and empty._torques == ()
+    assert empty.setpoints == () and empty.torques == ()

@@ -10,8 +10,9 @@ import pytest
 from sitl_bridge.builders import fdm_config, make_controller
 from sitl_bridge.config import ScenarioError, load_scenario
 from sitl_bridge.core.profiles import StepsCommand, hold
-from sitl_bridge.loop import ScenarioTables, run_inprocess
+from sitl_bridge.loop import run_inprocess
 from sitl_bridge.sim.fdm import QuadrotorFDM
+from sitl_bridge.stages import ScenarioTables
 
 STEPS_TOML = """
 name = "steps"

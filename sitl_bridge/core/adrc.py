@@ -1,21 +1,30 @@
-"""Linear ADRC for one attitude axis (the paper's Section 3.1).
+"""Linear ADRC for one attitude axis (the paper's Section 3.1): the one implementation.
 
 Three parts, each discretised exactly for a fixed sample time ``dt_s``:
 
-* :class:`TrackingDifferentiator` -- the second-order filter w_n^2 / (s^2 + 2 xi w_n s + w_n^2)
-  (w_n = 20 rad/s, xi = 1 in the paper) giving a smooth reference r and its rate r'.
-* :class:`ExtendedStateObserver` -- third-order linear ESO of y'' = f + b u with all observer
+* the tracking differentiator (:class:`TrackingDifferentiator`): the second-order filter
+  w_n^2 / (s^2 + 2 xi w_n s + w_n^2) (w_n = 20 rad/s, xi = 1 in the paper) giving a smooth
+  reference r and its rate r', discretised by ZOH (:func:`td_coefficients`);
+* the extended state observer: third-order linear ESO of y'' = f + b u with all observer
   poles at s = -w_o, w_o = 5 w_c. It is the *current* discrete observer of Miklosovic, Radke
   and Gao (2006, "Discrete implementation and generalization of the extended state
-  observer"): ZOH model of the triple integrator plus the closed-form gains that put all three
-  poles of the estimation error at z = beta = exp(-w_o dt). Since 0 < beta < 1 for every
-  w_o > 0, the observer is stable for any bandwidth a policy may choose, at any sample time,
-  which forward-Euler discretisation is not. Gains b and w_c can change every step without
-  resetting the state.
-* :class:`AdrcAxis` -- PD law u0 = w_c^2 (r - z1) + 2 w_c (r' - z2), u = (u0 - z3) / b, with the
-  ESO fed the control actually applied after saturation (:meth:`AdrcAxis.set_applied`).
+  observer"): ZOH model of the triple integrator,
 
-Plain Python floats in the hot path (a 3-vector in numpy costs more than the arithmetic).
+      prediction  a = z3 + b u_{k-1};  z1 <- z1 + h z2 + h^2/2 a;  z2 <- z2 + h a
+      correction  e = y_k - z1;  (z1, z2, z3) <- (z1, z2, z3) + (l1, l2, l3) e
+
+  with the closed-form gains of :func:`observer_gains` that put all three poles of the
+  estimation error at z = beta = exp(-w_o dt). Since 0 < beta < 1 for every w_o > 0, the
+  observer is stable for any bandwidth a policy may choose, at any sample time, which
+  forward-Euler discretisation is not;
+* the PD law u0 = w_c^2 (r - z1) + 2 w_c (r' - z2), u = (u0 - z3) / b, with the ESO fed the
+  control actually applied after saturation (:meth:`AdrcAxis.set_applied`).
+
+:class:`AdrcAxis` keeps its state in the cells of two closures, ``update`` and
+``set_applied``, which are the axis's step: a closure's variables are the cheapest state
+Python has, and this runs three times every control step. Gains b and w_c can change every
+step without resetting the state; what a gain scheduler or a ground station reads (``b``,
+``wc_rad_s``, ``u``, ``z3``) is always current.
 """
 
 from __future__ import annotations
@@ -26,7 +35,6 @@ import numpy as np
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-fmod = math.fmod
 
 
 def observer_gains(wo_rad_s: float, dt_s: float) -> tuple[float, float, float]:
@@ -56,54 +64,21 @@ def observer_error_matrix(wo_rad_s: float, dt_s: float) -> np.ndarray:
     return (np.eye(3) - gain @ c) @ phi
 
 
-class TrackingDifferentiator:
-    """Second-order critically-or-otherwise damped reference filter, exact ZOH discretisation.
+def td_coefficients(wn_rad_s: float, zeta: float, dt_s: float) -> tuple[float, float, float, float, float, float]:
+    """ZOH discretisation (p11, p12, g1, p21, p22, g2) of the tracking differentiator.
 
-    Parameters
-    ----------
-    wn_rad_s : float
-        Natural frequency w_n, rad/s.
-    zeta : float
-        Damping ratio xi.
-    dt_s : float
-        Sample time, s.
+    ``r_{k+1} = p11 r_k + p12 r'_k + g1 v_k`` and ``r'_{k+1} = p21 r_k + p22 r'_k + g2 v_k``
+    for the filter w_n^2 / (s^2 + 2 xi w_n s + w_n^2) with input v held over a sample.
     """
-
-    def __init__(self, wn_rad_s: float, zeta: float, dt_s: float) -> None:
-        self.dt_s = dt_s
-        self.set_parameters(wn_rad_s, zeta)
-        self.r = 0.0
-        self.rdot = 0.0
-
-    def set_parameters(self, wn_rad_s: float, zeta: float) -> None:
-        """Change w_n (rad/s) and xi in place, keeping the filter state (r, r')."""
-        dt_s = self.dt_s
-        if wn_rad_s <= 0.0 or zeta <= 0.0 or dt_s <= 0.0:
-            raise ValueError("TD needs wn_rad_s > 0, zeta > 0, dt_s > 0")
-        self.wn_rad_s = wn_rad_s
-        self.zeta = zeta
-        a = np.array([[0.0, 1.0], [-(wn_rad_s**2), -2.0 * zeta * wn_rad_s]])
-        bvec = np.array([0.0, wn_rad_s**2])
-        # exp(A h) by eigen-free series on the augmented matrix (small, exact to 1e-15).
-        aug = np.zeros((3, 3))
-        aug[:2, :2] = a * dt_s
-        aug[:2, 2] = bvec * dt_s
-        e = _expm(aug)
-        self._p11, self._p12 = float(e[0, 0]), float(e[0, 1])
-        self._p21, self._p22 = float(e[1, 0]), float(e[1, 1])
-        self._g1, self._g2 = float(e[0, 2]), float(e[1, 2])
-
-    def reset(self, r0: float, rdot0: float = 0.0) -> None:
-        """Set the filter state: reference r0 (rad) and its rate rdot0 (rad/s)."""
-        self.r = r0
-        self.rdot = rdot0
-
-    def update(self, v: float) -> tuple[float, float]:
-        """Advance one sample with raw command ``v``; return the new (r, r')."""
-        r, rd = self.r, self.rdot
-        self.r = self._p11 * r + self._p12 * rd + self._g1 * v
-        self.rdot = self._p21 * r + self._p22 * rd + self._g2 * v
-        return self.r, self.rdot
+    if wn_rad_s <= 0.0 or zeta <= 0.0 or dt_s <= 0.0:
+        raise ValueError("TD needs wn_rad_s > 0, zeta > 0, dt_s > 0")
+    a = np.array([[0.0, 1.0], [-(wn_rad_s**2), -2.0 * zeta * wn_rad_s]])
+    bvec = np.array([0.0, wn_rad_s**2])
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = a * dt_s
+    aug[:2, 2] = bvec * dt_s
+    e = _expm(aug)
+    return float(e[0, 0]), float(e[0, 1]), float(e[0, 2]), float(e[1, 0]), float(e[1, 1]), float(e[1, 2])
 
 
 def _expm(m: np.ndarray) -> np.ndarray:
@@ -121,51 +96,71 @@ def _expm(m: np.ndarray) -> np.ndarray:
     return out
 
 
-class ExtendedStateObserver:
-    """Current discrete linear ESO for y'' = f + b u (z1 ~ y, z2 ~ y', z3 ~ f).
+class TrackingDifferentiator:
+    """The reference filter of :func:`td_coefficients` with its state (r, r').
+
+    ``update(v)`` advances one sample with raw command ``v`` and returns the new (r, r');
+    the ADRC axis and the MPC's reference both call it.
 
     Parameters
     ----------
+    wn_rad_s : float
+        Natural frequency w_n, rad/s.
+    zeta : float
+        Damping ratio xi.
     dt_s : float
         Sample time, s.
     """
 
-    def __init__(self, dt_s: float) -> None:
-        if dt_s <= 0.0:
-            raise ValueError("dt_s must be > 0")
+    def __init__(self, wn_rad_s: float, zeta: float, dt_s: float) -> None:
         self.dt_s = dt_s
-        self.z1 = 0.0
-        self.z2 = 0.0
-        self.z3 = 0.0
-        self._wo = -1.0
-        self._l1 = self._l2 = self._l3 = 0.0
+        c = td_coefficients(wn_rad_s, zeta, dt_s)
+        self.wn_rad_s, self.zeta = wn_rad_s, zeta
+        r = rdot = 0.0
 
-    def reset(self, y0: float, ydot0: float = 0.0, f0: float = 0.0) -> None:
-        """Set the estimates: y0 (rad), ydot0 (rad/s), f0 (rad/s^2)."""
-        self.z1, self.z2, self.z3 = y0, ydot0, f0
+        def update(v: float) -> tuple[float, float]:
+            nonlocal r, rdot
+            r0 = r
+            r = p11 * r0 + p12 * rdot + g1 * v
+            rdot = p21 * r0 + p22 * rdot + g2 * v
+            return r, rdot
 
-    def update(self, y: float, bu_prev: float, wo_rad_s: float) -> None:
-        """Predict with the last applied b*u (rad/s^2) and correct with measurement y (rad)."""
-        if wo_rad_s != self._wo:
-            self.set_bandwidth(wo_rad_s)
-        h = self.dt_s
-        z3 = self.z3
-        acc = z3 + bu_prev
-        z2 = self.z2 + h * acc
-        z1 = self.z1 + h * self.z2 + 0.5 * h * h * acc
-        err = y - z1
-        self.z1 = z1 + self._l1 * err
-        self.z2 = z2 + self._l2 * err
-        self.z3 = z3 + self._l3 * err
+        def reset(r0: float, rdot0: float = 0.0) -> None:
+            nonlocal r, rdot
+            r, rdot = r0, rdot0
 
-    def set_bandwidth(self, wo_rad_s: float) -> None:
-        """Observer gains for bandwidth ``wo_rad_s`` (rad/s); the estimates are kept."""
-        self._l1, self._l2, self._l3 = observer_gains(wo_rad_s, self.dt_s)
-        self._wo = wo_rad_s
+        def set_parameters(wn: float, z: float) -> None:
+            nonlocal p11, p12, g1, p21, p22, g2
+            p11, p12, g1, p21, p22, g2 = td_coefficients(wn, z, dt_s)
+            self.wn_rad_s, self.zeta = wn, z
+
+        def state() -> tuple[float, float]:
+            return r, rdot
+
+        p11, p12, g1, p21, p22, g2 = c
+        self.update = update
+        self.reset = reset
+        self.set_parameters = set_parameters
+        self.state = state
+        """(r, r'): the reference (rad) and its rate (rad/s) now."""
+
+    @property
+    def r(self) -> float:
+        """Filtered reference, rad."""
+        return self.state()[0]
+
+    @property
+    def rdot(self) -> float:
+        """Its rate, rad/s."""
+        return self.state()[1]
 
 
 class AdrcAxis:
     """ADRC of one axis: TD + ESO + PD law, gains changeable every step.
+
+    ``update(command, y)`` (raw command and measurement, rad) returns the desired u; call
+    ``set_applied(u)`` afterwards with the u the actuators could actually give: it returns the
+    total-disturbance estimate z3 (rad/s^2) the step ended with, which the trace records.
 
     Parameters
     ----------
@@ -199,102 +194,112 @@ class AdrcAxis:
         use_td: bool = True,
         wrap: bool = False,
     ) -> None:
+        if dt_s <= 0.0:
+            raise ValueError("dt_s must be > 0")
         self.dt_s = dt_s
         self.wo_ratio = wo_ratio
         self.use_td = use_td
         self.wrap = wrap
-        self.td = TrackingDifferentiator(td_wn_rad_s, td_zeta, dt_s)
-        self.eso = ExtendedStateObserver(dt_s)
-        self.b = 1.0
-        self.wc_rad_s = 1.0
-        self.set_gains(b, wc_rad_s)
-        self._bu_prev = 0.0
-        self._y_meas_prev = 0.0
-        self._y_cont = 0.0
-        self.u = 0.0
+        self.td = td = TrackingDifferentiator(td_wn_rad_s, td_zeta, dt_s)
+        td_update = td.update
+        h, hh = dt_s, 0.5 * dt_s * dt_s
+        fmod = math.fmod
+        # state: the observer's estimates, b u of the last applied control, the applied u,
+        # the unwrapped measurement (wrap) and the gains with what follows from them
+        z1 = z2 = z3 = bu_prev = u_applied = 0.0
+        y_prev = y_cont = 0.0
+        bb = wc = wc2 = two_wc = l1 = l2 = l3 = 0.0
 
-    def set_gains(self, b: float, wc_rad_s: float) -> None:
-        """Change b and w_c (takes effect at the next update; observer state is kept)."""
-        if not (b > 0.0 and math.isfinite(b)):
-            raise ValueError(f"ADRC b must be finite and > 0, got {b}")
-        if not (wc_rad_s > 0.0 and math.isfinite(wc_rad_s)):
-            raise ValueError(f"ADRC w_c must be finite and > 0, got {wc_rad_s}")
-        self.b = b
-        self.wc_rad_s = wc_rad_s
-        self._wc2 = wc_rad_s * wc_rad_s  # the PD law's w_c^2 and 2 w_c, computed once
-        self._2wc = 2.0 * wc_rad_s
+        def update(command: float, y: float) -> float:
+            nonlocal z1, z2, z3, y_prev, y_cont
+            if wrap:  # core.frames.wrap_pi(y - previous y) and wrap_pi(command - y)
+                a = fmod(y - y_prev + _PI, _TWO_PI)
+                if a <= 0.0:
+                    a += _TWO_PI
+                y_cont = yc = y_cont + (a - _PI)
+                y_prev = y
+                a = fmod(command - y + _PI, _TWO_PI)
+                if a <= 0.0:
+                    a += _TWO_PI
+                command = yc + (a - _PI)
+                y = yc
+            acc = z3 + bu_prev
+            p1 = z1 + h * z2 + hh * acc
+            p2 = z2 + h * acc
+            err = y - p1
+            z1 = p1 = p1 + l1 * err
+            z2 = p2 = p2 + l2 * err
+            z3 = p3 = z3 + l3 * err
+            if use_td:
+                r, rdot = td_update(command)
+            else:
+                r, rdot = command, 0.0
+            return (wc2 * (r - p1) + two_wc * (rdot - p2) - p3) / bb
+
+        def set_applied(u: float) -> float:
+            nonlocal bu_prev, u_applied
+            u_applied = u
+            bu_prev = bb * u
+            return z3
+
+        def set_gains(b_new: float, wc_new: float) -> None:
+            nonlocal bb, wc, wc2, two_wc, l1, l2, l3
+            if not (b_new > 0.0 and math.isfinite(b_new)):
+                raise ValueError(f"ADRC b must be finite and > 0, got {b_new}")
+            if not (wc_new > 0.0 and math.isfinite(wc_new)):
+                raise ValueError(f"ADRC w_c must be finite and > 0, got {wc_new}")
+            if wc_new != wc:
+                l1, l2, l3 = observer_gains(wo_ratio * wc_new, h)
+            bb, wc = b_new, wc_new
+            wc2, two_wc = wc_new * wc_new, 2.0 * wc_new
+
+        def reset(y0: float) -> None:
+            nonlocal z1, z2, z3, bu_prev, u_applied, y_prev, y_cont
+            z1, z2, z3 = y0, 0.0, 0.0
+            bu_prev = u_applied = 0.0
+            y_prev = y_cont = y0
+            td.reset(y0, 0.0)
+
+        def state() -> tuple[float, float, float, float, float, float, float]:
+            return z1, z2, z3, u_applied, bb, wc, y_cont
+
+        self.update = update
+        self.set_applied = set_applied
+        self.set_gains = set_gains
+        self.reset = reset
+        self._state = state
+        set_gains(b, wc_rad_s)
 
     def set_td_bandwidth(self, wn_rad_s: float) -> None:
         """Change the TD natural frequency, keeping its state."""
         self.td.set_parameters(wn_rad_s, self.td.zeta)
 
-    def reset(self, y0: float) -> None:
-        """Start at rest at measured angle y0 (rad): TD and ESO at y0, zero rates."""
-        self._y_meas_prev = y0
-        self._y_cont = y0
-        self.td.reset(y0, 0.0)
-        self.eso.reset(y0)
-        self._bu_prev = 0.0
-        self.u = 0.0
+    @property
+    def b(self) -> float:
+        """Control-gain estimate now."""
+        return self._state()[4]
+
+    @property
+    def wc_rad_s(self) -> float:
+        """Controller bandwidth w_c now, rad/s."""
+        return self._state()[5]
+
+    @property
+    def u(self) -> float:
+        """The control last applied (:meth:`set_applied`)."""
+        return self._state()[3]
 
     @property
     def z3(self) -> float:
         """Total-disturbance estimate, rad/s^2."""
-        return self.eso.z3
+        return self._state()[2]
 
-    def update(self, command: float, y: float) -> float:
-        """One control step: raw command and measurement (rad) in, desired u out.
+    @property
+    def observer(self) -> tuple[float, float, float]:
+        """The ESO's estimates (z1 rad, z2 rad/s, z3 rad/s^2); z1 is unwrapped for yaw."""
+        return self._state()[:3]
 
-        Call :meth:`set_applied` afterwards with the u the actuators could actually give.
-        The observer and TD updates of :class:`ExtendedStateObserver` and
-        :class:`TrackingDifferentiator` are written out here (same operations, same order):
-        this runs three times every control step.
-        """
-        if self.wrap:
-            # core.frames.wrap_pi(y - previous y) and wrap_pi(command - y), written out
-            a = fmod(y - self._y_meas_prev + _PI, _TWO_PI)
-            if a <= 0.0:
-                a += _TWO_PI
-            y_cont = self._y_cont + (a - _PI)
-            self._y_meas_prev = y
-            self._y_cont = y_cont
-            a = fmod(command - y + _PI, _TWO_PI)
-            if a <= 0.0:
-                a += _TWO_PI
-            command = y_cont + (a - _PI)
-            y = y_cont
-        wc = self.wc_rad_s
-        b = self.b
-        eso = self.eso
-        wo = self.wo_ratio * wc
-        if wo != eso._wo:
-            eso.set_bandwidth(wo)
-        # ExtendedStateObserver.update(y, self._bu_prev, wo)
-        h = eso.dt_s
-        z3 = eso.z3
-        z2 = eso.z2
-        acc = z3 + self._bu_prev
-        z1 = eso.z1 + h * z2 + 0.5 * h * h * acc
-        z2 = z2 + h * acc
-        err = y - z1
-        eso.z1 = z1 = z1 + eso._l1 * err
-        eso.z2 = z2 = z2 + eso._l2 * err
-        eso.z3 = z3 = z3 + eso._l3 * err
-        if self.use_td:
-            # TrackingDifferentiator.update(command)
-            td = self.td
-            r, rdot = td.r, td.rdot
-            td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * command
-            td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * command
-            r = r_new
-        else:
-            r, rdot = command, 0.0
-        u = (self._wc2 * (r - z1) + self._2wc * (rdot - z2) - z3) / b  # wc * wc, 2.0 * wc
-        self.u = u
-        self._bu_prev = b * u
-        return u
-
-    def set_applied(self, u_applied: float) -> None:
-        """Tell the observer the control actually applied this step (after saturation)."""
-        self.u = u_applied
-        self._bu_prev = self.b * u_applied
+    @property
+    def observer_bandwidth_rad_s(self) -> float:
+        """w_o = wo_ratio * w_c, rad/s."""
+        return self.wo_ratio * self._state()[5]

@@ -41,36 +41,53 @@ class AltitudeHold:
         self.mass_kg = mass_kg
         self.dt_s = dt_s
         self.gains = gains
-        self.alt_ref_m = 0.0
-        self.integral_m_s2 = 0.0
-        self._kp, self._kd, self._ki_dt = gains.kp, gains.kd, gains.ki * dt_s
-        self._i_lim, self._max_comp = gains.i_limit_m_s2, gains.max_tilt_comp
+        kp, kd, ki_dt = gains.kp, gains.kd, gains.ki * dt_s
+        i_lim, max_comp = gains.i_limit_m_s2, gains.max_tilt_comp
+        g, cos = G_M_S2, math.cos
+        alt_ref = integral = 0.0
 
-    def reset(self, alt_ref_m: float, thrust_now_n: float | None = None) -> None:
-        """Hold ``alt_ref_m`` from now on.
+        def update(alt_m: float, climb_m_s: float, roll_rad: float, pitch_rad: float) -> float:
+            nonlocal integral
+            err = alt_ref - alt_m
+            i = integral + ki_dt * err
+            if i > i_lim:
+                i = i_lim
+            elif i < -i_lim:
+                i = -i_lim
+            integral = i
+            acc = kp * err - kd * climb_m_s + i
+            tilt = cos(roll_rad) * cos(pitch_rad)
+            comp = 1.0 / tilt if tilt * max_comp > 1.0 else max_comp
+            thrust = mass_kg * (g + acc) * comp
+            return thrust if thrust > 0.0 else 0.0
+
+        def reset(alt_ref_m: float, thrust_now_n: float | None = None) -> None:
+            nonlocal alt_ref, integral
+            alt_ref = alt_ref_m
+            integral = 0.0
+            if thrust_now_n is not None:
+                integral = max(-i_lim, min(i_lim, thrust_now_n / mass_kg - g))
+
+        def state() -> tuple[float, float]:
+            return alt_ref, integral
+
+        self.update = update
+        """``update(alt_m, climb_m_s, roll_rad, pitch_rad)`` -> thrust command, N, from height (m),
+        climb rate (m/s, up positive) and tilt (rad)."""
+        self.reset = reset
+        """``reset(alt_ref_m, thrust_now_n=None)``: hold ``alt_ref_m`` from now on.
 
         ``thrust_now_n`` (the thrust the rotors give at reset, from their measured speeds)
         seeds the integral with the hover thrust, as PX4 seeds it with MPC_THR_HOVER: a
-        payload the nominal mass does not know about then causes no initial sag.
-        """
-        self.alt_ref_m = alt_ref_m
-        self.integral_m_s2 = 0.0
-        if thrust_now_n is not None:
-            lim = self.gains.i_limit_m_s2
-            self.integral_m_s2 = max(-lim, min(lim, thrust_now_n / self.mass_kg - G_M_S2))
+        payload the nominal mass does not know about then causes no initial sag."""
+        self._state = state
 
-    def update(self, alt_m: float, climb_m_s: float, roll_rad: float, pitch_rad: float) -> float:
-        """Thrust command, N, from height (m), climb rate (m/s, up positive) and tilt."""
-        err = self.alt_ref_m - alt_m
-        i = self.integral_m_s2 + self._ki_dt * err
-        lim = self._i_lim
-        if i > lim:
-            i = lim
-        elif i < -lim:
-            i = -lim
-        self.integral_m_s2 = i
-        acc = self._kp * err - self._kd * climb_m_s + i
-        tilt = math.cos(roll_rad) * math.cos(pitch_rad)
-        comp = 1.0 / tilt if tilt * self._max_comp > 1.0 else self._max_comp
-        thrust = self.mass_kg * (G_M_S2 + acc) * comp
-        return thrust if thrust > 0.0 else 0.0
+    @property
+    def alt_ref_m(self) -> float:
+        """The height held, m."""
+        return self._state()[0]
+
+    @property
+    def integral_m_s2(self) -> float:
+        """The integral term, m/s^2."""
+        return self._state()[1]

@@ -1,9 +1,11 @@
 """The attitude controller: three axis controllers, altitude hold and the mixer.
 
-``AttitudeController.update(state, setpoint)`` is the whole flight-control step used by the
-in-process loop, the MAVLink controller process and the gymnasium environment alike.
-An optional :class:`GainScheduler` (the DDPG policy) sets each ADRC axis's b and w_c
-before every step.
+:attr:`AttitudeController.step` is the whole flight-control step, written once and used by
+the in-process loop, the MAVLink autopilot process and the gymnasium environment alike; it
+composes the parts' own steps (:class:`~sitl_bridge.core.adrc.AdrcAxis` or the PID/MPC axes,
+:class:`~sitl_bridge.core.altitude.AltitudeHold`, :class:`~sitl_bridge.core.mixer.Mixer`).
+:meth:`AttitudeController.update` is the same step on named types. An optional
+:class:`GainScheduler` (the DDPG policy) sets each ADRC axis's b and w_c before every step.
 """
 
 from __future__ import annotations
@@ -14,17 +16,15 @@ from typing import Protocol
 
 from sitl_bridge.core.adrc import AdrcAxis
 from sitl_bridge.core.altitude import AltitudeGains, AltitudeHold
-from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.mixer import Mixer
 from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RATE, DEFAULT_R, MpcAxis, input_limits
-from sitl_bridge.core.params import G_M_S2, NOMINAL, QuadrotorParams
+from sitl_bridge.core.params import NOMINAL, QuadrotorParams
 from sitl_bridge.core.pid import PidAxis, PidGains
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 
 _new_tuple = tuple.__new__
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-fmod, cos, sqrt = math.fmod, math.cos, math.sqrt
 
 #: Fixed-gain ADRC of the paper (w_c = 22.2 rad/s; b 12..15 for roll/pitch).
 PAPER_WC_RAD_S = 22.2
@@ -37,9 +37,8 @@ class GainScheduler(Protocol):
     ``gains`` is called once per step, before the axes update. It may read, of the controller
     it serves, each axis's ``b``, ``wc_rad_s``, ``u`` and ``eso.z3`` and the controller's
     ``saturation_count`` (what the extended observation reads): these are current when it is
-    called, also from :func:`~sitl_bridge.core.adrc_kernel.adrc_kernel`, which keeps the rest
-    of the state to itself until its ``store``. Returning the very tuple of the previous call
-    means "unchanged" (it is not checked again).
+    called. Returning the very tuple of the previous call means "unchanged" (it is not checked
+    again).
     """
 
     def gains(
@@ -132,6 +131,19 @@ class ControllerSpec:
     altitude: AltitudeGains = field(default_factory=AltitudeGains)
 
 
+#: Fields of the flat tuple :attr:`AttitudeController.step` returns, in order.
+STEP_OUTPUT_FIELDS = (
+    "w1_rad_s", "w2_rad_s", "w3_rad_s", "w4_rad_s", "thrust_n", "u_roll", "u_pitch", "u_yaw",
+    "b_roll", "b_pitch", "b_yaw", "wc_roll_rad_s", "wc_pitch_rad_s", "wc_yaw_rad_s",
+    "z3_roll", "z3_pitch", "z3_yaw",
+)  # fmt: skip
+
+
+def control_output(o: tuple) -> ControlOutput:
+    """The :class:`ControlOutput` of a flat step tuple (:data:`STEP_OUTPUT_FIELDS`)."""
+    return _new_tuple(ControlOutput, ((o[0], o[1], o[2], o[3]), o[4], o[5], o[6], o[7], o[8:11], o[11:14], o[14:17]))
+
+
 class AttitudeController:
     """Full control step: axis controllers -> mixer, with altitude hold or commanded thrust.
 
@@ -144,6 +156,16 @@ class AttitudeController:
         Nominal model the controller assumes.
     scheduler : GainScheduler, optional
         Sets ADRC gains every step (``ddpg-adrc``).
+
+    Attributes
+    ----------
+    step : callable
+        ``step(roll_rad, pitch_rad, yaw_rad, p_rad_s, q_rad_s, r_rad_s, vd_m_s, alt_m,
+        cmd_roll_rad, cmd_pitch_rad, cmd_yaw_rad, thrust_frac)`` -> flat tuple of
+        :data:`STEP_OUTPUT_FIELDS`: the measured attitude (rad), body rates (rad/s), down
+        velocity (m/s) and height (m) and the setpoint (``thrust_frac`` None for altitude hold)
+        in; rotor speed commands (rad/s), collective (N), applied u per axis and each axis's b,
+        w_c (rad/s) and z3 (rad/s^2) out (NaN where a controller has none).
     """
 
     def __init__(
@@ -199,270 +221,123 @@ class AttitudeController:
             raise ValueError("controller 'ddpg-adrc' needs a gain scheduler (a policy)")
         self.mixer = Mixer(params)
         self.altitude = AltitudeHold(params.mass_kg, dt_s, spec.altitude)
-        self.saturation_count = 0
-        # The ADRC step written out (update_adrc): the three axes with the TD on and only
-        # yaw wrapping, as built above.
-        self._flat_adrc = (
-            self.is_adrc
-            and all(ax.use_td for ax in self.axes)
-            and [ax.wrap for ax in self.axes]
-            == [
-                False,
-                False,
-                True,
-            ]
-        )
-        self._hh = 0.5 * dt_s * dt_s
+        self._build_step()
+
+    def _build_step(self) -> None:
+        """Compose :attr:`step` from the parts' own steps (their state stays theirs)."""
+        ax_r, ax_p, ax_y = self.axes
+        upd_r, upd_p, upd_y = ax_r.update, ax_p.update, ax_y.update
+        app_r, app_p, app_y = ax_r.set_applied, ax_p.set_applied, ax_y.set_applied
+        adrc = self.is_adrc
+        alt_update = self.altitude.update
+        mix = self.mixer.mix_flat
+        four_fmax = 4.0 * self.mixer.f_max_n
+        gains = self.scheduler.gains if self.scheduler is not None else None
+        fmod = math.fmod
+        n_sat = 0
+        held: object = None  # the scheduler's last answer
+        # each axis's gains as the step reports them (ADRC: kept equal to the axis's by _gains)
+        (b_r, wc_r), (b_p, wc_p), (b_y, wc_y) = [(ax.b, ax.wc_rad_s) for ax in self.axes]
+
+        def set_axis(axis: int, b: float, wc: float) -> None:
+            nonlocal b_r, wc_r, b_p, wc_p, b_y, wc_y
+            ax = self.axes[axis]
+            ax.set_gains(b, wc)
+            if axis == 0:
+                b_r, wc_r = ax.b, ax.wc_rad_s
+            elif axis == 1:
+                b_p, wc_p = ax.b, ax.wc_rad_s
+            else:
+                b_y, wc_y = ax.b, ax.wc_rad_s
+
+        def step(roll, pitch, yaw, p, q, r, vd, alt, cmd_r, cmd_p, cmd_y, thrust_frac):  # noqa: ANN001, ANN202 - the hot path
+            nonlocal n_sat, held
+            if gains is not None:
+                a = fmod(cmd_y - yaw + _PI, _TWO_PI)  # core.frames.wrap_pi
+                if a <= 0.0:
+                    a += _TWO_PI
+                gs = gains((cmd_r, cmd_p, cmd_y), (cmd_r - roll, cmd_p - pitch, a - _PI))
+                if gs is not held:  # the very tuple of the last call: unchanged
+                    held = gs
+                    g_r, g_p, g_y = gs
+                    # Unchanged gains (a held action) need no new validation.
+                    if g_r is not None and (g_r[0] != b_r or g_r[1] != wc_r):
+                        set_axis(0, g_r[0], g_r[1])
+                    if g_p is not None and (g_p[0] != b_p or g_p[1] != wc_p):
+                        set_axis(1, g_p[0], g_p[1])
+                    if g_y is not None and (g_y[0] != b_y or g_y[1] != wc_y):
+                        set_axis(2, g_y[0], g_y[1])
+            if adrc:
+                ur = upd_r(cmd_r, roll)
+                up = upd_p(cmd_p, pitch)
+                uy = upd_y(cmd_y, yaw)
+            else:
+                ur = upd_r(cmd_r, roll, p)
+                up = upd_p(cmd_p, pitch, q)
+                uy = upd_y(cmd_y, yaw, r)
+            if thrust_frac is None:
+                thrust = alt_update(alt, -vd, roll, pitch)
+            else:
+                thrust = four_fmax * min(1.0, max(0.0, thrust_frac))
+            w1, w2, w3, w4, thrust_n, u_r, u_p, u_y, saturated = mix(thrust, ur, up, uy)
+            if saturated:
+                n_sat += 1
+            return (
+                w1, w2, w3, w4, thrust_n, u_r, u_p, u_y, b_r, b_p, b_y, wc_r, wc_p, wc_y,
+                app_r(u_r), app_p(u_p), app_y(u_y),
+            )  # fmt: skip
+
+        def saturation_count() -> int:
+            return n_sat
+
+        def restart() -> None:
+            nonlocal n_sat, held
+            n_sat = 0
+            held = None
+
+        self.step = step
+        self._set_axis = set_axis
+        self._saturation_count = saturation_count
+        self._restart = restart
 
     @property
     def name(self) -> str:
         """Controller name as in scenarios and on the command line."""
         return self.spec.name
 
+    @property
+    def saturation_count(self) -> int:
+        """Control steps whose mix saturated since :meth:`reset`."""
+        return self._saturation_count()
+
     def reset(self, state: VehicleState, alt_ref_m: float | None = None) -> None:
         """Initialise at ``state``; hold ``alt_ref_m`` (default: the current height)."""
         ys = (state.roll_rad, state.pitch_rad, state.yaw_rad)
         for ax, y in zip(self.axes, ys):
             ax.reset(y)
-        for ax, (b, wc) in zip(self.axes, self.fixed_gains):
-            if self.is_adrc:
-                ax.set_gains(b, wc)
+        if self.is_adrc:
+            for i, (b, wc) in enumerate(self.fixed_gains):
+                self._set_axis(i, b, wc)
         ct = self.params.ct_n_per_rad2_s2
         thrust_now = ct * (state.motor1_rad_s**2 + state.motor2_rad_s**2 + state.motor3_rad_s**2 + state.motor4_rad_s**2)
         # Rotor speeds are unknown (NaN) when the state came over MAVLink: no seeding then.
         self.altitude.reset(state.alt_m if alt_ref_m is None else alt_ref_m, thrust_now if math.isfinite(thrust_now) else None)
-        self.saturation_count = 0
+        self._restart()
 
     def set_gains(self, axis: int, b: float, wc_rad_s: float) -> None:
-        """Set one axis's gains now (0 roll, 1 pitch, 2 yaw), e.g. from a PARAM_SET."""
-        self.axes[axis].set_gains(b, wc_rad_s)
+        """Set one axis's gains now (0 roll, 1 pitch, 2 yaw) and keep them as its fixed gains
+        (what :meth:`reset` restores), e.g. from a PARAM_SET."""
+        self._set_axis(axis, b, wc_rad_s)
         self.fixed_gains[axis] = (b, wc_rad_s)
 
+    def set_axis_gains(self, axis: int, b: float, wc_rad_s: float) -> None:
+        """Give one ADRC axis new (b, w_c) from the next step on, as a gain scheduler's answer
+        would (the fixed gains, which :meth:`reset` restores, stay)."""
+        self._set_axis(axis, b, wc_rad_s)
+
     def update(self, state: VehicleState, sp: AttitudeSetpoint) -> ControlOutput:
-        """One control step from the measured state and the setpoint.
-
-        Plain floats throughout (the fields used are read once, the mixer returns a flat tuple,
-        the ADRC's applied control is stored directly, no NamedTuple is built but the result):
-        this runs every step. The ADRC controllers take :meth:`_update_adrc`.
-        """
-        if self._flat_adrc:
-            return self._update_adrc(state, sp)
-        roll, pitch, yaw, alt, vd = state.roll_rad, state.pitch_rad, state.yaw_rad, state.alt_m, state.vd_m_s
-        cmd_r, cmd_p, cmd_y, thrust_frac = sp
-        ax_r, ax_p, ax_y = self.axes
-        if self.scheduler is not None:
-            g_r, g_p, g_y = self.scheduler.gains((cmd_r, cmd_p, cmd_y), (cmd_r - roll, cmd_p - pitch, wrap_pi(cmd_y - yaw)))
-            # Unchanged gains (a held action) need no new validation.
-            if g_r is not None and (g_r[0] != ax_r.b or g_r[1] != ax_r.wc_rad_s):
-                ax_r.set_gains(g_r[0], g_r[1])
-            if g_p is not None and (g_p[0] != ax_p.b or g_p[1] != ax_p.wc_rad_s):
-                ax_p.set_gains(g_p[0], g_p[1])
-            if g_y is not None and (g_y[0] != ax_y.b or g_y[1] != ax_y.wc_rad_s):
-                ax_y.set_gains(g_y[0], g_y[1])
-        if self.is_adrc:
-            ur = ax_r.update(cmd_r, roll)
-            up = ax_p.update(cmd_p, pitch)
-            uy = ax_y.update(cmd_y, yaw)
-        else:
-            ur = ax_r.update(cmd_r, roll, state.p_rad_s)
-            up = ax_p.update(cmd_p, pitch, state.q_rad_s)
-            uy = ax_y.update(cmd_y, yaw, state.r_rad_s)
-        if thrust_frac is None:
-            thrust = self.altitude.update(alt, -vd, roll, pitch)
-        else:
-            thrust = 4.0 * self.mixer.f_max_n * min(1.0, max(0.0, thrust_frac))
-        w1, w2, w3, w4, thrust_n, u_r, u_p, u_y, saturated = self.mixer.mix_flat(thrust, ur, up, uy)
-        if saturated:
-            self.saturation_count += 1
-        if self.is_adrc:  # AdrcAxis.set_applied, written out
-            b_r, b_p, b_y = ax_r.b, ax_p.b, ax_y.b
-            ax_r.u = u_r
-            ax_r._bu_prev = b_r * u_r
-            ax_p.u = u_p
-            ax_p._bu_prev = b_p * u_p
-            ax_y.u = u_y
-            ax_y._bu_prev = b_y * u_y
-            z3 = (ax_r.eso.z3, ax_p.eso.z3, ax_y.eso.z3)
-        else:
-            ax_r.set_applied(u_r)
-            ax_p.set_applied(u_p)
-            ax_y.set_applied(u_y)
-            b_r, b_p, b_y = ax_r.b, ax_p.b, ax_y.b
-            z3 = (ax_r.z3, ax_p.z3, ax_y.z3)
-        return _new_tuple(ControlOutput, (
-            (w1, w2, w3, w4), thrust_n, u_r, u_p, u_y,
-            (b_r, b_p, b_y), (ax_r.wc_rad_s, ax_p.wc_rad_s, ax_y.wc_rad_s), z3,
-        ))  # fmt: skip
-
-    def _update_adrc(self, state: VehicleState, sp: AttitudeSetpoint) -> ControlOutput:
-        """:meth:`update` of the ADRC controllers with every call written out.
-
-        :meth:`AdrcAxis.update` three times (yaw wrapping), :meth:`AltitudeHold.update`,
-        :meth:`Mixer.mix_flat` and :meth:`AdrcAxis.set_applied`, the same operations in the
-        same order on the same objects' state (so the numbers are the same bit for bit, as
-        the reference traces and the tests of each part check): this runs every step.
-        """
-        (_, _, _, _, _, _, vd, _, _, _, _, roll, pitch, yaw, _, _, _, _, _, _, _, _, _, _, alt) = state
-        cmd_r, cmd_p, cmd_y, thrust_frac = sp
-        ax_r, ax_p, ax_y = self.axes
-        if self.scheduler is not None:
-            a = fmod(cmd_y - yaw + _PI, _TWO_PI)  # core.frames.wrap_pi, written out
-            if a <= 0.0:
-                a += _TWO_PI
-            g_r, g_p, g_y = self.scheduler.gains((cmd_r, cmd_p, cmd_y), (cmd_r - roll, cmd_p - pitch, a - _PI))
-            # Unchanged gains (a held action) need no new validation.
-            if g_r is not None and (g_r[0] != ax_r.b or g_r[1] != ax_r.wc_rad_s):
-                ax_r.set_gains(g_r[0], g_r[1])
-            if g_p is not None and (g_p[0] != ax_p.b or g_p[1] != ax_p.wc_rad_s):
-                ax_p.set_gains(g_p[0], g_p[1])
-            if g_y is not None and (g_y[0] != ax_y.b or g_y[1] != ax_y.wc_rad_s):
-                ax_y.set_gains(g_y[0], g_y[1])
-        h, hh = self.dt_s, self._hh
-        # roll: AdrcAxis.update(cmd_r, roll)
-        wc_r, b_r, eso = ax_r.wc_rad_s, ax_r.b, ax_r.eso
-        wo = ax_r.wo_ratio * wc_r
-        if wo != eso._wo:
-            eso.set_bandwidth(wo)
-        z3 = eso.z3
-        z2 = eso.z2
-        acc = z3 + ax_r._bu_prev
-        z1 = eso.z1 + h * z2 + hh * acc
-        z2 = z2 + h * acc
-        err = roll - z1
-        eso.z1 = z1 = z1 + eso._l1 * err
-        eso.z2 = z2 = z2 + eso._l2 * err
-        eso.z3 = z3_r = z3 + eso._l3 * err
-        td = ax_r.td
-        r, rdot = td.r, td.rdot
-        td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * cmd_r
-        td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * cmd_r
-        ur = (ax_r._wc2 * (r_new - z1) + ax_r._2wc * (rdot - z2) - z3_r) / b_r
-        # pitch: AdrcAxis.update(cmd_p, pitch)
-        wc_p, b_p, eso = ax_p.wc_rad_s, ax_p.b, ax_p.eso
-        wo = ax_p.wo_ratio * wc_p
-        if wo != eso._wo:
-            eso.set_bandwidth(wo)
-        z3 = eso.z3
-        z2 = eso.z2
-        acc = z3 + ax_p._bu_prev
-        z1 = eso.z1 + h * z2 + hh * acc
-        z2 = z2 + h * acc
-        err = pitch - z1
-        eso.z1 = z1 = z1 + eso._l1 * err
-        eso.z2 = z2 = z2 + eso._l2 * err
-        eso.z3 = z3_p = z3 + eso._l3 * err
-        td = ax_p.td
-        r, rdot = td.r, td.rdot
-        td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * cmd_p
-        td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * cmd_p
-        up = (ax_p._wc2 * (r_new - z1) + ax_p._2wc * (rdot - z2) - z3_p) / b_p
-        # yaw: AdrcAxis.update(cmd_y, yaw), wrapped
-        a = fmod(yaw - ax_y._y_meas_prev + _PI, _TWO_PI)
-        if a <= 0.0:
-            a += _TWO_PI
-        y_cont = ax_y._y_cont + (a - _PI)
-        ax_y._y_meas_prev = yaw
-        ax_y._y_cont = y_cont
-        a = fmod(cmd_y - yaw + _PI, _TWO_PI)
-        if a <= 0.0:
-            a += _TWO_PI
-        command = y_cont + (a - _PI)
-        wc_y, b_y, eso = ax_y.wc_rad_s, ax_y.b, ax_y.eso
-        wo = ax_y.wo_ratio * wc_y
-        if wo != eso._wo:
-            eso.set_bandwidth(wo)
-        z3 = eso.z3
-        z2 = eso.z2
-        acc = z3 + ax_y._bu_prev
-        z1 = eso.z1 + h * z2 + hh * acc
-        z2 = z2 + h * acc
-        err = y_cont - z1
-        eso.z1 = z1 = z1 + eso._l1 * err
-        eso.z2 = z2 = z2 + eso._l2 * err
-        eso.z3 = z3_y = z3 + eso._l3 * err
-        td = ax_y.td
-        r, rdot = td.r, td.rdot
-        td.r = r_new = td._p11 * r + td._p12 * rdot + td._g1 * command
-        td.rdot = rdot = td._p21 * r + td._p22 * rdot + td._g2 * command
-        uy = (ax_y._wc2 * (r_new - z1) + ax_y._2wc * (rdot - z2) - z3_y) / b_y
-        mixer = self.mixer
-        fmin, fmax = mixer.f_min_n, mixer.f_max_n
-        if thrust_frac is None:
-            # AltitudeHold.update(alt, -vd, roll, pitch)
-            al = self.altitude
-            climb = -vd
-            err = al.alt_ref_m - alt
-            i = al.integral_m_s2 + al._ki_dt * err
-            lim = al._i_lim
-            if i > lim:
-                i = lim
-            elif i < -lim:
-                i = -lim
-            al.integral_m_s2 = i
-            acc = al._kp * err - al._kd * climb + i
-            tilt = cos(roll) * cos(pitch)
-            comp = 1.0 / tilt if tilt * al._max_comp > 1.0 else al._max_comp
-            thrust = al.mass_kg * (G_M_S2 + acc) * comp
-            if not thrust > 0.0:
-                thrust = 0.0
-        else:
-            thrust = 4.0 * fmax * min(1.0, max(0.0, thrust_frac))
-        # Mixer.mix_flat(thrust, ur, up, uy)
-        qr, qp = 0.25 * ur, 0.25 * up
-        a3 = qr + qp
-        a4 = qp - qr
-        half = mixer._half
-        m = abs(a3)
-        m4 = abs(a4)
-        if not m > m4:
-            m = m4
-        saturated = False
-        if m > half:
-            k = half / m
-            a3 *= k
-            a4 *= k
-            m = half
-            saturated = True
-        c = 0.25 * thrust
-        if c < fmin + m:
-            c, saturated = fmin + m, True
-        elif c > fmax - m:
-            c, saturated = fmax - m, True
-        b1, b2, b3, b4 = c - a3, c - a4, c + a3, c + a4
-        y = 0.25 * uy * mixer._ct_over_cm
-        if y != 0.0:
-            if y > 0.0:
-                room, r2, r3, r4 = fmax - b2, fmax - b4, b1 - fmin, b3 - fmin
-            else:
-                room, r2, r3, r4 = b2 - fmin, b4 - fmin, fmax - b1, fmax - b3
-            if r2 < room:
-                room = r2
-            if r3 < room:
-                room = r3
-            if r4 < room:
-                room = r4
-            if abs(y) > room:
-                y = (room if room > 0.0 else 0.0) * (1.0 if y > 0.0 else -1.0)
-                saturated = True
-        f1, f2, f3, f4 = b1 - y, b2 + y, b3 - y, b4 + y
-        f1 = fmin if f1 < fmin else (fmax if f1 > fmax else f1)
-        f2 = fmin if f2 < fmin else (fmax if f2 > fmax else f2)
-        f3 = fmin if f3 < fmin else (fmax if f3 > fmax else f3)
-        f4 = fmin if f4 < fmin else (fmax if f4 > fmax else f4)
-        ict = mixer._inv_ct
-        u_r = (f2 + f3) - (f1 + f4)
-        u_p = (f3 + f4) - (f1 + f2)
-        u_y = mixer._cm_over_ct * (f2 + f4 - f1 - f3)
-        if saturated:
-            self.saturation_count += 1
-        # AdrcAxis.set_applied per axis
-        ax_r.u = u_r
-        ax_r._bu_prev = b_r * u_r
-        ax_p.u = u_p
-        ax_p._bu_prev = b_p * u_p
-        ax_y.u = u_y
-        ax_y._bu_prev = b_y * u_y
-        return _new_tuple(ControlOutput, (
-            (sqrt(f1 * ict), sqrt(f2 * ict), sqrt(f3 * ict), sqrt(f4 * ict)), f1 + f2 + f3 + f4, u_r, u_p, u_y,
-            (b_r, b_p, b_y), (wc_r, wc_p, wc_y), (z3_r, z3_p, z3_y),
+        """:attr:`step` on named types: the measured state and the setpoint in, a :class:`ControlOutput` out."""
+        return control_output(self.step(
+            state.roll_rad, state.pitch_rad, state.yaw_rad, state.p_rad_s, state.q_rad_s, state.r_rad_s,
+            state.vd_m_s, state.alt_m, sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.thrust,
         ))  # fmt: skip

@@ -37,15 +37,19 @@ def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, fl
 
     The quaternion need not be exactly unit length (it is normalised here).
     """
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    if n == 0.0 or not math.isfinite(n):
+    n = _sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if n == 0.0 or not _isfinite(n):
         raise ValueError("quaternion has zero or non-finite norm")
-    qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    s = 2.0 * (qw * qy - qz * qx)
-    pitch = math.asin(max(-1.0, min(1.0, s)))
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
+    w, i, j, k = qw / n, qx / n, qy / n, qz / n
+    s = 2.0 * (w * j - k * i)
+    return (
+        _atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
+        _asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
+        _atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
+    )
+
+
+_sqrt, _isfinite, _atan2, _asin = math.sqrt, math.isfinite, math.atan2, math.asin
 
 
 def wrap_pi_array(a: np.ndarray | float) -> np.ndarray:

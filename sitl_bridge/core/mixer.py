@@ -51,29 +51,29 @@ class Mixer:
         self.cm = params.cm_nm_per_rad2_s2
         self.f_min_n = self.ct * params.rotor_min_rad_s**2
         self.f_max_n = self.ct * params.rotor_max_rad_s**2
-        self._inv_ct = 1.0 / self.ct
-        self._ct_over_cm = self.ct / self.cm
-        self._cm_over_ct = self.cm / self.ct
-        self._half = 0.5 * (self.f_max_n - self.f_min_n)
+        self.mix_flat = _mix_flat(self.ct, self.cm, self.f_min_n, self.f_max_n)
+        """``mix_flat(thrust_n, u_roll_n, u_pitch_n, u_yaw_nm)`` -> (w1, w2, w3, w4 in rad/s, thrust N,
+        u_r, u_p N, u_y N m, saturated): :meth:`mix` as one flat tuple, the one implementation."""
 
     def mix(self, thrust_n: float, u_roll_n: float, u_pitch_n: float, u_yaw_nm: float) -> MixerOutput:
         """Allocate; all inputs finite. Returns the rotor commands and what they apply."""
         w1, w2, w3, w4, thrust, u_r, u_p, u_y, saturated = self.mix_flat(thrust_n, u_roll_n, u_pitch_n, u_yaw_nm)
         return MixerOutput((w1, w2, w3, w4), thrust, u_r, u_p, u_y, saturated)
 
-    def mix_flat(
-        self, thrust_n: float, u_roll_n: float, u_pitch_n: float, u_yaw_nm: float
-    ) -> tuple[float, float, float, float, float, float, float, float, bool]:
-        """:meth:`mix` as one flat tuple: (w1, w2, w3, w4 in rad/s, thrust N, u_r, u_p N, u_y N m, saturated).
 
-        Written out per rotor (signs as in ``_SR``, ``_SP``, ``_SY``): this runs every step.
-        """
-        fmin, fmax = self.f_min_n, self.f_max_n
+def _mix_flat(ct: float, cm: float, fmin: float, fmax: float):  # noqa: ANN202 - returns the closure below
+    """The allocation with its constants bound: written out per rotor (signs as in ``_SR``, ``_SP``, ``_SY``)."""
+    half = 0.5 * (fmax - fmin)
+    ict, ct_over_cm, cm_over_ct = 1.0 / ct, ct / cm, cm / ct
+    sqrt = math.sqrt
+
+    def mix_flat(
+        thrust_n: float, u_roll_n: float, u_pitch_n: float, u_yaw_nm: float
+    ) -> tuple[float, float, float, float, float, float, float, float, bool]:
         qr, qp = 0.25 * u_roll_n, 0.25 * u_pitch_n
         # roll/pitch part per rotor: a1 = -a3, a2 = -a4
         a3 = qr + qp
         a4 = qp - qr
-        half = self._half  # 0.5 * (fmax - fmin)
         m = abs(a3)
         m4 = abs(a4)
         if not m > m4:  # m = max(|a3|, |a4|): the spread is 2 m
@@ -91,7 +91,7 @@ class Mixer:
         elif c > fmax - m:
             c, saturated = fmax - m, True
         b1, b2, b3, b4 = c - a3, c - a4, c + a3, c + a4
-        y = 0.25 * u_yaw_nm * self._ct_over_cm
+        y = 0.25 * u_yaw_nm * ct_over_cm
         if y != 0.0:
             # rotors 2, 4 get +y, rotors 1, 3 get -y; keep every rotor inside [fmin, fmax]
             # room = min(...) of the four headrooms, written out (first of equals, as min)
@@ -114,13 +114,13 @@ class Mixer:
         f2 = fmin if f2 < fmin else (fmax if f2 > fmax else f2)
         f3 = fmin if f3 < fmin else (fmax if f3 > fmax else f3)
         f4 = fmin if f4 < fmin else (fmax if f4 > fmax else f4)
-        ict = self._inv_ct
-        sqrt = math.sqrt
         return (
             sqrt(f1 * ict), sqrt(f2 * ict), sqrt(f3 * ict), sqrt(f4 * ict),
             f1 + f2 + f3 + f4,
             (f2 + f3) - (f1 + f4),
             (f3 + f4) - (f1 + f2),
-            self._cm_over_ct * (f2 + f4 - f1 - f3),
+            cm_over_ct * (f2 + f4 - f1 - f3),
             saturated,
         )  # fmt: skip
+
+    return mix_flat

@@ -48,7 +48,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
-from sitl_bridge.core.adrc import TrackingDifferentiator
+from sitl_bridge.core.adrc import TrackingDifferentiator, td_coefficients
 from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.params import QuadrotorParams
 
@@ -176,7 +176,7 @@ class MpcAxis:
         self.wc_rad_s = math.nan
         self.z3 = math.nan
         self.td = TrackingDifferentiator(td_wn_rad_s, td_zeta, dt_s)
-        self._td_pred = TrackingDifferentiator(td_wn_rad_s, td_zeta, h)
+        self._td_pred = td_coefficients(td_wn_rad_s, td_zeta, h)  # the TD on the prediction grid
         self._eps = eps
         self.warm = warm_start
         self.build_count = 0
@@ -222,9 +222,9 @@ class MpcAxis:
         self._g = g
         # Reference preview: raw command held (x_ref,k = (v, 0)), or the TD driven by v.
         self._gv = g @ np.tile([1.0, 0.0], n)  # (N,)
-        td = self._td_pred
-        phi = np.array([[td._p11, td._p12], [td._p21, td._p22]])
-        gam = np.array([td._g1, td._g2])
+        p11, p12, g1, p21, p22, g2 = self._td_pred
+        phi = np.array([[p11, p12], [p21, p22]])
+        gam = np.array([g1, g2])
         tx = np.zeros((2 * n, 2))
         tv = np.zeros(2 * n)
         m, c = np.eye(2), np.zeros(2)
@@ -319,6 +319,7 @@ class MpcAxis:
         self.u = u
         return u
 
-    def set_applied(self, u_applied: float) -> None:
-        """Record the u the mixer actually applied (the model has no memory of u)."""
+    def set_applied(self, u_applied: float) -> float:
+        """Record the u the mixer actually applied (the model has no memory of u); returns z3 (NaN: none)."""
         self.u = u_applied
+        return self.z3

@@ -97,6 +97,7 @@ class PidAxis:
         self.u = alpha / self.b
         return self.u
 
-    def set_applied(self, u_applied: float) -> None:
-        """Record the applied u (anti-windup is by the clamp; nothing else to do)."""
+    def set_applied(self, u_applied: float) -> float:
+        """Record the applied u (anti-windup is by the clamp; nothing else to do); returns z3 (NaN: none)."""
         self.u = u_applied
+        return self.z3

@@ -52,8 +52,9 @@ from sitl_bridge.config import PayloadConfig, Scenario, load_scenario
 from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.metrics import BONUS_LOOSE, BONUS_LOOSE_RAD, BONUS_TIGHT, BONUS_TIGHT_RAD, TERMINATION_PENALTY, step_reward
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
-from sitl_bridge.loop import ScenarioLoop, ScenarioTables
+from sitl_bridge.loop import ScenarioLoop
 from sitl_bridge.sim.fdm import QuadrotorFDM
+from sitl_bridge.stages import ScenarioTables
 
 OBSERVATIONS = ("command_error", "command_error_rate", "extended")
 #: Size of each observation (see :mod:`sitl_bridge.policy`, which computes the same vectors).
@@ -196,10 +197,7 @@ class _BoundedBox(spaces.Box):
 class QuadAttitudeEnv(gym.Env):
     """ADRC gain scheduling of one attitude axis on the JSBSim quadrotor.
 
-    The loop keeps the controller's ADRC step between agent steps
-    (``ScenarioLoop.fly(hold=True)``): read ``controller`` freely, but change its gains only
-    through actions (or ``loop.set_axis_gains``); a change made on the controller's own
-    objects between steps would be overwritten.
+    The controller's gains change through actions only (``loop.set_axis_gains``).
 
     Parameters
     ----------
@@ -342,11 +340,10 @@ class QuadAttitudeEnv(gym.Env):
     def _observed_error_of(self, state, k: int) -> float:
         """:meth:`_observed_error` of an earlier true state ``state`` of step ``k``."""
         loop = self.loop
-        s = loop.observed() if state is loop.state else loop.observe(state)
+        v = loop.view() if state is loop.state else loop.observe(state)
         ax = self._axis
         cmd = loop.tables.setpoints[min(k, loop.n_steps - 1)][ax]
-        y = s.roll_rad if ax == 0 else s.pitch_rad
-        return cmd - y
+        return cmd - v[ax]
 
     def _obs(self) -> np.ndarray:
         loop = self.loop
@@ -360,7 +357,7 @@ class QuadAttitudeEnv(gym.Env):
             o = (cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s)
         else:
             a = self.controller.axes[ax]
-            z3 = a.eso.z3
+            z3 = a.z3
             sat = (self.controller.saturation_count - self._sat0) / self._held_steps if self._held_steps else 0.0
             o = (cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s, z3, z3 / a.b, a.u, sat)
         # np.clip(np.nan_to_num(o), -high, high) on plain floats, then float32
@@ -445,7 +442,7 @@ class QuadAttitudeEnv(gym.Env):
                 total -= extra_r1 * n2
             return ""
 
-        stop = loop.fly(c.action_repeat, None, on_step, hold=True)  # nothing here changes the controller between steps
+        stop = loop.fly(c.action_repeat, None, on_step)
         diverged = bool(stop) and not terminated  # a step that did not advance
         if diverged:
             terminated = True

@@ -40,6 +40,7 @@ import shutil
 import tempfile
 import weakref
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -249,6 +250,14 @@ class QuadrotorFDM:
     computed from JSBSim's Euler angles (1.3.3 exposes no quaternion property). Positions
     are JSBSim's ``position/from-start-neu-*`` (north, east) and ``-h-agl`` (down).
     The initial point is latitude 0, longitude 0, ground at sea level, heading north.
+
+    Attributes
+    ----------
+    state : callable
+        ``state()`` -> :class:`~sitl_bridge.core.types.VehicleState`: the current state, SI.
+    advance : callable
+        ``advance(w1, w2, w3, w4, n=1)`` -> VehicleState: rotor speed commands (rad/s), ``n``
+        physics steps, then ``state()``. Both are :func:`_plant_io`'s, the one state read.
     """
 
     def __init__(self, config: FDMConfig = FDMConfig(), params: QuadrotorParams = NOMINAL) -> None:
@@ -294,6 +303,7 @@ class QuadrotorFDM:
         self._state_getters = tuple(n.get_double_value for n in self._state_nodes)
         self._cmd_setters = tuple(n.set_double_value for n in self._cmd_nodes)
         self._run = fdm.run
+        self.state, self.advance = _plant_io(self._state_getters, self._cmd_setters, self._run)
 
         # First initialisation with the rotors off: JSBSim's mass properties are valid only
         # after it, and it measures the local effective gravity (gravitation + centrifugal)
@@ -454,67 +464,6 @@ class QuadrotorFDM:
         for _ in range(n):
             run()
 
-    def advance(self, w1: float, w2: float, w3: float, w4: float, n: int = 1) -> VehicleState:
-        """``set_rotor_commands(w1, w2, w3, w4)``, ``step(n)``, then ``state()``, in one call.
-
-        Parameters
-        ----------
-        w1, w2, w3, w4 : float
-            Rotor speed commands, rad/s, rotors 1..4.
-        n : int
-            Number of physics steps.
-
-        Returns
-        -------
-        VehicleState
-            The state after the steps.
-        """
-        s1, s2, s3, s4 = self._cmd_setters
-        s1(w1)
-        s2(w2)
-        s3(w3)
-        s4(w4)
-        run = self._run
-        for _ in range(n):
-            run()
-        return self.state()
-
-    def state(self) -> VehicleState:
-        """Read the vehicle state, SI units (see :class:`~sitl_bridge.core.types.VehicleState`).
-
-        Returns
-        -------
-        VehicleState
-            Current state.
-        """
-        # 20 cached getters called one by one (cheaper than a comprehension: this runs every step)
-        (g_t, g_n, g_e, g_h, g_vn, g_ve, g_vd, g_phi, g_theta, g_psi, g_p, g_q, g_r, g_ax, g_ay, g_az,
-         g_w1, g_w2, g_w3, g_w4) = self._state_getters  # fmt: skip
-        t, n_ft, e_ft, h_ft, vn, ve, vd = g_t(), g_n(), g_e(), g_h(), g_vn(), g_ve(), g_vd()
-        phi, theta, psi, p, q, r = g_phi(), g_theta(), g_psi(), g_p(), g_q(), g_r()
-        ax, ay, az, w1, w2, w3, w4 = g_ax(), g_ay(), g_az(), g_w1(), g_w2(), g_w3(), g_w4()
-        if psi > math.pi:
-            psi -= 2.0 * math.pi
-        qw, qx, qy, qz = euler_to_quat(phi, theta, psi)
-        alt = h_ft * FT_TO_M
-        return _new_tuple(VehicleState, (
-            t, n_ft * FT_TO_M, e_ft * FT_TO_M, -alt,
-            vn * FT_TO_M, ve * FT_TO_M, vd * FT_TO_M,
-            qw, qx, qy, qz, phi, theta, psi, p, q, r,
-            ax * FT_TO_M, ay * FT_TO_M, az * FT_TO_M,
-            w1, w2, w3, w4, alt,
-        ))  # fmt: skip
-
-    def io(self) -> tuple[tuple, tuple, object]:
-        """The per-step interface as bound callables, for a caller's own hot loop.
-
-        Returns ``(rotor command setters 1..4, state getters in the order of
-        :meth:`state`'s JSBSim reads, run)``: ``advance`` is the four setters, ``run`` n
-        times, then :meth:`state` of the getters' values (JSBSim units: ft, ft/s, ft/s^2,
-        rad, rad/s; yaw in [0, 2 pi)). Invalid after :meth:`close`.
-        """
-        return self._cmd_setters, self._state_getters, self._run
-
     @property
     def config(self) -> FDMConfig:
         """The configuration this plant was built with."""
@@ -571,3 +520,51 @@ class QuadrotorFDM:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _plant_io(
+    getters: tuple, setters: tuple, run: Callable[[], object]
+) -> tuple[Callable[[], VehicleState], Callable[..., VehicleState]]:
+    """The plant's per-step interface, on JSBSim's cached property nodes: ``(state, advance)``.
+
+    ``state()`` reads the vehicle state in SI units (:class:`~sitl_bridge.core.types.
+    VehicleState`; JSBSim's feet, ft/s and ft/s^2 converted here, yaw from [0, 2 pi) to
+    (-pi, pi], the quaternion from the Euler angles). ``advance(w1, w2, w3, w4, n=1)`` sets
+    the four rotor speed commands (rad/s), runs ``n`` physics steps and returns ``state()``.
+    These are the one state read of the project: the in-process loop and the simulator
+    process both call them every step. Invalid after :meth:`QuadrotorFDM.close`.
+    """
+    (g_t, g_n, g_e, g_h, g_vn, g_ve, g_vd, g_phi, g_theta, g_psi, g_p, g_q, g_r, g_ax, g_ay, g_az,
+     g_w1, g_w2, g_w3, g_w4) = getters  # fmt: skip
+    s1, s2, s3, s4 = setters
+    ft, pi, two_pi = FT_TO_M, math.pi, 2.0 * math.pi
+    new, vs = _new_tuple, VehicleState
+
+    def state() -> VehicleState:
+        # 20 cached getters called one by one (cheaper than a comprehension: this runs every step)
+        t, n_ft, e_ft, h_ft, vn, ve, vd = g_t(), g_n(), g_e(), g_h(), g_vn(), g_ve(), g_vd()
+        phi, theta, psi, p, q, r = g_phi(), g_theta(), g_psi(), g_p(), g_q(), g_r()
+        ax, ay, az, w1, w2, w3, w4 = g_ax(), g_ay(), g_az(), g_w1(), g_w2(), g_w3(), g_w4()
+        if psi > pi:
+            psi -= two_pi
+        qw, qx, qy, qz = euler_to_quat(phi, theta, psi)
+        alt = h_ft * ft
+        return new(vs, (
+            t, n_ft * ft, e_ft * ft, -alt, vn * ft, ve * ft, vd * ft,
+            qw, qx, qy, qz, phi, theta, psi, p, q, r,
+            ax * ft, ay * ft, az * ft, w1, w2, w3, w4, alt,
+        ))  # fmt: skip
+
+    def advance(w1: float, w2: float, w3: float, w4: float, n: int = 1) -> VehicleState:
+        s1(w1)
+        s2(w2)
+        s3(w3)
+        s4(w4)
+        if n == 1:
+            run()
+        else:
+            for _ in range(n):
+                run()
+        return state()
+
+    return state, advance

@@ -30,8 +30,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_bridge import __version__
 from sitl_bridge.core.params import QuadrotorParams
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
-from sitl_bridge.loop import ControllerStage, step_index
 from sitl_bridge.results import Recorder
+from sitl_bridge.stages import ControllerStage, step_index
 from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.link import Link
 from sitl_bridge.transport.params import CONTROLLER_IDS, ParamTable

@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import VehicleState
-from sitl_bridge.loop import ControllerStage
+from sitl_bridge.stages import ControllerStage
 from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.autopilot import Autopilot
 from sitl_bridge.transport.launch import StopFlag

@@ -296,20 +296,12 @@ def decode_state_values(hsq: tuple, sensor: tuple, home: Home = HOME) -> Vehicle
     """
     (t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz) = hsq[:14]
     alt_m = alt_mm * 1e-3 - home.alt_m
-    # quat_to_euler, written out (same operations)
-    n = _sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    if n == 0.0 or not _isfinite(n):
-        quat_to_euler(qw, qx, qy, qz)  # raises with its message
-    w, i, j, k = qw / n, qx / n, qy / n, qz / n
-    s = 2.0 * (w * j - k * i)
+    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
     nan = math.nan
     return _new_tuple(VehicleState, (
         t_us * 1e-6, (lat_e7 * 1e-7 - home.lat_deg) * home.north_m_per_deg,
         (lon_e7 * 1e-7 - home.lon_deg) * home.east_m_per_deg, -alt_m,
-        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz,
-        _atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
-        _asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
-        _atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
+        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz, roll, pitch, yaw,
         p, q, r, sensor[1], sensor[2], sensor[3], nan, nan, nan, nan, alt_m,
     ))  # fmt: skip
 
@@ -335,59 +327,68 @@ def decode_actuator_values(values: tuple) -> tuple[float, float, float, float]:
     )
 
 
-_F32X10 = struct.Struct("<10f")
 _ROUND_MAGIC = 1.5 * 2.0**52
 _ROUND_LIMIT = 2.0**51
+
+
+def _wire_cm_s(v_m_s: float) -> float:
+    """A velocity after int16 cm/s and back (:func:`m_s_to_cm_s`, :func:`cm_s_to_m_s`), m/s."""
+    x = v_m_s * 100.0
+    big = _ROUND_MAGIC
+    # saturated, NaN -> 0 (clamp_int); float bounds, no int-float comparison, the same values
+    return (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
+
+
+def _wire_round(x: float) -> float:
+    """``round(x)`` as a float: ``(x + 1.5 * 2**52) - 1.5 * 2**52`` where ``|x| < 2**51``.
+
+    The float addition rounds half to even exactly as ``round`` does and the integral float
+    multiplies as the int would (NaN, inf and larger values go through ``round`` and fail or
+    convert as on the wire).
+    """
+    return (x + _ROUND_MAGIC) - _ROUND_MAGIC if -_ROUND_LIMIT < x < _ROUND_LIMIT else round(x)
 
 
 def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
     """Exactly what encode -> bytes -> decode gives, without the bytes (for the in-process loop).
 
-    Computes only the fields :func:`fields_to_state` reads, with one float32 round trip for all
-    ten float fields and the integer conversions of :func:`ned_to_lat_lon_e7`,
-    :func:`alt_to_mm`, :func:`m_s_to_cm_s`, :func:`s_to_us` and their inverses written out
-    (same operations in the same order): this runs every control step. ``round(x)`` is
-    ``(x + 1.5 * 2**52) - 1.5 * 2**52`` where ``|x| < 2**51``: the float addition rounds half
-    to even exactly as ``round`` does and the integral float multiplies as the int would
-    (NaN, inf and larger values go through ``round`` and fail or convert as on the wire).
+    The fields :func:`fields_to_state` reads, with the float32 round trip and the integer
+    conversions of :func:`ned_to_lat_lon_e7`, :func:`alt_to_mm`, :func:`m_s_to_cm_s`,
+    :func:`s_to_us` and their inverses; what a controller reads is :func:`controller_view`.
     Bit-for-bit equality with the message path is tested.
     """
-    (t_s, north_m, east_m, _down, vn, ve, vd, qw, qx, qy, qz, _roll, _pitch, _yaw,
-     p, q, r, ax, ay, az, _w1, _w2, _w3, _w4, alt_m) = state  # fmt: skip
-    lat0, lon0, alt0 = home.lat_deg, home.lon_deg, home.alt_m
+    roll, pitch, yaw, p, q, r, vd, alt = controller_view(state, home)
+    qw, qx, qy, qz, ax, ay, az = _F32X7.unpack(
+        _F32X7.pack(state.qw, state.qx, state.qy, state.qz, state.ax_m_s2, state.ay_m_s2, state.az_m_s2)
+    )
+    lat0, lon0 = home.lat_deg, home.lon_deg
     n_per_deg, e_per_deg = home.north_m_per_deg, home.east_m_per_deg
-    qw, qx, qy, qz, p, q, r, ax, ay, az = _F32X10.unpack(_F32X10.pack(qw, qx, qy, qz, p, q, r, ax, ay, az))
-    big, lim = _ROUND_MAGIC, _ROUND_LIMIT
-    # int16 cm/s, saturated, NaN -> 0 (clamp_int); |x| < 32768 where it rounds (float bounds: no
-    # int-float comparison, the same values)
-    x = vn * 100.0
-    vn = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
-    x = ve * 100.0
-    ve = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
-    x = vd * 100.0
-    vd = (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
-    x = (alt0 + alt_m) * 1000.0
-    alt = ((x + big) - big if -lim < x < lim else round(x)) * 1e-3 - alt0
-    x = t_s * 1e6
-    t = ((x + big) - big if -lim < x < lim else round(x)) * 1e-6
-    x = (lat0 + north_m / n_per_deg) * 1e7
-    north = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lat0) * n_per_deg
-    x = (lon0 + east_m / e_per_deg) * 1e7
-    east = (((x + big) - big if -lim < x < lim else round(x)) * 1e-7 - lon0) * e_per_deg
-    # quat_to_euler, written out
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    if n == 0.0 or not math.isfinite(n):
-        quat_to_euler(qw, qx, qy, qz)  # raises with its message
-    w, i, j, k = qw / n, qx / n, qy / n, qz / n
-    s = 2.0 * (w * j - k * i)
+    t = _wire_round(state.t_s * 1e6) * 1e-6
+    north = (_wire_round((lat0 + state.north_m / n_per_deg) * 1e7) * 1e-7 - lat0) * n_per_deg
+    east = (_wire_round((lon0 + state.east_m / e_per_deg) * 1e7) * 1e-7 - lon0) * e_per_deg
     nan = math.nan
     return _new_tuple(VehicleState, (
-        t, north, east, -alt, vn, ve, vd, qw, qx, qy, qz,
-        math.atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
-        math.asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
-        math.atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
+        t, north, east, -alt, _wire_cm_s(state.vn_m_s), _wire_cm_s(state.ve_m_s), vd, qw, qx, qy, qz, roll, pitch, yaw,
         p, q, r, ax, ay, az, nan, nan, nan, nan, alt,
     ))  # fmt: skip
+
+
+def controller_view(state: VehicleState, home: Home = HOME) -> tuple[float, float, float, float, float, float, float, float]:
+    """What a controller reads of ``state`` after the MAVLink round trip, in one call.
+
+    ``(roll, pitch, yaw rad, p, q, r rad/s, vd m/s, alt m)`` of :func:`quantize_state`: the
+    quaternion and body rates through float32, the down velocity through int16 cm/s and the
+    height through int32 mm AMSL. This runs every control step of the in-process loop.
+    """
+    (_t, _n, _e, _d, _vn, _ve, vd, qw, qx, qy, qz, _roll, _pitch, _yaw,
+     p, q, r, _ax, _ay, _az, _w1, _w2, _w3, _w4, alt) = state  # fmt: skip
+    qw, qx, qy, qz, p, q, r = _F32X7.unpack(_F32X7.pack(qw, qx, qy, qz, p, q, r))
+    alt0 = home.alt_m
+    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
+    return roll, pitch, yaw, p, q, r, _wire_cm_s(vd), _wire_round((alt0 + alt) * 1000.0) * 1e-3 - alt0
+
+
+_F32X7 = struct.Struct("<7f")
 
 
 def state_is_valid(hil_state_quaternion: Any) -> bool:

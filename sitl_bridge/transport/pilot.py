@@ -12,7 +12,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.config import Scenario
-from sitl_bridge.loop import ScenarioTables
+from sitl_bridge.stages import ScenarioTables
 from sitl_bridge.transport import wire
 from sitl_bridge.transport.launch import StopFlag
 from sitl_bridge.transport.link import Link

@@ -41,16 +41,13 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario
-from sitl_bridge.core.types import VehicleState
-from sitl_bridge.loop import SimulatorStage
 from sitl_bridge.results import Recorder
-from sitl_bridge.sim.fdm import FT_TO_M, QuadrotorFDM
+from sitl_bridge.stages import SimulatorStage
 from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.launch import StopFlag
 from sitl_bridge.transport.link import Link, LinkStats
@@ -131,45 +128,6 @@ class SimOptions:
     allow_remote: bool = False
 
 
-def fdm_advance(fdm: QuadrotorFDM, n_sub: int) -> Callable[[float, float, float, float], VehicleState]:
-    """``fdm.advance(w1, w2, w3, w4, n_sub)`` as one function on the FDM's :meth:`~QuadrotorFDM.io`.
-
-    The four rotor command setters, ``run()`` ``n_sub`` times, then :meth:`QuadrotorFDM.state`
-    of the getters' values with its :func:`~sitl_bridge.core.frames.euler_to_quat` written out:
-    the same operations in the same order (the lockstep tests compare the flight with the
-    in-process one bit for bit), without their calls: this runs every step. Invalid after
-    the FDM is closed.
-    """
-    (set_w1, set_w2, set_w3, set_w4), getters, run = fdm.io()
-    (g_t, g_n, g_e, g_h, g_vn, g_ve, g_vd, g_phi, g_theta, g_psi, g_p, g_q, g_r, g_ax, g_ay, g_az,
-     g_w1, g_w2, g_w3, g_w4) = getters  # fmt: skip
-    ft, pi, two_pi, cos, sin = FT_TO_M, math.pi, 2.0 * math.pi, math.cos, math.sin
-
-    def advance(w1: float, w2: float, w3: float, w4: float) -> VehicleState:
-        set_w1(w1)
-        set_w2(w2)
-        set_w3(w3)
-        set_w4(w4)
-        for _ in range(n_sub):
-            run()
-        t, n_ft, e_ft, h_ft, vn, ve, vd = g_t(), g_n(), g_e(), g_h(), g_vn(), g_ve(), g_vd()
-        phi, theta, psi, p, q, r = g_phi(), g_theta(), g_psi(), g_p(), g_q(), g_r()
-        ax, ay, az, r1, r2, r3, r4 = g_ax(), g_ay(), g_az(), g_w1(), g_w2(), g_w3(), g_w4()
-        if psi > pi:
-            psi -= two_pi
-        cr, sr = cos(0.5 * phi), sin(0.5 * phi)
-        cp, sp = cos(0.5 * theta), sin(0.5 * theta)
-        cy, sy = cos(0.5 * psi), sin(0.5 * psi)
-        alt = h_ft * ft
-        return _new_tuple(VehicleState, (
-            t, n_ft * ft, e_ft * ft, -alt, vn * ft, ve * ft, vd * ft,
-            cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
-            phi, theta, psi, p, q, r, ax * ft, ay * ft, az * ft, r1, r2, r3, r4, alt,
-        ))  # fmt: skip
-
-    return advance
-
-
 def save_report(path: str | Path, report: object) -> None:
     """Write a report (a dataclass with ``to_dict``) as JSON, atomically (never raises)."""
     p = Path(path)
@@ -242,9 +200,9 @@ def serve_sim(
         decode_actuators = wire.decode_actuators_datagram
         record_sim, torque, diverged = recorder.record_sim, stage.torque, stage.diverged
         # SimulatorStage.advance written out below (this runs every step): the disturbance
-        # torque set when it changes, then the FDM's advance (fdm_advance).
+        # torque set when it changes, then the FDM's advance (QuadrotorFDM.advance).
         fdm = stage.fdm
-        advance = fdm_advance(fdm, stage.n_sub)
+        n_sub, advance = stage.n_sub, fdm.advance
         applied_torque = (0.0, 0.0, 0.0)  # what stage.reset() left
         for k in steps:
             if StopFlag.requested:
@@ -367,7 +325,7 @@ def serve_sim(
                 fdm.set_disturbance_torque(*tq)
                 applied_torque = tq
             w1, w2, w3, w4 = motors
-            state = advance(w1, w2, w3, w4)
+            state = advance(w1, w2, w3, w4, n_sub)
             if opts.realtime:
                 debt = pace0 + (k + 1) * dt_s / opts.speed - time.perf_counter()
                 if debt > 0.0:

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl_bridge.core.adrc import AdrcAxis, ExtendedStateObserver, TrackingDifferentiator, observer_error_matrix
+from sitl_bridge.core.adrc import AdrcAxis, TrackingDifferentiator, observer_error_matrix
 
 DT = 1e-3
 
@@ -76,14 +76,16 @@ def test_forward_euler_eso_would_be_unstable_where_ours_is_not():
 
 
 def test_gains_change_without_resetting_observer():
-    eso = ExtendedStateObserver(DT)
-    eso.reset(0.1, 0.2, 0.3)
     axis = AdrcAxis(12.0, 22.2, DT)
     axis.reset(0.0)
     axis.update(0.1, 0.0)
-    z = (axis.eso.z1, axis.eso.z2, axis.eso.z3)
+    axis.set_applied(0.5)
+    axis.update(0.1, 0.001)
+    z = axis.observer
+    assert z != (0.0, 0.0, 0.0)
     axis.set_gains(14.0, 30.0)
-    assert (axis.eso.z1, axis.eso.z2, axis.eso.z3) == z
+    assert axis.observer == z
+    assert (axis.b, axis.wc_rad_s, axis.observer_bandwidth_rad_s) == (14.0, 30.0, 150.0)
     with pytest.raises(ValueError):
         axis.set_gains(0.0, 10.0)
     with pytest.raises(ValueError):
@@ -104,3 +106,26 @@ def test_yaw_axis_takes_the_short_way_round():
     axis.reset(math.radians(179.0))
     u = axis.update(math.radians(-179.0), math.radians(179.0))
     assert u > 0.0  # +2 deg, not -358 deg
+
+
+def test_the_observer_step_is_the_current_discrete_eso():
+    """One observer step of the axis equals prediction + correction of the documented ESO."""
+    wc, b = 22.2, 12.0
+    axis = AdrcAxis(b, wc, DT, use_td=False)
+    axis.reset(0.0)
+    axis.update(0.0, 0.0)
+    u = 0.3
+    axis.set_applied(u)
+    y = 0.01
+    z = np.array(axis.observer)
+    phi = np.array([[1.0, DT, 0.5 * DT * DT], [0.0, 1.0, DT], [0.0, 0.0, 1.0]])
+    gam = np.array([0.5 * DT * DT, DT, 0.0]) * b * u
+    pred = phi @ z + gam
+    from sitl_bridge.core.adrc import observer_gains
+
+    expect = pred + np.array(observer_gains(5.0 * wc, DT)) * (y - pred[0])
+    u_next = axis.update(0.0, y)
+    assert np.allclose(axis.observer, expect, rtol=1e-12, atol=1e-15)
+    # and the PD law on the new estimates, r = 0, r' = 0
+    z1, z2, z3 = axis.observer
+    assert u_next == pytest.approx((wc * wc * (0.0 - z1) + 2 * wc * (0.0 - z2) - z3) / b, rel=1e-12)

@@ -24,7 +24,7 @@ def test_to_scenario_holds_the_logged_setpoints(flight, tmp_path) -> None:
     prov = dict(sc.provenance)
     assert len(prov["sha256"]) == 64 and prov["format"] == "ulog" and prov["licence"] == "BSD-3"
     # the scenario's pitch command at the logged setpoint stamps equals the log's setpoint
-    from sitl_bridge.loop import ScenarioTables
+    from sitl_bridge.stages import ScenarioTables
 
     tables = ScenarioTables.from_scenario(sc)
     sp = fl.setpoint_euler()
