@@ -26,9 +26,9 @@ from baselines import bare_jsbsim
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.loop import ScenarioLoop, run_inprocess
-from sitl_bridge.transport.codec import controller_view, quantize_motors
 from sitl_bridge.results import Recorder
 from sitl_bridge.sim.fdm import QuadrotorFDM
+from sitl_bridge.transport.codec import controller_view, quantize_motors
 
 
 def jsbsim_with_io(n: int) -> float:
@@ -85,7 +85,10 @@ def fly(scenario: str, controller: str, n: int, record: bool) -> float:
 def loop(scenario: str, controller: str, n: int, record: bool, quantize: bool) -> float:
     """Seconds for n ``ScenarioLoop.step`` calls of ``scenario`` (the gymnasium env's path), repeated as needed."""
     sc = load_scenario(scenario)
-    ident = (lambda s: (s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s, s.vd_m_s, s.alt_m)) if not quantize else None
+    def truth(s):  # noqa: ANN001, ANN202 - the true state's fields, unrounded
+        return s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s, s.vd_m_s, s.alt_m
+
+    ident = truth if not quantize else None
     act = (lambda m: m) if not quantize else None
     ctrl = resolve_controller(sc, controller, None)
     lp = ScenarioLoop(sc, ctrl, observe=ident, actuate=act)
