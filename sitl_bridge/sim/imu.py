@@ -82,6 +82,7 @@ BLOCK_SAMPLES = 1024
 N_ROTORS = 4
 
 _DEG = math.pi / 180.0
+_TWO_PI = 2.0 * math.pi
 #: ADIS16448 defaults of the RotorS / PX4 Gazebo IMU plugin (see the module docstring), SI.
 ADIS16448_GYRO_NOISE_DENSITY = 2.0 * 35.0 / 3600.0 * _DEG  # rad/s/sqrt(Hz)
 ADIS16448_GYRO_RANDOM_WALK = 2.0 * 4.0 / 3600.0 * _DEG  # rad/s^2/sqrt(Hz)
@@ -205,10 +206,9 @@ class ImuConfig:
         """
         dt = 1.0 / self.sample_rate_hz
         out = {}
-        for name, n, rw, tau in (
-            ("gyro", self.gyro_noise_density_rad_s_sqrt_hz, self.gyro_random_walk_rad_s2_sqrt_hz, self.gyro_bias_correlation_time_s),
-            ("accel", self.accel_noise_density_m_s2_sqrt_hz, self.accel_random_walk_m_s3_sqrt_hz, self.accel_bias_correlation_time_s),
-        ):
+        gyro = (self.gyro_noise_density_rad_s_sqrt_hz, self.gyro_random_walk_rad_s2_sqrt_hz, self.gyro_bias_correlation_time_s)
+        accel = (self.accel_noise_density_m_s2_sqrt_hz, self.accel_random_walk_m_s3_sqrt_hz, self.accel_bias_correlation_time_s)
+        for name, (n, rw, tau) in (("gyro", gyro), ("accel", accel)):
             out[f"{name}_white_sigma"] = n / math.sqrt(dt)
             out[f"{name}_bias_phi"] = math.exp(-dt / tau)
             # -expm1(-x) = 1 - exp(-x) without cancellation for dt << tau.
@@ -257,10 +257,10 @@ class ImuModel:
         self.turn_on_bias = np.concatenate([g_on, a_on])
         self._vibration = config.vibration_on
         if self._vibration:
-            self._phase = rng.uniform(0.0, 2.0 * math.pi, N_ROTORS)
-            self._a1 = np.array(config.gyro_vibration_1x_per_rad2_s2 + config.accel_vibration_1x_per_rad2_s2)
-            self._a2 = np.array(config.gyro_vibration_2x_per_rad2_s2 + config.accel_vibration_2x_per_rad2_s2)
-            self._omega = np.zeros(N_ROTORS)
+            # Plain floats: four rotors are cheaper in math than in numpy.
+            self._phase = [float(x) for x in rng.uniform(0.0, 2.0 * math.pi, N_ROTORS)]
+            self._a1 = config.gyro_vibration_1x_per_rad2_s2 + config.accel_vibration_1x_per_rad2_s2
+            self._a2 = config.gyro_vibration_2x_per_rad2_s2 + config.accel_vibration_2x_per_rad2_s2
         self._bias = np.zeros(6)  # Gauss-Markov state b_{k-1}, starts at 0 as in the plugins
         self._block = np.empty((0, 6))
         self._bias_block = np.empty((0, 6))
@@ -289,16 +289,26 @@ class ImuModel:
         self._block = bias + white + self.turn_on_bias
         self._row = 0
 
-    def _vibration_now(self) -> np.ndarray:
-        w2 = self._omega * self._omega
-        ph = self._phase
-        c1, s1 = np.cos(ph), np.sin(ph)
-        c2, s2 = np.cos(2.0 * ph), np.sin(2.0 * ph)
-        sum_c1, sum_s1 = float(w2 @ c1), float(w2 @ s1)
-        sum_c2, sum_s2 = float(w2 @ c2), float(w2 @ s2)
-        basis1 = np.array([sum_c1, sum_s1, sum_s1, sum_c1, sum_s1, sum_s1])
-        basis2 = np.array([sum_c2, sum_s2, sum_s2, sum_c2, sum_s2, sum_s2])
-        return self._a1 * basis1 + self._a2 * basis2
+    def _vibration_now(self, rotor_rad_s) -> np.ndarray:
+        c1 = s1 = c2 = s2 = 0.0
+        for w, ph in zip(rotor_rad_s, self._phase):
+            w2 = w * w
+            c, s = math.cos(ph), math.sin(ph)
+            c1 += w2 * c
+            s1 += w2 * s
+            c2 += w2 * (c * c - s * s)  # cos 2 phi
+            s2 += w2 * 2.0 * s * c  # sin 2 phi
+        a1, a2 = self._a1, self._a2
+        return np.array(
+            (
+                a1[0] * c1 + a2[0] * c2,
+                a1[1] * s1 + a2[1] * s2,
+                a1[2] * s1 + a2[2] * s2,
+                a1[3] * c1 + a2[3] * c2,
+                a1[4] * s1 + a2[4] * s2,
+                a1[5] * s1 + a2[5] * s2,
+            )
+        )
 
     def step(self, gyro_rad_s, accel_m_s2, rotor_rad_s=None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one physics step and return what the IMU reports now.
@@ -325,10 +335,11 @@ class ImuModel:
             if rotor_rad_s is None:
                 raise ValueError("rotor_rad_s is needed when IMU vibration is on")
             # Sampled at the phase of t_k, then advanced over the step at this step's speeds.
-            self._omega[:] = rotor_rad_s
             if k % self._hold == 0:
-                vib = self._vibration_now()
-            self._phase = np.mod(self._phase + self._omega * self._physics_dt, 2.0 * math.pi)
+                vib = self._vibration_now(rotor_rad_s)
+            dt, ph = self._physics_dt, self._phase
+            for i in range(N_ROTORS):
+                ph[i] = math.fmod(ph[i] + rotor_rad_s[i] * dt, _TWO_PI)
             if k % self._hold:
                 return self._gyro, self._accel
         elif k % self._hold:
