@@ -208,8 +208,8 @@ class AttitudeEstimator:
 
     Parameters
     ----------
-    config : EstimatorConfig
-        Gains.
+    config : EstimatorConfig, optional
+        Gains (default: PX4's).
     initial_q : sequence of 4 float, optional
         Starting attitude (w, x, y, z); without it the first update initialises from its
         accelerometer and magnetometer, as PX4 does (:func:`attitude_from_accel_mag`).
@@ -217,8 +217,10 @@ class AttitudeEstimator:
         Starting gyro-bias estimate, rad/s.
     """
 
-    def __init__(self, config: EstimatorConfig = EstimatorConfig(), initial_q=None, initial_gyro_bias_rad_s=(0.0, 0.0, 0.0)) -> None:
-        self.config = config
+    def __init__(
+        self, config: EstimatorConfig | None = None, initial_q=None, initial_gyro_bias_rad_s=(0.0, 0.0, 0.0)
+    ) -> None:
+        self.config = config if config is not None else EstimatorConfig()
         self._q: tuple[float, float, float, float] | None = None
         if initial_q is not None:
             w, x, y, z = (float(v) for v in initial_q)

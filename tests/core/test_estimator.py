@@ -139,7 +139,8 @@ def test_converges_to_the_true_attitude_from_a_wrong_start():
 @pytest.mark.parametrize("pitch_deg", [90.0, 89.99, -90.0])
 def test_no_nan_at_ninety_degrees_pitch(pitch_deg):
     q_true = euler_to_quat(0.3, math.radians(pitch_deg), 0.7)
-    est = AttitudeEstimator(EstimatorConfig(mag_declination_rad=DECL), initial_q=euler_to_quat(0.0, math.radians(pitch_deg - 10.0), 0.0))
+    start = euler_to_quat(0.0, math.radians(pitch_deg - 10.0), 0.0)
+    est = AttitudeEstimator(EstimatorConfig(mag_declination_rad=DECL), initial_q=start)
     acc, mag = _sensors(q_true)
     assert _err_deg(est, q_true) > 20.0  # roll and yaw are one axis at 90 deg: the start is 25 deg off
     for _ in range(int(120.0 / DT)):
