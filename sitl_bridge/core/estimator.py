@@ -263,8 +263,11 @@ class AttitudeEstimator:
         c = self.config
         gx, gy, gz = gyro_rad_s
         ax, ay, az = accel_m_s2
-        vals = (gx, gy, gz, ax, ay, az, dt_s) if mag is None else (gx, gy, gz, ax, ay, az, dt_s, *mag)
-        if not all(math.isfinite(v) for v in vals) or dt_s <= 0.0:
+        # one finiteness test for all inputs: a sum is finite only if every term is
+        total = gx + gy + gz + ax + ay + az + dt_s
+        if mag is not None:
+            total += mag[0] + mag[1] + mag[2]
+        if not math.isfinite(total) or not dt_s > 0.0:
             self.rejected += 1
             return self._last
         use_mag = mag is not None and c.w_mag_rad_s > 0.0
