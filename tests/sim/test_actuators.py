@@ -167,3 +167,15 @@ def test_bad_actuator_values_are_refused_naming_the_field(kw, field):
 def test_bad_battery_values_are_refused_naming_the_field(kw, field):
     with pytest.raises(ValueError, match=field):
         BatteryConfig(**kw)
+
+
+@pytest.mark.parametrize(("protocol", "step_rad_s"), [("pwm", 0.605), ("dshot", 0.303)])
+def test_rotor_speed_resolution_at_hover(protocol, step_rad_s):
+    """Linear curve: w = 800 sqrt(x), dw/dx = 400 / sqrt(x); at hover (x = 0.437) one ESC step is 605 / N rad/s."""
+    act = Actuators(ActuatorConfig(tau_up_s=0.0, tau_down_s=0.0, esc_protocol=protocol), DT)
+    u = act.command_for_speed(NOMINAL.hover_rotor_rad_s)
+    speeds = sorted({act.step([u + k * 1e-4] * 4)[0] for k in range(-40, 41)})
+    steps = np.diff(speeds)
+    assert steps.mean() == pytest.approx(step_rad_s, rel=0.02)
+    # the hover speed itself is missed by at most half a step
+    assert min(abs(s - NOMINAL.hover_rotor_rad_s) for s in speeds) <= step_rad_s / 2 * 1.02
