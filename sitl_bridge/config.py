@@ -30,6 +30,7 @@ from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RAT
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 from sitl_bridge.paths import scenarios_dir
+from sitl_bridge.realism import RealismConfig, RealismError, realism_from_dict
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -179,6 +180,7 @@ class Scenario:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     source: str = "<memory>"
     provenance: tuple[tuple[str, str], ...] = ()
+    realism: RealismConfig = field(default_factory=RealismConfig)
 
     @property
     def commanded_axes(self) -> tuple[int, ...]:
@@ -318,7 +320,7 @@ def load_scenario(name_or_path: str | Path, overrides: tuple[str | Path, ...] = 
     """
     path = resolve_scenario_path(name_or_path)
     src = str(path)
-    data = _read_toml(path, src)
+    data = _with_includes(path, _read_toml(path, src), src)
     for override in overrides:
         opath = Path(override)
         osrc = str(opath)
@@ -333,6 +335,32 @@ def load_scenario(name_or_path: str | Path, overrides: tuple[str | Path, ...] = 
         return scenario_from_dict(data, src)
     except ScenarioError as exc:
         raise ScenarioError(f"{exc} (with overrides {', '.join(str(o) for o in overrides)})") from None
+
+
+#: Deepest chain of ``include`` files.
+MAX_INCLUDE_DEPTH = 4
+
+
+def _with_includes(path: Path, data: dict, src: str, depth: int = 0) -> dict:
+    """``data`` merged over the fragment its ``include`` key names (a path relative to the file).
+
+    A fragment (e.g. ``scenarios/presets/realistic.toml``) is a partial scenario: the including
+    file's values win, tables merge key by key.
+    """
+    inc = data.pop("include", None)
+    if inc is None:
+        return data
+    if not isinstance(inc, str):
+        raise ScenarioError(f"{src}: include: expected a path string, got {type(inc).__name__}")
+    if depth >= MAX_INCLUDE_DEPTH:
+        raise ScenarioError(f"{src}: include: more than {MAX_INCLUDE_DEPTH} nested includes")
+    ipath = (path.parent / inc).resolve()
+    if not ipath.is_file():
+        raise ScenarioError(f"{src}: include: {inc}: no such file (relative to {path.parent})")
+    isrc = str(ipath)
+    base = _with_includes(ipath, _read_toml(ipath, isrc), isrc, depth + 1)
+    _check_shape(base, isrc)
+    return _merge(base, data)
 
 
 def _merge(base: dict, patch: dict) -> dict:
@@ -382,7 +410,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         src,
         (
             "name", "description", "duration_s", "seed", "sim", "payload", "disturbance", "wind", "command", "controller",
-            "provenance",
+            "provenance", "realism",
         ),
     )
     name = top.get("name", str)
@@ -546,6 +574,15 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         raise cc.err("mpc_q_angle", "must be > 0 (with no angle weight the MPC does not track)")
     cc.finish()
     provenance = _provenance(top, src)
+    try:
+        realism = realism_from_dict(top.get("realism", dict, {}), src)
+    except RealismError as exc:
+        raise ScenarioError(str(exc)) from None
+    if realism.imu is not None and ctrl % realism.imu.sample_rate_hz:
+        raise ScenarioError(
+            f"{src}: realism.imu.sample_rate_hz: control_rate_hz ({ctrl}) must be a multiple of it"
+            f" (got {realism.imu.sample_rate_hz})"
+        )
     top.finish()
     return Scenario(
         name=name,
@@ -561,6 +598,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         controller=controller,
         source=src,
         provenance=provenance,
+        realism=realism,
     )
 
 

@@ -26,13 +26,11 @@ from sitl_bridge.builders import make_controller
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.controller import AttitudeController, control_output
 from sitl_bridge.core.types import VehicleState
+from sitl_bridge.observation import View, make_observe
 from sitl_bridge.results import Recorder, RunResult, result_from_trace
 from sitl_bridge.sim.fdm import QuadrotorFDM
 from sitl_bridge.stages import ScenarioTables, SimulatorStage, diverged_reason
 from sitl_bridge.transport.codec import controller_view, quantize_motors, quantize_state
-
-#: What a controller reads of a state: (roll, pitch, yaw rad, p, q, r rad/s, vd m/s, alt m).
-View = tuple[float, float, float, float, float, float, float, float]
 
 
 class ScenarioLoop:
@@ -67,6 +65,7 @@ class ScenarioLoop:
     ) -> None:
         self.scenario = scenario
         self.controller = controller
+        self._observe_given = observe
         self.observe = observe or controller_view
         self.actuate = actuate or quantize_motors
         self.tables = tables if tables is not None else ScenarioTables.from_scenario(scenario)
@@ -82,6 +81,9 @@ class ScenarioLoop:
         """Back to the scenario's start; returns the true initial state."""
         stage = self.simulator_stage
         self.state = stage.reset()
+        if self._observe_given is None:  # the autopilot's view, its estimator started anew
+            v = stage.vehicle
+            self.observe = make_observe(self.scenario.realism, (lambda: (v.samples, v.sensor)) if v is not None else None)
         self._view_of = None
         # the controller starts at what the autopilot would decode of state_0 (rotor speeds
         # unknown: no hover seeding) and holds the start height, as ControllerStage.reset
@@ -140,38 +142,31 @@ class ScenarioLoop:
         n = min(n, self.n_steps - k0) if not _past_end else n
         if n <= 0:
             return ""
-        setpoints, torques = self.tables.setpoints, self.tables.torques
+        setpoints = self.tables.setpoints
         inputs = self.tables.inputs if recorder is not None else ()
-        last_sp, zero = setpoints[-1], stage.ZERO_TORQUE
+        last_sp = setpoints[-1]
         n_table = self.n_steps
         observe, actuate = self.observe, self.actuate
         cstep = self.controller.step
-        advance = self.fdm.advance
-        set_torque = self.fdm.set_disturbance_torque
+        plant = stage.plant
+        dt = stage.control_dt_s
         record = recorder.record_flat if recorder is not None else None
-        lim, n_sub = stage.limit_rad, stage.n_sub
-        last_tq = stage.last_torque
+        lim = stage.limit_rad
         state = self.state
         view = self.view()
         k_next = k0
         try:
             for k in range(k0, k0 + n):
-                if k < n_table:
-                    sp, tq = setpoints[k], torques[k]
-                else:
-                    sp, tq = last_sp, zero
+                sp = setpoints[k] if k < n_table else last_sp
                 o = cstep(*view, *sp)
                 motors = actuate(o)
                 if record is not None:
-                    record(state, motors, o[4:], inputs[k] if k < n_table else (*sp[:3], *tq))
+                    record(state, motors, o[4:], inputs[k] if k < n_table else (*sp[:3], 0.0, 0.0, 0.0))
                 if not (-lim <= state.roll_rad <= lim and -lim <= state.pitch_rad <= lim and state.alt_m == state.alt_m):
                     reason = diverged_reason(state, lim)
                     if reason:
                         return reason
-                if tq is not last_tq and tq != last_tq:
-                    set_torque(*tq)
-                    last_tq = tq
-                state = advance(*motors, n_sub)
+                state = plant(k, k * dt, motors)
                 view = observe(state)
                 k_next = k + 1
                 if on_step is not None:
@@ -180,7 +175,6 @@ class ScenarioLoop:
                         return stop
             return ""
         finally:  # where the flight stopped, an exception included
-            stage.last_torque = last_tq
             self.k = k_next
             self.state = stage.state = state
             self._view, self._view_of = view, state

@@ -9,6 +9,7 @@ a scenario's commands and disturbances per control step. Nothing here knows MAVL
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from itertools import chain, repeat
@@ -21,6 +22,7 @@ from sitl_bridge.core.controller import AttitudeController
 from sitl_bridge.core.profiles import command_table, hold, torque_table
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.sim.fdm import QuadrotorFDM
+from sitl_bridge.sim.vehicle import Vehicle, plant_step
 
 _new_tuple = tuple.__new__
 
@@ -198,15 +200,29 @@ class SimulatorStage:
         self.n_sub = scenario.sim.substeps
         self.n_steps = min(scenario.n_control_steps, len(self.tables.t_s))
         self.limit_rad = math.radians(scenario.sim.divergence_deg)
-        self.last_torque = self.ZERO_TORQUE
         self.state: VehicleState | None = None
+        r = scenario.realism
+        self.vehicle = Vehicle(r, self.fdm, scenario.sim.control_rate_hz, self.n_sub, scenario.seed) if r.active else None
+        self.control_dt_s = scenario.sim.control_dt_s
+        self.plant: Callable[[int, float, tuple], VehicleState] | None = None
 
     def reset(self) -> VehicleState:
-        """Start the FDM at the scenario's initial conditions; returns state_0."""
+        """Start the FDM at the scenario's initial conditions; returns state_0.
+
+        :attr:`plant` is then the step of the plant, ``plant(k, t_s, motors) -> state_{k+1}``
+        (:func:`~sitl_bridge.sim.vehicle.plant_step`).
+        """
         self.fdm.set_disturbance_torque(0.0, 0.0, 0.0)
-        self.last_torque = self.ZERO_TORQUE
         self.state = self.fdm.reset()
+        if self.vehicle is not None:
+            self.vehicle.reset(self.state)
+        self.plant = plant_step(self.fdm, self.n_sub, self.tables.torques[: self.n_steps], self.vehicle)
         return self.state
+
+    @property
+    def sensor(self) -> tuple[float, ...] | None:
+        """The IMU's latest sample (gyro rad/s, specific force m/s^2, FRD), None without an IMU."""
+        return self.vehicle.sensor if self.vehicle is not None else None
 
     def torque(self, k: int) -> tuple[float, float, float]:
         """Disturbance torque at step k, N m (zero after the end)."""
@@ -220,13 +236,8 @@ class SimulatorStage:
         return diverged_reason(state, lim)
 
     def advance(self, k: int, motors: tuple[float, ...]) -> VehicleState:
-        """Apply step k's torque and rotor commands (rad/s), step the physics; return state_{k+1}."""
-        tq = self.torque(k)
-        fdm = self.fdm
-        if tq != self.last_torque:
-            fdm.set_disturbance_torque(*tq)
-            self.last_torque = tq
-        self.state = fdm.advance(*motors, self.n_sub)
+        """Apply step k's torque and rotor commands (rad/s), step the plant; return state_{k+1}."""
+        self.state = self.plant(k, k * self.control_dt_s, motors)
         return self.state
 
     def close(self) -> None:

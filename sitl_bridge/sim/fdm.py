@@ -258,6 +258,9 @@ class QuadrotorFDM:
     advance : callable
         ``advance(w1, w2, w3, w4, n=1)`` -> VehicleState: rotor speed commands (rad/s), ``n``
         physics steps, then ``state()``. Both are :func:`_plant_io`'s, the one state read.
+    advance_speeds : callable
+        ``advance`` writing the rotor speeds themselves (command and lag state), for an
+        actuator model that computes the speeds (``sim.actuators``): the FDM's lag is skipped.
     """
 
     def __init__(self, config: FDMConfig = FDMConfig(), params: QuadrotorParams = NOMINAL) -> None:
@@ -304,6 +307,9 @@ class QuadrotorFDM:
         self._cmd_setters = tuple(n.set_double_value for n in self._cmd_nodes)
         self._run = fdm.run
         self.state, self.advance = _plant_io(self._state_getters, self._cmd_setters, self._run)
+        speed_setters = tuple(n.set_double_value for n in self._speed_nodes)
+        both = tuple(zip(self._cmd_setters, speed_setters))
+        self.advance_speeds = _plant_io(self._state_getters, tuple(_both(a, b) for a, b in both), self._run)[1]
 
         # First initialisation with the rotors off: JSBSim's mass properties are valid only
         # after it, and it measures the local effective gravity (gravitation + centrifugal)
@@ -411,6 +417,12 @@ class QuadrotorFDM:
         s2(w2)
         s3(w3)
         s4(w4)
+
+    def set_wind(self, speed_m_s: float, from_rad: float) -> None:
+        """Change the steady wind now (a gust front): ``speed_m_s`` from ``from_rad`` (clockwise from north)."""
+        fps = speed_m_s / FT_TO_M
+        self._fdm["atmosphere/wind-north-fps"] = -fps * math.cos(from_rad)
+        self._fdm["atmosphere/wind-east-fps"] = -fps * math.sin(from_rad)
 
     def set_rotor_speeds(self, w1: float, w2: float, w3: float, w4: float) -> None:
         """Set rotor speeds and commands at once, skipping the lag (e.g. for tests).
@@ -568,3 +580,13 @@ def _plant_io(
         return state()
 
     return state, advance
+
+
+def _both(set_command: Callable[[float], object], set_speed: Callable[[float], object]) -> Callable[[float], None]:
+    """A setter writing a rotor's command and its lag state (the speed) at once."""
+
+    def setter(w: float) -> None:
+        set_command(w)
+        set_speed(w)
+
+    return setter
