@@ -83,7 +83,8 @@ class ScenarioLoop:
         self.state = stage.reset()
         if self._observe_given is None:  # the autopilot's view, its estimator started anew
             v = stage.vehicle
-            self.observe = make_observe(self.scenario.realism, (lambda: (v.samples, v.sensor)) if v is not None else None)
+            sensor = (lambda: (v.samples, v.sensor)) if v is not None else None
+            self.observe = make_observe(self.scenario.realism, sensor, self.scenario.sim.control_rate_hz)
         self._view_of = None
         # the controller starts at what the autopilot would decode of state_0 (rotor speeds
         # unknown: no hover seeding) and holds the start height, as ControllerStage.reset

@@ -145,7 +145,7 @@ def _known(table: dict, known: tuple[str, ...], where: str, src: str) -> None:
 def _value(v: Any, kind: Any, where: str, src: str) -> Any:
     """A TOML value as the dataclass field's type (float, int, str, bool, tuple of floats)."""
     text = str(kind)
-    if "tuple" in text:
+    if "tuple" in text or "Vector3" in text:
         if not (isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
             raise _fail(src, where, f"expected a list of numbers, got {type(v).__name__}")
         out = tuple(float(x) for x in v)

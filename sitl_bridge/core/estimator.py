@@ -239,7 +239,7 @@ class AttitudeEstimator:
         """Present attitude estimate (w, x, y, z), or None before initialisation."""
         return self._q
 
-    def update(self, gyro_rad_s, accel_m_s2, dt_s: float, mag=None) -> Estimate | None:
+    def update(self, gyro_rad_s, accel_m_s2, dt_s: float, mag=None, accel_ned_m_s2=None) -> Estimate | None:
         """Fuse one IMU sample.
 
         Parameters
@@ -253,6 +253,12 @@ class AttitudeEstimator:
         mag : sequence of 3 float, optional
             Measured magnetic field, FRD (any unit); None, or ``w_mag_rad_s = 0``, skips the
             heading correction.
+        accel_ned_m_s2 : sequence of 3 float, optional
+            The vehicle's kinematic acceleration in NED (PX4 ATT_ACC_COMP: the derivative of
+            the GPS velocity), m/s^2. Given, it is taken out of the specific force before the
+            tilt correction (``accel - R^T a``) and the 0.9..1.1 g gate is not applied, as in
+            PX4; without it a sustained acceleration (a tilted hover holding height) pulls the
+            estimate towards level.
 
         Returns
         -------
@@ -291,9 +297,12 @@ class AttitudeEstimator:
         kx = 2.0 * (x * z - w * y)
         ky = 2.0 * (y * z + w * x)
         kz = w * w - x * x - y * y + z * z
+        if accel_ned_m_s2 is not None:
+            bx_, by_, bz_ = _rotate_to_body(q, (float(accel_ned_m_s2[0]), float(accel_ned_m_s2[1]), float(accel_ned_m_s2[2])))
+            ax, ay, az = ax - bx_, ay - by_, az - bz_
         a2 = ax * ax + ay * ay + az * az
         lo, hi = ACCEL_GATE[0] * G_M_S2, ACCEL_GATE[1] * G_M_S2
-        if lo * lo < a2 < hi * hi:
+        if (accel_ned_m_s2 is not None and a2 > 0.0) or lo * lo < a2 < hi * hi:
             inv = c.w_acc_rad_s / math.sqrt(a2)
             cx += (ky * az - kz * ay) * inv
             cy += (kz * ax - kx * az) * inv
