@@ -1,7 +1,8 @@
 """Every shipped scenario with every controller gives the reference trace, bit for bit.
 
 ``tests/data/reference_traces.json`` holds a SHA-256 prefix of each run's trace columns (and
-the stop reason), recorded on main 08625ee before the control step was written once; a change
+the stop reason), recorded on main 08625ee before the control step was written once (the
+realistic-* scenarios when they were added, with the realism models of the same commit); a change
 of behaviour in any part of the step (controller, mixer, altitude hold, codec rounding, FDM
 read) changes a digest. Regenerate only for an intended change of behaviour, and say why in
 the commit: ``python tests/test_reference_traces.py > tests/data/reference_traces.json``.

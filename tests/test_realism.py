@@ -1,0 +1,160 @@
+"""Realism in the one step: the [realism] table, its models around the FDM, the autopilot's view."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl_bridge.builders import make_controller
+from sitl_bridge.config import ScenarioError, load_scenario, scenario_from_dict
+from sitl_bridge.loop import ScenarioLoop, run_inprocess
+from sitl_bridge.results import Recorder
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BASE = {
+    "name": "t",
+    "duration_s": 1.0,
+    "sim": {"initial_altitude_m": 10.0},
+    "command": [{"axis": "pitch", "steps": [[0.0, 5.0]]}],
+    "controller": {"name": "adrc", "wc": 22.2, "b": 12.0},
+}
+
+
+def scenario(realism: dict, **top) -> object:
+    d = {**BASE, **top, "realism": realism}
+    return scenario_from_dict(d, "test.toml")
+
+
+def fly(sc, controller: str = "adrc") -> dict:
+    return run_inprocess(sc, make_controller(sc, controller)).trace
+
+
+def test_no_realism_table_is_the_ideal_vehicle_and_an_empty_one_too() -> None:
+    a = scenario_from_dict(dict(BASE), "t.toml")
+    b = scenario({})
+    assert not a.realism.active and not b.realism.active
+    ta, tb = fly(a), fly(b)
+    assert all(np.array_equal(ta[k], tb[k]) for k in ta)
+
+
+@pytest.mark.parametrize(
+    ("realism", "message"),
+    [
+        ({"imu": {"sample_rat_hz": 100}}, "realism.imu.sample_rat_hz: unknown key (did you mean 'sample_rate_hz'?)"),
+        ({"estimator": {}}, "realism.estimator: needs [realism.imu]"),
+        ({"battery": {}}, "realism.battery: needs [realism.actuators]"),
+        ({"delay_steps": 1000}, "realism.delay_steps: must be in 0..100"),
+        ({"delay_steps": 1.5}, "realism.delay_steps: expected an integer"),
+        ({"actuators": {"tau_up_s": float("nan")}}, "realism.actuators.tau_up_s: must be finite"),
+        ({"actuators": {"esc_protocol": "oneshot"}}, "realism.actuators:"),
+        ({"event": [{"t_s": 1.0, "kind": "explode"}]}, "realism.event[0].kind: must be one of"),
+        ({"event": [{"t_s": 1.0, "kind": "rotor_loss", "rotor": 5, "fraction": 0.2}]}, "rotor in 1..4"),
+        ({"imu": {"sample_rate_hz": 300}}, "control_rate_hz (1000) must be a multiple of it"),
+    ],
+)
+def test_bad_realism_tables_name_the_file_and_key(realism: dict, message: str) -> None:
+    with pytest.raises(ScenarioError) as exc:
+        scenario(realism)
+    assert str(exc.value).startswith("test.toml: ")
+    assert message in str(exc.value)
+
+
+def test_include_merges_the_fragment_under_the_file(tmp_path: Path) -> None:
+    (tmp_path / "frag.toml").write_text('[realism]\ndelay_steps = 2\n[realism.actuators]\ntau_up_s = 0.02\n')
+    (tmp_path / "s.toml").write_text(
+        'name = "s"\ninclude = "frag.toml"\n[realism]\ndelay_steps = 4\n[[command]]\naxis = "pitch"\nsteps = [[0.0, 5.0]]\n'
+    )
+    sc = load_scenario(tmp_path / "s.toml")
+    assert sc.realism.delay_steps == 4  # the including file wins
+    assert sc.realism.actuators.tau_up_s == 0.02  # tables merge key by key
+    (tmp_path / "bad.toml").write_text('name = "b"\ninclude = "missing.toml"\n')
+    with pytest.raises(ScenarioError, match="include: missing.toml: no such file"):
+        load_scenario(tmp_path / "bad.toml")
+
+
+def test_delay_applies_the_commands_exactly_d_steps_later() -> None:
+    """Rotor speeds with a d-step delay are those without it, shifted by d steps (the FDM lag is
+    deterministic and the controller is taken out: open loop, the same command sequence)."""
+    d = 3
+    scs = [scenario({"delay_steps": n}) for n in (0, d)]
+    cmds = [(528.0 + 50.0 * math.sin(0.05 * k),) * 4 for k in range(200)]
+    speeds = []
+    for sc in scs:
+        lp = ScenarioLoop(sc, make_controller(sc, "adrc"))
+        lp.reset()
+        plant, out = lp.simulator_stage.plant, []
+        for k, c in enumerate(cmds):
+            out.append(plant(k, k * 1e-3, c).motor1_rad_s)
+        speeds.append(np.array(out))
+        lp.close()
+    hover = speeds[1][0]
+    assert np.allclose(speeds[1][:d], hover, atol=0.5)  # the initial speed held while nothing has arrived
+    assert np.array_equal(speeds[1][d + 5 :], speeds[0][5 : len(cmds) - d])
+
+
+def test_actuator_model_with_symmetric_lag_is_the_fdm_lag() -> None:
+    """The actuator model (ideal ESC, tau up = tau down) flies as JSBSim's own first-order lag."""
+    ref = load_scenario(ROOT / "scenarios" / "slow-rotors.toml")
+    tau = ref.sim.rotor_time_constant_s
+    act = scenario_from_dict(
+        {**BASE, "duration_s": ref.duration_s, "command": [{"axis": "pitch", "steps": [[0.0, 10.0], [2.0, 8.0]]}],
+         "realism": {"actuators": {"tau_up_s": tau, "tau_down_s": tau}}},
+        "t.toml",
+    )  # fmt: skip
+    ta, tr = fly(act), fly(ref)
+    assert np.allclose(ta["pitch_rad"], tr["pitch_rad"], rtol=0, atol=1e-9)
+    assert np.allclose(ta["motor1_rad_s"], tr["motor1_rad_s"], rtol=0, atol=1e-6)
+
+
+def test_rotor_loss_event_scales_the_rotor_speed_from_its_time_on() -> None:
+    sc = scenario({"event": [{"t_s": 0.5, "kind": "rotor_loss", "rotor": 2, "fraction": 0.36}]})
+    lp = ScenarioLoop(sc, make_controller(sc, "adrc"))
+    lp.reset()
+    plant = lp.simulator_stage.plant
+    before = plant(499, 0.499, (500.0,) * 4)
+    for k in range(500, 560):
+        after = plant(k, k * 1e-3, (500.0,) * 4)
+    lp.close()
+    assert before.motor2_rad_s == pytest.approx(before.motor1_rad_s, rel=1e-6)
+    assert after.motor2_rad_s == pytest.approx(0.8 * after.motor1_rad_s, rel=1e-3)  # sqrt(1 - 0.36)
+
+
+def test_noise_is_seeded_same_seed_same_trace_other_seed_other_trace() -> None:
+    r = {"imu": {"sample_rate_hz": 1000}, "estimator": {}}
+    a, b = fly(scenario(r)), fly(scenario(r))
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    c = fly(scenario({**r, "seed": 99}))
+    assert not np.array_equal(a["pitch_rad"], c["pitch_rad"])
+
+
+def test_the_controller_flies_on_the_estimate_close_to_the_truth() -> None:
+    """realistic-step: the estimator (with acceleration compensation) stays within 0.5 deg of the
+    true pitch while the vehicle holds 10 deg, and the gyro the view carries is noisy."""
+    sc = load_scenario(ROOT / "scenarios" / "realistic-step.toml")
+    assert sc.realism.imu is not None and sc.realism.estimator is not None and sc.realism.delay_steps == 3
+    lp = ScenarioLoop(sc, make_controller(sc, "adrc"))
+    lp.reset()
+    errs, rates = [], []
+
+    rec = Recorder()
+    for _ in range(1500):
+        lp.fly(1, rec)
+        v = lp.view()
+        errs.append(v[1] - lp.state.pitch_rad)
+        rates.append(v[4] - lp.state.q_rad_s)
+    lp.close()
+    errs = np.abs(np.array(errs[500:]))
+    assert errs.max() < math.radians(0.5)
+    assert 1e-4 < np.std(rates) < 0.05  # rad/s: the IMU's noise is there, and not absurd
+
+
+def test_realistic_scenarios_load_and_fly() -> None:
+    for name in ("realistic-step", "realistic-gust"):
+        sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        res = run_inprocess(sc, make_controller(sc, "adrc"))
+        assert not res.diverged, res.reason
+        assert "realism" not in res.reason
