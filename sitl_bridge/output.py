@@ -296,6 +296,19 @@ def metrics_table(summary: dict) -> str:
             f"{p['itae']:>10.3f} {p['itse']:>9.4f} {p['iae']:>9.3f}"
         )
     lines.append(f"reward (eqs. 9-11) {pm['reward']:.0f}   SI integrals in rad, s; paper columns: sums over 1 kHz samples")
+    eff = summary.get("effort")
+    if eff:
+        du = eff["du_dt_rms"]
+        lines.append(
+            f"effort: RMS du/dt roll {du['roll']:.1f} pitch {du['pitch']:.1f} N/s yaw {du['yaw']:.2f} N m/s, "
+            f"motor power > 10 Hz {eff['motor_power_above_10hz']:.3g} (rad/s)^2, "
+            f"at a motor limit {100 * eff['time_at_motor_limit']:.1f} %"
+        )
+    for axis, o in (summary.get("oscillation") or {}).items():
+        if o["detected"]:
+            lines.append(
+                f"SUSTAINED OSCILLATION on {axis}: {o['amplitude_deg']:.2f} deg at {o['frequency_hz']:.1f} Hz after settling"
+            )
     return "\n".join(lines)
 
 

@@ -24,7 +24,19 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from sitl_bridge.config import Scenario
-from sitl_bridge.core.metrics import TERMINATION_PENALTY, TrackingMetrics, paper_metrics, rewards, tracking_metrics
+from sitl_bridge.core.metrics import (
+    TERMINATION_PENALTY,
+    TrackingMetrics,
+    band_power,
+    control_rate_rms,
+    paper_metrics,
+    rewards,
+    settled_from_s,
+    sustained_oscillation,
+    time_at_limit,
+    tracking_metrics,
+)
+from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
 
 log = logging.getLogger(__name__)
@@ -466,6 +478,40 @@ class RunResult:
         e = self.errors_rad()
         return {AXES[i]: paper_metrics(self.trace["t_s"], e[:, i], self.dt_s) for i in self.commanded_axes}
 
+    def effort(self) -> dict:
+        """Control effort and smoothness (what tracking figures alone do not show).
+
+        ``du_dt_rms``: RMS of the rate of change of each axis's applied u (roll, pitch N/s, yaw
+        N m/s); ``motor_power_above_10hz``: power of the four rotor commands above 10 Hz, summed
+        ((rad/s)^2); ``time_at_motor_limit``: fraction of steps with any rotor command at 0 or
+        at the top speed.
+        """
+        tr = self.trace
+        u = np.stack([tr["u_roll"], tr["u_pitch"], tr["u_yaw"]], axis=1)
+        motors = np.stack([tr[f"motor{i}_cmd_rad_s"] for i in range(1, 5)], axis=1)
+        n = len(tr["t_s"])
+        if n < 16 or not np.all(np.isfinite(u)):
+            return {"du_dt_rms": {a: math.nan for a in AXES}, "motor_power_above_10hz": math.nan, "time_at_motor_limit": math.nan}
+        rate = control_rate_rms(u, self.dt_s)
+        _, any_at = time_at_limit(motors, 0.0, NOMINAL.rotor_max_rad_s, tolerance=1e-6)
+        return {
+            "du_dt_rms": {a: float(rate[i]) for i, a in enumerate(AXES)},
+            "motor_power_above_10hz": float(band_power(motors, self.dt_s).sum()),
+            "time_at_motor_limit": any_at,
+        }
+
+    def oscillation(self) -> dict:
+        """Per commanded axis: a sustained oscillation after the settling time (``core.metrics``),
+        amplitude in degrees; ``detected`` False where the window is too short to tell."""
+        tr, e = self.trace, self.errors_rad()
+        out = {}
+        for i in self.commanded_axes:
+            a = AXES[i]
+            start = settled_from_s(tr["t_s"], tr[f"{a}_cmd_rad"])
+            o = sustained_oscillation(tr["t_s"], e[:, i], start)
+            out[a] = {"detected": o.detected, "amplitude_deg": math.degrees(o.amplitude), "frequency_hz": o.frequency_hz}
+        return out
+
     def reward(self) -> float:
         """Total reward of eqs. 9-11 over the run, at 1 kHz-equivalent weighting."""
         r = float(rewards(self.errors_rad()).sum()) * (self.dt_s * 1000.0)
@@ -488,6 +534,8 @@ class RunResult:
             "steps": int(len(self.trace["t_s"])),
             "metrics": {k: v.as_dict() for k, v in self.metrics().items()},
             "paper_metrics": pm,
+            "effort": self.effort(),
+            "oscillation": self.oscillation(),
             **self.extra,
         }
 
