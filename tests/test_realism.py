@@ -158,3 +158,21 @@ def test_realistic_scenarios_load_and_fly() -> None:
         res = run_inprocess(sc, make_controller(sc, "adrc"))
         assert not res.diverged, res.reason
         assert "realism" not in res.reason
+
+
+def test_summary_flags_the_oscillating_constant_and_not_the_papers_adrc() -> None:
+    """slow-rotors: b 18, w_c 45 rings for the whole flight (issue 17's table), b 12, w_c 22.2 settles."""
+    import dataclasses
+
+    from sitl_bridge.core.controller import AdrcGains, AttitudeController, ControllerSpec
+
+    sc = load_scenario(ROOT / "scenarios" / "slow-rotors.toml")
+    fixed = run_inprocess(sc, make_controller(sc, "adrc")).summary()
+    gains = dataclasses.replace(AdrcGains(), b_roll=18.0, b_pitch=18.0, wc_roll_rad_s=45.0, wc_pitch_rad_s=45.0)
+    spec = ControllerSpec("adrc", gains)
+    ring = run_inprocess(sc, AttitudeController(spec, sc.sim.control_dt_s)).summary()
+    assert not fixed["oscillation"]["pitch"]["detected"]
+    assert ring["oscillation"]["pitch"]["detected"]
+    assert ring["oscillation"]["pitch"]["amplitude_deg"] > 1.0
+    assert ring["effort"]["du_dt_rms"]["pitch"] > 5 * fixed["effort"]["du_dt_rms"]["pitch"]
+    assert fixed["effort"]["time_at_motor_limit"] == 0.0 < ring["effort"]["time_at_motor_limit"]
