@@ -1,51 +1,7 @@
-"""Monte Carlo campaigns: a TOML file of seeded distributions -> one scenario per run.
+"""Monte Carlo campaigns: one scenario per run and controller, flown, resumable, exported.
 
-A campaign file gives the number of runs, a seed, the base scenario (its [sim] and
-[controller] tables are kept; payload, disturbances, wind and commands are drawn), the
-controllers to compare (keys of :mod:`.controllers`), the reference of the paired
-differences, and distributions::
-
-    name = "robustness"
-    runs = 200
-    seed = 1
-    base = "paper-step"
-    duration_s = 4.0
-    controllers = ["ddpg-adrc", "adrc-b12", "adrc-best", "mpc-b12", "pid"]
-    reference = "adrc-b12"
-    [adrc_best]            # gains of "adrc-best" (from `sitl-bridge evaluate`)
-    b = 15.0
-    wc = 45.0
-    [payload]              # k_m, k_J, CG offset (each component, m, FRD)
-    mass_scale = { uniform = [0.7, 1.6] }
-    inertia_scale = { uniform = [0.7, 1.6] }
-    cg_offset_m = { uniform = [-0.01, 0.01] }
-    [gust]                 # one body-torque window per run (N m, s)
-    torque_nm = { uniform = [0.0, 0.75] }
-    sign = { choice = [-1.0, 1.0] }
-    axis = { choice = ["roll", "pitch", "yaw"] }
-    shape = { choice = ["step", "one-minus-cosine"] }
-    start_s = { uniform = [0.5, 2.5] }
-    length_s = { uniform = [0.2, 1.0] }
-    [wind]
-    speed_m_s = { uniform = [0.0, 8.0] }
-    from_deg = { uniform = [0.0, 360.0] }
-    turbulence = { choice = ["none", "light", "moderate"] }
-    [command]              # one axis gets a profile; the other two hold 0 deg
-    axis = { choice = ["roll", "pitch"] }
-    kind = { choice = ["steps", "sweep"], weights = [0.7, 0.3] }
-    step_deg = { uniform = [-15.0, 15.0] }
-    second_step_deg = { uniform = [-15.0, 15.0] }
-    second_step_s = { uniform = [1.0, 3.0] }
-    sweep_amplitude_deg = { uniform = [5.0, 10.0] }
-    sweep_f0_hz = { uniform = [0.05, 0.3] }
-    sweep_f1_hz = { uniform = [0.5, 1.5] }
-
-A distribution is a constant (number or string), ``{uniform = [lo, hi]}`` or
-``{choice = [...], weights = [...]}``. Every parameter takes exactly one uniform draw (three
-for ``cg_offset_m``) from the run's own generator, ``SeedSequence(seed, spawn_key=(run,))``,
-in a fixed order, whether it is used or not: run K is the same whatever ``--runs`` and
-whatever the other distributions' kinds, and a campaign of N runs is the first N of a
-longer one. Angles are in degrees in the file and in runs.csv (the scenario file's units).
+The campaign file and its distributions are :mod:`.campaign_spec` (:func:`load_campaign`,
+:class:`CampaignSpec`, :func:`sample_run`; importable from here too).
 
 Each run is a scenario *document* (the dict a scenario file parses to), validated by
 :func:`sitl_bridge.config.scenario_from_dict`; one per controller with that controller's
@@ -64,21 +20,28 @@ rewritten, sorted by run and controller, after every run of the campaign is done
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import logging
 import math
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from sitl_bridge.config import ScenarioError, load_scenario, resolve_scenario_path, scenario_from_dict
+from sitl_bridge.config import load_scenario, resolve_scenario_path, scenario_from_dict
 from sitl_bridge.errors import UsageError
-from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, parse_controller
+from sitl_bridge.evaluation.campaign_spec import (
+    AXES,
+    MAX_RUNS,
+    CampaignError,
+    CampaignSpec,
+    Dist,
+    campaign_from_dict,
+    load_campaign,
+    sample_run,
+)
+from sitl_bridge.evaluation.controllers import ControllerChoice
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
 
@@ -87,307 +50,21 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+__all__ = [
+    "CSV_COLUMNS", "MAX_RUNS", "ROWS_FILE", "RUNS_CSV", "STATE_FILE", "CampaignError", "CampaignResult", "CampaignSpec", "Dist",
+    "base_tables", "campaign_from_dict", "csv_params", "export_run", "flight_task", "load_campaign", "run_campaign",
+    "run_document", "sample_run", "to_toml", "write_runs_csv",
+]  # fmt: skip
+
 log = logging.getLogger(__name__)
 
-AXES = ("roll", "pitch", "yaw")
-MAX_RUNS = 100_000
-MAX_SPEC_BYTES = 1 << 20
 ROWS_FILE = "rows.jsonl"
 RUNS_CSV = "runs.csv"
 STATE_FILE = "campaign.json"
 
 
-class CampaignError(UsageError):
-    """A campaign file is malformed: one line naming the file and the key (exit 2)."""
-
-
-# --------------------------------------------------------------------------- distributions
-@dataclass(frozen=True)
-class Dist:
-    """A distribution of one parameter: constant, uniform [lo, hi] or weighted choice.
-
-    Each :meth:`sample` consumes exactly one uniform draw of the generator.
-    """
-
-    kind: str
-    lo: float = 0.0
-    hi: float = 0.0
-    options: tuple = ()
-    cumulative: tuple[float, ...] = ()
-    value: Any = None
-
-    def sample(self, rng: np.random.Generator) -> Any:
-        """One value (a float, or an option of a choice)."""
-        u = float(rng.random())
-        if self.kind == "constant":
-            return self.value
-        if self.kind == "uniform":
-            return self.lo + (self.hi - self.lo) * u
-        for opt, c in zip(self.options, self.cumulative):
-            if u < c:
-                return opt
-        return self.options[-1]
-
-    def values(self) -> tuple:
-        """Every value a choice or constant can take (empty for uniform)."""
-        return self.options if self.kind == "choice" else (() if self.kind == "uniform" else (self.value,))
-
-
-class _Spec:
-    """Typed access to one table of a campaign file (unknown keys refused)."""
-
-    def __init__(self, data: Any, where: str, src: str, known: tuple[str, ...]) -> None:
-        self.src, self.where = src, where
-        if not isinstance(data, dict):
-            raise self.err("", f"expected a table, got {type(data).__name__}")
-        unknown = [k for k in data if k not in known]
-        if unknown:
-            raise self.err(str(unknown[0])[:40], f"unknown key (known: {', '.join(known)})")
-        self.data = data
-
-    def err(self, key: str, msg: str) -> CampaignError:
-        loc = ".".join(x for x in (self.where, key) if x) or "top level"
-        return CampaignError(f"{self.src}: {loc}: {msg}")
-
-    def get(self, key: str, kinds: type | tuple, default: Any = ..., check=None, msg: str = "") -> Any:
-        if key not in self.data:
-            if default is ...:
-                raise self.err(key, "required key is missing")
-            return default
-        v = self.data[key]
-        if kinds is float and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        if not isinstance(v, kinds) or (isinstance(v, bool) and kinds is not bool):
-            want = kinds.__name__ if isinstance(kinds, type) else "/".join(k.__name__ for k in kinds)
-            raise self.err(key, f"expected {want}, got {type(v).__name__} {v!r:.60}")
-        if isinstance(v, float) and not math.isfinite(v):
-            raise self.err(key, f"must be finite, got {v!r}")
-        if check is not None and not check(v):
-            raise self.err(key, f"{msg} (got {v!r:.60})")
-        return v
-
-    def dist(self, key: str, default: Any, lo_hi: tuple[float, float] | None = None, options: tuple = ()) -> Dist:
-        """A distribution: numeric within ``lo_hi``, or one of ``options`` (strings or numbers)."""
-        v = self.data.get(key, default)
-
-        def check_value(x: Any) -> Any:
-            if options:
-                if x not in options or isinstance(x, bool):
-                    raise self.err(key, f"{x!r:.40} is not one of {', '.join(map(str, options))}")
-                return x
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(float(x)):
-                raise self.err(key, f"expected a finite number, got {x!r:.40}")
-            x = float(x)
-            if lo_hi is not None and not (lo_hi[0] <= x <= lo_hi[1]):
-                raise self.err(key, f"{x:g} is outside {lo_hi[0]:g}..{lo_hi[1]:g}")
-            return x
-
-        if isinstance(v, dict):
-            kinds = [k for k in v if k in ("uniform", "choice")]
-            extra = [k for k in v if k not in ("uniform", "choice", "weights")]
-            if len(kinds) != 1 or extra or ("weights" in v and kinds != ["choice"]):
-                raise self.err(key, "a distribution is a constant, {uniform = [lo, hi]} or {choice = [...], weights = [...]}")
-            if kinds[0] == "uniform":
-                u = v["uniform"]
-                if options:
-                    raise self.err(key, f"takes a constant or a choice of {', '.join(map(str, options))}, not uniform")
-                if not (isinstance(u, list) and len(u) == 2):
-                    raise self.err(key, "uniform needs [lo, hi]")
-                lo, hi = check_value(u[0]), check_value(u[1])
-                if hi < lo:
-                    raise self.err(key, f"uniform [lo, hi] needs lo <= hi, got [{lo:g}, {hi:g}]")
-                return Dist("uniform", lo, hi)
-            opts = v["choice"]
-            if not (isinstance(opts, list) and opts):
-                raise self.err(key, "choice needs a non-empty list")
-            opts = tuple(check_value(x) for x in opts)
-            w = v.get("weights", [1.0] * len(opts))
-            if (
-                not (isinstance(w, list) and len(w) == len(opts))
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0 for x in w)
-                or sum(w) <= 0
-            ):
-                raise self.err(key, f"weights must be {len(opts)} non-negative numbers with a positive sum")
-            c = np.cumsum(np.asarray(w, dtype=float)) / float(sum(w))
-            return Dist("choice", options=opts, cumulative=tuple(float(x) for x in c))
-        return Dist("constant", value=check_value(v))
-
-
-@dataclass(frozen=True)
-class CampaignSpec:
-    """A parsed campaign file (see the module docstring for the schema).
-
-    Attributes
-    ----------
-    name, description : str
-    source : str
-        The file.
-    runs : int
-    seed : int
-    base : str
-        Base scenario (name or file).
-    duration_s : float
-        Duration of every run, s.
-    controllers : tuple of str
-        Controller keys.
-    reference : str
-        Reference controller of the paired differences.
-    best : (b, w_c in rad/s) or None
-        Gains of ``adrc-best``.
-    policy : str or None
-        Policy of ``ddpg-adrc`` (None: the shipped one).
-    confidence : float
-        Confidence level of the intervals.
-    bootstrap : int
-        Bootstrap resamples.
-    dists : dict
-        ``{section.key: Dist}`` in the sampling order.
-    fingerprint : str
-        SHA-256 of the file's content without ``runs`` (resume checks it).
-    """
-
-    name: str
-    description: str
-    source: str
-    runs: int
-    seed: int
-    base: str
-    duration_s: float
-    controllers: tuple[str, ...]
-    reference: str
-    best: tuple[float, float] | None
-    policy: str | None
-    confidence: float
-    bootstrap: int
-    dists: dict = field(repr=False)
-    fingerprint: str = ""
-
-    def choices(self) -> dict[str, ControllerChoice]:
-        """Controller key -> choice."""
-        return {k: parse_controller(k, self.best) for k in self.controllers}
-
-
-#: (section, key, default, numeric range or None, options) in sampling order.
-_PARAMS: tuple[tuple[str, str, Any, tuple[float, float] | None, tuple], ...] = (
-    ("payload", "mass_scale", 1.0, (0.2, 2.2), ()),
-    ("payload", "inertia_scale", 1.0, (0.2, 5.0), ()),
-    ("payload", "cg_offset_m", 0.0, (-0.2, 0.2), ()),
-    ("gust", "torque_nm", 0.0, (0.0, 5.0), ()),
-    ("gust", "sign", 1.0, (-1.0, 1.0), ()),
-    ("gust", "axis", "pitch", None, AXES),
-    ("gust", "shape", "step", None, ("step", "one-minus-cosine")),
-    ("gust", "start_s", 1.0, (0.0, 3600.0), ()),
-    ("gust", "length_s", 0.5, (1e-3, 3600.0), ()),
-    ("wind", "speed_m_s", 0.0, (0.0, 40.0), ()),
-    ("wind", "from_deg", 0.0, (-360.0, 360.0), ()),
-    ("wind", "turbulence", "none", None, ("none", "light", "moderate", "severe")),
-    ("command", "axis", "pitch", None, AXES),
-    ("command", "kind", "steps", None, ("steps", "sweep")),
-    ("command", "step_deg", 10.0, (-90.0, 90.0), ()),
-    ("command", "second_step_deg", 8.0, (-90.0, 90.0), ()),
-    ("command", "second_step_s", 2.0, (0.0, 3600.0), ()),
-    ("command", "sweep_amplitude_deg", 10.0, (1e-3, 45.0), ()),
-    ("command", "sweep_f0_hz", 0.1, (0.0, 100.0), ()),
-    ("command", "sweep_f1_hz", 1.0, (0.0, 100.0), ()),
-)
-_TOP = ("name", "description", "runs", "seed", "base", "duration_s", "controllers", "reference", "policy",
-        "confidence", "bootstrap", "adrc_best", "payload", "gust", "wind", "command")  # fmt: skip
-
-
-def load_campaign(path: str | Path) -> CampaignSpec:
-    """Read and validate a campaign file.
-
-    Raises
-    ------
-    CampaignError
-        Unreadable, not TOML, unknown key, bad type or value (the message names file and key).
-    """
-    p = Path(path)
-    src = str(p)
-    try:
-        raw = p.read_bytes()[: MAX_SPEC_BYTES + 1]
-    except OSError as exc:
-        raise CampaignError(f"{src}: cannot read campaign file: {exc.strerror or exc}") from None
-    if len(raw) > MAX_SPEC_BYTES:
-        raise CampaignError(f"{src}: larger than {MAX_SPEC_BYTES} bytes: not a campaign file")
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise CampaignError(f"{src}: not UTF-8 text (offset {exc.start})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"{src}: invalid TOML: {exc}") from None
-    return campaign_from_dict(data, src)
-
-
-def campaign_from_dict(data: dict, src: str = "<memory>") -> CampaignSpec:
-    """Validate a parsed campaign document (see :func:`load_campaign`)."""
-    top = _Spec(data, "", src, _TOP)
-    name = top.get("name", str, check=lambda v: 0 < len(v) <= 40 and v.replace("-", "").replace("_", "").isalnum(),
-                   msg="must be 1..40 letters, digits, '-' or '_'")  # fmt: skip
-    runs = top.get("runs", int, check=lambda v: 1 <= v <= MAX_RUNS, msg=f"must be in 1..{MAX_RUNS}")
-    seed = top.get("seed", int, 0, lambda v: 0 <= v < 2**63, "must be in 0..2^63-1")
-    base = top.get("base", str, "paper-step")
-    try:
-        resolve_scenario_path(base)
-    except ScenarioError as exc:
-        raise top.err("base", str(exc)) from None
-    duration = top.get("duration_s", float, 5.0, lambda v: 0.0 < v <= 600.0, "must be in (0, 600] s")
-    ctrls = top.get("controllers", list, check=lambda v: 0 < len(v) <= 50, msg="needs 1..50 controller keys")
-    if not all(isinstance(c, str) for c in ctrls) or len(set(ctrls)) != len(ctrls):
-        raise top.err("controllers", "must be distinct strings")
-    reference = top.get("reference", str, ctrls[0], lambda v: v in ctrls, "must be one of controllers")
-    best = None
-    if "adrc_best" in data:
-        bs = _Spec(data["adrc_best"], "adrc_best", src, ("b", "wc"))
-        best = (bs.get("b", float, check=lambda v: 0.1 <= v <= 1000, msg="must be in 0.1..1000"),
-                bs.get("wc", float, check=lambda v: 0.5 <= v <= 200, msg="must be in 0.5..200 rad/s"))  # fmt: skip
-    for c in ctrls:
-        try:
-            parse_controller(c, best)
-        except UsageError as exc:
-            hint = " (give [adrc_best] b and wc)" if c == BEST_KEY else ""
-            raise top.err("controllers", f"{exc}{hint}") from None
-    sections = {s: _Spec(data.get(s, {}), s, src, tuple(k for sec, k, *_ in _PARAMS if sec == s))
-                for s in ("payload", "gust", "wind", "command")}  # fmt: skip
-    dists = {f"{s}.{k}": sections[s].dist(k, d, r, o) for s, k, d, r, o in _PARAMS}
-    sign = dists["gust.sign"]
-    if sign.kind == "uniform" or not all(x in (-1.0, 1.0) for x in sign.values()):
-        raise sections["gust"].err("sign", "must be 1, -1 or a choice of them")
-    body = {k: v for k, v in data.items() if k != "runs"}
-    fp = hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
-    return CampaignSpec(
-        name=name,
-        description=top.get("description", str, ""),
-        source=src,
-        runs=runs,
-        seed=seed,
-        base=base,
-        duration_s=duration,
-        controllers=tuple(ctrls),
-        reference=reference,
-        best=best,
-        policy=top.get("policy", str, None),
-        confidence=top.get("confidence", float, 0.95, lambda v: 0.5 <= v < 1.0, "must be in [0.5, 1)"),
-        bootstrap=top.get("bootstrap", int, 2000, lambda v: 100 <= v <= 100_000, "must be in 100..100000"),
-        dists=dists,
-        fingerprint=fp,
-    )
-
-
 # --------------------------------------------------------------------------- runs
-def sample_run(spec: CampaignSpec, run: int) -> dict:
-    """The sampled parameters of run ``run`` (file units: deg, m, N m, s, m/s), and its seed."""
-    rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(run,)))
-    out: dict[str, Any] = {"run": run, "seed": int(rng.integers(0, 2**31))}
-    for key, d in spec.dists.items():
-        if key == "payload.cg_offset_m":
-            out[key] = [float(d.sample(rng)) for _ in range(3)]
-        else:
-            out[key] = d.sample(rng)
-    return out
-
-
-def _base_tables(spec: CampaignSpec) -> tuple[dict, dict]:
+def base_tables(spec: CampaignSpec) -> tuple[dict, dict]:
     """The base scenario file's [sim] and [controller] tables (raw, file units)."""
     path = resolve_scenario_path(spec.base)
     load_scenario(path)  # validate once
@@ -512,7 +189,8 @@ class CampaignResult:
     resumed: int
 
 
-def _task(spec: CampaignSpec, params: dict, choice: ControllerChoice, base: tuple[dict, dict]) -> FlightTask:
+def flight_task(spec: CampaignSpec, params: dict, choice: ControllerChoice, base: tuple[dict, dict]) -> FlightTask:
+    """The flight of one run and one controller (its scenario validated, named after the run)."""
     doc = run_document(spec, params, choice, base)
     sc = scenario_from_dict(doc, f"{spec.source}#run{params['run']}/{choice.key}")
     return FlightTask(f"{params['run']}:{choice.key}", choice.key, sc, None)
@@ -573,10 +251,10 @@ def run_campaign(
         json.dumps({"name": spec.name, "source": spec.source, "fingerprint": spec.fingerprint}, indent=2) + "\n",
         encoding="utf-8",
     )
-    base = _base_tables(spec)
+    base = base_tables(spec)
     choices = spec.choices()
     params = [sample_run(spec, k) for k in range(n)]
-    tasks = [_task(spec, p, choices[c], base) for p in params for c in spec.controllers if (p["run"], c) not in done]
+    tasks = [flight_task(spec, p, choices[c], base) for p in params for c in spec.controllers if (p["run"], c) not in done]
     total = n * len(spec.controllers)
     resumed = sum(1 for k in range(n) for c in spec.controllers if (k, c) in done)
     if resumed:
@@ -655,7 +333,7 @@ def export_run(spec: CampaignSpec, run: int, out_dir: Path) -> list[Path]:
     """Write run ``run`` as one scenario file per controller: ``out_dir/run-K/<key>.toml``."""
     if not 0 <= run < MAX_RUNS:
         raise UsageError(f"--export-run must be in 0..{MAX_RUNS - 1}, got {run}")
-    base = _base_tables(spec)
+    base = base_tables(spec)
     params = sample_run(spec, run)
     d = out_dir / f"run-{run:04d}"
     d.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from sitl_bridge.evaluation.campaign import CampaignSpec, _base_tables, _task, sample_run
+from sitl_bridge.evaluation.campaign import CampaignSpec, base_tables, flight_task, sample_run
 from sitl_bridge.evaluation.controllers import ControllerChoice, adrc_key
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, fly
 from sitl_bridge.evaluation.search import GridSpec, best_point
@@ -43,8 +43,8 @@ def campaign_score(outcomes: Sequence[FlightOutcome]) -> float:
 
 def campaign_tasks(spec: CampaignSpec, choice: ControllerChoice, runs: int, first: int = 0) -> list:
     """The flight tasks of runs ``first .. first + runs - 1`` of ``spec`` for one controller."""
-    base = _base_tables(spec)
-    return [_task(spec, sample_run(spec, k), choice, base) for k in range(first, first + runs)]
+    base = base_tables(spec)
+    return [flight_task(spec, sample_run(spec, k), choice, base) for k in range(first, first + runs)]
 
 
 def fly_points(

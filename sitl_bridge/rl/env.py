@@ -234,14 +234,14 @@ class QuadAttitudeEnv(gym.Env):
         if c.campaign:
             from pathlib import Path
 
-            from sitl_bridge.evaluation.campaign import _base_tables, load_campaign
+            from sitl_bridge.evaluation.campaign import base_tables, load_campaign
             from sitl_bridge.paths import scenarios_dir
 
             path = Path(c.campaign)
             if not path.is_file() and (scenarios_dir() / path).is_file():  # "campaigns/training.toml"
                 path = scenarios_dir() / path
             spec = load_campaign(path)
-            self._campaign = (spec, _base_tables(spec))
+            self._campaign = (spec, base_tables(spec))
         self._sat0 = 0
         self._held_steps = 0
         # The agent's gains go straight into the loop (ScenarioLoop.set_axis_gains) before the
