@@ -303,7 +303,8 @@ def dataclass_from_table(
     try:
         return dataclasses.replace(defaults, **kw)
     except (TypeError, ValueError) as exc:
-        raise table.error(f"{table.src}: {table.location('')}: {exc}") from None
+        where = f"{table.where}: " if table.where else ""
+        raise table.error(f"{table.src}: {where}{exc}") from None
 
 
 def _item_kind(x: Any) -> str:

@@ -14,7 +14,8 @@ log = logging.getLogger(__name__)
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a policy and write its folder; prints the evaluation table."""
     from sitl_bridge.paths import policies_dir
-    from sitl_bridge.rl.train import TrainConfigError, format_table, load_train_config, train
+    from sitl_bridge.rl.train import format_table, train
+    from sitl_bridge.rl.train_config import TrainConfigError, load_train_config
 
     try:
         cfg = load_train_config(args.config, timesteps=args.timesteps, seed=args.seed, algo=args.algo)

@@ -19,9 +19,7 @@ import json
 import logging
 import math
 import subprocess
-import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,148 +30,12 @@ from sitl_bridge.core.controller import PAPER_WC_RAD_S
 from sitl_bridge.loop import run_inprocess
 from sitl_bridge.policy import ACTOR_FILE, CARD_JSON, CARD_MD, ActorNetwork, PolicyScheduler
 from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from sitl_bridge.rl.train_config import PAPER_SCENARIOS, TrainConfig
 
 log = logging.getLogger(__name__)
 
-PAPER_SCENARIOS = ("paper-step", "paper-gust", "paper-sweep")
 BASELINE_B = (12.0, 13.0, 14.0, 15.0)
 METRICS = ("itae", "itse", "iae")
-
-
-class TrainConfigError(ValueError):
-    """A training configuration file is malformed (unknown key, wrong type, bad value)."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Training hyper-parameters (TOML: top-level keys plus an ``[env]`` table of EnvConfig).
-
-    Attributes
-    ----------
-    algo : str
-        ``"ddpg"`` or ``"td3"``.
-    timesteps : int
-        Agent steps (each ``env.action_repeat`` control steps).
-    seed : int
-    net_arch : tuple of int
-        Hidden layers of actor and critic.
-    learning_rate, batch_size, buffer_size, gamma, tau, learning_starts, train_freq, gradient_steps
-        SB3 off-policy parameters.
-    noise : str
-        ``"normal"`` or ``"ou"`` action noise.
-    noise_sigma : float
-        Noise standard deviation in the [-1, 1] action units.
-    clip_obs : float
-        VecNormalize observation clip.
-    eval_every : int
-        Agent steps between evaluations on ``eval_scenarios`` (0: only at the end).
-    eval_scenarios : tuple of str
-    select : str
-        ``"best"`` (the evaluated actor with the lowest score) or ``"last"``.
-    progress_bar : bool
-    torch_threads : int
-    runs_dir : str
-        Tensorboard logs and checkpoints go to ``runs_dir/train-<name>/``.
-    env : EnvConfig
-    """
-
-    algo: str = "ddpg"
-    timesteps: int = 25_000
-    seed: int = 0
-    net_arch: tuple[int, ...] = (64, 64)
-    learning_rate: float = 1e-3
-    batch_size: int = 256
-    buffer_size: int = 100_000
-    gamma: float = 0.98
-    tau: float = 0.005
-    learning_starts: int = 1000
-    train_freq: int = 1
-    gradient_steps: int = 1
-    noise: str = "normal"
-    noise_sigma: float = 0.3
-    clip_obs: float = 10.0
-    eval_every: int = 5000
-    eval_scenarios: tuple[str, ...] = PAPER_SCENARIOS
-    select: str = "last"
-    progress_bar: bool = True
-    torch_threads: int = 1
-    runs_dir: str = "runs"
-    env: EnvConfig = field(default_factory=lambda: EnvConfig(reward_scale=0.01, r1_weight=50.0))
-
-    def __post_init__(self) -> None:
-        if self.algo not in ("ddpg", "td3"):
-            raise TrainConfigError(f"algo must be 'ddpg' or 'td3', got {self.algo!r}")
-        if self.noise not in ("normal", "ou"):
-            raise TrainConfigError(f"noise must be 'normal' or 'ou', got {self.noise!r}")
-        if self.select not in ("best", "last"):
-            raise TrainConfigError(f"select must be 'best' or 'last', got {self.select!r}")
-        if self.timesteps < 1 or self.batch_size < 1 or not self.net_arch:
-            raise TrainConfigError("timesteps and batch_size must be >= 1 and net_arch non-empty")
-
-    def as_dict(self) -> dict:
-        """Plain dict for the policy card."""
-        return dataclasses.asdict(self)
-
-
-def _convert(defaults, data: dict, where: str):
-    """Copy of dataclass ``defaults`` with a TOML table's values; unknown keys, bad types rejected."""
-    if not isinstance(data, dict):
-        raise TrainConfigError(f"{where}: expected a table")
-    fields = {f.name for f in dataclasses.fields(defaults)}
-    unknown = sorted(set(data) - fields)
-    if unknown:
-        raise TrainConfigError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(fields))})")
-    kw = {}
-    for k, v in data.items():
-        ref = getattr(defaults, k)
-        if dataclasses.is_dataclass(ref):
-            kw[k] = _convert(ref, v, f"{where}.{k}")
-            continue
-        ok = True
-        if isinstance(ref, bool):
-            ok = isinstance(v, bool)
-        elif isinstance(ref, int):
-            ok = isinstance(v, int) and not isinstance(v, bool)
-        elif isinstance(ref, float):
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-            v = float(v) if ok else v
-        elif isinstance(ref, str):
-            ok = isinstance(v, str)
-        elif isinstance(ref, tuple):
-            ok = isinstance(v, list)
-            if ok:
-                v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
-        if not ok:
-            raise TrainConfigError(f"{where}.{k}: expected {type(ref).__name__}, got {type(v).__name__}")
-        kw[k] = v
-    try:
-        return dataclasses.replace(defaults, **kw)
-    except (TypeError, ValueError) as exc:
-        raise TrainConfigError(f"{where}: {exc}") from None
-
-
-def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
-    """TrainConfig from a TOML file (None: defaults), then keyword overrides (None ignored)."""
-    cfg = TrainConfig()
-    if path is not None:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise TrainConfigError(f"{p}: cannot read: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise TrainConfigError(f"{p}: invalid TOML: {exc}") from None
-        cfg = _convert(TrainConfig(), data, str(p))
-    kw = {k: v for k, v in overrides.items() if v is not None}
-    try:
-        return dataclasses.replace(cfg, **kw) if kw else cfg
-    except ValueError as exc:
-        raise TrainConfigError(str(exc)) from None
 
 
 # -- evaluation ----------------------------------------------------------------------------

@@ -10,7 +10,8 @@ import pytest
 
 from sitl_bridge.policy import load_policy
 from sitl_bridge.rl.env import EnvConfig
-from sitl_bridge.rl.train import TrainConfig, TrainConfigError, load_train_config, train
+from sitl_bridge.rl.train import TrainConfig, train
+from sitl_bridge.rl.train_config import TrainConfigError, load_train_config
 
 
 @pytest.fixture(scope="module")
