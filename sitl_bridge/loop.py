@@ -33,7 +33,8 @@ from sitl_bridge.core.controller import AttitudeController
 from sitl_bridge.core.frames import quat_to_euler
 from sitl_bridge.core.profiles import command_table, hold, torque_table
 from sitl_bridge.core.types import AttitudeSetpoint, ControlOutput, VehicleState
-from sitl_bridge.results import _RAW, Recorder, RunResult, result_from_trace
+from sitl_bridge.results import RAW_ROW as _RAW
+from sitl_bridge.results import Recorder, RunResult, result_from_trace
 from sitl_bridge.sim.fdm import FT_TO_M, QuadrotorFDM
 from sitl_bridge.sim.sensors import HOME, Home
 from sitl_bridge.transport.codec import (

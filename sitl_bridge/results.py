@@ -200,8 +200,10 @@ _RAW_FIELDS = (
 )  # fmt: skip
 _N_RAW = len(_RAW_FIELDS)
 _RAW_TO_TRACE = np.array([_RAW_FIELDS.index(c) for c in TRACE_COLUMNS])
-_RAW = struct.Struct(f"<{_N_RAW}d")
-_RAW_BYTES = _RAW.size
+#: One recorded row (:data:`_RAW_FIELDS`, little-endian float64): what a loop that records
+#: for itself packs into :attr:`Recorder` buffers.
+RAW_ROW = struct.Struct(f"<{_N_RAW}d")
+_RAW_BYTES = RAW_ROW.size
 _NAN3 = (_NAN, _NAN, _NAN)
 _NAN4 = (_NAN, _NAN, _NAN, _NAN)
 _NAN21 = (_NAN,) * 21
@@ -288,7 +290,7 @@ class Recorder:
     def record(self, s: VehicleState, sp: AttitudeSetpoint, out: ControlOutput, motors: tuple, dist: tuple) -> None:
         """Append the whole row of one control step (the in-process loop)."""
         buf = self._buf
-        buf += _RAW.pack(*s, *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], sp[0], sp[1], sp[2], *dist)
+        buf += RAW_ROW.pack(*s, *motors, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], sp[0], sp[1], sp[2], *dist)
         if len(buf) >= self._check_at:
             self._tick()
 
@@ -296,7 +298,7 @@ class Recorder:
         """Append the simulator's part of a row (control columns NaN)."""
         buf = self._buf
         n = _NAN
-        buf += _RAW.pack(*s, *motors, *_NAN4, *_NAN3, *_NAN3, *_NAN3, n, n, n, *dist)
+        buf += RAW_ROW.pack(*s, *motors, *_NAN4, *_NAN3, *_NAN3, *_NAN3, n, n, n, *dist)
         if len(buf) >= self._check_at:
             self._tick()
 
@@ -304,7 +306,7 @@ class Recorder:
         """Append the controller's part of a row (``t_s`` as the controller saw it; the rest NaN)."""
         buf = self._buf
         n = _NAN
-        buf += _RAW.pack(
+        buf += RAW_ROW.pack(
             t_s, *_NAN21, n, n, n, *_NAN4, out[1], out[2], out[3], out[4], *out[5], *out[6], *out[7], sp[0], sp[1], sp[2], *_NAN3
         )
         if len(buf) >= self._check_at:

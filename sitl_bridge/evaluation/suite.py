@@ -27,6 +27,7 @@ from sitl_bridge.errors import UsageError
 from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, adrc_key, parse_controller
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor, run_all
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
+from sitl_bridge.evaluation.paper import PAPER_TABLES
 from sitl_bridge.evaluation.search import GridSpec, best_point, score
 from sitl_bridge.output import json_safe
 from sitl_bridge.policy import load_policy
@@ -115,8 +116,6 @@ class SuiteResult:
 
     def results_json(self) -> dict:
         """The results.json document (paper convention under ``scenarios``, SI under ``si``)."""
-        from sitl_bridge.evaluation.report import PAPER_TABLES
-
         doc: dict = {
             "suite": self.spec.name,
             "convention": "paper: sums over 1 kHz samples of the pitch error in rad (no dt); reward eqs. 9-11",
