@@ -24,6 +24,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_loop.py
 	-$(BIN)/python benchmarks/bench_mavlink.py
 	-$(BIN)/python benchmarks/bench_rl.py
+	-$(BIN)/python benchmarks/bench_pacing.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check sitl_bridge tests benchmarks

@@ -26,7 +26,7 @@ from sitl_bridge.builders import make_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.core.types import AXES
 from sitl_bridge.loop import run_inprocess
-from sitl_bridge.results import RunResult
+from sitl_bridge.results import RunResult, trace_difference
 from sitl_bridge.transport.faults import FaultSpec
 from sitl_bridge.transport.sim_process import SimOptions
 from sitl_bridge.transport.sitl import run_lockstep
@@ -68,8 +68,8 @@ def faults(rate: float) -> tuple[FaultSpec, FaultSpec, int]:
 
 
 def max_diff(a: RunResult, b: RunResult) -> float:
-    n = min(len(a.trace["t_s"]), len(b.trace["t_s"]))
-    return max(float(np.nanmax(np.abs(a.trace[c][:n] - b.trace[c][:n]))) for c in a.trace)
+    """Largest difference over the common rows (inf where one side only is NaN)."""
+    return trace_difference(a.trace, b.trace, rows=min(len(a.trace["t_s"]), len(b.trace["t_s"])))
 
 
 def main() -> None:
@@ -96,9 +96,7 @@ def main() -> None:
                 cmd[np.isnan(cmd)] = ref.trace[f"{a}_cmd_rad"][: len(cmd)][np.isnan(cmd)]
             if rt_ref is None:
                 rt_ref = rt
-            dev = max(
-                float(np.nanmax(np.degrees(np.abs(rt.trace[f"{a}_rad"] - rt_ref.trace[f"{a}_rad"])))) for a in AXES
-            ) if len(rt.trace["t_s"]) == len(rt_ref.trace["t_s"]) else math.nan  # fmt: skip
+            dev = math.degrees(trace_difference(rt.trace, rt_ref.trace, [f"{a}_rad" for a in AXES]))
             print(f"{name:<11} {rate:>5.2f} | {max_diff(ref, ls):>13.3g} {wall:>7.2f} {ls.extra['lockstep']['resends']:>8} | "
                   f"{settled_error_deg(rt):>18.3g} {itae(rt):>9.3g} {rt.extra['lockstep']['late_answers']:>8} {dev:>27.3f}",
                   flush=True)  # fmt: skip

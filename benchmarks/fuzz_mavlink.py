@@ -35,8 +35,6 @@ import struct
 import sys
 import time
 
-import numpy as np
-
 NAN, INF = math.nan, math.inf
 SPECIAL_FLOATS = (NAN, INF, -INF, 3.4e38, -3.4e38, 1e30, -1.0, -1e9, 1e9, 0.5, 2.5)
 #: Values no handled field accepts (the validly signed hostile frames use only these, so that
@@ -302,6 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     from sitl_bridge.builders import make_controller
     from sitl_bridge.config import load_scenario
     from sitl_bridge.loop import run_inprocess
+    from sitl_bridge.results import trace_difference
     from sitl_bridge.transport.addresses import free_udp_port
     from sitl_bridge.transport.signing import SigningKey
     from sitl_bridge.transport.sitl import run_lockstep
@@ -332,9 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     figures = [q.get(timeout=120) for _ in fuzzers]
     for f in fuzzers:
         f.join(10)
-    n = len(ref.trace["t_s"])
-    same_len = len(res.trace["t_s"]) == n
-    diff = max(float(np.nanmax(np.abs(ref.trace[c] - res.trace[c]))) for c in ref.trace) if same_len else math.inf
+    diff = trace_difference(ref.trace, res.trace)  # inf for another length or a NaN on one side only
     rep = res.extra["controller_report"]
     gcs_link = rep["gcs_links"][0] if rep["gcs_links"] else {}
     doc = {

@@ -16,7 +16,7 @@ import math
 import os
 import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -415,6 +415,49 @@ def fill_control(rows: np.ndarray, control_t_s: np.ndarray, control_values: np.n
     for j, c in enumerate(_CONTROL_IDX.tolist()):  # a column at a time: no (n, 16) temporary
         rows[at, c] = control_values[src, j]
     return found
+
+
+def trace_difference(
+    a: dict[str, np.ndarray], b: dict[str, np.ndarray], columns: Iterable[str] | None = None, rows: int | None = None
+) -> float:
+    """The largest absolute difference between two traces, NaN-aware.
+
+    A NaN on both sides at the same row is equal (a column a path does not fill); a NaN on
+    one side only is a difference of ``inf``, as are traces of different lengths (unless
+    ``rows`` picks a common prefix) and a column missing from ``b``.
+
+    Parameters
+    ----------
+    a, b : dict of str -> ndarray
+        Traces (``RunResult.trace``).
+    columns : iterable of str, optional
+        Columns to compare (default: every column of ``a``).
+    rows : int, optional
+        Compare only the first ``rows`` rows of each.
+
+    Returns
+    -------
+    float
+        In the columns' own units; 0.0 for identical traces.
+    """
+    worst = 0.0
+    for c in a if columns is None else columns:
+        if c not in b:
+            return math.inf
+        x, y = np.asarray(a[c], dtype=float), np.asarray(b[c], dtype=float)
+        if rows is not None:
+            x, y = x[:rows], y[:rows]
+        if x.shape != y.shape:
+            return math.inf
+        nx, ny = np.isnan(x), np.isnan(y)
+        if not np.array_equal(nx, ny):
+            return math.inf
+        xs, ys = x[~nx], y[~nx]
+        if xs.size:
+            with np.errstate(invalid="ignore"):
+                d = np.where(xs == ys, 0.0, np.abs(xs - ys))  # equal infinities are equal
+            worst = max(worst, float(d.max()))
+    return worst
 
 
 @dataclass

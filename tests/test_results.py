@@ -149,3 +149,23 @@ def test_envelope_keeps_a_gap() -> None:
     y[50_000:50_100] = np.nan
     _, ye = envelope(t, y)
     assert np.isnan(ye).any() and np.isfinite(ye).sum() > 7000
+
+
+def test_trace_difference_fails_on_a_nan_on_one_side_only():
+    from sitl_bridge.results import trace_difference
+
+    nan, inf = float("nan"), float("inf")
+    a = {"t_s": np.array([0.0, 1.0, 2.0]), "b_roll": np.array([nan, 12.0, 12.5])}
+    same = {k: v.copy() for k, v in a.items()}
+    assert trace_difference(a, same) == 0.0  # NaN at the same rows on both sides is equal
+    off = {"t_s": a["t_s"], "b_roll": np.array([nan, 12.0, 12.25])}
+    assert trace_difference(a, off) == 0.25
+    one_side = {"t_s": a["t_s"], "b_roll": np.array([nan, nan, 12.5])}
+    assert trace_difference(a, one_side) == inf and trace_difference(one_side, a) == inf
+    assert trace_difference(a, {"t_s": a["t_s"][:2], "b_roll": a["b_roll"][:2]}) == inf  # another length
+    assert trace_difference(a, {"t_s": a["t_s"][:2], "b_roll": a["b_roll"][:2]}, rows=2) == 0.0
+    assert trace_difference(a, {"t_s": a["t_s"]}) == inf  # a column missing
+    assert trace_difference(a, {"t_s": a["t_s"]}, columns=["t_s"]) == 0.0
+    infs = {"t_s": np.array([inf, -inf, 1.0])}
+    assert trace_difference(infs, {"t_s": np.array([inf, -inf, 1.0])}) == 0.0
+    assert trace_difference(infs, {"t_s": np.array([inf, inf, 1.0])}) == inf

@@ -68,6 +68,7 @@ def _rows(path):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_runs_csv_one_row_per_run_and_controller(local_run):
     rows = _rows(local_run / "runs.csv")
     assert [(r["run"], r["controller"]) for r in rows] == [
@@ -80,6 +81,7 @@ def test_runs_csv_one_row_per_run_and_controller(local_run):
         assert (local_run / f).is_file()
 
 
+@pytest.mark.slow
 def test_ray_executor_gives_identical_rows(spec_file, local_run, tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "ray"
@@ -87,6 +89,7 @@ def test_ray_executor_gives_identical_rows(spec_file, local_run, tmp_path):
     assert (out / "runs.csv").read_text() == (local_run / "runs.csv").read_text()
 
 
+@pytest.mark.slow
 def test_resume_flies_only_what_is_missing(spec_file, local_run, tmp_path):
     spec = load_campaign(spec_file)
     out = tmp_path / "resume"
@@ -103,6 +106,7 @@ def test_resume_flies_only_what_is_missing(spec_file, local_run, tmp_path):
         run_campaign(load_campaign(changed), out, runs=1)
 
 
+@pytest.mark.slow
 def test_exported_run_flown_alone_gives_the_same_metrics(spec_file, local_run, tmp_path, capsys):
     assert main(["campaign", str(spec_file), "--export-run", "2", "--out", str(tmp_path)]) == 0
     files = capsys.readouterr().out.split()

@@ -26,6 +26,7 @@ def quick(tmp_path_factory):
     return out, json.loads((out / "results.json").read_text())
 
 
+@pytest.mark.slow
 def test_results_json_has_the_paper_shape(quick):
     _, doc = quick
     assert list(doc["scenarios"]) == ["paper-step", "paper-gust"]
@@ -45,6 +46,7 @@ def test_results_json_has_the_paper_shape(quick):
     assert doc["controllers"]["adrc-best"] == {"name": "adrc", "b": best["b"], "wc_rad_s": best["wc_rad_s"]}
 
 
+@pytest.mark.slow
 def test_report_shows_the_numbers_of_results_json(quick):
     out, doc = quick
     text = (out / "report.md").read_text()
@@ -61,6 +63,7 @@ def test_report_shows_the_numbers_of_results_json(quick):
         assert f"]({fig})" in text
 
 
+@pytest.mark.slow
 def test_any_number_of_jobs_gives_identical_numbers():
     spec = SuiteSpec("tiny", scenarios=("paper-gust",), mpc_b=(13.0,), adrc_b=(12.0,), grid_b=2, grid_wc=1, duration_s=1.2)
     one = run_suite(spec, LocalExecutor(1)).results_json()

@@ -40,6 +40,7 @@ def test_identify_refuses_broken_file(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("fraction", [0.3, 0.7])
+@pytest.mark.slow
 def test_truncated_mid_data_imports_what_is_there(tmp_path, fraction) -> None:
     """A log cut by a power loss keeps its first part (documented choice, not a refusal)."""
     for name in (PX4_SITL, ARDU_BIN):

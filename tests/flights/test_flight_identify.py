@@ -29,6 +29,7 @@ def paper_step_trace(tmp_path_factory):
 
 
 @pytest.mark.parametrize("motors", ["command", "actual"])
+@pytest.mark.slow
 def test_pitch_b_within_5_percent_on_our_trace(paper_step_trace, motors) -> None:
     r = identify_trace_csv(paper_step_trace, motors=motors)
     p = r.axes["pitch"]
@@ -44,6 +45,7 @@ def test_pitch_b_within_5_percent_on_our_trace(paper_step_trace, motors) -> None
         assert not r.axes[a].identifiable and "excitation too small" in r.axes[a].reason
 
 
+@pytest.mark.slow
 def test_identify_log_writes_json_and_toml(paper_step_trace, tmp_path) -> None:
     out = tmp_path / "identify.json"
     d = identify_log(str(paper_step_trace), ("roll", "pitch", "yaw"), out)

@@ -49,6 +49,7 @@ def test_replay_of_the_px4_sitl_flight(flight, tmp_path) -> None:
     assert rep.log_attitude_rate_hz == pytest.approx(20.0, rel=0.05)
 
 
+@pytest.mark.slow
 def test_replay_cli_on_the_arducopter_loiter_segment(tmp_path, capsys) -> None:
     path = log_path(ARDU_BIN)
     out = tmp_path / "rep"
@@ -80,6 +81,7 @@ def test_replay_refuses_a_log_that_never_flew(tmp_path, capsys) -> None:
     assert "never flew" in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_replay_inprocess_equals_mavlink(flight, tmp_path) -> None:
     fl = flight(PX4_SITL)
     window = choose_window(fl)

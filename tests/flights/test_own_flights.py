@@ -42,6 +42,7 @@ def test_frame_notice_is_the_one_the_reader_looks_for() -> None:
     assert len(autopilot.frame_text(NOMINAL)) <= 50  # STATUSTEXT.text
 
 
+@pytest.mark.slow
 def test_own_tlog_is_our_quad_in_the_air(own_tlog) -> None:
     flight = load_flight(own_tlog)
     assert flight.frame is not None and flight.frame.own_mixer
@@ -51,6 +52,7 @@ def test_own_tlog_is_our_quad_in_the_air(own_tlog) -> None:
     assert flight.attitude_euler().rate_hz == pytest.approx(250.0, rel=0.02)
 
 
+@pytest.mark.slow
 def test_replay_of_our_own_flight_gives_back_the_logged_attitude(own_tlog, tmp_path) -> None:
     flight = load_flight(own_tlog)
     rep = replay(flight, Window(0.0, flight.duration_s), ["adrc"], tmp_path)
@@ -61,6 +63,7 @@ def test_replay_of_our_own_flight_gives_back_the_logged_attitude(own_tlog, tmp_p
     assert run.axes["pitch"].vs_log_corr > 0.999
 
 
+@pytest.mark.slow
 def test_identify_recovers_pitch_b_from_our_own_tlog(own_tlog) -> None:
     ident = identify_flight(load_flight(own_tlog), ("pitch",))
     pitch = ident.axes["pitch"]

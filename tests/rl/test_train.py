@@ -26,6 +26,7 @@ def trained(tmp_path_factory):
     return out, card
 
 
+@pytest.mark.slow
 def test_training_writes_a_loadable_policy(trained):
     out, card = trained
     for f in ("actor.npz", "card.json", "card.md", "model.zip"):
@@ -36,6 +37,7 @@ def test_training_writes_a_loadable_policy(trained):
     assert actor.meta["action_period_s"] == pytest.approx(0.02)
 
 
+@pytest.mark.slow
 def test_numpy_actor_matches_torch(trained):
     import torch
     from stable_baselines3 import DDPG
@@ -51,6 +53,7 @@ def test_numpy_actor_matches_torch(trained):
     assert np.abs(actor.forward_normalised(z) - ref).max() < 1e-5
 
 
+@pytest.mark.slow
 def test_cli_run_writes_varying_gain_columns(trained, tmp_path):
     from sitl_bridge.cli import main
 
@@ -65,6 +68,7 @@ def test_cli_run_writes_varying_gain_columns(trained, tmp_path):
     assert np.all((b >= 12.0) & (b <= 20.0)) and np.all((wc >= 10.0) & (wc <= 45.0))
 
 
+@pytest.mark.slow
 def test_cli_evaluate_and_bad_policy(trained, capsys):
     from sitl_bridge.cli import main
 

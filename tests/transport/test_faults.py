@@ -23,6 +23,8 @@ from pymavlink import mavutil
 from sitl_bridge.output import read_trace_csv
 from sitl_bridge.transport.addresses import free_udp_port
 
+pytestmark = pytest.mark.slow  # real processes and sockets for seconds each: `-m "not slow"` skips them
+
 ROOT = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-m", "sitl_bridge"]
 

@@ -99,6 +99,7 @@ def test_hostile_fields_of_every_handled_message(ap, kind, p, ints, cmd, ptype, 
     _check_alive(ap)
 
 
+@pytest.mark.slow
 def test_flood_during_a_lockstep_flight_leaves_the_trace_identical() -> None:
     out = subprocess.run([sys.executable, "benchmarks/fuzz_mavlink.py", "--frames", "60000", "--duration", "3",
                           "--seconds", "60"], cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip

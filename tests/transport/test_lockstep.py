@@ -10,8 +10,11 @@ import pytest
 from sitl_bridge.builders import make_controller, resolve_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.loop import run_inprocess
+from sitl_bridge.results import trace_difference
 from sitl_bridge.transport.sim_process import SimOptions, serve_sim
 from sitl_bridge.transport.sitl import run_lockstep
+
+pytestmark = pytest.mark.slow  # real processes and sockets for seconds each: `-m "not slow"` skips them
 
 DURATION_S = 1.5
 
@@ -28,7 +31,7 @@ def reference(scenario):
 
 def _max_diff(a, b) -> float:
     assert len(a.trace["t_s"]) == len(b.trace["t_s"])
-    return max(float(np.nanmax(np.abs(a.trace[c] - b.trace[c]))) if len(a.trace[c]) else 0.0 for c in a.trace)
+    return trace_difference(a.trace, b.trace)  # a NaN on one side only is inf
 
 
 def test_lockstep_equals_inprocess(scenario, reference) -> None:
@@ -52,8 +55,7 @@ def test_lockstep_is_independent_of_speed(scenario, reference) -> None:
     ref = run_inprocess(short, make_controller(short, "adrc"))
     res = run_lockstep(short, "adrc", sim_options=SimOptions(realtime=True, speed=3.0))
     assert _max_diff(ref, res) <= 1e-9
-    # the pacer never runs faster than asked (the lower bound only catches a broken pacer)
-    assert 1.0 < res.extra["lockstep"]["realtime_factor"] < 3.3
+    # how fast the paced run went is wall-clock time: benchmarks/bench_pacing.py measures it
 
 
 def test_stall_ends_the_run_with_a_clear_message(scenario) -> None:

@@ -13,12 +13,15 @@ from sitl_bridge.builders import make_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.core.types import AXES
 from sitl_bridge.loop import run_inprocess
+from sitl_bridge.results import trace_difference
 from sitl_bridge.transport.faults import FaultSpec
 from sitl_bridge.transport.sim_process import SimOptions
 from sitl_bridge.transport.sitl import run_lockstep
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from bench_lossy import settled_error_deg  # noqa: E402
+
+pytestmark = pytest.mark.slow  # real processes and sockets for seconds each: `-m "not slow"` skips them
 
 LOSSY = FaultSpec(drop=0.10, duplicate=0.02, reorder=0.02)
 
@@ -28,7 +31,7 @@ def test_lockstep_at_10_percent_loss_both_ways_equals_the_loss_free_run() -> Non
     ref = run_inprocess(sc, make_controller(sc, "adrc"))
     res = run_lockstep(sc, "adrc", faults=(LOSSY, LOSSY, 5), sim_options=SimOptions(resend_timeout_s=0.003))
     assert len(res.trace["t_s"]) == len(ref.trace["t_s"])
-    assert max(float(np.nanmax(np.abs(ref.trace[c] - res.trace[c]))) for c in ref.trace) == 0.0
+    assert trace_difference(ref.trace, res.trace) == 0.0
     assert res.extra["lockstep"]["resends"] > 50 and res.extra["controller_report"]["duplicates"] > 10
     assert res.extra["missing_controller_rows"] == 0
 

@@ -13,6 +13,8 @@ import pytest
 from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.params import default_specs
 
+pytestmark = pytest.mark.slow  # real processes and sockets for seconds each: `-m "not slow"` skips them
+
 ROOT = Path(__file__).resolve().parents[2]
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 

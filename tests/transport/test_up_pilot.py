@@ -7,10 +7,13 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from sitl_bridge.config import load_scenario
 from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.sitl import up
+
+pytestmark = pytest.mark.slow  # real processes and sockets for seconds each: `-m "not slow"` skips them
 
 
 def test_up_with_pilot_flies_the_profile(tmp_path) -> None:
