@@ -1,8 +1,10 @@
-"""``sitl-bridge train``: training gain policies (``evaluate`` lives in :mod:`sitl_bridge.cli.evaluate`)."""
+"""``sitl-bridge train`` and ``card``: training gain policies and regenerating their cards' claim
+(``evaluate`` lives in :mod:`sitl_bridge.cli.evaluate`)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 from pathlib import Path
 
@@ -32,8 +34,63 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_card(args: argparse.Namespace) -> int:
+    """Fly the card's campaign claim again (policy against the best constant) and write it.
+
+    Defaults come from the policy card's own ``campaign_claim`` (campaign, best constant,
+    slice size); the full campaign's ``runs`` unless ``--runs``. With ``--check`` the figures
+    are compared with the card's (exit 1 on a difference).
+    """
+    from sitl_bridge.evaluation.campaign import load_campaign
+    from sitl_bridge.output import check_writable, json_safe
+    from sitl_bridge.paths import scenarios_dir
+    from sitl_bridge.policy import load_policy
+    from sitl_bridge.rl.claim import SLICE_RUNS, card_claim, compare_claims
+
+    pdir, _actor, card = load_policy(args.policy)
+    stated = card.get("campaign_claim", {})
+    campaign = args.campaign or stated.get("campaign", "campaigns/robustness.toml")
+    path = Path(campaign)
+    if not path.is_file() and (scenarios_dir() / path).is_file():
+        path = scenarios_dir() / path
+    spec = load_campaign(path)
+    best = tuple(args.best) if args.best else tuple(stated.get("best", ()) or (spec.best or ()))
+    if len(best) != 2:
+        raise UsageError(f"{path}: no best constant: give --best B WC (or [adrc_best] in the campaign)")
+    runs = args.runs or spec.runs
+    slice_runs = args.slice if args.slice is not None else min(runs, stated.get("slice", {}).get("runs", SLICE_RUNS))
+    if not 1 <= runs <= 100_000 or not 0 <= slice_runs <= runs:
+        raise UsageError(f"--runs must be in 1..100000 and --slice in 0..runs, got {runs} and {slice_runs}")
+    if args.check and not stated:
+        raise UsageError(f"{pdir}: the card states no campaign_claim to check")
+    if args.check and runs != stated.get("test", {}).get("runs"):
+        raise UsageError(f"--check needs the card's {stated.get('test', {}).get('runs')} runs, got --runs {runs}")
+    if args.out and Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out}: is a folder (give a file name, e.g. claim.json)")
+    out = check_writable(Path(args.out).parent) if args.out else None
+    claim = card_claim(path, pdir, best, runs, slice_runs, args.jobs)
+    claim["campaign"] = campaign
+    test = claim["test"]
+    for m in ("itae", "itse", "iae"):
+        r = test[m]
+        print(f"{m.upper()}: median change {100 * r['change']:+.1f} % [{100 * r['ci_low']:+.1f}, {100 * r['ci_high']:+.1f}], "
+              f"median per-run ratio {r['median_ratio']:.4f}")  # fmt: skip
+    print(f"diverged: policy {test['diverged_policy']}, best {test['diverged_best']}; beats on the campaign: {test['beats']}, "
+          f"on the paper scenarios: {claim['paper_beats']}, overall: {claim['beats_best_constant']}")  # fmt: skip
+    if out is not None:
+        Path(args.out).write_text(json.dumps(json_safe(claim), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.out}")
+    if args.check:
+        diffs = compare_claims(claim, stated)
+        for line in diffs[:20]:
+            print(f"differs: {line}")
+        print(f"card {pdir / 'card.json'}: {'every figure reproduced' if not diffs else f'{len(diffs)} figures differ'}")
+        return 1 if diffs else 0
+    return 0
+
+
 def register(sub) -> None:
-    """Register ``train`` on the top-level subparsers."""
+    """Register ``train`` and ``card`` on the top-level subparsers."""
     t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
     t.add_argument("--config", default=None, help="TOML training configuration (unknown keys rejected)")
     t.add_argument("--timesteps", type=int, default=None, help="agent steps (default from the config: 30000)")
@@ -42,3 +99,14 @@ def register(sub) -> None:
     t.add_argument("--out", default=None, help="policy folder (default policies/<algo>-adrc-s<seed>)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
+
+    c = sub.add_parser("card", help="fly a policy card's campaign claim again (policy vs the best constant ADRC)")
+    c.add_argument("--policy", default=None, help="policy folder or name (default: the shipped policies/ddpg-adrc)")
+    c.add_argument("--campaign", default=None, help="campaign file (default: the card's, campaigns/robustness.toml)")
+    c.add_argument("--best", type=float, nargs=2, metavar=("B", "WC"), default=None, help="the constant (b, w_c rad/s)")
+    c.add_argument("--runs", type=int, default=None, help="runs of the campaign (default: the campaign's)")
+    c.add_argument("--slice", type=int, default=None, help="first runs kept per run for the claim test (default 6)")
+    c.add_argument("--jobs", type=int, default=1, help="worker processes")
+    c.add_argument("--out", default=None, help="write the claim as JSON here (card.json's campaign_claim layout)")
+    c.add_argument("--check", action="store_true", help="compare with the card's figures; exit 1 if any differs")
+    c.set_defaults(func=cmd_card)

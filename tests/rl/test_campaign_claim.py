@@ -10,11 +10,13 @@ more divergences, and better on paper-step/gust/sweep).
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from sitl_bridge.paths import scenarios_dir
 from sitl_bridge.policy import default_policy_dir, load_card
-from sitl_bridge.rl.claim import CLAIM_METRICS, MARGIN, fly_pair, summarise_pair
+from sitl_bridge.rl.claim import CLAIM_METRICS, MARGIN, compare_claims, fly_pair, summarise_pair
 
 pytestmark = pytest.mark.skipif(not default_policy_dir().is_dir(), reason="no shipped policy")
 
@@ -28,9 +30,8 @@ def _claim() -> dict:
 def test_card_verdict_follows_from_its_numbers():
     c = _claim()
     full = c["test"]
-    bar = (
-        full["diverged_policy"] <= full["diverged_best"]
-        and all(full[m]["change"] <= -MARGIN and full[m]["ci_high"] < 0.0 for m in CLAIM_METRICS)
+    bar = full["diverged_policy"] <= full["diverged_best"] and all(
+        full[m]["change"] <= -MARGIN and full[m]["ci_high"] < 0.0 for m in CLAIM_METRICS
     )
     assert full["beats"] == bar
     paper = c["paper"]
@@ -52,3 +53,38 @@ def test_slice_of_the_campaign_reproduces_the_card():
     assert s["beats"] == sl["beats"]
     for m in CLAIM_METRICS:
         assert s[m]["change"] == pytest.approx(sl[m]["change"], rel=1e-5, abs=1e-7)
+
+
+def test_compare_claims_names_what_differs():
+    card = {"campaign": "a.toml", "best": [18.0, 45.0], "test": {"runs": 2, "itae": {"change": 0.1}, "beats": False}}
+    same = {"campaign": "/abs/a.toml", "best": [18.0, 45.0], "test": {"runs": 2, "itae": {"change": 0.1 + 1e-12}, "beats": False}}
+    assert compare_claims(same, card) == []
+    other = {"best": [18.0, 40.0], "test": {"runs": 2, "itae": {"change": 0.2}, "beats": True}, "extra": 1}
+    assert compare_claims(other, card) == [
+        "best[1]: got 40.0, card 45.0",
+        "test.beats: got True, card False",
+        "test.itae.change: got 0.2, card 0.1",
+    ]
+
+
+@pytest.mark.slow
+def test_card_command_writes_the_claim_of_the_first_runs(tmp_path, capsys):
+    from sitl_bridge.cli import main
+
+    c = _claim()
+    out = tmp_path / "claim.json"
+    assert main(["card", "--runs", "2", "--slice", "2", "--out", str(out)]) == 0
+    assert "median change" in capsys.readouterr().out
+    got = json.loads(out.read_text())
+    assert got["best"] == c["best"] and got["campaign"] == c["campaign"] and got["test"]["runs"] == 2
+    for who in ("policy", "best"):  # the first runs are the card's slice's first runs
+        for g, want in zip(got["slice"]["per_run"][who], c["slice"]["per_run"][who][:2]):
+            for m in ("itae", "itse", "iae"):
+                assert g[m] == pytest.approx(want[m], rel=1e-6, abs=1e-9)
+    for s, figures in c["paper"].items():  # the paper scenarios against the same constant
+        for who in ("policy", "best"):
+            for m in ("itae", "itse", "iae"):
+                assert got["paper"][s][who][m] == pytest.approx(figures[who][m], rel=1e-6)
+    assert got["paper_beats"] == c["paper_beats"]
+    assert main(["card", "--runs", "2", "--check"]) == 2  # --check needs the card's run count
+    assert "--check needs the card's 200 runs" in capsys.readouterr().err
