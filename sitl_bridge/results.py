@@ -1,11 +1,9 @@
-"""A run's record and result: the trace schema, the recorder, :class:`RunResult`.
+"""A run's record and result: the recorder, :class:`RunResult`, comparing traces.
 
-One schema serves every producer of a trace: the in-process loop records whole rows; the
-simulator process records the columns it knows (:data:`SIM_COLUMNS`: the true state, the
-rotor commands the FDM received, the disturbance) and the autopilot process the columns it
-knows (:data:`CONTROL_COLUMNS`: the setpoint and what the controller did), both into the
-same row layout with NaN elsewhere; :func:`merge_records` joins the two by control step.
-Column names carry their units. ``sitl_bridge.output`` writes the files of a result.
+The trace schema is :mod:`sitl_bridge.trace_schema` (one schema for every producer of a
+trace), the row files on disk and the merge of the simulator's rows with the controller's
+:mod:`sitl_bridge.row_files`; both are importable from here too. ``sitl_bridge.output``
+writes the files of a result.
 """
 
 from __future__ import annotations
@@ -16,173 +14,39 @@ import math
 import os
 import struct
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.metrics import TERMINATION_PENALTY, TrackingMetrics, paper_metrics, rewards, tracking_metrics
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
+from sitl_bridge.row_files import RowLog, fill_control, iter_rows, merge_records, read_rows
+from sitl_bridge.trace_schema import (
+    COLUMN_INDEX,
+    CONTROL_COLUMNS,
+    CONTROL_INDEX,
+    CONTROL_READ_COLUMNS,
+    SIM_COLUMNS,
+    TRACE_COLUMNS,
+    columns,
+)
+
+__all__ = [
+    "COLUMN_INDEX", "CONTROL_COLUMNS", "CONTROL_INDEX", "CONTROL_READ_COLUMNS", "RAW_ROW", "SIM_COLUMNS", "STREAM_FLUSH_S",
+    "TRACE_COLUMNS", "Recorder", "RowLog", "RunResult", "columns", "fill_control", "iter_rows", "load_record",
+    "merge_records", "read_rows", "result_from_trace", "trace_difference",
+]  # fmt: skip
 
 log = logging.getLogger(__name__)
-
-#: Every column of a trace, in ``trace.csv`` order.
-TRACE_COLUMNS = (
-    "t_s",
-    "roll_rad", "pitch_rad", "yaw_rad",
-    "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad",
-    "p_rad_s", "q_rad_s", "r_rad_s",
-    "north_m", "east_m", "alt_m", "vd_m_s",
-    "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s",
-    "motor1_cmd_rad_s", "motor2_cmd_rad_s", "motor3_cmd_rad_s", "motor4_cmd_rad_s",
-    "thrust_n",
-    "b_roll", "wc_roll", "z3_roll", "u_roll",
-    "b_pitch", "wc_pitch", "z3_pitch", "u_pitch",
-    "b_yaw", "wc_yaw", "z3_yaw", "u_yaw",
-    "dist_x_nm", "dist_y_nm", "dist_z_nm",
-)  # fmt: skip
-#: Columns the controller side produces (setpoint and controller output).
-CONTROL_COLUMNS = (
-    "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad", "thrust_n",
-    "b_roll", "wc_roll", "z3_roll", "u_roll",
-    "b_pitch", "wc_pitch", "z3_pitch", "u_pitch",
-    "b_yaw", "wc_yaw", "z3_yaw", "u_yaw",
-)  # fmt: skip
-#: Columns the simulator side produces (everything else, ``t_s`` included).
-SIM_COLUMNS = tuple(c for c in TRACE_COLUMNS if c not in CONTROL_COLUMNS)
-COLUMN_INDEX = {c: i for i, c in enumerate(TRACE_COLUMNS)}
-_CONTROL_IDX = np.array([COLUMN_INDEX[c] for c in CONTROL_COLUMNS])
 _NAN = math.nan
 
 
 #: Rows are streamed to disk (:class:`RowLog`) at least this often, wall time, s.
 STREAM_FLUSH_S = 0.25
-_ROWLOG_MAGIC = b"SITLROWS"
-_ROWLOG_HEADER = 16
-
-
-class RowLog:
-    """An append-only file of trace rows: a 16-byte header, then float64 rows.
-
-    Written as a run goes (:meth:`Recorder.stream_to`), read back with :func:`read_rows`,
-    which keeps every whole row a killed writer left (a torn last row is ignored).
-
-    Parameters
-    ----------
-    path : path
-        Created (or truncated) now.
-    n_columns : int
-    """
-
-    def __init__(self, path: str | os.PathLike[str], n_columns: int = len(TRACE_COLUMNS)) -> None:
-        self.path = Path(path)
-        self.n_columns = n_columns
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed by close()
-        self._f.write(_ROWLOG_MAGIC + int(n_columns).to_bytes(4, "little") + bytes(4))
-        self._f.flush()
-        self.rows_written = 0
-        self._failed = False
-
-    def append(self, rows: list[tuple] | np.ndarray) -> None:
-        """Append rows and hand them to the OS (never raises: a full disk is logged once)."""
-        if self._f.closed or len(rows) == 0:
-            return
-        try:
-            self._f.write(np.asarray(rows, dtype="<f8").tobytes())
-            self._f.flush()
-            self.rows_written += len(rows)
-        except (OSError, ValueError) as exc:
-            if not self._failed:
-                log.error("cannot write %s: %s", self.path, exc)
-            self._failed = True
-
-    def truncate(self) -> None:
-        """Forget every row written (the flight restarted)."""
-        if self._f.closed:
-            return
-        try:
-            self._f.flush()
-            self._f.truncate(_ROWLOG_HEADER)
-            self._f.seek(_ROWLOG_HEADER)
-            self.rows_written = 0
-        except OSError as exc:
-            log.error("cannot truncate %s: %s", self.path, exc)
-
-    def close(self) -> None:
-        """Close (idempotent)."""
-        if not self._f.closed:
-            try:
-                self._f.close()
-            except OSError as exc:
-                log.error("cannot close %s: %s", self.path, exc)
-
-
-def read_rows(path: str | Path, start_row: int = 0, columns: np.ndarray | None = None) -> np.ndarray:
-    """The whole rows of a :class:`RowLog` file from ``start_row`` on, shape (n, n_columns).
-
-    A missing or headerless file gives no rows; a torn last row is left out. The rows are
-    read straight into the returned array (no second copy). With ``columns`` (indices), only
-    those columns come back, shape (n, len(columns)) (see :func:`iter_rows`).
-    """
-    if columns is not None:
-        parts = list(iter_rows(path, columns, start_row))
-        return np.concatenate(parts) if len(parts) > 1 else parts[0] if parts else np.zeros((0, len(columns)))
-    p = Path(path)
-    try:
-        with open(p, "rb") as f:
-            ncol, n = _open_rows(f, start_row)
-            if ncol == 0:
-                return np.zeros((0, len(TRACE_COLUMNS)))
-            out = np.empty((n, ncol), dtype="<f8")
-            got = f.readinto(memoryview(out).cast("B")) if n else 0
-            return out[: got // (8 * ncol)]  # fewer if the file shrank meanwhile
-    except OSError:
-        return np.zeros((0, len(TRACE_COLUMNS)))
-
-
-def iter_rows(path: str | Path, columns: np.ndarray, start_row: int = 0, chunk_rows: int = 16384) -> Iterator[np.ndarray]:
-    """The rows of a :class:`RowLog` file from ``start_row`` on, ``columns`` only, a chunk at a time.
-
-    Yields arrays of shape (<= chunk_rows, len(columns)) (new arrays), so that a long flight's
-    file never sits in memory whole; nothing for a missing or headerless file.
-    """
-    cols = np.asarray(columns, dtype=np.intp)
-    try:
-        with open(Path(path), "rb") as f:
-            ncol, n = _open_rows(f, start_row)
-            if ncol == 0 or n == 0:
-                return
-            chunk = np.empty((min(n, chunk_rows), ncol), dtype="<f8")
-            done = 0
-            while done < n:
-                m = min(len(chunk), n - done)
-                got = f.readinto(memoryview(chunk[:m]).cast("B")) // (8 * ncol)
-                if got:
-                    yield chunk[:got, cols]
-                done += got
-                if got < m:
-                    return
-    except OSError:
-        return
-
-
-def _open_rows(f: BinaryIO, start_row: int) -> tuple[int, int]:
-    """Check a RowLog header and seek to ``start_row``: (columns, whole rows from there); (0, 0) if no RowLog."""
-    head = f.read(_ROWLOG_HEADER)
-    if len(head) < _ROWLOG_HEADER or head[:8] != _ROWLOG_MAGIC:
-        return 0, 0
-    ncol = int.from_bytes(head[8:12], "little")
-    if ncol <= 0:
-        return 0, 0
-    offset = _ROWLOG_HEADER + start_row * ncol * 8
-    n = max(0, os.fstat(f.fileno()).st_size - offset) // (8 * ncol)
-    f.seek(offset)
-    return ncol, n
-
-
 #: Fields of one recorded row as :class:`Recorder` packs it (the objects of a step laid end to
 #: end, no attribute read): the 25 of the VehicleState, the four rotor commands, the
 #: ControlOutput's thrust and u_roll, u_pitch, u_yaw, then b, wc and z3 per axis, then the
@@ -340,81 +204,10 @@ class Recorder:
         np.savez(path, rows=self.array(), report=np.array(json.dumps(doc, default=str)))
 
 
-def columns(rows: np.ndarray) -> dict[str, np.ndarray]:
-    """Rows of layout :data:`TRACE_COLUMNS` -> column name -> array."""
-    return {c: rows[:, i] for i, c in enumerate(TRACE_COLUMNS)}
-
-
 def load_record(path: str | Path) -> tuple[np.ndarray, dict]:
     """Read what :meth:`Recorder.save` wrote: (rows, report dict)."""
     with np.load(path) as data:
         return np.array(data["rows"]), json.loads(str(data["report"]))
-
-
-def merge_records(sim_rows: np.ndarray, control_rows: np.ndarray | None, dt_s: float) -> tuple[np.ndarray, int]:
-    """Join simulator rows with controller rows of the same control step.
-
-    Parameters
-    ----------
-    sim_rows, control_rows : ndarray, shape (n, len(TRACE_COLUMNS))
-        Rows of each side (the other side's columns NaN). For a step recorded twice on the
-        controller side, the last row counts.
-    dt_s : float
-        Control step, s (steps are ``round(t_s / dt_s)``, robust to MAVLink's us rounding).
-
-    Returns
-    -------
-    rows : ndarray
-        One row per simulator row, control columns filled where the controller has them.
-    missing : int
-        Simulator rows without a controller row (their control columns stay NaN).
-    """
-    rows = np.array(sim_rows, dtype=float, copy=True)
-    if control_rows is None or not len(control_rows):
-        return rows, rows.shape[0]
-    found = fill_control(rows, control_rows[:, 0], control_rows[:, _CONTROL_IDX], dt_s)
-    return rows, int(rows.shape[0] - found.sum())
-
-
-#: Columns of a controller row file that :func:`fill_control` needs: ``t_s``, then the control columns.
-CONTROL_READ_COLUMNS = np.concatenate(([COLUMN_INDEX["t_s"]], _CONTROL_IDX))
-
-
-def fill_control(rows: np.ndarray, control_t_s: np.ndarray, control_values: np.ndarray, dt_s: float) -> int:
-    """Fill the control columns of simulator ``rows`` in place from the controller's, step by step.
-
-    Parameters
-    ----------
-    rows : ndarray, shape (n, len(TRACE_COLUMNS))
-        Simulator rows (changed in place).
-    control_t_s : ndarray, shape (m,)
-        Time of each controller row, s.
-    control_values : ndarray, shape (m, len(CONTROL_COLUMNS))
-        The control columns of each controller row; of a step recorded twice, the last counts.
-    dt_s : float
-        Control step, s.
-
-    Returns
-    -------
-    ndarray of bool, shape (n,)
-        The simulator rows that got a controller row (the others stay as they were).
-        Controller rows given in pieces, in order, give the same rows as given at once.
-    """
-    n = rows.shape[0]
-    if n == 0 or len(control_t_s) == 0:
-        return np.zeros(n, dtype=bool)
-    k_sim = np.rint(rows[:, 0] / dt_s).astype(np.int64)
-    k_ctrl = np.rint(np.asarray(control_t_s) / dt_s).astype(np.int64)
-    # The last row of each step: the first of the reversed rows.
-    steps, first_rev = np.unique(k_ctrl[::-1], return_index=True)
-    last = len(k_ctrl) - 1 - first_rev
-    pos = np.minimum(np.searchsorted(steps, k_sim), len(steps) - 1)
-    found = steps[pos] == k_sim
-    at = np.flatnonzero(found)
-    src = last[pos[at]]
-    for j, c in enumerate(_CONTROL_IDX.tolist()):  # a column at a time: no (n, 16) temporary
-        rows[at, c] = control_values[src, j]
-    return found
 
 
 def trace_difference(

@@ -16,7 +16,7 @@ import pytest
 
 from sitl_bridge.output import envelope, write_trace_csv
 from sitl_bridge.results import (
-    _CONTROL_IDX,
+    CONTROL_INDEX,
     CONTROL_READ_COLUMNS,
     TRACE_COLUMNS,
     RowLog,
@@ -35,12 +35,12 @@ def _sides(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Simulator rows 0..n-1 and controller rows with gaps, repeats (a restart) and us jitter."""
     sim = rng.normal(size=(n, N_COL))
     sim[:, 0] = np.arange(n) * DT
-    sim[:, _CONTROL_IDX] = np.nan
+    sim[:, CONTROL_INDEX] = np.nan
     ks = np.concatenate([np.arange(0, n, 1), np.arange(n // 3, n // 2), rng.integers(0, n, 50)])
     ks = ks[(ks % 97) != 5]  # steps the controller never answered
     ctrl = np.full((len(ks), N_COL), np.nan)
     ctrl[:, 0] = ks * DT + rng.uniform(-4e-7, 4e-7, len(ks))  # MAVLink's us rounding
-    ctrl[:, _CONTROL_IDX] = rng.normal(size=(len(ks), len(_CONTROL_IDX)))
+    ctrl[:, CONTROL_INDEX] = rng.normal(size=(len(ks), len(CONTROL_INDEX)))
     return sim, ctrl
 
 
@@ -52,7 +52,7 @@ def _dict_merge(sim: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, int]:
     last = {int(k): i for i, k in enumerate(k_ctrl)}
     idx = np.array([last.get(int(k), -1) for k in k_sim])
     found = idx >= 0
-    rows[np.ix_(found, _CONTROL_IDX)] = ctrl[np.ix_(idx[found], _CONTROL_IDX)]
+    rows[np.ix_(found, CONTROL_INDEX)] = ctrl[np.ix_(idx[found], CONTROL_INDEX)]
     return rows, int((~found).sum())
 
 
@@ -85,7 +85,7 @@ def test_merge_of_nothing() -> None:
     rows, missing = merge_records(sim, None, DT)
     assert missing == 10 and np.array_equal(_bits(rows), _bits(sim))
     assert merge_records(sim[:0], None, DT)[1] == 0
-    assert not fill_control(sim.copy(), np.zeros(0), np.zeros((0, len(_CONTROL_IDX))), DT).any()
+    assert not fill_control(sim.copy(), np.zeros(0), np.zeros((0, len(CONTROL_INDEX))), DT).any()
 
 
 def test_read_rows_whole_columns_and_a_torn_tail(tmp_path) -> None:

@@ -1,0 +1,205 @@
+"""A run's rows on disk and their merge: :class:`RowLog` files, read back whole or in chunks,
+and the join of the simulator's rows with the controller's by control step.
+
+A RowLog is a 16-byte header (``SITLROWS``, the number of columns) and then little-endian
+float64 rows of :data:`~sitl_bridge.trace_schema.TRACE_COLUMNS`; a killed writer leaves every
+whole row readable (a torn last row is ignored).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from sitl_bridge.trace_schema import CONTROL_INDEX, TRACE_COLUMNS
+
+log = logging.getLogger(__name__)
+
+_ROWLOG_MAGIC = b"SITLROWS"
+_ROWLOG_HEADER = 16
+
+
+class RowLog:
+    """An append-only file of trace rows: a 16-byte header, then float64 rows.
+
+    Written as a run goes (:meth:`Recorder.stream_to`), read back with :func:`read_rows`,
+    which keeps every whole row a killed writer left (a torn last row is ignored).
+
+    Parameters
+    ----------
+    path : path
+        Created (or truncated) now.
+    n_columns : int
+    """
+
+    def __init__(self, path: str | os.PathLike[str], n_columns: int = len(TRACE_COLUMNS)) -> None:
+        self.path = Path(path)
+        self.n_columns = n_columns
+        self._f = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+        self._f.write(_ROWLOG_MAGIC + int(n_columns).to_bytes(4, "little") + bytes(4))
+        self._f.flush()
+        self.rows_written = 0
+        self._failed = False
+
+    def append(self, rows: list[tuple] | np.ndarray) -> None:
+        """Append rows and hand them to the OS (never raises: a full disk is logged once)."""
+        if self._f.closed or len(rows) == 0:
+            return
+        try:
+            self._f.write(np.asarray(rows, dtype="<f8").tobytes())
+            self._f.flush()
+            self.rows_written += len(rows)
+        except (OSError, ValueError) as exc:
+            if not self._failed:
+                log.error("cannot write %s: %s", self.path, exc)
+            self._failed = True
+
+    def truncate(self) -> None:
+        """Forget every row written (the flight restarted)."""
+        if self._f.closed:
+            return
+        try:
+            self._f.flush()
+            self._f.truncate(_ROWLOG_HEADER)
+            self._f.seek(_ROWLOG_HEADER)
+            self.rows_written = 0
+        except OSError as exc:
+            log.error("cannot truncate %s: %s", self.path, exc)
+
+    def close(self) -> None:
+        """Close (idempotent)."""
+        if not self._f.closed:
+            try:
+                self._f.close()
+            except OSError as exc:
+                log.error("cannot close %s: %s", self.path, exc)
+
+
+def read_rows(path: str | Path, start_row: int = 0, columns: np.ndarray | None = None) -> np.ndarray:
+    """The whole rows of a :class:`RowLog` file from ``start_row`` on, shape (n, n_columns).
+
+    A missing or headerless file gives no rows; a torn last row is left out. The rows are
+    read straight into the returned array (no second copy). With ``columns`` (indices), only
+    those columns come back, shape (n, len(columns)) (see :func:`iter_rows`).
+    """
+    if columns is not None:
+        parts = list(iter_rows(path, columns, start_row))
+        return np.concatenate(parts) if len(parts) > 1 else parts[0] if parts else np.zeros((0, len(columns)))
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            ncol, n = open_rows(f, start_row)
+            if ncol == 0:
+                return np.zeros((0, len(TRACE_COLUMNS)))
+            out = np.empty((n, ncol), dtype="<f8")
+            got = f.readinto(memoryview(out).cast("B")) if n else 0
+            return out[: got // (8 * ncol)]  # fewer if the file shrank meanwhile
+    except OSError:
+        return np.zeros((0, len(TRACE_COLUMNS)))
+
+
+def iter_rows(path: str | Path, columns: np.ndarray, start_row: int = 0, chunk_rows: int = 16384) -> Iterator[np.ndarray]:
+    """The rows of a :class:`RowLog` file from ``start_row`` on, ``columns`` only, a chunk at a time.
+
+    Yields arrays of shape (<= chunk_rows, len(columns)) (new arrays), so that a long flight's
+    file never sits in memory whole; nothing for a missing or headerless file.
+    """
+    cols = np.asarray(columns, dtype=np.intp)
+    try:
+        with open(Path(path), "rb") as f:
+            ncol, n = open_rows(f, start_row)
+            if ncol == 0 or n == 0:
+                return
+            chunk = np.empty((min(n, chunk_rows), ncol), dtype="<f8")
+            done = 0
+            while done < n:
+                m = min(len(chunk), n - done)
+                got = f.readinto(memoryview(chunk[:m]).cast("B")) // (8 * ncol)
+                if got:
+                    yield chunk[:got, cols]
+                done += got
+                if got < m:
+                    return
+    except OSError:
+        return
+
+
+def open_rows(f: BinaryIO, start_row: int) -> tuple[int, int]:
+    """Check a RowLog header and seek to ``start_row``: (columns, whole rows from there); (0, 0) if no RowLog."""
+    head = f.read(_ROWLOG_HEADER)
+    if len(head) < _ROWLOG_HEADER or head[:8] != _ROWLOG_MAGIC:
+        return 0, 0
+    ncol = int.from_bytes(head[8:12], "little")
+    if ncol <= 0:
+        return 0, 0
+    offset = _ROWLOG_HEADER + start_row * ncol * 8
+    n = max(0, os.fstat(f.fileno()).st_size - offset) // (8 * ncol)
+    f.seek(offset)
+    return ncol, n
+
+
+def merge_records(sim_rows: np.ndarray, control_rows: np.ndarray | None, dt_s: float) -> tuple[np.ndarray, int]:
+    """Join simulator rows with controller rows of the same control step.
+
+    Parameters
+    ----------
+    sim_rows, control_rows : ndarray, shape (n, len(TRACE_COLUMNS))
+        Rows of each side (the other side's columns NaN). For a step recorded twice on the
+        controller side, the last row counts.
+    dt_s : float
+        Control step, s (steps are ``round(t_s / dt_s)``, robust to MAVLink's us rounding).
+
+    Returns
+    -------
+    rows : ndarray
+        One row per simulator row, control columns filled where the controller has them.
+    missing : int
+        Simulator rows without a controller row (their control columns stay NaN).
+    """
+    rows = np.array(sim_rows, dtype=float, copy=True)
+    if control_rows is None or not len(control_rows):
+        return rows, rows.shape[0]
+    found = fill_control(rows, control_rows[:, 0], control_rows[:, CONTROL_INDEX], dt_s)
+    return rows, int(rows.shape[0] - found.sum())
+
+
+def fill_control(rows: np.ndarray, control_t_s: np.ndarray, control_values: np.ndarray, dt_s: float) -> int:
+    """Fill the control columns of simulator ``rows`` in place from the controller's, step by step.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (n, len(TRACE_COLUMNS))
+        Simulator rows (changed in place).
+    control_t_s : ndarray, shape (m,)
+        Time of each controller row, s.
+    control_values : ndarray, shape (m, len(CONTROL_COLUMNS))
+        The control columns of each controller row; of a step recorded twice, the last counts.
+    dt_s : float
+        Control step, s.
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+        The simulator rows that got a controller row (the others stay as they were).
+        Controller rows given in pieces, in order, give the same rows as given at once.
+    """
+    n = rows.shape[0]
+    if n == 0 or len(control_t_s) == 0:
+        return np.zeros(n, dtype=bool)
+    k_sim = np.rint(rows[:, 0] / dt_s).astype(np.int64)
+    k_ctrl = np.rint(np.asarray(control_t_s) / dt_s).astype(np.int64)
+    # The last row of each step: the first of the reversed rows.
+    steps, first_rev = np.unique(k_ctrl[::-1], return_index=True)
+    last = len(k_ctrl) - 1 - first_rev
+    pos = np.minimum(np.searchsorted(steps, k_sim), len(steps) - 1)
+    found = steps[pos] == k_sim
+    at = np.flatnonzero(found)
+    src = last[pos[at]]
+    for j, c in enumerate(CONTROL_INDEX.tolist()):  # a column at a time: no (n, 16) temporary
+        rows[at, c] = control_values[src, j]
+    return found
