@@ -20,6 +20,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parents[1] / "sitl_bridge"
 
 # Known cycles, as the sorted tuple of the modules in one strongly connected component.
@@ -208,20 +210,17 @@ def test_the_cycle_finder_finds_cycles() -> None:
     assert _cycles({"a": {"b"}, "b": set()}) == []
 
 
-def test_no_import_cycle_between_modules() -> None:
-    found = set(_cycles(GRAPH))
-    new = found - ALLOWED_CYCLES
-    assert not new, "import cycles: " + "; ".join(" <-> ".join(c) for c in sorted(new))
-    stale = ALLOWED_CYCLES - found
-    assert not stale, f"allowed cycles that no longer happen (remove them from ALLOWED_CYCLES): {sorted(stale)}"
-
-
-def test_no_import_cycle_between_packages() -> None:
-    found = set(_cycles(PACKAGE_GRAPH))
-    new = found - ALLOWED_PACKAGE_CYCLES
-    assert not new, "import cycles between packages: " + "; ".join(" <-> ".join(c) for c in sorted(new))
-    stale = ALLOWED_PACKAGE_CYCLES - found
-    assert not stale, f"allowed package cycles that no longer happen (remove them): {sorted(stale)}"
+@pytest.mark.parametrize(
+    ("graph", "allowed", "what"),
+    [(GRAPH, ALLOWED_CYCLES, "modules"), (PACKAGE_GRAPH, ALLOWED_PACKAGE_CYCLES, "packages")],
+    ids=["modules", "packages"],
+)
+def test_no_import_cycle(graph, allowed, what) -> None:
+    found = set(_cycles(graph))
+    new = found - allowed
+    assert not new, f"import cycles between {what}: " + "; ".join(" <-> ".join(c) for c in sorted(new))
+    stale = allowed - found
+    assert not stale, f"allowed cycles between {what} that no longer happen (remove them from the list): {sorted(stale)}"
 
 
 def test_no_private_name_imported_across_modules() -> None:
