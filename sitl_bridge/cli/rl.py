@@ -57,7 +57,9 @@ def cmd_card(args: argparse.Namespace) -> int:
     best = tuple(args.best) if args.best else tuple(stated.get("best", ()) or (spec.best or ()))
     if len(best) != 2:
         raise UsageError(f"{path}: no best constant: give --best B WC (or [adrc_best] in the campaign)")
-    runs = args.runs or spec.runs
+    runs = spec.runs if args.runs is None else args.runs
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     slice_runs = args.slice if args.slice is not None else min(runs, stated.get("slice", {}).get("runs", SLICE_RUNS))
     if not 1 <= runs <= 100_000 or not 0 <= slice_runs <= runs:
         raise UsageError(f"--runs must be in 1..100000 and --slice in 0..runs, got {runs} and {slice_runs}")

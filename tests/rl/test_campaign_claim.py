@@ -88,3 +88,21 @@ def test_card_command_writes_the_claim_of_the_first_runs(tmp_path, capsys):
     assert got["paper_beats"] == c["paper_beats"]
     assert main(["card", "--runs", "2", "--check"]) == 2  # --check needs the card's run count
     assert "--check needs the card's 200 runs" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--runs", "0"], "--runs must be in 1..100000"),
+        (["--runs", "2", "--slice", "3"], "--slice in 0..runs, got 2 and 3"),
+        (["--jobs", "0"], "--jobs must be >= 1"),
+        (["--policy", "no-such-policy"], "no-such-policy not found"),
+        (["--campaign", "nowhere.toml"], "nowhere.toml: cannot read campaign file"),
+    ],
+)
+def test_card_command_bad_input_is_one_line_exit_2(argv, needle, capsys, tmp_path):
+    from sitl_bridge.cli import main
+
+    assert main(["card", *argv]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err
