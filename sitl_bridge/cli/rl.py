@@ -91,8 +91,51 @@ def cmd_card(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_best_constant(args: argparse.Namespace) -> int:
+    """Grid search of the best constant ADRC (b, w_c) on the first runs of a (validation) campaign."""
+    from sitl_bridge.evaluation.campaign import load_campaign
+    from sitl_bridge.evaluation.campaign_search import search_on_campaign
+    from sitl_bridge.evaluation.executors import make_executor
+    from sitl_bridge.evaluation.search import GridSpec
+    from sitl_bridge.output import check_writable, json_safe
+    from sitl_bridge.paths import scenarios_dir
+
+    path = Path(args.campaign)
+    if not path.is_file() and (scenarios_dir() / path).is_file():
+        path = scenarios_dir() / path
+    spec = load_campaign(path)
+    runs = spec.runs if args.runs is None else args.runs
+    if not 1 <= runs <= spec.runs:
+        raise UsageError(f"--runs must be in 1..{spec.runs} (the campaign's runs), got {runs}")
+    n_b, n_wc = args.grid
+    if not (1 <= n_b <= 50 and 1 <= n_wc <= 50):
+        raise UsageError(f"--grid must be two counts in 1..50, got {n_b} {n_wc}")
+    for flag, (lo, hi) in (("--b-bounds", args.b_bounds), ("--wc-bounds", args.wc_bounds)):
+        if not (0.0 < lo <= hi < 1e4):
+            raise UsageError(f"{flag} must satisfy 0 < low <= high, got {lo:g} {hi:g}")
+    if args.out and Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out}: is a folder (give a file name, e.g. search.json)")
+    if args.out:
+        check_writable(Path(args.out).parent)
+    grid = GridSpec(tuple(args.b_bounds), tuple(args.wc_bounds), n_b, n_wc, not args.no_refine)
+    executor = make_executor("local", args.jobs)
+    try:
+        res = search_on_campaign(spec, grid, runs, executor)
+    finally:
+        executor.close()
+    print(f"best constant on the first {runs} runs of {spec.name} (seed {spec.seed}): b = {res['best'][0]:g}, "
+          f"w_c = {res['best'][1]:g} rad/s (score {res['score']:.5f}: mean log(ITAE, ITSE, IAE))")  # fmt: skip
+    for p in res["points"][: args.top]:
+        print(f"  b {p['b']:6.3g}  w_c {p['wc']:6.3g}  score {p['score']:.5f}  median ITAE {p['median_itae']:.4g}  "
+              f"ITSE {p['median_itse']:.4g}  IAE {p['median_iae']:.4g}  diverged {p['diverged']}")  # fmt: skip
+    if args.out:
+        Path(args.out).write_text(json.dumps(json_safe(res), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.out}")
+    return 0
+
+
 def register(sub) -> None:
-    """Register ``train`` and ``card`` on the top-level subparsers."""
+    """Register ``train``, ``card`` and ``best-constant`` on the top-level subparsers."""
     t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
     t.add_argument("--config", default=None, help="TOML training configuration (unknown keys rejected)")
     t.add_argument("--timesteps", type=int, default=None, help="agent steps (default from the config: 30000)")
@@ -112,3 +155,15 @@ def register(sub) -> None:
     c.add_argument("--out", default=None, help="write the claim as JSON here (card.json's campaign_claim layout)")
     c.add_argument("--check", action="store_true", help="compare with the card's figures; exit 1 if any differs")
     c.set_defaults(func=cmd_card)
+
+    b = sub.add_parser("best-constant", help="grid search of the best constant ADRC (b, w_c) on a campaign's first runs")
+    b.add_argument("campaign", help="campaign file (a validation campaign, never the test one)")
+    b.add_argument("--runs", type=int, default=None, help="first runs flown per point (default: all)")
+    b.add_argument("--grid", type=int, nargs=2, metavar=("N_B", "N_WC"), default=(5, 6), help="coarse grid (default 5 6)")
+    b.add_argument("--no-refine", action="store_true", help="no 3 x 3 refinement around the best coarse point")
+    b.add_argument("--b-bounds", type=float, nargs=2, default=(12.0, 20.0), help="b range, (rad/s^2)/N (the policy's)")
+    b.add_argument("--wc-bounds", type=float, nargs=2, default=(20.0, 45.0), help="w_c range, rad/s (the policy's)")
+    b.add_argument("--jobs", type=int, default=1, help="worker processes")
+    b.add_argument("--top", type=int, default=10, help="points printed")
+    b.add_argument("--out", default=None, help="write every point as JSON here")
+    b.set_defaults(func=cmd_best_constant)

@@ -106,3 +106,33 @@ def test_card_command_bad_input_is_one_line_exit_2(argv, needle, capsys, tmp_pat
     assert main(["card", *argv]) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--runs", "0"], "--runs must be in 1..100"),
+        (["--grid", "0", "3"], "--grid must be two counts in 1..50"),
+        (["--b-bounds", "20", "12"], "--b-bounds must satisfy 0 < low <= high"),
+        (["--jobs", "0"], "--jobs must be >= 1"),
+    ],
+)
+def test_best_constant_bad_input_is_one_line_exit_2(argv, needle, capsys):
+    from sitl_bridge.cli import main
+
+    assert main(["best-constant", "campaigns/validation.toml", *argv]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_best_constant_ranks_the_grid_by_the_campaign_score(tmp_path, capsys):
+    from sitl_bridge.cli import main
+
+    out = tmp_path / "search.json"
+    argv = ["best-constant", "campaigns/validation.toml", "--runs", "1", "--grid", "1", "2", "--no-refine"]
+    assert main([*argv, "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    pts = doc["points"]
+    assert [(p["b"], p["wc"]) for p in pts] == [(16.0, 45.0), (16.0, 20.0)]  # middle b, both ends of w_c
+    assert pts[0]["score"] < pts[1]["score"] and doc["best"] == [16.0, 45.0] and doc["runs"] == 1
+    assert "b = 16, w_c = 45 rad/s" in capsys.readouterr().out
