@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl_bridge.rl.env import EnvConfig
+from sitl_bridge.rl.env import OBSERVATIONS, REWARDS, EnvConfig
 from sitl_bridge.schema import SchemaError, Table, check_shape, dataclass_from_table, read_toml
 
 PAPER_SCENARIOS = ("paper-step", "paper-gust", "paper-sweep")
@@ -99,8 +99,11 @@ def _in(lo: float, hi: float):
     return lambda v: lo <= v <= hi
 
 
-#: Ranges of TrainConfig's numeric fields: (predicate, message).
+#: Ranges and choices of TrainConfig's fields: (predicate, message).
 RANGES = {
+    "algo": (lambda v: v in ("ddpg", "td3"), "must be 'ddpg' or 'td3'"),
+    "noise": (lambda v: v in ("normal", "ou"), "must be 'normal' or 'ou'"),
+    "select": (lambda v: v in ("best", "last"), "must be 'best' or 'last'"),
     "timesteps": (_in(1, 10**9), "must be in 1..1e9"),
     "seed": (_in(0, 2**32 - 1), "must be in 0..2^32-1"),
     "net_arch": (lambda v: 0 < len(v) <= 16 and all(isinstance(x, int) and 1 <= x <= 4096 for x in v),
@@ -118,8 +121,11 @@ RANGES = {
     "eval_every": (_in(0, 10**9), "must be in 0..1e9"),
     "torch_threads": (_in(1, 256), "must be in 1..256"),
 }  # fmt: skip
-#: Ranges of the ``[env]`` table's numeric fields (EnvConfig checks its own consistency).
+#: Ranges and choices of the ``[env]`` table's fields (EnvConfig checks its own consistency too).
 ENV_RANGES = {
+    "axis": (lambda v: v in (-1, 0, 1), "must be 0 (roll), 1 (pitch) or -1 (either, per episode)"),
+    "observation": (lambda v: v in OBSERVATIONS, f"must be one of {', '.join(OBSERVATIONS)}"),
+    "reward": (lambda v: v in REWARDS, f"must be one of {', '.join(REWARDS)}"),
     "episode_s": (lambda v: 0.0 < v <= 3600.0, "must be in (0, 3600] s"),
     "action_repeat": (_in(1, 10_000), "must be in 1..10000"),
     "reward_scale": (lambda v: 0.0 < v <= 1e6, "must be in (0, 1e6]"),
