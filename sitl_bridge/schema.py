@@ -324,6 +324,8 @@ def _tuple_value(table: Table, key: str, ref: tuple, check: Callable | None, msg
     for i, x in enumerate(v):
         kind = _item_kind(x)
         if isinstance(x, list):
+            if want == "array" and len(x) != len(ref[0]):
+                raise table.err(key, f"item {i} must be an array of {len(ref[0])} numbers, got {short(x)}")
             if not all(is_real(y) for y in x):
                 raise table.err(key, f"item {i} must be an array of numbers, got {short(x)}")
             if not all(is_number(y) for y in x):

@@ -142,3 +142,25 @@ def test_dataclass_from_table_types_come_from_the_defaults():
         with pytest.raises(SchemaError) as exc:
             load(data)
         assert needle in str(exc.value), (data, str(exc.value))
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('algo = "ppo"', "algo: must be 'ddpg' or 'td3' (got 'ppo')"),
+        ("gamma = 1.5", "gamma: must be in 0..1 (got 1.5)"),
+        ("timesteps = 0", "timesteps: must be in 1..1e9 (got 0)"),
+        ("net_arch = [64, 0]", "net_arch: must be 1..16 layer widths in 1..4096"),
+        ("[env]\naxis = 5", "env.axis: must be 0 (roll), 1 (pitch) or -1"),
+        ('[env]\nobservation = "all"', "env.observation: must be one of command_error"),
+        ("[env]\nsweep_probability = 2.0", "env.sweep_probability: must be in 0..1 (got 2.0)"),
+        ("[env]\nb_bounds = [20.0, 12.0]", "env: b_bounds must satisfy 0 < low <= high"),  # EnvConfig's own check
+        ("[env]\npayloads = [[1.0]]\n", "env.payloads: item 0 must be an array of 2 numbers, got [1.0]"),
+    ],
+)
+def test_training_ranges_and_choices_name_the_key(tmp_path, text, needle):
+    f = tmp_path / "t.toml"
+    f.write_text(text + "\n")
+    with pytest.raises(TrainConfigError) as exc:
+        load_train_config(f)
+    assert str(exc.value).startswith(f"{f}: ") and needle in str(exc.value), str(exc.value)
