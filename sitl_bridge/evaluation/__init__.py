@@ -9,8 +9,11 @@ Modules, each owning one thing:
   or on Ray; results are keyed by task, so the numbers never depend on the executor;
 * :mod:`.search` -- the grid search of the best constant ADRC (b, w_c);
 * :mod:`.suite` -- the paper suite (matrix, search, results.json);
+* :mod:`.paper` -- the paper's published numbers (Tables 2-4);
 * :mod:`.report` -- the suite's report.md (paper numbers beside ours) and figures;
-* :mod:`.campaign` -- campaign files, seeded sampling of scenarios, runs.csv, resume, export;
+* :mod:`.campaign_spec` -- campaign files, their distributions and each run's seeded draws;
+* :mod:`.campaign` -- the scenario of each run, runs.csv, resume, export;
+* :mod:`.campaign_search` -- the best constant ADRC on a campaign's runs, paired median changes;
 * :mod:`.stats` -- percentiles and paired differences with bootstrap confidence intervals;
 * :mod:`.campaign_report` -- the campaign's summary.md, stats.json and plots.
 
