@@ -17,7 +17,7 @@ from collections.abc import Callable
 from sitl_bridge.core.estimator import AttitudeEstimator
 from sitl_bridge.core.frames import euler_to_quat
 from sitl_bridge.core.types import VehicleState
-from sitl_bridge.realism import RealismConfig
+from sitl_bridge.sim.realism import RealismConfig
 from sitl_bridge.transport.codec import controller_view, quantize_state
 
 View = tuple[float, float, float, float, float, float, float, float]

@@ -48,7 +48,7 @@ def test_no_realism_table_is_the_ideal_vehicle_and_an_empty_one_too() -> None:
         ({"estimator": {}}, "realism.estimator: needs [realism.imu]"),
         ({"battery": {}}, "realism.battery: needs [realism.actuators]"),
         ({"delay_steps": 1000}, "realism.delay_steps: must be in 0..100"),
-        ({"delay_steps": 1.5}, "realism.delay_steps: expected an integer"),
+        ({"delay_steps": 1.5}, "realism.delay_steps: expected int, got float 1.5"),
         ({"actuators": {"tau_up_s": float("nan")}}, "realism.actuators.tau_up_s: must be finite"),
         ({"actuators": {"esc_protocol": "oneshot"}}, "realism.actuators:"),
         ({"event": [{"t_s": 1.0, "kind": "explode"}]}, "realism.event[0].kind: must be one of"),

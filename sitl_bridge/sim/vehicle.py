@@ -2,7 +2,7 @@
 
 :func:`plant_step` builds the one per-step plant function of a scenario, used by the
 in-process loop and the simulator process alike: disturbance torque of the step, then, with
-the scenario's realism (:mod:`sitl_bridge.realism`) on,
+the scenario's realism (:mod:`sitl_bridge.sim.realism`) on,
 
 1. the delay: the commands computed ``delay_steps`` control steps ago are applied
    (computation plus transport; before the first commands arrive the rotors hold their
@@ -29,7 +29,7 @@ from collections.abc import Callable
 import numpy as np
 
 from sitl_bridge.core.types import VehicleState
-from sitl_bridge.realism import RealismConfig
+from sitl_bridge.sim.realism import RealismConfig
 from sitl_bridge.sim.actuators import Actuators
 from sitl_bridge.sim.fdm import QuadrotorFDM
 from sitl_bridge.sim.imu import ImuModel
