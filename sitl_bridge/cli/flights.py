@@ -121,9 +121,18 @@ def cmd_identify(args: argparse.Namespace) -> int:
             print(f"{axis}: b = {r['b']:.4g} per {r.get('b_unit', '')}, R^2 {r['r2']:.3f}, delay {r['delay_s'] * 1e3:.1f} ms, "
                   f"tau {r['tau_s'] * 1e3:.1f} ms")  # fmt: skip
         else:
-            print(f"{axis}: not identifiable: {r.get('reason', '')}")
+            print(f"{axis}: {_refusal(r)}")
     print(f"wrote {out} and {out.with_suffix('.toml')}")
+    refused = [axis for axis, r in data.items() if not r.get("identifiable")]
+    if refused:  # identify_log raised when none was identified (or with --strict): some were
+        log.warning("%s not identifiable; the files hold the other axes (--strict makes this exit 2)", ", ".join(refused))
     return 0
+
+
+def _refusal(r: dict) -> str:
+    """An axis's refusal, said once: ``not identifiable: <why>``."""
+    reason = str(r.get("reason", "")).strip()
+    return reason if reason.startswith("not identifiable") else f"not identifiable: {reason}"
 
 
 def _add_window(p: argparse.ArgumentParser) -> None:
@@ -142,19 +151,20 @@ def register(subparsers) -> None:
     p.add_argument("log", help="PX4 .ulg, ArduPilot .bin or MAVLink .tlog")
     p.set_defaults(func=cmd_log_info)
     p = sub.add_parser("to-scenario", help="a segment's setpoints as a scenario file (+ side CSV)")
-    p.add_argument("log")
+    p.add_argument("log", help="PX4 .ulg, ArduPilot .bin or MAVLink .tlog")
     _add_window(p)
     p.add_argument("--out", required=True, help="scenario file to write, e.g. scenarios/NAME.toml")
     p.add_argument("--name", default=None, help="scenario name (default replay-<log>-<segment>)")
     p.set_defaults(func=cmd_to_scenario)
 
     p = subparsers.add_parser("replay", help="fly a recorded flight's setpoints with our controllers and compare")
-    p.add_argument("log")
+    p.add_argument("log", help="PX4 .ulg, ArduPilot .bin or MAVLink .tlog")
     _add_window(p)
     p.add_argument("--controller", action="append", default=None,
                    help="controller to fly (repeatable; default ddpg-adrc when a policy exists, adrc, pid)")  # fmt: skip
     p.add_argument("--policy", default=None, help="policy folder for ddpg-adrc")
-    p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess")
+    p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess",
+                   help="inprocess (default) or mavlink: through the SITL processes in lockstep, the same numbers")  # fmt: skip
     options.add_override(p)
     options.add_out(p, "runs/replay-<log>")
     p.set_defaults(func=cmd_replay)

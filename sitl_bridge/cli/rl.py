@@ -34,10 +34,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     """Register ``train`` on the top-level subparsers."""
     t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
-    t.add_argument("--config", default=None, help="TOML training configuration (unknown keys rejected)")
+    t.add_argument("--config", default=None,
+                   help="TOML training configuration (unknown keys rejected; paths in it are relative to it)")  # fmt: skip
     t.add_argument("--timesteps", type=int, default=None, help="agent steps (default from the config: 30000)")
-    t.add_argument("--seed", type=int, default=None)
-    t.add_argument("--algo", choices=("ddpg", "td3"), default=None)
+    t.add_argument("--seed", type=int, default=None,
+                   help="seed of the agent, the environment and the evaluation (default from the config: 0)")  # fmt: skip
+    t.add_argument("--algo", choices=("ddpg", "td3"), default=None,
+                   help="SB3 algorithm: ddpg or td3 (default from the config: ddpg)")  # fmt: skip
     t.add_argument("--out", default=None, help="policy folder (default policies/<algo>-adrc-s<seed>)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)

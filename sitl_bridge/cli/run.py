@@ -41,5 +41,7 @@ def register(subparsers) -> None:
     options.add_controller(p)
     options.add_override(p)
     options.add_out(p, "runs/<scenario>-<controller>")
-    p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess")
+    p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess",
+                   help="inprocess (default) or mavlink: simulator and autopilot as two processes in lockstep over UDP, "
+                        "the same trace")  # fmt: skip
     p.set_defaults(func=cmd_run)

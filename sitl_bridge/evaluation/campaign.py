@@ -327,6 +327,9 @@ def campaign_from_dict(data: dict, src: str = "<memory>") -> CampaignSpec:
     runs = top.get("runs", int, check=lambda v: 1 <= v <= MAX_RUNS, msg=f"must be in 1..{MAX_RUNS}")
     seed = top.get("seed", int, 0, lambda v: 0 <= v < 2**63, "must be in 0..2^63-1")
     base = top.get("base", str, "paper-step")
+    beside = Path(src).parent / base  # a path inside a file is relative to that file
+    if src != "<memory>" and base.endswith(".toml") and not Path(base).is_absolute() and beside.is_file():
+        base = str(beside.resolve())
     try:
         resolve_scenario_path(base)
     except ScenarioError as exc:

@@ -226,7 +226,11 @@ def run_suite(
     centre = best_point(scores)
     fine = [p for p in grid.fine(centre) if p not in grid_out]
     if spec.refine:
-        total = len(tasks) + len(fine) * len(scenarios)
+        # the total stays what the bar showed from the start: the refinement points that fall
+        # outside the bounds or on the coarse grid count as done now (at most 8 per scenario)
+        done[0] += n_fine - len(fine) * len(scenarios)
+        if progress is not None:
+            progress(done[0], total)
         ftasks = point_tasks(fine, "fine")
         fres = run_all(executor, fly, ftasks, tick)
         fby = {t.task_id: r for t, r in zip(ftasks, fres)}

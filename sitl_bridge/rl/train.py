@@ -157,6 +157,21 @@ def _convert(defaults, data: dict, where: str):
         raise TrainConfigError(f"{where}: {exc}") from None
 
 
+def _paths_relative_to(cfg: TrainConfig, path: Path) -> TrainConfig:
+    """``[env] campaign`` of the file at ``path``, relative to that file's folder (as an absolute path).
+
+    A value that names no file there keeps its old lookup (the working directory, then the
+    shipped ``scenarios/``), so older configs that wrote paths from the checkout root still load.
+    """
+    campaign = cfg.env.campaign
+    if not campaign or Path(campaign).is_absolute():
+        return cfg
+    beside = (path.parent / campaign).resolve()
+    if not beside.is_file():
+        return cfg
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, campaign=str(beside)))
+
+
 def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
     """TrainConfig from a TOML file (None: defaults), then keyword overrides (None ignored)."""
     cfg = TrainConfig()
@@ -169,6 +184,7 @@ def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
         except tomllib.TOMLDecodeError as exc:
             raise TrainConfigError(f"{p}: invalid TOML: {exc}") from None
         cfg = _convert(TrainConfig(), data, str(p))
+        cfg = _paths_relative_to(cfg, p)
     kw = {k: v for k, v in overrides.items() if v is not None}
     try:
         return dataclasses.replace(cfg, **kw) if kw else cfg

@@ -93,3 +93,15 @@ def test_bad_executor_and_jobs_are_usage_errors(capsys):
         make_executor("local", 1, "auto")
     assert main(["evaluate", "--jobs", "0"]) == 2
     assert re.search(r"--jobs must be >= 1", capsys.readouterr().err)
+
+
+def test_progress_total_never_changes_during_a_run():
+    # a 2 x 2 coarse grid has its best point on a corner: fewer than 8 refinement points exist
+    spec = SuiteSpec("progress", scenarios=("paper-step",), mpc_b=(12.0,), adrc_b=(12.0,), grid_b=2, grid_wc=2,
+                     refine=True, duration_s=0.3)  # fmt: skip
+    seen: list[tuple[int, int]] = []
+    run_suite(spec, LocalExecutor(1), None, lambda done, total: seen.append((done, total)))
+    totals = {t for _, t in seen}
+    assert len(totals) == 1, totals
+    dones = [d for d, _ in seen]
+    assert dones == sorted(dones) and dones[-1] == totals.pop()

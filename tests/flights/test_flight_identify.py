@@ -131,3 +131,27 @@ def test_savgol_derivative_of_a_parabola_is_exact() -> None:
 @pytest.mark.parametrize("name", ALL_LOGS)
 def test_identify_never_raises_anything_else(flight, name) -> None:
     identify_flight(flight(name), ("pitch",))
+
+
+def _identify_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sitl_bridge", "identify", *args], capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+
+
+def test_identify_cli_exit_status_and_one_refusal_each(paper_step_trace, tmp_path) -> None:
+    # pitch identified, roll not: the files hold pitch, exit 0 with a warning naming roll
+    out = tmp_path / "some.json"
+    r = _identify_cli(str(paper_step_trace), "--axis", "roll", "--axis", "pitch", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "roll: not identifiable: " in r.stdout and "not identifiable: not identifiable" not in r.stdout + r.stderr
+    assert "WARNING" in r.stderr and "roll not identifiable" in r.stderr
+    assert json.loads(out.read_text())["pitch"]["identifiable"] is True
+    # --strict: any refused axis is exit 2, the files still written
+    r = _identify_cli(str(paper_step_trace), "--axis", "roll", "--axis", "pitch", "--out", str(tmp_path / "s.json"),
+                      "--strict")  # fmt: skip
+    err = [line for line in r.stderr.splitlines() if line.startswith("sitl-bridge: error")]
+    assert r.returncode == 2 and len(err) == 1 and err[0].count("not identifiable") == 1 and "Traceback" not in r.stderr
+    assert (tmp_path / "s.json").is_file()
+    # none identified: exit 2 without --strict
+    r = _identify_cli(str(paper_step_trace), "--axis", "roll", "--out", str(tmp_path / "r.json"))
+    assert r.returncode == 2 and "not identifiable: not identifiable" not in r.stderr
