@@ -77,14 +77,32 @@ def _replace_atomically(path: Path, write: Callable[[Path], None]) -> None:
 _CSV_CHUNK_ROWS = 8192
 
 
-def write_trace_csv(result: RunResult, path: Path) -> None:
-    """One row per control step, columns :data:`sitl_bridge.results.TRACE_COLUMNS` (replaced atomically).
+def trace_every(control_rate_hz: int, trace_hz: float | None) -> int:
+    """Control steps per ``trace.csv`` row for a trace rate of ``trace_hz`` (None: every step).
 
-    Every value is ``repr`` of its float (the shortest text that reads back to the same
-    double); lines end in CRLF, as ``csv.writer`` writes them. Formatted a block of rows at a
-    time (Python floats of one block only: a long flight's trace is not held twice).
+    Raises
+    ------
+    UsageError
+        ``trace_hz`` above the control rate or not dividing it (the rows would not be evenly spaced).
     """
-    cols = [result.trace[c] for c in TRACE_COLUMNS]
+    if trace_hz is None:
+        return 1
+    every = control_rate_hz / trace_hz
+    if trace_hz > control_rate_hz or abs(every - round(every)) > 1e-9:
+        raise UsageError(f"--trace-hz {trace_hz:g}: must divide the control rate, {control_rate_hz} Hz "
+                         f"(e.g. {control_rate_hz}, {control_rate_hz // 10}, {control_rate_hz // 20})")  # fmt: skip
+    return int(round(every))
+
+
+def write_trace_csv(result: RunResult, path: Path, every: int = 1) -> None:
+    """One row per control step (or per ``every`` steps), columns :data:`sitl_bridge.results.TRACE_COLUMNS`.
+
+    Replaced atomically. Every value is ``repr`` of its float (the shortest text that reads
+    back to the same double); lines end in CRLF, as ``csv.writer`` writes them. Formatted a
+    block of rows at a time (Python floats of one block only: a long flight's trace is not
+    held twice). With ``every`` > 1 the rows of steps 0, every, 2 every, ... are written.
+    """
+    cols = [result.trace[c][::every] for c in TRACE_COLUMNS]
     n = len(cols[0]) if cols else 0
 
     def write(p: Path) -> None:
@@ -117,10 +135,19 @@ class LiveTrace:
         Control step, s.
     lag_s : float
         Write simulator rows without their controller columns once they are this old, s.
+    every : int
+        Write the rows of every ``every``-th control step only (steps 0, every, ...): a lower
+        trace rate for long flights (:func:`trace_every`).
     """
 
     def __init__(
-        self, path: Path, sim_rows: Path, controller_rows: Callable[[], list[Path]], dt_s: float, lag_s: float = 1.0
+        self,
+        path: Path,
+        sim_rows: Path,
+        controller_rows: Callable[[], list[Path]],
+        dt_s: float,
+        lag_s: float = 1.0,
+        every: int = 1,
     ) -> None:
         self.path = Path(path)
         self.sim_rows = sim_rows
@@ -132,7 +159,9 @@ class LiveTrace:
         self._pending = np.zeros((0, len(TRACE_COLUMNS)))
         self._ctrl: dict[int, np.ndarray] = {}
         self._max_ctrl_k = -1
+        self.every = max(1, int(every))
         self.rows_written = 0
+        self.steps_done = 0
         self._f = self.path.open("w", newline="")
         self._f.write(",".join(TRACE_COLUMNS) + "\n")
         self._f.flush()
@@ -167,13 +196,16 @@ class LiveTrace:
         part, ks_part = pending[:n], ks[:n]
         ctrl = [self._ctrl[k] for k in ks_part.tolist() if k in self._ctrl]
         merged, _ = merge_records(part, np.array(ctrl) if ctrl else None, self.dt_s)
+        if self.every > 1:
+            merged = merged[ks_part % self.every == 0]
         np.savetxt(self._f, merged, delimiter=",", fmt="%.17g")
         self._f.flush()
         last_k = int(ks_part[-1])
         for k in [k for k in self._ctrl if k <= last_k]:
             del self._ctrl[k]
         self._pending = pending[n:]
-        self.rows_written += n
+        self.rows_written += len(merged)
+        self.steps_done += n
         return n
 
     def close(self) -> None:
@@ -215,6 +247,11 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = PLOT_MAX_POINTS) ->
     return t[idx], y[idx]
 
 
+def _b_unit(axis: str) -> str:
+    """The unit of an axis's b: roll and pitch u is a differential force (N), yaw u a torque."""
+    return "(rad/s^2)/(N m)" if axis == "yaw" else "(rad/s^2)/N"
+
+
 def plot_response(result: RunResult, path: Path) -> None:
     """Command and response per commanded axis (paper Fig. 6a) and the gains (Fig. 6b).
 
@@ -244,11 +281,12 @@ def plot_response(result: RunResult, path: Path) -> None:
         a = AXES[i]
         if np.isfinite(tr[f"wc_{a}"]).any():
             g.plot(*envelope(t, tr[f"wc_{a}"]), lw=1.2, label=f"w_c {a} (rad/s)")
-            gr.plot(*envelope(t, tr[f"b_{a}"]), lw=1.2, ls=":", label=f"b {a}")
+            gr.plot(*envelope(t, tr[f"b_{a}"]), lw=1.2, ls=":", label=f"b {a} ({_b_unit(a)})")
             shown = True
     if shown:
         g.set_ylabel("w_c (rad/s)")
-        gr.set_ylabel("b")
+        gr.set_ylabel("b ((rad/s^2)/N; yaw (rad/s^2)/(N m))" if 2 in axes_idx and len(axes_idx) > 1 else
+                      f"b ({_b_unit(AXES[axes_idx[0]])})")  # fmt: skip
         g.legend(loc="upper left", fontsize=8)
         gr.legend(loc="upper right", fontsize=8)
     else:
@@ -264,14 +302,33 @@ def plot_response(result: RunResult, path: Path) -> None:
     plt.close(fig)
 
 
-def write_run(result: RunResult, out_dir: Path, plot: bool = True) -> dict:
-    """Write summary.json, trace.csv and (optionally) response.png into ``out_dir`` (each atomically)."""
+def write_run(result: RunResult, out_dir: Path, plot: bool = True, trace: bool = True, every: int = 1) -> dict:
+    """Write summary.json, trace.csv and (optionally) response.png into ``out_dir`` (each atomically).
+
+    Parameters
+    ----------
+    result : RunResult
+    out_dir : Path
+    plot : bool
+        Write response.png.
+    trace : bool
+        Write trace.csv (False: it is already there, written as the flight went).
+    every : int
+        trace.csv holds every ``every``-th control step (:func:`trace_every`); the summary's
+        figures always come from every step.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = result.summary()
+    if every > 1:
+        summary["trace_rate_hz"] = summary["control_rate_hz"] / every
+    if result.extra.get("setpoints") == "gcs":
+        # no scenario command was flown: a reward (eqs. 9-11, a training episode's score) means nothing
+        summary["paper_metrics"].pop("reward", None)
     text = json.dumps(json_safe(summary), indent=2) + "\n"
     _replace_atomically(out_dir / "summary.json", lambda p: p.write_text(text))
-    write_trace_csv(result, out_dir / "trace.csv")
+    if trace:
+        write_trace_csv(result, out_dir / "trace.csv", every)
     if plot:
         try:
             plot_response(result, out_dir / "response.png")
@@ -280,13 +337,26 @@ def write_run(result: RunResult, out_dir: Path, plot: bool = True) -> dict:
     return summary
 
 
+#: Header of the two groups of columns of :func:`metrics_table`: both are our run's figures.
+METRICS_TABLE_GROUPS = ("ours, SI (rad, s)", "ours, paper convention")
+
+
 def metrics_table(summary: dict) -> str:
-    """A plain-text table of the SI and paper-convention metrics."""
+    """A plain-text table of the SI and paper-convention metrics.
+
+    Both groups of columns are this run's figures: the SI integrals and the same errors in the
+    convention inferred for the paper's Tables 2-4 (sums over 1 kHz samples without dt), so
+    they can be set beside the paper's; the paper's own values are in ``evaluate``'s report.
+    The reward line is left out when the summary has none (a flight without a scenario
+    command: ``up --no-pilot``).
+    """
+    si, pc = METRICS_TABLE_GROUPS
     lines = [
         f"scenario {summary['scenario']}  controller {summary['controller']}  "
         f"sim {summary['sim_time_s']:.3f} s  wall {summary['wall_time_s']:.3f} s  "
         f"realtime x{summary['realtime_factor']:.1f}" + ("  DIVERGED: " + summary["reason"] if summary["diverged"] else ""),
-        f"{'axis':<6} {'ITAE':>10} {'ITSE':>11} {'IAE':>10} | {'paper ITAE':>10} {'ITSE':>9} {'IAE':>9}",
+        f"{'':<6} {si:<34} | {pc}",
+        f"{'axis':<6} {'ITAE':>10} {'ITSE':>11} {'IAE':>10} | {'ITAE':>10} {'ITSE':>9} {'IAE':>9}",
     ]
     pm = summary["paper_metrics"]
     for axis, m in summary["metrics"].items():
@@ -295,7 +365,8 @@ def metrics_table(summary: dict) -> str:
             f"{axis:<6} {m['itae']:>10.5f} {m['itse']:>11.6f} {m['iae']:>10.5f} | "
             f"{p['itae']:>10.3f} {p['itse']:>9.4f} {p['iae']:>9.3f}"
         )
-    lines.append(f"reward (eqs. 9-11) {pm['reward']:.0f}   SI integrals in rad, s; paper columns: sums over 1 kHz samples")
+    if pm.get("reward") is not None:
+        lines.append(f"reward (eqs. 9-11, ours) {pm['reward']:.0f}")
     return "\n".join(lines)
 
 

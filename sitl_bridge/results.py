@@ -483,6 +483,10 @@ class RunResult:
         }
 
 
+#: The simulator's ``reason`` when SIGINT or SIGTERM ended the flight (``transport.sim_process``).
+STOPPED_BY_SIGNAL = "stopped by signal"
+
+
 def result_from_trace(
     scenario: Scenario,
     controller_name: str,
@@ -497,7 +501,9 @@ def result_from_trace(
 
     ``diverged`` defaults to "stopped for a reason"; ``extra`` goes into the summary.
     """
-    if reason:
+    if reason == STOPPED_BY_SIGNAL:  # Ctrl-C or SIGTERM: how a user ends an open-ended flight, not a fault
+        log.info("%s: stopped by the user (Ctrl-C or SIGTERM)", scenario.name)
+    elif reason:
         log.warning("%s stopped early: %s", scenario.name, reason)
     n = len(trace["t_s"])
     return RunResult(

@@ -92,3 +92,25 @@ def test_campaign_base_path_is_relative_to_the_campaign_file(tmp_path) -> None:
     lines = ['base = "base.toml"' if line.startswith("base =") else line for line in spec.splitlines()]
     (folder / "c.toml").write_text("\n".join(lines) + "\n")
     assert Path(load_campaign(folder / "c.toml").base) == (folder / "base.toml").resolve()
+
+
+def test_trace_hz_writes_every_nth_step_and_the_summary_uses_all(tmp_path) -> None:
+    full, thin = tmp_path / "full", tmp_path / "thin"
+    assert main(["run", "paper-step", "--controller", "adrc", "--out", str(full)]) == 0
+    assert main(["run", "paper-step", "--controller", "adrc", "--out", str(thin), "--trace-hz", "50"]) == 0
+    import json
+
+    from sitl_bridge.output import read_trace_csv
+
+    a, b = read_trace_csv(full / "trace.csv"), read_trace_csv(thin / "trace.csv")
+    assert len(b["t_s"]) == len(a["t_s"]) // 20
+    assert (b["pitch_rad"] == a["pitch_rad"][::20]).all()  # the same steps, not an average
+    sa, sb = json.loads((full / "summary.json").read_text()), json.loads((thin / "summary.json").read_text())
+    assert sb["metrics"] == sa["metrics"] and sb["steps"] == sa["steps"] and sb["trace_rate_hz"] == 50.0
+    assert "trace_rate_hz" not in sa
+
+
+@pytest.mark.parametrize("hz", ["300", "2000"])
+def test_trace_hz_must_divide_the_control_rate(hz, capsys, tmp_path) -> None:
+    assert main(["run", "paper-step", "--out", str(tmp_path), "--trace-hz", hz]) == 2
+    assert "--trace-hz" in capsys.readouterr().err

@@ -102,6 +102,18 @@ def add_duration(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=positive_float, default=None, help="override the scenario duration, s")
 
 
+#: trace.csv rate of an open-ended flight (``up --no-pilot`` without ``--duration``), Hz:
+#: about 250 MB an hour instead of 2.4 GB at 1 kHz.
+OPEN_ENDED_TRACE_HZ = 100.0
+
+
+def add_trace_hz(parser: argparse.ArgumentParser, default_text: str) -> None:
+    """``--trace-hz``: rows of trace.csv per second of simulation time."""
+    parser.add_argument("--trace-hz", type=positive_float, default=None, metavar="HZ",
+                        help=f"rows of trace.csv per simulated second, a divisor of the control rate (default "
+                             f"{default_text}); the summary always uses every step")  # fmt: skip
+
+
 def add_out(parser: argparse.ArgumentParser, default_text: str) -> None:
     """``--out``: the output folder."""
     parser.add_argument("--out", default=None, help=f"output folder (default {default_text})")

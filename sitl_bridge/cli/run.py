@@ -10,7 +10,7 @@ from sitl_bridge.builders import resolve_controller
 from sitl_bridge.cli import options
 from sitl_bridge.config import load_scenario
 from sitl_bridge.loop import run_inprocess
-from sitl_bridge.output import check_writable, default_out_dir, metrics_table, write_run
+from sitl_bridge.output import check_writable, default_out_dir, metrics_table, trace_every, write_run
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -19,13 +19,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     controller = resolve_controller(scenario, args.controller, args.policy)  # bad input fails here, before any run
     out = Path(args.out) if args.out else default_out_dir(scenario, controller.name)
     check_writable(out)  # before the run: a run's results are never lost to a bad --out
+    every = trace_every(scenario.sim.control_rate_hz, args.trace_hz)
     if args.transport == "mavlink":
         from sitl_bridge.transport.sitl import run_lockstep  # loads pymavlink only when asked for
 
         result = run_lockstep(scenario, controller_name=controller.name, policy=args.policy, out_dir=out)
     else:
         result = run_inprocess(scenario, controller)
-    summary = write_run(result, out)
+    summary = write_run(result, out, every=every)
     print(metrics_table(summary))
     print(f"wrote {out}/summary.json, trace.csv, response.png")
     if result.diverged:
@@ -41,6 +42,7 @@ def register(subparsers) -> None:
     options.add_controller(p)
     options.add_override(p)
     options.add_out(p, "runs/<scenario>-<controller>")
+    options.add_trace_hz(p, "every control step")
     p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess",
                    help="inprocess (default) or mavlink: simulator and autopilot as two processes in lockstep over UDP, "
                         "the same trace")  # fmt: skip

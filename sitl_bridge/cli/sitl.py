@@ -15,7 +15,7 @@ from sitl_bridge.builders import resolve_controller
 from sitl_bridge.cli import options
 from sitl_bridge.config import load_scenario
 from sitl_bridge.errors import UsageError
-from sitl_bridge.output import check_writable, default_out_dir
+from sitl_bridge.output import check_writable, default_out_dir, trace_every
 from sitl_bridge.transport.addresses import LinkError, check_udp_port_free, is_loopback, parse_url
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, DEFAULT_SIM_CONNECT, ControllerOptions, serve_controller
 from sitl_bridge.transport.launch import install_stop_handlers
@@ -139,6 +139,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.gcs:
         _check_listen(args.gcs, "--gcs")
     key = options.signing_key(args)
+    open_ended = not args.pilot and args.duration is None
+    trace_hz = args.trace_hz if args.trace_hz is not None else (options.OPEN_ENDED_TRACE_HZ if open_ended else None)
+    every = trace_every(scenario.sim.control_rate_hz, trace_hz)
     result = up(
         scenario,
         out,
@@ -154,15 +157,18 @@ def cmd_up(args: argparse.Namespace) -> int:
         signing_key=key,
         allow_remote=args.allow_remote,
         params=_params(args),
+        trace_every=every,
     )
     if result is None:
         print("up: the simulator left no record; nothing written but flight.tlog")
         return 1
     rtf = result.extra["lockstep"]["realtime_factor"]
     faults = result.extra.get("process_faults") or []
+    written = [n for n in ("flight.tlog", "summary.json", "trace.csv", "response.png") if (out / n).is_file()]
+    how = f"{result.reason}, " if result.reason and not result.diverged else ""
     print(
-        f"up: {len(result.trace['t_s'])} steps, achieved real-time factor {rtf:.2f}; "
-        f"wrote {out}/flight.tlog, summary.json, trace.csv" + (f"; {'; '.join(faults)}" if faults else "")
+        f"up: {how}{len(result.trace['t_s'])} steps ({result.sim_time_s:.1f} s), achieved real-time factor {rtf:.2f}; "
+        f"wrote {out}/{', '.join(written)}" + (f"; {'; '.join(faults)}" if faults else "")
     )
     return 1 if result.diverged else 0
 
@@ -217,6 +223,7 @@ def register(subparsers) -> None:
                    help=f"simulator UDP port (default {DEFAULT_SIM_PORT})")  # fmt: skip
     options.add_controller(p)
     options.add_duration(p)
+    options.add_trace_hz(p, f"every control step; {options.OPEN_ENDED_TRACE_HZ:g} Hz for --no-pilot without --duration")
     options.add_exposure(p)
     options.add_param(p)
     options.add_override(p)

@@ -143,6 +143,7 @@ def up(
     allow_remote: bool = False,
     unbounded: bool | None = None,
     params: tuple[tuple[str, float], ...] = (),
+    trace_every: int = 1,
 ) -> RunResult | None:
     """Start simulator, autopilot and (optionally) the pilot as separate processes; fly; write files.
 
@@ -152,7 +153,9 @@ def up(
     ``response.png``) are still written from what was flown; ``trace.csv`` and
     ``flight.tlog`` also grow as the flight goes (flushed every 0.25 s), so a ``kill -9``
     leaves them readable. A dead autopilot is restarted (the simulator waits for it in
-    lockstep); a dead simulator ends the flight with what it recorded.
+    lockstep); a dead simulator ends the flight with what it recorded. ``trace_every``:
+    ``trace.csv`` holds every ``trace_every``-th control step (the summary uses them all).
+    Without the pilot the summary has no reward (no scenario command was flown).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -196,14 +199,19 @@ def up(
     live = None
     if write_files:
         ctrl_files = [plan.controller_rows(i) for i in range(MAX_RESTARTS + 1)]
-        live = LiveTrace(out_dir / "trace.csv", plan.sim_rows, lambda: ctrl_files, plan.scenario.sim.control_dt_s)
+        live = LiveTrace(out_dir / "trace.csv", plan.sim_rows, lambda: ctrl_files, plan.scenario.sim.control_dt_s,
+                         every=trace_every)  # fmt: skip
     try:
         result = fly(plan, on_tick=live.update if live is not None else None)
     finally:
         if live is not None:
             live.close()
+    if result is not None and not pilot:
+        result.extra["setpoints"] = "gcs"
     if result is not None and write_files:
-        write_run(result, out_dir)
+        # trace.csv is complete when the live writer saw every step: it is not written again
+        complete = live is not None and live.steps_done == len(result.trace["t_s"])
+        write_run(result, out_dir, trace=not complete, every=trace_every)
     for f in plan.record_files():
         f.unlink(missing_ok=True)
     return result

@@ -160,7 +160,9 @@ def test_up_survives_a_dead_autopilot_flies_past_the_end_and_ends_cleanly_when_t
     assert any("simulator died" in f for f in summary["process_faults"])
     assert "lockstep paused at t = " in text and "flight resumed after" in text
     tr = read_trace_csv(out / "trace.csv")
-    assert len(tr["t_s"]) == summary["steps"]
+    # an open-ended up writes trace.csv at 100 Hz (--trace-hz); the summary counts every 1 kHz step
+    assert summary["trace_rate_hz"] == 100.0 and abs(len(tr["t_s"]) - summary["steps"] / 10) <= 1
+    assert np.allclose(np.diff(tr["t_s"]), 0.01)
     assert tr["t_s"][-1] > last_ms * 1e-3 - 0.6  # the sim's rows up to its last 0.25 s flush
     assert np.isfinite(tr["roll_cmd_rad"][: len(tr["t_s"]) // 2]).all()
     log = mavutil.mavlink_connection(str(out / "flight.tlog"), dialect="common")
@@ -212,7 +214,12 @@ def test_killed_or_interrupted_up_leaves_readable_files(tmp_path, how) -> None:
     assert last_att is not None and last_att > last_ms - 500
     if how == "sigint":
         summary = json.loads((out / "summary.json").read_text())
-        assert summary["steps"] == len(tr["t_s"]) and summary["reason"] == "stopped by signal"
+        assert abs(len(tr["t_s"]) - summary["steps"] / 10) <= 1 and summary["reason"] == "stopped by signal"
+        # a stop by the user is no warning; the last line says what was written; no reward without a scenario command
+        assert "WARNING" not in text and "stopped by the user" in text, text
+        last = text.strip().splitlines()[-1]
+        assert all(n in last for n in ("flight.tlog", "summary.json", "trace.csv", "response.png")), last
+        assert "reward" not in summary["paper_metrics"] and summary["setpoints"] == "gcs"
         assert (out / "response.png").is_file()
 
 
