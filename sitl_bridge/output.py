@@ -355,7 +355,7 @@ def metrics_table(summary: dict) -> str:
         f"scenario {summary['scenario']}  controller {summary['controller']}  "
         f"sim {summary['sim_time_s']:.3f} s  wall {summary['wall_time_s']:.3f} s  "
         f"realtime x{summary['realtime_factor']:.1f}" + ("  DIVERGED: " + summary["reason"] if summary["diverged"] else ""),
-        f"{'':<6} {si:<34} | {pc}",
+        f"{'':<6} {si:<33} | {pc}",
         f"{'axis':<6} {'ITAE':>10} {'ITSE':>11} {'IAE':>10} | {'ITAE':>10} {'ITSE':>9} {'IAE':>9}",
     ]
     pm = summary["paper_metrics"]
