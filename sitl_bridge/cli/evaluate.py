@@ -94,13 +94,16 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         executor.close()
     st = write_campaign_report(result, plots=not args.no_figures)
     ci_text = f"{100 * spec.confidence:.0f} % CI"
-    print(f"{'controller':<12} {'runs':>5} {'diverged':>8} {'ITAE p50':>10}  ITAE - {spec.reference} [{ci_text}]")
+    print(f"ITAE: paper convention (sum of t|e| over 1 kHz samples, rad s), roll + pitch + yaw; "
+          f"paired differences against {spec.reference}")  # fmt: skip
+    print(f"{'controller':<12} {'runs':>5} {'diverged':>8} {'median':>10}  {'median diff':>11}  mean diff [{ci_text}]")
     for c, e in st["per_controller"].items():
         p50 = (e["itae"] or {}).get("p50")
         d = st["paired"].get(c, {}).get("itae") if c != spec.reference else None
         ci = f"{d['mean_diff']:+.4g} [{d['ci_low']:+.4g}, {d['ci_high']:+.4g}]" if d else ""
+        md = f"{d['median_diff']:+11.4g}" if d and d.get("median_diff") is not None else f"{'':>11}"
         p50s = f"{p50:10.4g}" if p50 is not None and math.isfinite(p50) else f"{'-':>10}"
-        print(f"{c:<12} {e['runs']:5d} {e['diverged']:8d} {p50s}  {ci}")
+        print(f"{c:<12} {e['runs']:5d} {e['diverged']:8d} {p50s}  {md}  {ci}")
     print(f"flew {result.flown}, resumed {result.resumed}; wrote {out}/runs.csv, stats.json, summary.md and plots")
     return 0
 

@@ -1,10 +1,13 @@
 """A campaign's aggregate files: ``stats.json``, ``summary.md`` and plots.
 
 Per controller: runs, divergence count, percentiles of each metric over the runs that did
-not diverge; paired differences against the reference controller with a bootstrap
-confidence interval (:mod:`.stats`). Plots: metric distributions per controller
-(``metrics.png``), divergence against payload (``divergence_payload.png``) and against the
-gust (``divergence_gust.png``).
+not diverge, also apart for the runs with a yaw gust (which can exceed the rotors' yaw
+authority and then dominate every total); paired differences against the reference
+controller (mean with a bootstrap confidence interval, and the median, each labelled) with
+:mod:`.stats`. Plots: metric distributions per controller, yaw-gust runs apart
+(``metrics.png``), divergence against payload (``divergence_payload.png``, one panel: the
+payloads are the same for every controller) and ITAE against the gust
+(``divergence_gust.png``, every controller on one panel).
 """
 
 from __future__ import annotations
@@ -23,6 +26,13 @@ from sitl_bridge.output import json_safe
 log = logging.getLogger(__name__)
 
 STAT_METRICS = ("itae", "itse", "iae", "reward")
+#: Axis labels of the paper-convention metrics as the campaign sums them (sums over 1 kHz samples, no dt).
+METRIC_LABELS = {
+    "itae": "ITAE, sum of t|e| over 1 kHz samples (rad s)",
+    "itse": "ITSE, sum of t e^2 over 1 kHz samples (rad^2 s)",
+    "iae": "IAE, sum of |e| over 1 kHz samples (rad)",
+    "reward": "reward, eqs. 9-11 (per 1 kHz step)",
+}
 
 
 def campaign_stats(result: CampaignResult) -> dict:
@@ -61,7 +71,10 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
         f"{st['runs']} runs x {len(spec.controllers)} controllers from `{spec.source}` (seed {spec.seed}); metrics "
         f"{st['convention']}. Percentiles over the runs that did not diverge.",
         "",
-        "| controller | runs | diverged | ITAE p50 | ITAE p95 | ITSE p50 | IAE p50 | IAE p95 | reward p50 | reward p5 |",
+        "ITAE in rad s, ITSE in rad^2 s, IAE in rad (sums over 1 kHz samples of the error in rad, no dt: the "
+        "convention of the paper's tables); p50 is the median.",
+        "",
+        "| controller | runs | diverged | ITAE p50 (median) | ITAE p95 | ITSE p50 | IAE p50 | IAE p95 | reward p50 | reward p5 |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c, e in st["per_controller"].items():
@@ -71,24 +84,26 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
             f" {_g(m['itse'].get('p50'))} | {_g(m['iae'].get('p50'))} | {_g(m['iae'].get('p95'))} |"
             f" {_g(m['reward'].get('p50'), '{:.0f}')} | {_g(m['reward'].get('p5'), '{:.0f}')} |"
         )
+    lines += ["", *_yaw_apart(result), ""]
     lines += [
+        f"Paired differences against **{spec.reference}** (controller - reference over the runs where neither "
+        f"diverged: the **mean** with its {pct} % percentile-bootstrap interval, {spec.bootstrap} resamples, and the "
+        "**median** of the per-run differences, in their own columns; `better` = share of runs where the controller "
+        "was better. A few runs with large errors (the yaw gusts above) weigh on the mean; the median does not):",
         "",
-        f"Paired differences against **{spec.reference}** (controller - reference, mean over the runs where neither "
-        f"diverged, {pct} % percentile-bootstrap interval, {spec.bootstrap} resamples; `better` = share of runs where "
-        "the controller was better; a few runs with large errors weigh on the mean, the median does not):",
-        "",
-        "| controller | pairs | only it diverged | only ref diverged | ITAE diff [CI] | better | IAE diff [CI] | better |"
-        " reward diff [CI] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| controller | pairs | only it diverged | only ref diverged | ITAE mean diff [CI] | ITAE median diff | better |"
+        " IAE mean diff [CI] | IAE median diff | better | reward mean diff [CI] | reward median diff |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c, e in st["paired"].items():
         cells = [c, str(e["pairs"]), str(e["only_this_diverged"]), str(e["only_reference_diverged"])]
         for m in ("itae", "iae", "reward"):
             d = e[m]
             if d is None:
-                cells += ["-"] + (["-"] if m != "reward" else [])
+                cells += ["-", "-"] + (["-"] if m != "reward" else [])
                 continue
-            cells.append(f"{_g(d['mean_diff'])} [{_g(d['ci_low'])}, {_g(d['ci_high'])}], median {_g(d['median_diff'])}")
+            cells.append(f"{_g(d['mean_diff'])} [{_g(d['ci_low'])}, {_g(d['ci_high'])}]")
+            cells.append(_g(d["median_diff"]))
             if m != "reward":
                 cells.append(f"{100 * d['better_fraction']:.0f} %")
         lines.append("| " + " | ".join(cells) + " |")
@@ -99,6 +114,37 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
         lines.append("")
     (out / "summary.md").write_text("\n".join(lines), encoding="utf-8")
     return st
+
+
+def _is_yaw_gust(row: dict) -> bool:
+    return row.get("gust_axis") == "yaw" and float(row.get("gust_torque_nm") or 0.0) != 0.0
+
+
+def _yaw_apart(result: CampaignResult) -> list[str]:
+    """Median ITAE / ITSE / IAE per controller, the runs with a yaw gust apart from the others."""
+    rows = result.rows
+    ctrls = list(result.spec.controllers)
+    yaw = [r for r in rows if _is_yaw_gust(r)]
+    other = [r for r in rows if not _is_yaw_gust(r)]
+    n = len(ctrls) or 1
+    lines = [
+        f"Apart: the {len(yaw) // n} runs with a yaw gust (a yaw torque can exceed the rotors' yaw authority, about "
+        f"0.28 N m, and then dominates every sum) and the {len(other) // n} others; medians over the runs that did not "
+        "diverge:",
+        "",
+        "| controller | ITAE p50, no yaw gust | ITSE p50, no yaw gust | IAE p50, no yaw gust |"
+        " ITAE p50, yaw gust | ITSE p50, yaw gust | IAE p50, yaw gust |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    a = summarise(other, ctrls, ("itae", "itse", "iae")) if other else {}
+    b = summarise(yaw, ctrls, ("itae", "itse", "iae")) if yaw else {}
+    for c in ctrls:
+        cells = [c]
+        for part in (a, b):
+            e = part.get(c, {})
+            cells += [_g((e.get(m) or {}).get("p50")) for m in ("itae", "itse", "iae")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
@@ -113,44 +159,75 @@ def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
     out = result.out_dir
     made = []
 
-    fig, axs = plt.subplots(1, 3, figsize=(13, 3.8))
-    for ax, m in zip(axs, ("itae", "iae", "reward")):
-        data = [np.array([r[m] for r in rows if r["controller"] == c and not r["diverged"]], dtype=float) for c in ctrls]
-        ax.boxplot([d if d.size else np.array([np.nan]) for d in data], whis=(5, 95), showfliers=True)
-        ax.set_xticks(range(1, len(ctrls) + 1), ctrls, rotation=30, fontsize=8)
-        ax.set_title(f"{m.upper()} (runs that did not diverge)")
-        if m != "reward":
-            ax.set_yscale("log")
-        ax.grid(True, alpha=0.3)
+    groups = (("runs without a yaw gust", [r for r in rows if not _is_yaw_gust(r)]),
+              ("runs with a yaw gust", [r for r in rows if _is_yaw_gust(r)]))  # fmt: skip
+    fig, axs = plt.subplots(2, 3, figsize=(13, 7.2), squeeze=False)
+    for row_axs, (what, part) in zip(axs, groups):
+        for ax, m in zip(row_axs, ("itae", "iae", "reward")):
+            data = [np.array([r[m] for r in part if r["controller"] == c and not r["diverged"]], dtype=float) for c in ctrls]
+            ax.boxplot([d if d.size else np.array([np.nan]) for d in data], whis=(5, 95), showfliers=True)
+            ax.set_xticks(range(1, len(ctrls) + 1), ctrls, rotation=30, fontsize=8)
+            ax.set_title(f"{m.upper()}, {what} ({len(part) // max(1, len(ctrls))})", fontsize=9)
+            ax.set_ylabel(METRIC_LABELS[m], fontsize=8)
+            if m != "reward" and any(d.size for d in data):
+                ax.set_yscale("log")
+            ax.grid(True, alpha=0.3)
     fig.tight_layout()
     p = out / "metrics.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
-    made.append((p, "metric distributions per controller (box 25-75 %, whiskers 5-95 %)"))
+    made.append((p, "metric distributions per controller (box 25-75 %, whiskers 5-95 %), runs with a yaw gust in the "
+                    "lower row"))  # fmt: skip
 
-    def scatter(fname: str, xkey: str, ykey: str, xlabel: str, ylabel: str, caption: str, absx: bool = False) -> None:
-        n = len(ctrls)
-        fig, axs = plt.subplots(1, n, figsize=(3.2 * n, 3.2), squeeze=False)
-        for ax, c in zip(axs[0], ctrls):
-            mine = [r for r in rows if r["controller"] == c]
-            x = np.array([abs(r[xkey]) if absx else r[xkey] for r in mine], dtype=float)
-            y = np.array([r[ykey] if ykey in ("k_J",) else r[ykey] for r in mine], dtype=float)
-            dv = np.array([r["diverged"] for r in mine], dtype=bool)
-            ax.scatter(x[~dv], y[~dv], s=8, c="tab:blue", label="ok")
-            ax.scatter(x[dv], y[dv], s=18, c="tab:red", marker="x", label="diverged")
-            ax.set_title(f"{c}: {int(dv.sum())} diverged", fontsize=9)
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel(ylabel)
-            if ykey == "itae":
-                ax.set_yscale("log")
-            ax.grid(True, alpha=0.3)
-        axs[0][0].legend(fontsize=7)
-        fig.tight_layout()
-        p = out / fname
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        made.append((p, caption))
+    markers = ("x", "+", "^", "s", "D", "v", "P", "*")
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
-    scatter("divergence_payload.png", "k_m", "k_J", "k_m", "k_J", "divergence against payload (k_m, k_J)")
-    scatter("divergence_gust.png", "gust_torque_nm", "itae", "|gust| (N m)", "ITAE", "ITAE and divergence against the gust", True)
+    # payloads: the same points for every controller, so one panel; each controller's divergences marked
+    fig, ax = plt.subplots(1, 1, figsize=(6.4, 4.6))
+    first = [r for r in rows if r["controller"] == ctrls[0]]
+    ax.scatter([r["k_m"] for r in first], [r["k_J"] for r in first], s=8, c="0.7", label=f"runs ({len(first)})")
+    counts = []
+    for i, c in enumerate(ctrls):
+        dv = [r for r in rows if r["controller"] == c and r["diverged"]]
+        counts.append(f"{c} {len(dv)}")
+        if dv:
+            ax.scatter([r["k_m"] for r in dv], [r["k_J"] for r in dv], s=30, marker=markers[i % len(markers)],
+                       c=colours[i % len(colours)], label=f"{c} diverged ({len(dv)})")  # fmt: skip
+    total = sum(r["diverged"] for r in rows)
+    ax.set_title("diverged runs: " + (", ".join(counts) if total else "none, for every controller"), fontsize=9)
+    ax.set_xlabel("k_m (mass scale)")
+    ax.set_ylabel("k_J (inertia scale)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    p = out / "divergence_payload.png"
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    made.append((p, "divergence against payload (k_m, k_J): every run in grey, each controller's divergences marked"))
+
+    # ITAE against the gust: every controller on one panel (its own colour), yaw gusts hollow
+    fig, ax = plt.subplots(1, 1, figsize=(7.4, 4.6))
+    for i, c in enumerate(ctrls):
+        mine = [r for r in rows if r["controller"] == c]
+        x = np.array([abs(float(r["gust_torque_nm"] or 0.0)) for r in mine])
+        y = np.array([r["itae"] for r in mine], dtype=float)
+        dv = np.array([r["diverged"] for r in mine], dtype=bool)
+        yw = np.array([_is_yaw_gust(r) for r in mine], dtype=bool)
+        col = colours[i % len(colours)]
+        ax.scatter(x[~dv & ~yw], y[~dv & ~yw], s=10, color=col, label=c)
+        ax.scatter(x[~dv & yw], y[~dv & yw], s=14, facecolors="none", edgecolors=col)
+        if dv.any():
+            ax.scatter(x[dv], y[dv], s=30, marker="x", color=col, label=f"{c} diverged ({int(dv.sum())})")
+    ax.set_xlabel("|gust| (N m); hollow: a yaw gust")
+    ax.set_ylabel(METRIC_LABELS["itae"], fontsize=8)
+    if any(r["itae"] > 0 for r in rows):
+        ax.set_yscale("log")
+    ax.set_title("ITAE (roll + pitch + yaw) against the gust", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    p = out / "divergence_gust.png"
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    made.append((p, "ITAE and divergence against the gust, every controller (hollow: yaw gusts; x: diverged)"))
     return made

@@ -61,7 +61,8 @@ PAPER_NOTES = {
     "paper-gust": "The paper's Table 3 repeats Table 2's DDPG-ADRC ITSE (0.1848) exactly, probably a copy slip; "
     "its text gives the ITSE gain as 10.4 %, which 0.2064 -> 0.1848 matches.",
     "paper-sweep": "The paper gives no sweep parameters (ours: 10 deg, 0.1 to 1 Hz over 5 s, see the scenario); "
-    "its rewards are negative, so its sweep is harder than ours and only the ranking compares.",
+    "its rewards are negative where ours are positive while its ITAE is lower: the two sweeps are different "
+    "experiments, so neither the figures nor the percent differences compare, at most the ranking.",
 }
 ROWS = (("itae", "ITAE", "{:.4g}"), ("itse", "ITSE", "{:.4g}"), ("iae", "IAE", "{:.4g}"), ("reward", "Reward", "{:.0f}"))
 
@@ -73,8 +74,11 @@ def _fmt(v, f: str) -> str:
 
 
 def _diff(ours: float, paper: float) -> str:
+    """(ours - paper) / |paper| in percent; none across a change of sign (a reward of +8477 against -19203)."""
     if paper == 0 or not math.isfinite(ours):
         return "-"
+    if ours * paper < 0:
+        return "sign differs"
     return f"{100.0 * (ours - paper) / abs(paper):+.0f} %"
 
 
@@ -161,15 +165,9 @@ def _observations(result: SuiteResult) -> list[str]:
             rel = ", ".join(f"{m.upper()} {100 * (d[m] - b[m]) / b[m]:+.1f} %" for m in ("itae", "itse", "iae"))
             out.append(f"- {s}: DDPG-ADRC against the best constant ADRC: {rel} (negative = the policy is better).")
         if mpcs:
-            v = [oc[k].paper["itae"] for k in mpcs if not oc[k].diverged]
-            f = [oc[k].paper["itae"] for k in fixed if not oc[k].diverged]
-            if v and f:
-                sm = (max(v) - min(v)) / min(v)
-                sa = (max(f) - min(f)) / min(f)
-                out.append(
-                    f"- {s}: ITAE spread over b = 12..15: MPC {100 * sm:.0f} %, fixed ADRC {100 * sa:.1f} % "
-                    f"(paper's claim, MPC more sensitive to b: {'holds' if sm > sa else 'does not hold'} here)."
-                )
+            line = _b_sensitivity(oc, paper, mpcs, fixed, s)
+            if line:
+                out.append(line)
             div = [k for k in mpcs if oc[k].diverged]
             if s == "paper-gust":
                 out.append(
@@ -189,6 +187,113 @@ def _observations(result: SuiteResult) -> list[str]:
     return out
 
 
+def _trend(values: list[float]) -> str:
+    """How a sequence over increasing b goes: falls steadily, rises steadily or non-monotonic."""
+    d = np.diff(values)
+    if (d < 0).all():
+        return "falls steadily"
+    if (d > 0).all():
+        return "rises steadily"
+    return "non-monotonic"
+
+
+def _b_sensitivity(oc: dict, paper: dict, mpcs: list[str], fixed: list[str], s: str) -> str:
+    """The paper's claim "MPC is more sensitive to b than ADRC", said with the direction, not only the spread."""
+    v = [oc[k].paper["itae"] for k in mpcs if not oc[k].diverged]
+    f = [oc[k].paper["itae"] for k in fixed if not oc[k].diverged]
+    if len(v) < 2 or not f:
+        return ""
+    sm = (max(v) - min(v)) / min(v)
+    sa = (max(f) - min(f)) / min(f)
+    seq = ", ".join(f"{x:.3g}" for x in v)
+    line = (f"- {s}: MPC ITAE over b = {', '.join(k.removeprefix('mpc-b') for k in mpcs)}: {seq} here "
+            f"({_trend(v)}, spread {100 * sm:.0f} %; fixed ADRC spread {100 * sa:.1f} %)")  # fmt: skip
+    pv = [paper[k]["itae"] for k in mpcs if k in paper]
+    if len(pv) == len(v):
+        pseq = ", ".join(f"{x:.4g}" for x in pv)
+        line += f"; in the paper {pseq} ({_trend(pv)}, spread {100 * (max(pv) - min(pv)) / min(pv):.0f} %)"
+    if _trend(v) == "falls steadily":
+        line += (". The paper's claim is that MPC degrades when b is wrong; ours only gets better as b rises (the true "
+                 "b is l/Jyy = 13.92), so it is more sensitive only in the size of the spread, not in the paper's sense.")
+    else:
+        line += "."
+    return line
+
+
+def _td_alone(trace: dict) -> dict:
+    """Paper-convention figures of the tracking differentiator's output against the raw command, no vehicle.
+
+    What an ADRC scores if the vehicle followed the TD's output (w_n 20 rad/s, xi 1) exactly:
+    the share of the figures that is the reference filter's lag, which no loop gain removes.
+    """
+    from sitl_bridge.core.adrc import TrackingDifferentiator
+    from sitl_bridge.core.metrics import paper_metrics
+
+    t, r = trace["t_s"], trace["pitch_cmd_rad"]
+    td = TrackingDifferentiator(20.0, 1.0, float(t[1] - t[0]) if len(t) > 1 else 1e-3)
+    td.reset(0.0)
+    z = np.array([td.update(float(v))[0] for v in r])
+    m = paper_metrics(t, r - z, float(t[1] - t[0]) if len(t) > 1 else 1e-3)
+    return {"itae": m.itae, "itse": m.itse, "iae": m.iae}
+
+
+def _gaps(result: SuiteResult) -> list[str]:
+    """Why our numbers differ from the paper's where they differ most (computed from this run)."""
+    out: list[str] = []
+    oc = result.outcomes
+    fixed = [k for k in result.controllers if is_fixed_adrc(k)]
+    adrcs = [*fixed, "ddpg-adrc"]
+    itse, itae = [], []
+    for s in ("paper-step", "paper-gust"):
+        paper = _paper_numbers(result, s)
+        for k in adrcs:
+            if s in oc and k in oc[s] and k in paper:
+                itse.append(100 * (oc[s][k].paper["itse"] - paper[k]["itse"]) / paper[k]["itse"])
+                itae.append(100 * (oc[s][k].paper["itae"] - paper[k]["itae"]) / paper[k]["itae"])
+    step = oc.get("paper-step", {})
+    ref = fixed[0] if fixed else None
+    if itse and ref in step and step[ref].trace is not None:
+        td = _td_alone(step[ref].trace)
+        o = step[ref].paper
+        out.append(
+            f"- **ITSE {min(itse):+.0f} to {max(itse):+.0f} %** for the ADRCs and DDPG-ADRC on paper-step and paper-gust, "
+            f"while ITAE is within {min(itae):+.0f} to {max(itae):+.0f} %. Most of every step figure is the tracking "
+            f"differentiator's lag: the TD alone (its output against the raw command, as if the vehicle followed it "
+            f"exactly) scores ITAE {td['itae']:.3g} / ITSE {td['itse']:.3g} / IAE {td['iae']:.3g} on paper-step, "
+            f"{100 * td['itae'] / o['itae']:.0f} / {100 * td['itse'] / o['itse']:.0f} / {100 * td['iae'] / o['iae']:.0f} % "
+            f"of {ref}'s {o['itae']:.3g} / {o['itse']:.3g} / {o['iae']:.3g}. The paper's ITSE and IAE for its fixed "
+            f"ADRC ({PAPER_TABLES['paper-step']['adrc-b12']['itse']:.3g}, {PAPER_TABLES['paper-step']['adrc-b12']['iae']:.3g}) "
+            "are below that of its own TD (w_n = 20 rad/s, xi = 1) against the raw command, so its errors are not taken "
+            "the way we take ours: its TD is faster than it says, its error is against another reference, or its "
+            "convention is not the one inferred here (the paper does not state it). A textbook double-integrator model "
+            "of the paper's ADRC (b_true 13.92, b 12, w_c 22.2, this TD) gives 9.0 / 0.29 / 22.2, our figures."
+        )
+    gust = oc.get("paper-gust", {})
+    if ref in step and ref in gust and _paper_numbers(result, "paper-gust") and ref in PAPER_TABLES["paper-gust"]:
+        rise = gust[ref].paper["itae"] - step[ref].paper["itae"]
+        prise = PAPER_TABLES["paper-gust"][ref]["itae"] - PAPER_TABLES["paper-step"][ref]["itae"]
+        out.append(
+            f"- **The gust is sized by construction.** The paper does not give its gust's size; `paper-gust.toml`'s "
+            f"torque was chosen so that {ref}'s ITAE rise from paper-step to paper-gust matches Table 3's "
+            f"({rise:+.2f} here, {prise:+.2f} in the paper). The agreement of the fixed ADRC's gust figures with Table 3 "
+            "is therefore partly by construction; the other controllers' gust figures, and the rankings, are not."
+        )
+    sweep = oc.get("paper-sweep", {})
+    mpcs = [k for k in result.controllers if k.startswith("mpc-") and k in sweep]
+    if ref in sweep and mpcs and sweep[ref].trace is not None:
+        best_mpc = min(sweep[k].paper["itae"] for k in mpcs)
+        td = _td_alone(sweep[ref].trace)
+        out.append(
+            f"- **The sweep ranking is inverted.** Here MPC tracks the sweep best (ITAE {best_mpc:.3g} against "
+            f"{sweep[ref].paper['itae']:.3g} for {ref}); the paper ranks MPC last. Our MPC follows the raw command "
+            "(no reference filter), while every ADRC follows its TD's output, which lags the chirp by about "
+            f"2/w_n = 0.1 s: the TD alone scores ITAE {td['itae']:.3g} on our sweep, "
+            f"{100 * td['itae'] / sweep[ref].paper['itae']:.0f} % of {ref}'s. The paper's sweep parameters are not given, "
+            "so a slower sweep (where the lag costs less) may be why its ADRCs do better there."
+        )
+    return out
+
+
 def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Path:
     """Write ``report.md`` (and the figures) into ``out_dir``; returns the report's path."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -198,9 +303,10 @@ def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Pa
         f"# Paper evaluation ({result.spec.name} suite)",
         "",
         "Regenerated by `sitl-bridge evaluate`. Figures in the paper's convention: sums over 1 kHz samples of the "
-        "pitch error in rad against the raw command, without dt (inferred from the size of the paper's numbers, "
-        "see NOTES); reward eqs. 9-11 (-1000 on divergence). SI integrals follow each table. `diff` is "
-        "(ours - paper) / paper.",
+        "pitch error in rad against the raw command, without dt (the paper does not state its convention; this one "
+        "is inferred from the size of its numbers: a double-integrator model of its fixed ADRC gives 9.0 / 0.29 / 22.2 "
+        "in it against its 9.45 / 0.194 / 18.9); reward eqs. 9-11 (-1000 on divergence). SI integrals follow each "
+        "table. `diff` is (ours - paper) / |paper|, left out (\"sign differs\") where the two have opposite signs.",
         "",
         f"- Policy: `{result.policy}`.",
         f"- MPC: horizon {result.mpc.get('horizon')} moves, q_angle {result.mpc.get('q_angle')}, "
@@ -218,6 +324,9 @@ def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Pa
     for s in result.scenarios:
         tab, what = TABLE_OF.get(s, ("Scenario", s))
         lines += [f"## {tab}: {s} ({what})", "", *_paper_table(result, s), "", "SI:", "", *_si_table(result, s), ""]
+    gaps = _gaps(result) if result.spec.duration_s is None else []
+    if gaps:
+        lines += ["## Why our numbers differ from the paper's", "", *gaps, ""]
     lines += ["## The paper's claims and the differences", "", *_observations(result), ""]
     if figs:
         lines += ["## Figures", ""]
@@ -267,20 +376,65 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
         ax.plot(t["t_s"], t["b_pitch"], label="b ((rad/s^2)/N)")
         ax.plot(t["t_s"], t["wc_pitch"], label="w_c (rad/s)")
         ax.set_xlabel("t (s)")
+        ax.set_ylabel("b ((rad/s^2)/N), w_c (rad/s)")
         ax.set_title("DDPG-ADRC online gains")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
 
-    def compensation(ax, s: str, keys) -> None:
+    def compensation(ax, s: str, keys, skip_s: float = 0.0) -> None:
+        """z3/b per controller; with ``skip_s`` the y range fits what follows the first ``skip_s``."""
+        lo, hi, peak = math.inf, -math.inf, 0.0
         for k in keys:
             t = tr(s, k)
             if t is not None:
-                ax.plot(t["t_s"], t["z3_pitch"] / t["b_pitch"], lw=1.2, label=k)
+                c = t["z3_pitch"] / t["b_pitch"]
+                ax.plot(t["t_s"], c, lw=1.2, label=k)
+                late = c[t["t_s"] >= skip_s]
+                if late.size and np.isfinite(late).any():
+                    lo, hi = min(lo, float(np.nanmin(late))), max(hi, float(np.nanmax(late)))
+                peak = max(peak, float(np.nanmax(np.abs(c))) if np.isfinite(c).any() else 0.0)
+        if skip_s > 0 and math.isfinite(lo) and hi > lo and peak > max(abs(lo), abs(hi)):
+            pad = 0.1 * (hi - lo)
+            ax.set_ylim(lo - pad, hi + pad)
+            ax.text(0.99, 0.02, f"first {skip_s:g} s clipped (peak |z3/b| {peak:.3g} N)", transform=ax.transAxes,
+                    ha="right", va="bottom", fontsize=7)  # fmt: skip
         ax.set_xlabel("t (s)")
         ax.set_ylabel("z3 / b (N)")
         ax.set_title("compensation z3/b")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
+
+    def difference(ax, s: str, keys, ref_key: str | None, title: str) -> None:
+        """Each curve minus the reference's (deg): where curves lie on top of each other above."""
+        base = tr(s, ref_key) if ref_key else None
+        if base is None:
+            ax.set_visible(False)
+            return
+        for k in keys:
+            t = tr(s, k)
+            if t is None or k == ref_key or len(t["t_s"]) != len(base["t_s"]):
+                continue
+            ax.plot(t["t_s"], np.degrees(t["pitch_rad"] - base["pitch_rad"]), lw=1.2, label=f"{k} - {ref_key}")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("pitch difference (deg)")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+
+    def shade_gusts(axs, s: str) -> None:
+        """Shade the scenario's torque windows (the gust) on every panel."""
+        from sitl_bridge.config import ScenarioError, load_scenario
+
+        try:
+            windows = [(d.start_s, d.end_s) for d in load_scenario(s).disturbances]
+        except ScenarioError:
+            return
+        for ax in np.atleast_1d(axs).ravel():
+            for i, (a, b) in enumerate(windows):
+                ax.axvspan(a, b, color="tab:orange", alpha=0.15, lw=0, label="gust" if i == 0 else None)
+            if windows:
+                ax.legend(fontsize=7)
 
     def save(fig, name: str, caption: str) -> None:
         p = out_dir / name
@@ -299,30 +453,44 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
         if ref:
             fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
             response(axs[0], step, [ref], f"(a) fixed ADRC {ref}, step")
-            compensation(axs[1], step, [ref, "ddpg-adrc"])
-            save(fig, "fig07_fixed_adrc_step.png", "Fig. 7: fixed ADRC step response; z3/b of fixed ADRC and DDPG-ADRC")
+            compensation(axs[1], step, [ref, "ddpg-adrc"], skip_s=0.3)
+            save(fig, "fig07_fixed_adrc_step.png", "Fig. 7: fixed ADRC step response; z3/b of fixed ADRC and DDPG-ADRC "
+                 "(y range fitted after the first 0.3 s, whose spike is clipped)")  # fmt: skip
+    mpc_ref = mpcs[0] if mpcs else None
+
+    def sensitivity(s: str, left, right, titles, name: str, caption: str, gusty: bool = False) -> None:
+        fig, axs = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+        response(axs[0, 0], s, left, titles[0])
+        response(axs[0, 1], s, right, titles[1])
+        difference(axs[1, 0], s, left, left[0] if left else None, f"(c) difference to {left[0] if left else '-'}")
+        difference(axs[1, 1], s, right, mpc_ref, f"(d) difference to {mpc_ref}")
+        if gusty:
+            shade_gusts(axs, s)
+        save(fig, name, caption)
+
     if step in oc:
-        fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
-        response(axs[0], step, fixed, "(a) ADRC with different b")
-        response(axs[1], step, mpcs, "(b) MPC with different b")
-        save(fig, "fig08_b_sensitivity_step.png", "Fig. 8: ADRC and MPC with b = 12..15, step")
+        sensitivity(step, fixed, mpcs, ("(a) ADRC with different b", "(b) MPC with different b"),
+                    "fig08_b_sensitivity_step.png", "Fig. 8: ADRC and MPC with b = 12..15, step; below, each b's "
+                    "pitch minus b = 12's (the curves above lie on top of each other)")  # fmt: skip
     if gust in oc and "ddpg-adrc" in oc[gust]:
         fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
         response(axs[0], gust, ["ddpg-adrc"], "(a) DDPG-ADRC, gust 1..1.5 s")
         gains(axs[1], gust)
-        save(fig, "fig09_ddpg_gust.png", "Fig. 9: DDPG-ADRC under the gust and its online gains")
+        shade_gusts(axs, gust)
+        save(fig, "fig09_ddpg_gust.png", "Fig. 9: DDPG-ADRC under the gust (shaded) and its online gains")
         if ref:
             fig, ax = plt.subplots(1, 1, figsize=(6, 3.6))
-            compensation(ax, gust, [ref, "ddpg-adrc"])
-            save(fig, "fig10_compensation_gust.png", "Fig. 10: compensation z3/b under the gust, fixed ADRC and DDPG-ADRC")
+            compensation(ax, gust, [ref, "ddpg-adrc"], skip_s=0.3)
+            shade_gusts(ax, gust)
+            save(fig, "fig10_compensation_gust.png", "Fig. 10: compensation z3/b under the gust (shaded), fixed ADRC and "
+                 "DDPG-ADRC (y range fitted after the first 0.3 s)")  # fmt: skip
     if gust in oc:
-        fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
-        response(axs[0], gust, fixed, "(a) ADRC with different b, gust")
-        response(axs[1], gust, mpcs, "(b) MPC with different b, gust")
-        save(fig, "fig11_b_sensitivity_gust.png", "Fig. 11: ADRC and MPC with b = 12..15 under the gust")
+        sensitivity(gust, fixed, mpcs, ("(a) ADRC with different b, gust", "(b) MPC with different b, gust"),
+                    "fig11_b_sensitivity_gust.png", "Fig. 11: ADRC and MPC with b = 12..15 under the gust (shaded); "
+                    "below, each b's pitch minus b = 12's", gusty=True)  # fmt: skip
     if sweep in oc:
-        fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
-        response(axs[0], sweep, [k for k in (ref, "ddpg-adrc") if k], "(a) ADRC and DDPG-ADRC, sweep")
-        response(axs[1], sweep, mpcs, "(b) MPC with different b, sweep")
-        save(fig, "fig12_sweep.png", "Fig. 12: sine sweep, ADRC and DDPG-ADRC; MPC with b = 12..15")
+        sensitivity(sweep, [k for k in (ref, "ddpg-adrc") if k], mpcs,
+                    ("(a) ADRC and DDPG-ADRC, sweep", "(b) MPC with different b, sweep"), "fig12_sweep.png",
+                    "Fig. 12: sine sweep, ADRC and DDPG-ADRC; MPC with b = 12..15; below, the differences to "
+                    f"{ref} and to {mpc_ref}")  # fmt: skip
     return made
