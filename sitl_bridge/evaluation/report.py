@@ -212,12 +212,14 @@ def _b_sensitivity(oc: dict, paper: dict, mpcs: list[str], fixed: list[str], s: 
     if len(pv) == len(v):
         pseq = ", ".join(f"{x:.4g}" for x in pv)
         line += f"; in the paper {pseq} ({_trend(pv)}, spread {100 * (max(pv) - min(pv)) / min(pv):.0f} %)"
-    if _trend(v) == "falls steadily":
-        line += (". The paper's claim is that MPC degrades when b is wrong; ours only gets better as b rises (the true "
-                 "b is l/Jyy = 13.92), so it is more sensitive only in the size of the spread, not in the paper's sense.")
-    else:
-        line += "."
-    return line
+        if _trend(v) != _trend(pv):
+            worse = pv[-1] > pv[0]
+            line += (". The paper's MPC gets " + ("worse" if worse else "better") + " away from b = 12, "
+                     f"{_trend(pv)}; ours {_trend(v)} (the true b is l/Jyy = 13.92), so the paper's claim that MPC is "
+                     "more sensitive to b holds here only as the size of the spread, not in the paper's direction")
+        else:
+            line += ": the same direction as the paper's"
+    return line + "."
 
 
 def _td_alone(trace: dict) -> dict:
@@ -257,7 +259,7 @@ def _gaps(result: SuiteResult) -> list[str]:
         o = step[ref].paper
         out.append(
             f"- **ITSE {min(itse):+.0f} to {max(itse):+.0f} %** for the ADRCs and DDPG-ADRC on paper-step and paper-gust, "
-            f"while ITAE is within {min(itae):+.0f} to {max(itae):+.0f} %. Most of every step figure is the tracking "
+            f"while ITAE differs by {min(itae):+.0f} to {max(itae):+.0f} %. Most of every step figure is the tracking "
             f"differentiator's lag: the TD alone (its output against the raw command, as if the vehicle followed it "
             f"exactly) scores ITAE {td['itae']:.3g} / ITSE {td['itse']:.3g} / IAE {td['iae']:.3g} on paper-step, "
             f"{100 * td['itae'] / o['itae']:.0f} / {100 * td['itse'] / o['itse']:.0f} / {100 * td['iae'] / o['iae']:.0f} % "
