@@ -1,4 +1,4 @@
-"""Writes a run's files, once, in one place: summary.json, trace.csv, response.png.
+"""Writes a run's files, once, in one place: summary.json, trace.csv, response.png, report.html.
 
 Also owns where a run's files go by default (``runs/<scenario>-<controller>/``, always inside
 ``runs/`` whatever the scenario is called), the check that an output folder is writable
@@ -302,8 +302,49 @@ def plot_response(result: RunResult, path: Path) -> None:
     plt.close(fig)
 
 
+def run_markdown(summary: dict, plot: str | None = "response.png") -> str:
+    """A run's report as Markdown: what was flown, the metrics table, the plot (for ``report.html``)."""
+    si, pc = METRICS_TABLE_GROUPS
+    pm = summary["paper_metrics"]
+    lines = [
+        f"# Run {summary['scenario']} / {summary['controller']}",
+        "",
+        f"Transport `{summary.get('transport', '')}`, {summary['steps']} control steps at {summary['control_rate_hz']} Hz "
+        f"({summary['sim_time_s']:.3f} s simulated, {summary['wall_time_s']:.3f} s wall, real-time factor "
+        f"{summary['realtime_factor']:.1f})" + (f"; trace.csv at {summary['trace_rate_hz']:g} Hz" if "trace_rate_hz" in summary
+                                                else "") + ".",  # fmt: skip
+        "",
+    ]
+    if summary["diverged"]:
+        lines += [f"**Diverged**: {summary['reason']}.", ""]
+    elif summary.get("reason"):
+        lines += [f"Ended early: {summary['reason']}.", ""]
+    lines += [
+        f"Both groups of columns are this run's figures: {si}, and {pc} (sums over 1 kHz samples without dt, the "
+        "convention inferred for the paper's Tables 2-4, so they can be set beside them).",
+        "",
+        f"| axis | ITAE ({si}) | ITSE | IAE | ITAE ({pc}) | ITSE | IAE |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for axis, m in summary["metrics"].items():
+        p = pm[axis]
+        lines.append(f"| {axis} | {m['itae']:.5f} | {m['itse']:.6f} | {m['iae']:.5f} | {p['itae']:.3f} | {p['itse']:.4f} | "
+                     f"{p['iae']:.3f} |")  # fmt: skip
+    lines.append("")
+    if pm.get("reward") is not None:
+        lines += [f"Reward (eqs. 9-11, ours): {pm['reward']:.0f}.", ""]
+    elif summary.get("setpoints") == "gcs":
+        lines += ["No reward: the setpoints came from a ground station, not from the scenario's commands.", ""]
+    faults = summary.get("process_faults") or []
+    if faults:
+        lines += ["Process faults: " + "; ".join(faults) + ".", ""]
+    if plot:
+        lines += [f"- [{plot}]({plot}): command and response per commanded axis (paper Fig. 6a) and the gains (Fig. 6b)", ""]
+    return "\n".join(lines)
+
+
 def write_run(result: RunResult, out_dir: Path, plot: bool = True, trace: bool = True, every: int = 1) -> dict:
-    """Write summary.json, trace.csv and (optionally) response.png into ``out_dir`` (each atomically).
+    """Write summary.json, trace.csv, response.png (optional) and report.html into ``out_dir`` (each atomically).
 
     Parameters
     ----------
@@ -334,6 +375,13 @@ def write_run(result: RunResult, out_dir: Path, plot: bool = True, trace: bool =
             plot_response(result, out_dir / "response.png")
         except Exception as exc:  # a plotting failure must not lose the run's data
             log.error("could not plot %s: %s", out_dir / "response.png", exc)
+    from sitl_bridge.report_html import write_html_report
+
+    try:
+        shown = "response.png" if plot and (out_dir / "response.png").is_file() else None
+        write_html_report(out_dir / "report.html", f"{result.scenario} / {result.controller}", run_markdown(summary, shown))
+    except OSError as exc:  # the data files are written; a report that cannot be is said, not raised
+        log.error("could not write %s: %s", out_dir / "report.html", exc)
     return summary
 
 

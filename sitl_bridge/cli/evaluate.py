@@ -71,7 +71,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     b = result.best
     tuned = ", ".join(b["tuned_on"])
     print(f"adrc-best: b = {b['b']:g}, w_c = {b['wc_rad_s']:g} rad/s (grid over the policy's bounds, tuned on {tuned})")
-    print(f"wrote {out}/report.md, results.json and figures")
+    print(f"wrote {out}/report.md, report.html, results.json and figures")
     return 0
 
 
@@ -104,7 +104,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         md = f"{d['median_diff']:+11.4g}" if d and d.get("median_diff") is not None else f"{'':>11}"
         p50s = f"{p50:10.4g}" if p50 is not None and math.isfinite(p50) else f"{'-':>10}"
         print(f"{c:<12} {e['runs']:5d} {e['diverged']:8d} {p50s}  {md}  {ci}")
-    print(f"flew {result.flown}, resumed {result.resumed}; wrote {out}/runs.csv, stats.json, summary.md and plots")
+    print(f"flew {result.flown}, resumed {result.resumed}; wrote {out}/runs.csv, stats.json, summary.md, report.html and plots")
     return 0
 
 

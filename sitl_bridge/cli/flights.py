@@ -100,9 +100,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     text = format_report(rep)
     (out / "report.md").write_text(text)
     (out / "results.json").write_text(json.dumps(json_safe(rep.to_dict()), indent=2) + "\n")
-    plot_overlays(rep, flight, out)
+    pngs = plot_overlays(rep, flight, out)
+    from sitl_bridge.report_html import write_html_report
+
+    write_html_report(out / "report.html", f"Replay of {Path(args.log).name}", text,
+                      [(p, f"{p.stem.removeprefix('replay-')}: setpoint, logged attitude and each controller (deg)")
+                       for p in pngs or []])  # fmt: skip
     print(text)
-    print(f"wrote {out}/report.md, results.json" + (", replay-{roll,pitch,yaw}.png" if rep.controllers else ""))
+    print(f"wrote {out}/report.md, report.html, results.json" + (", replay-{roll,pitch,yaw}.png" if rep.controllers else ""))
     return 1 if any(c.diverged for c in rep.controllers) else 0
 
 

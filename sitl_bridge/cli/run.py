@@ -28,7 +28,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = run_inprocess(scenario, controller)
     summary = write_run(result, out, every=every)
     print(metrics_table(summary))
-    print(f"wrote {out}/summary.json, trace.csv, response.png")
+    print(f"wrote {out}/summary.json, trace.csv, response.png, report.html")
     if result.diverged:
         print(f"run diverged: {result.reason}", file=sys.stderr)
         return 1

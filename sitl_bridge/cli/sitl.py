@@ -164,7 +164,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         return 1
     rtf = result.extra["lockstep"]["realtime_factor"]
     faults = result.extra.get("process_faults") or []
-    written = [n for n in ("flight.tlog", "summary.json", "trace.csv", "response.png") if (out / n).is_file()]
+    written = [n for n in ("flight.tlog", "summary.json", "trace.csv", "response.png", "report.html") if (out / n).is_file()]
     how = f"{result.reason}, " if result.reason and not result.diverged else ""
     print(
         f"up: {how}{len(result.trace['t_s'])} steps ({result.sim_time_s:.1f} s), achieved real-time factor {rtf:.2f}; "

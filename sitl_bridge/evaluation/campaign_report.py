@@ -112,7 +112,11 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
         for p, cap in write_campaign_plots(result):
             lines.append(f"- [{p.name}]({p.name}): {cap}")
         lines.append("")
-    (out / "summary.md").write_text("\n".join(lines), encoding="utf-8")
+    text = "\n".join(lines)
+    (out / "summary.md").write_text(text, encoding="utf-8")
+    from sitl_bridge.report_html import write_html_report
+
+    write_html_report(out / "report.html", f"Campaign {spec.name}", text)
     return st
 
 

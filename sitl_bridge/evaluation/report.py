@@ -335,7 +335,11 @@ def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Pa
         lines += [f"- [{p.name}]({p.name}): {cap}" for p, cap in figs]
         lines.append("")
     p = out_dir / "report.md"
-    p.write_text("\n".join(lines), encoding="utf-8")
+    text = "\n".join(lines)
+    p.write_text(text, encoding="utf-8")
+    from sitl_bridge.report_html import write_html_report
+
+    write_html_report(out_dir / "report.html", f"Paper evaluation ({result.spec.name} suite)", text)
     return p
 
 
