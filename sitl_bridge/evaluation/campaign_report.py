@@ -183,6 +183,13 @@ def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
     made.append((p, "metric distributions per controller (box 25-75 %, whiskers 5-95 %), runs with a yaw gust in the "
                     "lower row"))  # fmt: skip
 
+    def save(fig, name: str, caption: str, dpi: int = 100) -> None:
+        fig.tight_layout()
+        path = out / name
+        fig.savefig(path, dpi=dpi)
+        plt.close(fig)
+        made.append((path, caption))
+
     markers = ("x", "+", "^", "s", "D", "v", "P", "*")
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -203,11 +210,8 @@ def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
     ax.set_ylabel("k_J (inertia scale)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    p = out / "divergence_payload.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    made.append((p, "divergence against payload (k_m, k_J): every run in grey, each controller's divergences marked"))
+    save(fig, "divergence_payload.png", "divergence against payload (k_m, k_J): every run in grey, each controller's "
+         "divergences marked")  # fmt: skip
 
     # ITAE against the gust: every controller on one panel (its own colour), yaw gusts hollow
     fig, ax = plt.subplots(1, 1, figsize=(7.4, 4.6))
@@ -229,9 +233,5 @@ def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
     ax.set_title("ITAE (roll + pitch + yaw) against the gust", fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    p = out / "divergence_gust.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    made.append((p, "ITAE and divergence against the gust, every controller (hollow: yaw gusts; x: diverged)"))
+    save(fig, "divergence_gust.png", "ITAE and divergence against the gust, every controller (hollow: yaw gusts; x: diverged)")
     return made

@@ -359,6 +359,14 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
         o = oc.get(s, {}).get(k)
         return o.trace if o is not None else None
 
+    def dress(ax, ylabel: str, title: str) -> None:
+        """The labels every time panel has: t (s), the quantity with its unit, title, grid, legend."""
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+
     def response(ax, s: str, keys, title: str) -> None:
         drawn_cmd = False
         for k in keys:
@@ -369,11 +377,7 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
                 ax.plot(t["t_s"], np.degrees(t["pitch_cmd_rad"]), "k--", lw=1, label="command")
                 drawn_cmd = True
             ax.plot(t["t_s"], np.degrees(t["pitch_rad"]), lw=1.2, label=k + (" (diverged)" if oc[s][k].diverged else ""))
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("pitch (deg)")
-        ax.set_title(title)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        dress(ax, "pitch (deg)", title)
 
     def gains(ax, s: str) -> None:
         t = tr(s, "ddpg-adrc")
@@ -381,11 +385,7 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
             return
         ax.plot(t["t_s"], t["b_pitch"], label="b ((rad/s^2)/N)")
         ax.plot(t["t_s"], t["wc_pitch"], label="w_c (rad/s)")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("b ((rad/s^2)/N), w_c (rad/s)")
-        ax.set_title("DDPG-ADRC online gains")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        dress(ax, "b ((rad/s^2)/N), w_c (rad/s)", "DDPG-ADRC online gains")
 
     def compensation(ax, s: str, keys, skip_s: float = 0.0) -> None:
         """z3/b per controller; with ``skip_s`` the y range fits what follows the first ``skip_s``."""
@@ -404,11 +404,7 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
             ax.set_ylim(lo - pad, hi + pad)
             ax.text(0.99, 0.02, f"first {skip_s:g} s clipped (peak |z3/b| {peak:.3g} N)", transform=ax.transAxes,
                     ha="right", va="bottom", fontsize=7)  # fmt: skip
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("z3 / b (N)")
-        ax.set_title("compensation z3/b")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        dress(ax, "z3 / b (N)", "compensation z3/b")
 
     def difference(ax, s: str, keys, ref_key: str | None, title: str) -> None:
         """Each curve minus the reference's (deg): where curves lie on top of each other above."""
@@ -422,11 +418,7 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
                 continue
             ax.plot(t["t_s"], np.degrees(t["pitch_rad"] - base["pitch_rad"]), lw=1.2, label=f"{k} - {ref_key}")
         ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("pitch difference (deg)")
-        ax.set_title(title)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        dress(ax, "pitch difference (deg)", title)
 
     def shade_gusts(axs, s: str) -> None:
         """Shade the scenario's torque windows (the gust) on every panel."""
