@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import threading
 from pathlib import Path
 
 from sitl_bridge.builders import resolve_controller
@@ -124,6 +125,17 @@ def _params(args: argparse.Namespace) -> tuple[tuple[str, float], ...]:
     return tuple(out)
 
 
+def _preload_plotting() -> None:
+    """Import matplotlib (Agg) now, so the end of a flight does not wait for it (about 1 s here)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # noqa: F401
+    except Exception as exc:  # noqa: BLE001 - the plot at the end says what is wrong
+        log.debug("matplotlib preload failed: %s", exc)
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     """Simulator + autopilot (+ pilot) as separate processes."""
     realtime, speed = options.pace(args)
@@ -142,6 +154,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     open_ended = not args.pilot and args.duration is None
     trace_hz = args.trace_hz if args.trace_hz is not None else (options.OPEN_ENDED_TRACE_HZ if open_ended else None)
     every = trace_every(scenario.sim.control_rate_hz, trace_hz)
+    threading.Thread(target=_preload_plotting, name="preload-plotting", daemon=True).start()
     result = up(
         scenario,
         out,
