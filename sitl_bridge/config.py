@@ -32,7 +32,6 @@ from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RAT
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 from sitl_bridge.paths import scenarios_dir
-from sitl_bridge.sim.realism import RealismConfig, RealismError, realism_from_dict
 from sitl_bridge.scenario import (
     AXIS_INDEX,
     CONTROLLERS,
@@ -57,6 +56,7 @@ from sitl_bridge.schema import (
     read_toml,
     short,
 )
+from sitl_bridge.sim.realism import RealismConfig, RealismError, realism_from_dict
 
 __all__ = [
     "AXIS_INDEX", "CONTROLLERS", "MAX_ARRAY_ITEMS", "MAX_CONTROL_STEPS", "MAX_DURATION_S", "MAX_FILE_BYTES", "MAX_NAME_CHARS",

@@ -14,8 +14,8 @@ from sitl_bridge.core.controller import PAPER_B, PAPER_WC_RAD_S
 from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RATE, DEFAULT_R
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
-from sitl_bridge.sim.realism import RealismConfig
 from sitl_bridge.schema import SchemaError
+from sitl_bridge.sim.realism import RealismConfig
 
 AXIS_INDEX = {"roll": 0, "pitch": 1, "yaw": 2}
 TURBULENCE = ("none", "light", "moderate", "severe")

@@ -49,5 +49,6 @@ PAPER_NOTES = {
     "paper-gust": "The paper's Table 3 repeats Table 2's DDPG-ADRC ITSE (0.1848) exactly, probably a copy slip; "
     "its text gives the ITSE gain as 10.4 %, which 0.2064 -> 0.1848 matches.",
     "paper-sweep": "The paper gives no sweep parameters (ours: 10 deg, 0.1 to 1 Hz over 5 s, see the scenario); "
-    "its rewards are negative, so its sweep is harder than ours and only the ranking compares.",
+    "its rewards are negative where ours are positive while its ITAE is lower: the two sweeps are different "
+    "experiments, so neither the figures nor the percent differences compare, at most the ranking.",
 }

@@ -144,6 +144,21 @@ def train_config_from_dict(data: dict, src: str = "<memory>") -> TrainConfig:
     return dataclass_from_table(defaults, table, RANGES, {"env": ENV_RANGES})
 
 
+def _paths_relative_to(cfg: TrainConfig, path: Path) -> TrainConfig:
+    """``[env] campaign`` of the file at ``path``, relative to that file's folder (as an absolute path).
+
+    A value that names no file there keeps its old lookup (the working directory, then the
+    shipped ``scenarios/``), so older configs that wrote paths from the checkout root still load.
+    """
+    campaign = cfg.env.campaign
+    if not campaign or Path(campaign).is_absolute():
+        return cfg
+    beside = (path.parent / campaign).resolve()
+    if not beside.is_file():
+        return cfg
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, campaign=str(beside)))
+
+
 def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
     """TrainConfig from a TOML file (None: defaults), then keyword overrides (None ignored)."""
     cfg = TrainConfig()
@@ -152,6 +167,7 @@ def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
         cfg = train_config_from_dict(
             read_toml(Path(path), src, TrainConfigError, "training configuration", MAX_CONFIG_BYTES), src
         )
+        cfg = _paths_relative_to(cfg, Path(path))
     kw = {k: v for k, v in overrides.items() if v is not None}
     try:
         return dataclasses.replace(cfg, **kw) if kw else cfg

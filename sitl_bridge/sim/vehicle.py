@@ -29,10 +29,10 @@ from collections.abc import Callable
 import numpy as np
 
 from sitl_bridge.core.types import VehicleState
-from sitl_bridge.sim.realism import RealismConfig
 from sitl_bridge.sim.actuators import Actuators
 from sitl_bridge.sim.fdm import QuadrotorFDM
 from sitl_bridge.sim.imu import ImuModel
+from sitl_bridge.sim.realism import RealismConfig
 
 ZERO_TORQUE = (0.0, 0.0, 0.0)
 
