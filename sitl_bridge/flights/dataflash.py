@@ -17,15 +17,17 @@ Only the message types needed are decoded (DFReader type filter), for speed.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+import os
 import re
 from pathlib import Path
 
 import numpy as np
 
 from sitl_bridge.core.frames import wrap_pi_array
-from sitl_bridge.flights.errors import FlightLogError, one_line, quiet
+from sitl_bridge.flights.errors import FlightLogError, one_line, quiet, silence_fds
 from sitl_bridge.flights.model import (
     S_ARMED,
     S_ATTITUDE_EULER,
@@ -82,6 +84,71 @@ TYPES = ["ATT", "RATE", "CTUN", "RCOU", "MODE", "MSG", "EV", "PARM", "IMU", "ARM
 
 EV_ARMED, EV_DISARMED, EV_LAND_COMPLETE, EV_NOT_LANDED = 10, 11, 18, 28
 
+#: Message header bytes, the FMT message's type and length (fixed by the format).
+HEAD1, HEAD2, FMT_TYPE, FMT_LEN = 0xA3, 0x95, 0x80, 89
+#: More bytes outside any message than this and the file is refused before indexing:
+#: pymavlink's indexer walks (and prints about) garbage one byte at a time, about 4 us a byte.
+MAX_GARBAGE_BYTES = 1 << 20
+_SCAN_CHUNK = 1 << 24
+
+
+def garbage_bytes(path: str | Path) -> tuple[int, int]:
+    """Count the bytes of a DataFlash file that no message can cover, without indexing it.
+
+    Every position holding the header ``A3 95`` and a type declared by some FMT message in
+    the file (the longest length when declared twice) is taken as a message; bytes outside
+    the union of those spans belong to no message, whatever the indexer makes of the rest.
+    A lower bound on what pymavlink skips as "bad header", read in bounded chunks (numpy,
+    about 0.1 s for 100 MB).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+
+    Returns
+    -------
+    tuple of int
+        (bytes outside any message, file size in bytes).
+
+    Raises
+    ------
+    OSError
+        When the file cannot be read.
+    """
+    starts: list[np.ndarray] = []
+    types: list[np.ndarray] = []
+    lengths = np.zeros(256, dtype=np.int64)
+    lengths[FMT_TYPE] = FMT_LEN
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        offset = 0
+        while offset < size:
+            fh.seek(offset)
+            buf = np.frombuffer(fh.read(_SCAN_CHUNK + 4), dtype=np.uint8)
+            if len(buf) < 3:
+                break
+            hit = np.flatnonzero((buf[:-2] == HEAD1) & (buf[1:-1] == HEAD2))
+            hit = hit[hit < _SCAN_CHUNK]
+            kind = buf[hit + 2]
+            fmt = hit[(kind == FMT_TYPE) & (hit + 4 < len(buf))]
+            np.maximum.at(lengths, buf[fmt + 3], buf[fmt + 4].astype(np.int64))
+            starts.append(hit.astype(np.int64) + offset)
+            types.append(kind)
+            offset += _SCAN_CHUNK
+    if not starts:
+        return size, size
+    pos = np.concatenate(starts)
+    span = lengths[np.concatenate(types)]
+    ok = span >= 3
+    pos, ends = pos[ok], np.minimum(pos[ok] + span[ok], size)
+    if len(pos) == 0:
+        return size, size
+    reach = np.maximum.accumulate(ends)
+    before = np.concatenate(([0], reach[:-1]))
+    covered = int(np.maximum(0, ends - np.maximum(pos, before)).sum())
+    return size - covered, size
+
 
 def _version_tuple(text: str) -> tuple[int, int] | None:
     m = re.search(r"V(\d+)\.(\d+)", text)
@@ -112,14 +179,23 @@ def read_dataflash(path: str | Path) -> FlightLog:
     """
     path = str(path)
     try:
+        bad, size = garbage_bytes(path)
+    except OSError as exc:
+        raise FlightLogError(f"{path}: cannot read ({exc.strerror or one_line(exc)})") from None
+    if bad > MAX_GARBAGE_BYTES:
+        raise FlightLogError(
+            f"{path}: not a usable DataFlash log: {bad} of {size} bytes belong to no message "
+            f"(no A3 95 header of a declared type; more than {MAX_GARBAGE_BYTES} refused before indexing)"
+        )
+    try:
         from pymavlink import DFReader
 
-        with quiet(log):
+        with quiet(log), silence_fds():
             reader = DFReader.DFReader_binary(path, zero_time_base=True)
     except Exception as exc:
         raise FlightLogError(f"{path}: not a readable DataFlash log ({one_line(exc)})") from None
     try:
-        with quiet(log):
+        with quiet(log), silence_fds():
             rows = _collect(reader)
     except Exception as exc:
         raise FlightLogError(f"{path}: DataFlash log is corrupt ({one_line(exc)})") from None
@@ -129,11 +205,15 @@ def read_dataflash(path: str | Path) -> FlightLog:
         except Exception:  # noqa: S110 - closing is best effort
             pass
     try:
-        return _convert(rows, path)
+        flight = _convert(rows, path)
     except FlightLogError:
         raise
     except Exception as exc:
         raise FlightLogError(f"{path}: DataFlash content could not be interpreted ({one_line(exc)})") from None
+    if bad:
+        note = ("integrity", f"{bad} of {size} bytes belong to no message (skipped by the reader)")
+        flight = dataclasses.replace(flight, missing=(*flight.missing, note))
+    return flight
 
 
 def _collect(reader) -> dict[str, list]:

@@ -10,12 +10,19 @@ Owns the PX4-specific knowledge: topic and field names across PX4 versions, and 
 - ``vehicle_status.arming_state``: old firmware 1 standby, 2 armed, 3 armed-error; new
   firmware 1 disarmed, 2 armed;
 - geometry from ``CA_ROTORn_PX/PY/KM`` (PX4 >= 1.14), else a default from ``MAV_TYPE``.
+
+A hostile file can nest formats (``t1:t0[65535] a;`` inside ``t2:t1[65535] b;``) so that
+flattening one subscription makes billions of fields: the formats are read first (pyulog's
+header-only pass, which flattens nothing) and bounded in nesting depth, flattened fields and
+message size before any data is parsed; subscriptions to topics not read are never
+flattened, and all flattening in one file has a budget.
 """
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -107,6 +114,119 @@ MAV_TYPES = {
 }
 
 
+#: Bounds on the message formats of a file, checked before its data is parsed. PX4's own
+#: formats nest one level and flatten to at most about 260 fields and 400 bytes.
+MAX_FORMAT_DEPTH = 8
+#: Flattened fields (and nested-format expansions) of one format.
+MAX_FORMAT_FIELDS = 65535
+#: A data message carries at most 65535 - 2 bytes (a uint16 size holds the message id too).
+MAX_FORMAT_BYTES = 65533
+#: Fields flattened over all the subscriptions of one file (of the topics read; about 0.5 s
+#: and 40 MB of pyulog objects; a real log needs a few thousand).
+MAX_TOTAL_FIELDS = 100_000
+
+_SCALAR_BYTES = {
+    "int8_t": 1,
+    "uint8_t": 1,
+    "int16_t": 2,
+    "uint16_t": 2,
+    "int32_t": 4,
+    "uint32_t": 4,
+    "int64_t": 8,
+    "uint64_t": 8,
+    "float": 4,
+    "double": 8,
+    "bool": 1,
+    "char": 1,
+}
+
+
+class _FormatTooLargeError(Exception):
+    """A format, or the file's flattening, exceeds the bounds (not a pyulog-caught type)."""
+
+
+def format_costs(formats: dict) -> dict[str, int]:
+    """Flattened size of every message format, refusing those beyond the bounds.
+
+    Parameters
+    ----------
+    formats : dict
+        pyulog's ``message_formats``: name -> format with ``fields`` as
+        (type name, array size or 0, field name).
+
+    Returns
+    -------
+    dict of str to int
+        Per format name, the work of flattening it once (fields plus nested expansions).
+        A format naming an undefined type costs what it can reach (pyulog skips it).
+
+    Raises
+    ------
+    FlightLogError
+        Naming the first format nested deeper than :data:`MAX_FORMAT_DEPTH`, referring to
+        itself, flattening to more than :data:`MAX_FORMAT_FIELDS` fields or to more than
+        :data:`MAX_FORMAT_BYTES` bytes.
+    """
+    done: dict[str, tuple[int, int, int]] = {}
+    busy: set[str] = set()
+
+    def cost(name: str, top: str) -> tuple[int, int, int]:
+        """(work, bytes, nesting height) of one format; recursion at most MAX_FORMAT_DEPTH deep."""
+        if name in done:
+            return done[name]
+        if name in busy:
+            raise FlightLogError(f"format '{top}' refers to itself")
+        if len(busy) >= MAX_FORMAT_DEPTH:
+            raise FlightLogError(f"format '{top}' nests deeper than {MAX_FORMAT_DEPTH} levels")
+        busy.add(name)
+        work, size, height = 1, 0, 0
+        for type_name, array_size, _ in formats[name].fields:
+            n = max(int(array_size), 1)
+            if type_name in _SCALAR_BYTES:
+                work += n
+                size += n * _SCALAR_BYTES[type_name]
+            elif type_name in formats:
+                sub_work, sub_size, sub_height = cost(type_name, top)
+                work += n * sub_work
+                size += n * sub_size
+                height = max(height, sub_height + 1)
+            if height > MAX_FORMAT_DEPTH:
+                raise FlightLogError(f"format '{top}' nests deeper than {MAX_FORMAT_DEPTH} levels")
+            if work > MAX_FORMAT_FIELDS:
+                raise FlightLogError(f"format '{top}' flattens to more than {MAX_FORMAT_FIELDS} fields")
+            if size > MAX_FORMAT_BYTES:
+                raise FlightLogError(f"format '{top}' is larger than a ULog message can be ({MAX_FORMAT_BYTES} bytes)")
+        busy.discard(name)
+        done[name] = (work, size, height)
+        return done[name]
+
+    for name in formats:
+        cost(name, name)
+    return {name: w for name, (w, _, _) in done.items()}
+
+
+def _bounded_ulog(path: str, costs: dict[str, int]):
+    """A pyulog ``ULog`` of :data:`TOPICS` whose subscriptions are flattened within a budget."""
+    from pyulog import ULog
+
+    class BoundedULog(ULog):
+        _budget = MAX_TOTAL_FIELDS
+
+        def _MessageAddLogged(self, data, header, message_formats):  # noqa: N802 - pyulog's name
+            name = ULog.parse_string(data[3:])
+            if name not in TOPICS:
+                # never flattened: pyulog only needs the ids of a filtered subscription
+                return SimpleNamespace(
+                    multi_id=data[0], msg_id=int.from_bytes(data[1:3], "little"), message_name=name
+                )
+            self._budget -= costs.get(name, 1)
+            if self._budget < 0:
+                raise _FormatTooLargeError(f"subscriptions flatten to more than {MAX_TOTAL_FIELDS} fields")
+            return ULog._MessageAddLogged(data, header, message_formats)
+
+    return BoundedULog(path, message_name_filter_list=TOPICS, disable_str_exceptions=True)
+
+
 def _dataset(ulog, name: str):
     """First instance (multi_id 0) of a topic, or None."""
     for d in ulog.data_list:
@@ -173,7 +293,14 @@ def read_ulog(path: str | Path) -> FlightLog:
         from pyulog import ULog
 
         with quiet(log):
-            u = ULog(path, message_name_filter_list=TOPICS, disable_str_exceptions=True)
+            header = ULog(path, disable_str_exceptions=True, parse_header_only=True)
+        costs = format_costs(header.message_formats)
+        with quiet(log):
+            u = _bounded_ulog(path, costs)
+    except FlightLogError as exc:
+        raise FlightLogError(f"{path}: ULog refused: {exc}") from None
+    except _FormatTooLargeError as exc:
+        raise FlightLogError(f"{path}: ULog refused: {exc}") from None
     except Exception as exc:  # pyulog raises many kinds on corrupt input
         raise FlightLogError(f"{path}: not a readable ULog ({one_line(exc)})") from None
     try:
