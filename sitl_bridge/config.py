@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import difflib
+import io
 import math
 import sys
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from sitl_bridge.core.controller import PAPER_B, PAPER_WC_RAD_S
 from sitl_bridge.core.mpc import DEFAULT_HORIZON, DEFAULT_Q_ANGLE, DEFAULT_Q_RATE, DEFAULT_R
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
+from sitl_bridge.fileio import FileRefusedError, read_regular
 from sitl_bridge.paths import scenarios_dir
 
 if sys.version_info >= (3, 11):
@@ -569,6 +571,8 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
 PROVENANCE_KEYS = ("source", "sha256", "format", "segment", "from_s", "to_s", "licence", "tool", "note")
 #: Columns a series file may hold besides ``t_s`` (angles in degrees, thrust 0..1).
 SERIES_COLUMNS = ("roll_deg", "pitch_deg", "yaw_deg", "thrust")
+#: Largest series file, bytes (3.6 million rows of two numbers fit in about 90 MB).
+MAX_SERIES_FILE_BYTES = 128 << 20
 
 
 def _initial_attitude(section: _Section) -> tuple[float, float, float]:
@@ -590,20 +594,23 @@ def _series_pairs(section: _Section, src: str) -> list[list[float]]:
     base = Path(src).parent if src != "<memory>" else Path.cwd()
     path = (base / name).resolve()
     try:
-        with path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            if header is None or "t_s" not in header or column not in header:
-                raise section.err("file", f"{path}: needs a header with t_s and {column}")
-            it, iv = header.index("t_s"), header.index(column)
-            pairs = []
-            for line_no, row in enumerate(reader, start=2):
-                if len(pairs) >= MAX_CONTROL_STEPS:
-                    raise section.err("file", f"{path}: more than {MAX_CONTROL_STEPS} samples")
-                try:
-                    pairs.append([float(row[it]), float(row[iv])])
-                except (IndexError, ValueError):
-                    raise section.err("file", f"{path}:{line_no}: not two numbers in columns t_s and {column}") from None
+        # a regular file of bounded size only: a FIFO would hang the load, /dev/zero never end
+        text = read_regular(path, MAX_SERIES_FILE_BYTES).decode("utf-8")
+        reader = csv.reader(io.StringIO(text, newline=""))
+        header = next(reader, None)
+        if header is None or "t_s" not in header or column not in header:
+            raise section.err("file", f"{path}: needs a header with t_s and {column}")
+        it, iv = header.index("t_s"), header.index(column)
+        pairs = []
+        for line_no, row in enumerate(reader, start=2):
+            if len(pairs) >= MAX_CONTROL_STEPS:
+                raise section.err("file", f"{path}: more than {MAX_CONTROL_STEPS} samples")
+            try:
+                pairs.append([float(row[it]), float(row[iv])])
+            except (IndexError, ValueError):
+                raise section.err("file", f"{path}:{line_no}: not two numbers in columns t_s and {column}") from None
+    except FileRefusedError as exc:
+        raise section.err("file", str(exc)) from None
     except OSError as exc:
         raise section.err("file", f"cannot read {path}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
