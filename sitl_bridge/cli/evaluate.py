@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from sitl_bridge.cli import options
+from sitl_bridge.output import check_writable
 
 
 @contextlib.contextmanager
@@ -54,9 +55,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
         spec = dataclasses.replace(spec, scenarios=tuple(args.scenarios))
     out = Path(args.out) if args.out else Path("runs") / f"evaluate-{spec.name}"
+    check_writable(out)  # before flying the suite, not after
     executor = _executor(args)
     try:
-        with _progress(not args.no_progress, f"evaluate {spec.name}") as bar:
+        with options.sigterm_as_interrupt(), _progress(not args.no_progress, f"evaluate {spec.name}") as bar:
             result = run_suite(spec, executor, args.policy, bar)
     finally:
         executor.close()
@@ -82,13 +84,14 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
     spec = load_campaign(args.spec)
     out = Path(args.out) if args.out else Path("runs") / f"campaign-{spec.name}"
+    check_writable(out)
     if args.export_run is not None:
         for p in export_run(spec, args.export_run, out):
             print(p)
         return 0
     executor = _executor(args)
     try:
-        with _progress(not args.no_progress, f"campaign {spec.name}") as bar:
+        with options.sigterm_as_interrupt(), _progress(not args.no_progress, f"campaign {spec.name}") as bar:
             result = run_campaign(spec, out, executor, args.runs, bar)
     finally:
         executor.close()

@@ -9,8 +9,11 @@ checked by the command before it starts anything.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import re
+import signal
+from collections.abc import Iterator
 from typing import NoReturn
 
 from sitl_bridge.config import CONTROLLERS
@@ -183,3 +186,25 @@ def add_parallel(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or Ray (default local)")
     parser.add_argument("--address", default=None, help="with --executor ray: an existing cluster (default: start a local one)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block SIGTERM raises KeyboardInterrupt, as Ctrl-C does (main thread only).
+
+    A command that stops cleanly on Ctrl-C (workers stopped, what finished kept) then does
+    the same for ``kill``, a service manager or a batch system.
+    """
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -81,6 +81,7 @@ from sitl_bridge.errors import UsageError
 from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, parse_controller
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
+from sitl_bridge.fileio import FileRefusedError, read_regular
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -205,10 +206,13 @@ class _Spec:
             if (
                 not (isinstance(w, list) and len(w) == len(opts))
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0 for x in w)
-                or sum(w) <= 0
+                or not any(x > 0 for x in w)
             ):
                 raise self.err(key, f"weights must be {len(opts)} non-negative numbers with a positive sum")
-            c = np.cumsum(np.asarray(w, dtype=float)) / float(sum(w))
+            wa = np.asarray(w, dtype=float)
+            if not math.isfinite(sum(float(x) for x in w)):  # huge weights (1e308) overflow the sum: scale first
+                wa = wa / wa.max()
+            c = np.cumsum(wa) / float(wa.sum())
             return Dist("choice", options=opts, cumulative=tuple(float(x) for x in c))
         return Dist("constant", value=check_value(v))
 
@@ -305,7 +309,9 @@ def load_campaign(path: str | Path) -> CampaignSpec:
     p = Path(path)
     src = str(p)
     try:
-        raw = p.read_bytes()[: MAX_SPEC_BYTES + 1]
+        raw = read_regular(p, MAX_SPEC_BYTES)
+    except FileRefusedError as exc:
+        raise CampaignError(f"{src}: not a campaign file: {exc}") from None
     except OSError as exc:
         raise CampaignError(f"{src}: cannot read campaign file: {exc.strerror or exc}") from None
     if len(raw) > MAX_SPEC_BYTES:
@@ -316,6 +322,8 @@ def load_campaign(path: str | Path) -> CampaignSpec:
         raise CampaignError(f"{src}: not UTF-8 text (offset {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise CampaignError(f"{src}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise CampaignError(f"{src}: invalid TOML: nested too deeply") from None
     return campaign_from_dict(data, src)
 
 
@@ -575,28 +583,42 @@ def run_campaign(
     )
     base = _base_tables(spec)
     choices = spec.choices()
-    params = [sample_run(spec, k) for k in range(n)]
-    tasks = [_task(spec, p, choices[c], base) for p in params for c in spec.controllers if (p["run"], c) not in done]
     total = n * len(spec.controllers)
     resumed = sum(1 for k in range(n) for c in spec.controllers if (k, c) in done)
     if resumed:
         log.info("%s: resuming, %d of %d flights already done", out_dir, resumed, total)
+    flying: dict[str, dict] = {}  # task id -> the run's parameters, for the tasks handed out only
+
+    def tasks():
+        """The flights still to fly, built one at a time as the executor asks for them."""
+        for k in range(n):
+            if all((k, c) in done for c in spec.controllers):
+                continue
+            p = sample_run(spec, k)
+            for c in spec.controllers:
+                if (k, c) not in done:
+                    task = _task(spec, p, choices[c], base)
+                    flying[task.task_id] = p
+                    yield task
+
     count = [resumed]
     if progress is not None:
         progress(count[0], total)
+    flown = 0
     with (out_dir / ROWS_FILE).open("a", encoding="utf-8") as fh:
-        for i, o in executor.imap(fly, tasks):
-            k = int(tasks[i].task_id.split(":")[0])
-            row = _row(params[k], o)
+        for _, o in executor.imap(fly, tasks()):
+            p = flying.pop(o.task_id)
+            row = _row(p, o)
             fh.write(json.dumps(row) + "\n")
             fh.flush()
-            done[(k, o.key)] = row
+            done[(int(p["run"]), o.key)] = row
+            flown += 1
             count[0] += 1
             if progress is not None:
                 progress(count[0], total)
     rows = [done[(k, c)] for k in range(n) for c in spec.controllers]
     write_runs_csv(rows, out_dir / RUNS_CSV)
-    return CampaignResult(spec, rows, out_dir, len(tasks), resumed)
+    return CampaignResult(spec, rows, out_dir, flown, resumed)
 
 
 def _cell(v: Any) -> str:

@@ -1,9 +1,17 @@
 """Running many flights: in this process, on local worker processes, or on a Ray cluster.
 
 Every executor maps :func:`sitl_bridge.evaluation.flight.fly` (or any picklable top-level
-function) over a list of tasks and yields ``(index, result)`` as flights finish, in whatever
-order; callers key results by index, so the numbers never depend on the executor or the
-number of workers. A progress callback is the caller's business (the CLI draws a bar).
+function) over tasks and yields ``(index, result)`` as flights finish, in whatever order;
+callers key results by index, so the numbers never depend on the executor or the number of
+workers. The tasks may be a lazy iterable: an executor takes the next one only when a worker
+is free (at most :data:`IN_FLIGHT_PER_WORKER` per worker submitted ahead), so a campaign of
+any size holds only the tasks being flown. A progress callback is the caller's business
+(the CLI draws a bar).
+
+``--jobs`` beyond the CPUs this process may use is capped to them, with a warning: more
+workers than CPUs only share them and cost memory. Local workers die with the process that
+started them (``PR_SET_PDEATHSIG`` on Linux, and a check of the parent), also after a
+``kill -9`` of it; a pool left by an exception or an interrupt is terminated, not waited for.
 
 * :class:`LocalExecutor` -- ``jobs == 1`` flies in this process; more jobs use a
   :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start method (no
@@ -17,10 +25,14 @@ number of workers. A progress callback is the caller's business (the CLI draws a
 
 from __future__ import annotations
 
+import ctypes
+import itertools
 import logging
 import multiprocessing
 import os
-from collections.abc import Callable, Iterator, Sequence
+import signal
+import sys
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
@@ -29,6 +41,52 @@ from sitl_bridge.errors import UsageError
 log = logging.getLogger(__name__)
 
 EXECUTORS = ("local", "ray")
+#: Tasks submitted ahead per worker (one flying, one queued: workers never wait for the parent).
+IN_FLIGHT_PER_WORKER = 2
+_PR_SET_PDEATHSIG = 1
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def capped_jobs(jobs: int) -> int:
+    """``jobs`` capped at :func:`usable_cpus`, with a warning when it was higher.
+
+    Raises
+    ------
+    UsageError
+        ``jobs`` < 1.
+    """
+    if jobs < 1:
+        raise UsageError(f"--jobs must be >= 1, got {jobs}")
+    cpus = usable_cpus()
+    if jobs > cpus:
+        log.warning("--jobs %d capped at %d: this machine lets the process use %d CPUs", jobs, cpus, cpus)
+        return cpus
+    return int(jobs)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: be killed when the parent dies (Linux), and exit if it already has."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the parent check below still holds at start
+            pass
+    # SIGINT is the parent's to handle (it stops the pool); a worker only dies with it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _numbered(tasks: Iterable[Any]) -> Iterator[tuple[int, Any]]:
+    return iter(enumerate(tasks))
 
 
 class LocalExecutor:
@@ -43,31 +101,53 @@ class LocalExecutor:
     name = "local"
 
     def __init__(self, jobs: int = 1) -> None:
-        if jobs < 1:
-            raise UsageError(f"--jobs must be >= 1, got {jobs}")
-        self.jobs = int(jobs)
+        self.jobs = capped_jobs(jobs)
 
-    def imap(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> Iterator[tuple[int, Any]]:
-        """Yield ``(index, fn(tasks[index]))`` as each finishes."""
-        if self.jobs == 1 or len(tasks) <= 1:
+    def imap(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[tuple[int, Any]]:
+        """Yield ``(index, fn(task))`` as each finishes; ``tasks`` is consumed as workers free up."""
+        known = len(tasks) if isinstance(tasks, Sequence) else None
+        if self.jobs == 1 or (known is not None and known <= 1):
             for i, t in enumerate(tasks):
                 yield i, fn(t)
             return
+        workers = self.jobs if known is None else min(self.jobs, known)
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(self.jobs, len(tasks)), mp_context=ctx) as pool:
-            pending = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
-            try:
-                while pending:
-                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        i = pending.pop(fut)
-                        yield i, fut.result()
-            finally:
-                for fut in pending:
-                    fut.cancel()
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_die_with_parent, initargs=(os.getpid(),))
+        source = _numbered(tasks)
+        pending: dict[Any, int] = {}
+        finished = False
+        try:
+            for i, t in itertools.islice(source, workers * IN_FLIGHT_PER_WORKER):
+                pending[pool.submit(fn, t)] = i
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    i = pending.pop(fut)
+                    for j, t in itertools.islice(source, 1):
+                        pending[pool.submit(fn, t)] = j
+                    yield i, fut.result()
+            finished = True
+        finally:
+            if finished:
+                pool.shutdown(wait=True)
+            else:
+                _terminate(pool)
 
     def close(self) -> None:
         """Nothing to release (the pool lives for one :meth:`imap`)."""
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: cancel what is queued and kill its workers (an interrupt, an error)."""
+    processes = list(getattr(pool, "_processes", {}).values())  # the pool's own worker table
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(timeout=5.0)
+        if p.is_alive():
+            p.kill()
 
 
 class RayExecutor:
@@ -96,7 +176,7 @@ class RayExecutor:
         except ImportError:
             raise UsageError("--executor ray needs Ray, the optional extra 'ray': pip install 'sitl-bridge[ray]'") from None
         self._ray = ray
-        self.jobs = max(1, int(jobs))
+        self.jobs = capped_jobs(jobs) if address is None else max(1, int(jobs))
         self.address = address
         self._started = False
         self._remote: dict[Callable, Any] = {}
@@ -118,21 +198,32 @@ class RayExecutor:
             raise UsageError(f"--executor ray: cannot start or reach Ray ({self.address or 'local'}): {exc}") from None
         self._started = True
 
-    def imap(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> Iterator[tuple[int, Any]]:
-        """Yield ``(index, fn(tasks[index]))`` as each Ray task finishes."""
-        if not tasks:
+    def imap(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[tuple[int, Any]]:
+        """Yield ``(index, fn(task))`` as each Ray task finishes; at most a window of tasks is submitted."""
+        source = _numbered(tasks)
+        first = list(itertools.islice(source, 1))
+        if not first:
             return
         self._init()
         ray = self._ray
         remote = self._remote.get(fn)
         if remote is None:
             remote = self._remote[fn] = ray.remote(num_cpus=1, max_retries=0)(fn)
-        refs = {remote.remote(t): i for i, t in enumerate(tasks)}
+        try:
+            cpus = int(ray.cluster_resources().get("CPU", self.jobs))
+        except Exception:  # noqa: BLE001 - an older or remote Ray without the call: the local count
+            cpus = self.jobs
+        window = max(1, cpus) * IN_FLIGHT_PER_WORKER
+        refs = {remote.remote(t): i for i, t in first}
+        for i, t in itertools.islice(source, window - 1):
+            refs[remote.remote(t)] = i
         try:
             while refs:
                 done, _ = ray.wait(list(refs), num_returns=1)
                 for ref in done:
                     i = refs.pop(ref)
+                    for j, t in itertools.islice(source, 1):
+                        refs[remote.remote(t)] = j
                     yield i, ray.get(ref)
         finally:
             for ref in refs:
