@@ -26,12 +26,25 @@ ground-station links); ``pair`` makes a ``udpin`` link talk only to the first pe
 it a good message (the simulator and its autopilot), counting datagrams from anyone else in
 :attr:`LinkStats.foreign`, until :meth:`Link.release_peer`.
 
+A ``udpin`` link that does not pair (a ground-station port) sends to the addresses it heard
+from, but an address becomes such a client only once it sent a frame that passed every
+check (CRC, known id, MAVLink 2 where required, a valid signature where signing is on):
+garbage from 20,000 source addresses makes no client. At most :data:`MAX_UDP_CLIENTS`
+clients are kept (later ones are refused and counted in :attr:`LinkStats.clients_refused`
+until one expires); a client not heard from (good frames) for :data:`CLIENT_EXPIRY_S` is
+dropped.
+
 Signing
 -------
 With a :class:`~sitl_bridge.transport.signing.SigningKey` every frame sent is MAVLink 2 signed and every frame received
 must carry a valid signature with a fresh timestamp
 (:func:`~sitl_bridge.transport.wire.install_signing`); unsigned, wrongly signed and replayed
 frames are dropped and counted. The key never appears in a ``repr``, a log or a report.
+A key read from a file keeps the last timestamp of every stream across flights in a state
+file beside it (:class:`~sitl_bridge.transport.signing.StreamState`): a frame captured in an
+earlier flight with the same key is refused as a replay in the next one (the new-stream
+rule alone accepts frames up to a minute old), and a ground station whose signing clock is
+behind ours is not locked out.
 """
 
 from __future__ import annotations
@@ -52,7 +65,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_bridge.transport import wire
 from sitl_bridge.transport.addresses import DEFAULT_HOST, LinkError, check_udp_port_free, is_loopback, parse_url
-from sitl_bridge.transport.signing import SigningKey
+from sitl_bridge.transport.signing import SigningKey, StreamState
 from sitl_bridge.transport.tlog_writer import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -61,6 +74,11 @@ _MAGIC_V1 = 0xFE
 _UDP_MAX = 65535
 _DONTWAIT = socket.MSG_DONTWAIT
 _TIMEVAL = struct.Struct("@ll")
+#: Ground-station clients a non-pairing ``udpin`` link keeps at most.
+MAX_UDP_CLIENTS = 16
+#: A client heard from (good frames) no longer than this ago is dropped, s (GCSs send a
+#: HEARTBEAT every second).
+CLIENT_EXPIRY_S = 10.0
 
 
 @dataclass
@@ -86,6 +104,9 @@ class LinkStats:
         replayed timestamp.
     foreign : int
         Datagrams from an address other than the paired peer.
+    clients_refused : int
+        Good frames from a new address when a ``udpin`` link already has
+        :data:`MAX_UDP_CLIENTS` clients (parsed and used, but nothing is sent there).
     refused : int
         Sends or receives the peer refused (nobody listening): not received data, so not
         counted in :attr:`dropped`.
@@ -102,6 +123,7 @@ class LinkStats:
     bad_signature: int = 0
     replayed: int = 0
     foreign: int = 0
+    clients_refused: int = 0
     refused: int = 0
 
     @property
@@ -207,8 +229,15 @@ class Link:
         self.mav.robust_parsing = True
         self.conn.mav = self.mav
         self.signed = signing_key is not None
+        #: Ground-station clients (non-pairing udpin): address -> last good frame, monotonic s.
+        self._client_seen: dict[tuple[str, int], float] = {}
+        self._next_expiry = 0.0
+        self._streams: StreamState | None = None
         if signing_key is not None:
             wire.install_signing(self.mav, signing_key.secret)
+            if signing_key.state_path is not None:
+                self._streams = StreamState(signing_key.state_path)
+                self._streams.load_into(self.mav.signing.stream_timestamps)
         self.source_system = source_system
         self.source_component = source_component
         self.filter_targets = accept_targets
@@ -297,6 +326,8 @@ class Link:
                 if self.peer is not None:
                     sock.sendto(buf, _DONTWAIT, self.peer)
             else:
+                if self._client_seen and time.monotonic() >= self._next_expiry:
+                    self._expire_clients()
                 for addr in tuple(self.conn.clients):
                     sock.sendto(buf, _DONTWAIT, addr)
         except (BlockingIOError, ConnectionRefusedError):
@@ -449,10 +480,38 @@ class Link:
                     log.info("link %s: paired with %s:%d", self.url, *addr)
                 self.last_rx_wall = time.monotonic()
             return
-        if self.scheme == "udpin" and addr not in self.conn.clients:
-            self.conn.clients.add(addr)
         self.last_rx_wall = time.monotonic()
+        if self.scheme != "udpin":
+            self._parse(data, out)
+            return
+        n_before = len(out)
         self._parse(data, out)
+        if len(out) > n_before:  # a frame that passed every check: the sender may be a client
+            self._note_client(addr)
+
+    def _note_client(self, addr: tuple[str, int]) -> None:
+        """Make ``addr`` a client (or refresh it), within :data:`MAX_UDP_CLIENTS`."""
+        now = time.monotonic()
+        seen = self._client_seen
+        if addr not in seen and len(seen) >= MAX_UDP_CLIENTS:
+            self._expire_clients()
+            if len(seen) >= MAX_UDP_CLIENTS:
+                self.stats.clients_refused += 1
+                return
+        if addr not in seen:
+            log.info("link %s: client %s:%d", self.url, *addr)
+        seen[addr] = now
+        self.conn.clients.add(addr)
+
+    def _expire_clients(self) -> None:
+        """Drop the clients not heard from for :data:`CLIENT_EXPIRY_S`."""
+        now = time.monotonic()
+        self._next_expiry = now + 1.0
+        for addr, t in list(self._client_seen.items()):
+            if now - t > CLIENT_EXPIRY_S:
+                del self._client_seen[addr]
+                self.conn.clients.discard(addr)
+                log.info("link %s: client %s:%d silent for %.0f s, dropped", self.url, *addr, CLIENT_EXPIRY_S)
 
     def _read_stream(self, out: list[Any]) -> None:
         for _ in range(1000):
@@ -537,12 +596,16 @@ class Link:
             if self._tlog is not None:
                 self._tlog.write(m.get_msgbuf())
             out.append(m)
+        if self._streams is not None:
+            self._streams.save_soon(self.mav.signing.stream_timestamps)
 
     def close(self) -> None:
         """Close the socket and the tlog (idempotent)."""
         if self._closed:
             return
         self._closed = True
+        if self._streams is not None:
+            self._streams.save(self.mav.signing.stream_timestamps)
         try:
             self.conn.close()
         except Exception:  # noqa: BLE001

@@ -1,17 +1,37 @@
-"""MAVLink 2 signing keys: read from a file or a passphrase, never shown.
+"""MAVLink 2 signing keys: read from a file or a passphrase, never shown; and the streams'
+last timestamps kept across flights.
 
 The signing itself (signatures on every frame sent, checks on every frame received) is
 :func:`~sitl_bridge.transport.wire.install_signing`'s; a :class:`~sitl_bridge.transport.link.Link`
-given a key uses it.
+given a key uses it. A key read from a file names a state file beside it
+(``KEYFILE.streams.json``, :class:`StreamState`): the last signing timestamp of every
+(link id, system, component) stream its links accepted, loaded when a link opens and saved
+at most every :data:`STATE_SAVE_S` and when it closes, so a frame captured in one flight is
+a replay in the next. Not protected: frames accepted in the last :data:`STATE_SAVE_S` before
+a ``kill -9`` of the process, and keys given without a file.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import json
+import logging
 import os
+import time
 from pathlib import Path
 
+from sitl_bridge.fileio import FileRefusedError, atomic_writer, read_regular
 from sitl_bridge.transport.addresses import LinkError
+
+log = logging.getLogger(__name__)
+
+#: A link saves its streams' timestamps at most this often, s (and when it closes).
+STATE_SAVE_S = 0.25
+#: Largest state file read, bytes (a few hundred streams).
+MAX_STATE_BYTES = 1 << 20
+#: The suffix of the state file beside a key file.
+STATE_SUFFIX = ".streams.json"
 
 
 class SigningKey:
@@ -23,12 +43,14 @@ class SigningKey:
         Exactly 32 bytes.
     """
 
-    __slots__ = ("_secret",)
+    __slots__ = ("_secret", "state_path")
 
-    def __init__(self, secret: bytes) -> None:
+    def __init__(self, secret: bytes, state_path: str | os.PathLike[str] | None = None) -> None:
         if not isinstance(secret, (bytes, bytearray)) or len(secret) != 32:
             raise LinkError("a MAVLink signing key has 32 bytes")
         self._secret = bytes(secret)
+        #: Where the streams' last timestamps are kept across flights (None: not kept).
+        self.state_path: str | None = None if state_path is None else str(state_path)
 
     @classmethod
     def from_passphrase(cls, passphrase: str) -> SigningKey:
@@ -58,9 +80,10 @@ class SigningKey:
             raise LinkError(f"--signing-key {p}: not a text file (64 hex digits or a passphrase)") from None
         if not text or "\n" in text:
             raise LinkError(f"--signing-key {p}: expected one line (64 hex digits or a passphrase)")
+        state = str(p) + STATE_SUFFIX
         if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
-            return cls(bytes.fromhex(text))
-        return cls.from_passphrase(text)
+            return cls(bytes.fromhex(text), state)
+        return cls(cls.from_passphrase(text).secret, state)
 
     @property
     def secret(self) -> bytes:
@@ -78,8 +101,81 @@ class SigningKey:
     def __hash__(self) -> int:
         return hash(self._secret)
 
-    def __getstate__(self) -> bytes:
-        return self._secret
+    def __getstate__(self) -> tuple[bytes, str | None]:
+        return self._secret, self.state_path
 
-    def __setstate__(self, state: bytes) -> None:
-        self._secret = state
+    def __setstate__(self, state: bytes | tuple[bytes, str | None]) -> None:
+        if isinstance(state, tuple):
+            self._secret, self.state_path = state
+        else:
+            self._secret, self.state_path = state, None
+
+
+class StreamState:
+    """The last signing timestamp per (link id, system, component) stream, in a JSON file.
+
+    Several links and processes may share one file (the autopilot's ground-station links,
+    the pilot): a save merges with what the file holds (the larger timestamp wins) and
+    replaces it atomically. A state file that cannot be read or written is logged once and
+    the link goes on with its own memory (the replay window across flights then reopens).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The state file.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._saved: dict[tuple[int, int, int], int] = {}
+        self._next_save = 0.0
+        self._warned = False
+
+    def read(self) -> dict[tuple[int, int, int], int]:
+        """The streams in the file (empty when there is none or it is unreadable)."""
+        try:
+            doc = json.loads(read_regular(self.path, MAX_STATE_BYTES).decode("utf-8"))
+            return {(int(a), int(b), int(c)): int(ts) for a, b, c, ts in doc["streams"]}
+        except FileNotFoundError:
+            return {}
+        except (OSError, FileRefusedError, ValueError, KeyError, TypeError) as exc:
+            self._warn(f"cannot read {self.path}: {exc}")
+            return {}
+
+    def load_into(self, streams: dict) -> None:
+        """Raise ``streams``' timestamps to the file's (a link opening)."""
+        for key, ts in self.read().items():
+            if ts > streams.get(key, -1):
+                streams[key] = ts
+        self._saved = dict(streams)
+
+    def save_soon(self, streams: dict) -> None:
+        """:meth:`save` when ``streams`` changed and the last save is :data:`STATE_SAVE_S` old."""
+        now = time.monotonic()
+        if now >= self._next_save and streams != self._saved:
+            self._next_save = now + STATE_SAVE_S
+            self.save(streams)
+
+    def save(self, streams: dict) -> None:
+        """Merge ``streams`` with the file (larger timestamps win) and write it atomically."""
+        if streams == self._saved:
+            return
+        merged = self.read()
+        for key, ts in streams.items():
+            if ts > merged.get(key, -1):
+                merged[key] = ts
+        doc = {"streams": [[*key, ts] for key, ts in sorted(merged.items())]}
+        try:
+            with atomic_writer(self.path) as fh:
+                json.dump(doc, fh)
+        except OSError as exc:
+            self._warn(f"cannot write {self.path}: {exc.strerror or exc}")
+            return
+        with contextlib.suppress(OSError):
+            os.chmod(self.path, 0o600)
+        self._saved = dict(streams)
+
+    def _warn(self, text: str) -> None:
+        if not self._warned:
+            self._warned = True
+            log.warning("signing streams: %s (replays across flights are not refused)", text)
