@@ -4,7 +4,10 @@ Also owns where a run's files go by default (``runs/<scenario>-<controller>/``, 
 ``runs/`` whatever the scenario is called), the check that an output folder is writable
 *before* a run starts (:func:`check_writable`), the trace written as a flight goes
 (:class:`LiveTrace`) and the plain-text metrics table the commands print. Files are replaced
-atomically (written beside, then renamed), so a reader never sees half a summary.
+atomically (written to a new, exclusively created temporary file in the folder, then
+renamed: :mod:`sitl_bridge.fileio`), so a reader never sees half a summary and a link planted
+at a file's name is replaced, never written through. On a full disk the file being written
+is abandoned (its temporary removed) and the error says so; files already written stay.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import AXES
 from sitl_bridge.errors import UsageError
+from sitl_bridge.fileio import atomic_writer, open_exclusive_replacing, save_figure, write_text
 from sitl_bridge.results import TRACE_COLUMNS, RunResult, merge_records, read_rows
 
 #: Default output root.
@@ -68,12 +72,6 @@ def check_writable(out_dir: str | os.PathLike[str], flag: str = "--out") -> Path
     return p
 
 
-def _replace_atomically(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 _CSV_CHUNK_ROWS = 8192
 
 
@@ -87,14 +85,11 @@ def write_trace_csv(result: RunResult, path: Path) -> None:
     cols = [result.trace[c] for c in TRACE_COLUMNS]
     n = len(cols[0]) if cols else 0
 
-    def write(p: Path) -> None:
-        with p.open("w", newline="") as f:
-            f.write(",".join(TRACE_COLUMNS) + "\r\n")
-            for i in range(0, n, _CSV_CHUNK_ROWS):
-                block = np.column_stack([c[i : i + _CSV_CHUNK_ROWS] for c in cols]).astype(float).tolist()
-                f.write("".join(",".join(map(repr, row)) + "\r\n" for row in block))
-
-    _replace_atomically(path, write)
+    with atomic_writer(path, newline="") as f:
+        f.write(",".join(TRACE_COLUMNS) + "\r\n")
+        for i in range(0, n, _CSV_CHUNK_ROWS):
+            block = np.column_stack([c[i : i + _CSV_CHUNK_ROWS] for c in cols]).astype(float).tolist()
+            f.write("".join(",".join(map(repr, row)) + "\r\n" for row in block))
 
 
 class LiveTrace:
@@ -133,14 +128,28 @@ class LiveTrace:
         self._ctrl: dict[int, np.ndarray] = {}
         self._max_ctrl_k = -1
         self.rows_written = 0
-        self._f = self.path.open("w", newline="")
+        #: The write error that stopped the trace (a full disk), or None.
+        self.failed: OSError | None = None
+        self._f = open_exclusive_replacing(self.path, newline="")
         self._f.write(",".join(TRACE_COLUMNS) + "\n")
         self._f.flush()
 
     def update(self, final: bool = False) -> int:
-        """Append what is complete now (everything with ``final``); returns the rows written."""
-        if self._f.closed:
+        """Append what is complete now (everything with ``final``); returns the rows written.
+
+        A write error (``ENOSPC``) stops the trace for good: it is logged once, the rows
+        written so far stay in the file, later calls write nothing.
+        """
+        if self._f.closed or self.failed is not None:
             return 0
+        try:
+            return self._update(final)
+        except OSError as exc:
+            self.failed = exc
+            log.error("%s: trace stopped after %d rows: %s", self.path, self.rows_written, exc.strerror or exc)
+            return 0
+
+    def _update(self, final: bool) -> int:
         new = read_rows(self.sim_rows, self._sim_off)
         self._sim_off += len(new)
         if len(new):
@@ -177,12 +186,17 @@ class LiveTrace:
         return n
 
     def close(self) -> None:
-        """Write what is left and close (idempotent)."""
+        """Write what is left and close (idempotent; a full disk is logged, not raised)."""
         if not self._f.closed:
             try:
                 self.update(final=True)
             finally:
-                self._f.close()
+                try:
+                    self._f.close()
+                except OSError as exc:  # the buffered tail could not be written (full disk)
+                    if self.failed is None:
+                        self.failed = exc
+                        log.error("%s: trace stopped after %d rows: %s", self.path, self.rows_written, exc.strerror or exc)
 
 
 def read_trace_csv(path: Path) -> dict[str, np.ndarray]:
@@ -260,8 +274,10 @@ def plot_response(result: RunResult, path: Path) -> None:
         title += f" (DIVERGED: {result.reason})"
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def write_run(result: RunResult, out_dir: Path, plot: bool = True) -> dict:
@@ -270,7 +286,7 @@ def write_run(result: RunResult, out_dir: Path, plot: bool = True) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = result.summary()
     text = json.dumps(json_safe(summary), indent=2) + "\n"
-    _replace_atomically(out_dir / "summary.json", lambda p: p.write_text(text))
+    write_text(out_dir / "summary.json", text)
     write_trace_csv(result, out_dir / "trace.csv")
     if plot:
         try:

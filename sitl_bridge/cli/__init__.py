@@ -14,6 +14,7 @@ import sys
 from sitl_bridge.cli import options
 from sitl_bridge.config import ScenarioError
 from sitl_bridge.errors import UsageError
+from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.policy import PolicyError
 
 log = logging.getLogger("sitl_bridge")
@@ -41,8 +42,12 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
         logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
         return int(args.func(args) or 0)
-    except (ScenarioError, UsageError, PolicyError) as exc:
+    except (ScenarioError, UsageError, PolicyError, FlightLogError) as exc:
         print(f"sitl-bridge: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk, a file that vanished: one line, what was written stays
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"sitl-bridge: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("sitl-bridge: interrupted", file=sys.stderr)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from sitl_bridge.cli import options
 from sitl_bridge.errors import UsageError
+from sitl_bridge.fileio import write_text
 from sitl_bridge.flights.commands import identify_log, log_info
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.export import choose_window, write_scenario
@@ -21,9 +22,19 @@ from sitl_bridge.policy import default_policy_dir
 log = logging.getLogger(__name__)
 
 
-def _load(path: str):
-    if not Path(path).is_file():
+def _log_file(path: str) -> None:
+    """Refuse what is not a readable file, saying what it is."""
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"{path}: is a folder, not a log file")
+    if not p.exists():
         raise UsageError(f"{path}: no such file")
+    if not p.is_file():
+        raise UsageError(f"{path}: not a regular file")
+
+
+def _load(path: str):
+    _log_file(path)
     size_mb = Path(path).stat().st_size / 1e6
     log.info("reading %s (%.1f MB)", path, size_mb)
     try:
@@ -46,9 +57,8 @@ def _writable_dir(path: Path) -> Path:
         raise UsageError(f"--out {path}: exists and is not a folder")
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_text("")
-        probe.unlink()
+        write_text(path / ".write-test", "")  # a new file, whatever a planted link says
+        (path / ".write-test").unlink()
     except OSError as exc:
         raise UsageError(f"--out {path}: not writable ({exc.strerror or exc})") from None
     return path
@@ -56,8 +66,7 @@ def _writable_dir(path: Path) -> Path:
 
 def cmd_log_info(args: argparse.Namespace) -> int:
     """Print a readable summary of a log."""
-    if not Path(args.log).is_file():
-        raise UsageError(f"{args.log}: no such file")
+    _log_file(args.log)
     try:
         print(log_info(args.log))
     except FlightLogError as exc:
@@ -67,13 +76,19 @@ def cmd_log_info(args: argparse.Namespace) -> int:
 
 def cmd_to_scenario(args: argparse.Namespace) -> int:
     """Write a segment's setpoints as a scenario file (+ side CSV)."""
-    flight = _load(args.log)
-    require_replayable(flight)
-    window = _window(flight, args)
     out = Path(args.out)
     if out.suffix != ".toml":
         raise UsageError(f"--out {out}: a scenario file ends in .toml")
+    for p in (out, out.with_suffix(".csv")):  # before reading the log, not after writing the CSV
+        if p.is_dir() and not p.is_symlink():
+            raise UsageError(f"--out {p}: is a folder, not a file name")
     _writable_dir(out.parent if str(out.parent) else Path("."))
+    flight = _load(args.log)
+    try:
+        require_replayable(flight)
+    except FlightLogError as exc:
+        raise UsageError(str(exc)) from None
+    window = _window(flight, args)
     try:
         path = write_scenario(flight, window, out, name=args.name, collective=args.collective)
     except FlightLogError as exc:
@@ -98,8 +113,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     except FlightLogError as exc:
         raise UsageError(str(exc)) from None
     text = format_report(rep)
-    (out / "report.md").write_text(text)
-    (out / "results.json").write_text(json.dumps(json_safe(rep.to_dict()), indent=2) + "\n")
+    write_text(out / "report.md", text)
+    write_text(out / "results.json", json.dumps(json_safe(rep.to_dict()), indent=2) + "\n")
     plot_overlays(rep, flight, out)
     print(text)
     print(f"wrote {out}/report.md, results.json" + (", replay-{roll,pitch,yaw}.png" if rep.controllers else ""))
@@ -108,8 +123,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     """Estimate b, delay and motor lag per axis; write identify.json and identify.toml."""
-    if not Path(args.log).is_file():
-        raise UsageError(f"{args.log}: no such file")
+    _log_file(args.log)
     out = Path(args.out)
     _writable_dir(out.parent if str(out.parent) else Path("."))
     try:

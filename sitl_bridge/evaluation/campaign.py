@@ -68,6 +68,7 @@ import hashlib
 import json
 import logging
 import math
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -81,7 +82,7 @@ from sitl_bridge.errors import UsageError
 from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, parse_controller
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
-from sitl_bridge.fileio import FileRefusedError, read_regular
+from sitl_bridge.fileio import FileRefusedError, atomic_writer, read_regular, write_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -577,9 +578,9 @@ def run_campaign(
         raise UsageError(f"--runs must be in 1..{MAX_RUNS}, got {n}")
     out_dir.mkdir(parents=True, exist_ok=True)
     done = _load_done(out_dir, spec)
-    (out_dir / STATE_FILE).write_text(
+    write_text(
+        out_dir / STATE_FILE,
         json.dumps({"name": spec.name, "source": spec.source, "fingerprint": spec.fingerprint}, indent=2) + "\n",
-        encoding="utf-8",
     )
     base = _base_tables(spec)
     choices = spec.choices()
@@ -605,7 +606,7 @@ def run_campaign(
     if progress is not None:
         progress(count[0], total)
     flown = 0
-    with (out_dir / ROWS_FILE).open("a", encoding="utf-8") as fh:
+    with _open_rows(out_dir / ROWS_FILE) as fh:
         for _, o in executor.imap(fly, tasks()):
             p = flying.pop(o.task_id)
             row = _row(p, o)
@@ -621,6 +622,12 @@ def run_campaign(
     return CampaignResult(spec, rows, out_dir, flown, resumed)
 
 
+def _open_rows(path: Path):
+    """The rows file, opened to append; a symbolic link planted at its name is refused (ELOOP)."""
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    return os.fdopen(fd, "a", encoding="utf-8")
+
+
 def _cell(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -631,7 +638,7 @@ def _cell(v: Any) -> str:
 
 def write_runs_csv(rows: list[dict], path: Path) -> None:
     """runs.csv: :data:`CSV_COLUMNS`, floats as exact reprs, booleans true/false."""
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_writer(path, newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for r in rows:
@@ -691,6 +698,6 @@ def export_run(spec: CampaignSpec, run: int, out_dir: Path) -> list[Path]:
             f"Run {run} of campaign {spec.name} ({spec.source}), controller {key}.\n"
             f"Fly it alone: sitl-bridge run {p} --controller {name}"
         )
-        p.write_text(to_toml(doc, header), encoding="utf-8")
+        write_text(p, to_toml(doc, header))
         paths.append(p)
     return paths

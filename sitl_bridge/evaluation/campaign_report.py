@@ -18,6 +18,7 @@ import numpy as np
 
 from sitl_bridge.evaluation.campaign import CampaignResult
 from sitl_bridge.evaluation.stats import paired, summarise
+from sitl_bridge.fileio import save_figure, write_text
 from sitl_bridge.output import json_safe
 
 log = logging.getLogger(__name__)
@@ -50,7 +51,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
     """Write stats.json, summary.md (and the plots) into the campaign folder; returns the stats."""
     out = result.out_dir
     st = campaign_stats(result)
-    (out / "stats.json").write_text(json.dumps(json_safe(st), indent=2) + "\n", encoding="utf-8")
+    write_text(out / "stats.json", json.dumps(json_safe(st), indent=2) + "\n")
     spec = result.spec
     pct = int(round(100 * spec.confidence))
     lines = [
@@ -97,7 +98,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
         for p, cap in write_campaign_plots(result):
             lines.append(f"- [{p.name}]({p.name}): {cap}")
         lines.append("")
-    (out / "summary.md").write_text("\n".join(lines), encoding="utf-8")
+    write_text(out / "summary.md", "\n".join(lines))
     return st
 
 
@@ -124,8 +125,10 @@ def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
     p = out / "metrics.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, p, dpi=110)
+    finally:
+        plt.close(fig)
     made.append((p, "metric distributions per controller (box 25-75 %, whiskers 5-95 %)"))
 
     def scatter(fname: str, xkey: str, ykey: str, xlabel: str, ylabel: str, caption: str, absx: bool = False) -> None:
@@ -147,8 +150,10 @@ def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
         axs[0][0].legend(fontsize=7)
         fig.tight_layout()
         p = out / fname
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
+        try:
+            save_figure(fig, p, dpi=100)
+        finally:
+            plt.close(fig)
         made.append((p, caption))
 
     scatter("divergence_payload.png", "k_m", "k_J", "k_m", "k_J", "divergence against payload (k_m, k_J)")

@@ -17,6 +17,7 @@ import numpy as np
 
 from sitl_bridge.evaluation.controllers import BEST_KEY, is_fixed_adrc
 from sitl_bridge.evaluation.suite import SuiteResult
+from sitl_bridge.fileio import save_figure, write_text
 
 log = logging.getLogger(__name__)
 
@@ -224,7 +225,7 @@ def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Pa
         lines += [f"- [{p.name}]({p.name}): {cap}" for p, cap in figs]
         lines.append("")
     p = out_dir / "report.md"
-    p.write_text("\n".join(lines), encoding="utf-8")
+    write_text(p, "\n".join(lines))
     return p
 
 
@@ -285,8 +286,10 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
     def save(fig, name: str, caption: str) -> None:
         p = out_dir / name
         fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
+        try:
+            save_figure(fig, p, dpi=110)
+        finally:
+            plt.close(fig)
         made.append((p, caption))
 
     step, gust, sweep = "paper-step", "paper-gust", "paper-sweep"

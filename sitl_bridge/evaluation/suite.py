@@ -28,6 +28,7 @@ from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, adrc_
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor, run_all
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
 from sitl_bridge.evaluation.search import GridSpec, best_point, score
+from sitl_bridge.fileio import write_text
 from sitl_bridge.output import json_safe
 from sitl_bridge.policy import load_policy
 
@@ -280,7 +281,7 @@ def write_results(result: SuiteResult, out_dir: Path) -> Path:
     """Write ``results.json`` (non-finite numbers as null) and return its path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     p = out_dir / "results.json"
-    p.write_text(json.dumps(json_safe(result.results_json()), indent=2) + "\n", encoding="utf-8")
+    write_text(p, json.dumps(json_safe(result.results_json()), indent=2) + "\n")
     return p
 
 

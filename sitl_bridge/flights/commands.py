@@ -17,6 +17,7 @@ import logging
 from collections.abc import Sequence
 from pathlib import Path
 
+from sitl_bridge.fileio import write_text
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.identify import AXES, Identification, identify_flight, identify_trace_csv
 from sitl_bridge.flights.loader import load_flight
@@ -122,15 +123,18 @@ def identify_log(
     unknown = [a for a in axes if a not in AXES]
     if unknown:
         raise FlightLogError(f"unknown axis {unknown[0]!r}: use roll, pitch, yaw")
+    out = Path(out_path)
+    for p in (out, out.with_suffix(".toml")):  # before the work, not after it
+        if p.is_dir() and not p.is_symlink():
+            raise FlightLogError(f"--out {p}: is a folder, not a file name")
     if _is_trace_csv(path):
         ident = identify_trace_csv(path, axes, **kw)
     else:
         ident = identify_flight(load_flight(path), axes, **kw)
-    out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     data = ident.to_dict()
-    out.write_text(json.dumps(json_safe(data), indent=2) + "\n", encoding="utf-8")
-    out.with_suffix(".toml").write_text(override_toml(ident, path), encoding="utf-8")
+    write_text(out, json.dumps(json_safe(data), indent=2) + "\n")
+    write_text(out.with_suffix(".toml"), override_toml(ident, path))
     log.info("wrote %s and %s", out, out.with_suffix(".toml"))
     refused = [r for r in ident.axes.values() if not r.identifiable]
     if refused and (strict or len(refused) == len(ident.axes)):

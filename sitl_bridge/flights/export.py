@@ -22,6 +22,7 @@ import numpy as np
 from sitl_bridge import __version__
 from sitl_bridge.core.frames import wrap_pi_array
 from sitl_bridge.core.params import G_M_S2, NOMINAL
+from sitl_bridge.fileio import atomic_writer, check_output_file, write_text
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.model import S_THRUST_SP, FlightLog
 from sitl_bridge.flights.segments import Segment, find_segments
@@ -165,7 +166,9 @@ def write_scenario(
     out_toml = Path(out_toml)
     out_toml.parent.mkdir(parents=True, exist_ok=True)
     csv_path = out_toml.with_suffix(".csv")
-    with csv_path.open("w", newline="") as fh:
+    check_output_file(out_toml)  # both names before either file is written
+    check_output_file(csv_path)
+    with atomic_writer(csv_path, newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["t_s", "roll_deg", "pitch_deg", "yaw_deg", "thrust"])
         for k in range(t_rel.size):
@@ -185,8 +188,8 @@ def write_scenario(
         thrust_note = "collective: altitude hold (our controller holds the start height)"
     licence = licence_from_readme(flight.path)
     lines = [
-        f"# Made by sitl-bridge {__version__} log to-scenario from {flight.path}",
-        f"# {thrust_note}",
+        f"# Made by sitl-bridge {__version__} log to-scenario from {_toml_str(str(flight.path))}",
+        f"# {_toml_str(thrust_note)}",
         f'name = "{name}"',
         f'description = "Setpoints of {_toml_str(Path(flight.path).name)} {window.label}, {t0:.3f}..{t1:.3f} s"',
         f"duration_s = {t1 - t0:.6f}",
@@ -197,10 +200,11 @@ def write_scenario(
         f"initial_attitude_deg = [{a0[0]:.6f}, {a0[1]:.6f}, {a0[2]:.6f}]",
         "",
     ]
+    csv_ref = _toml_str(csv_path.name)
     for axis in ("roll", "pitch", "yaw"):
-        lines += ["[[command]]", f'axis = "{axis}"', 'kind = "series"', f'file = "{csv_path.name}"', f'column = "{axis}_deg"', ""]
+        lines += ["[[command]]", f'axis = "{axis}"', 'kind = "series"', f'file = "{csv_ref}"', f'column = "{axis}_deg"', ""]
     if thrust is not None:
-        lines += ["[[command]]", 'axis = "thrust"', 'kind = "series"', f'file = "{csv_path.name}"', 'column = "thrust"', ""]
+        lines += ["[[command]]", 'axis = "thrust"', 'kind = "series"', f'file = "{csv_ref}"', 'column = "thrust"', ""]
     lines += [
         "[provenance]",
         f'source = "{_toml_str(str(flight.path))}"',
@@ -213,12 +217,23 @@ def write_scenario(
     ]
     if licence:
         lines.append(f'licence = "{_toml_str(licence)}"')
-    out_toml.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text(out_toml, "\n".join(lines) + "\n")
     return out_toml
 
 
 def _toml_str(text: str) -> str:
-    return text.replace("\\", "\\\\").replace('"', '\\"')
+    """``text`` for a TOML basic string (or a comment): backslash, quote and control characters escaped."""
+    out = []
+    for ch in str(text):
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch == '"':
+            out.append('\\"')
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return "".join(out)
 
 
 def _scaled_thrust(flight: FlightLog, t0: float, t_rel: np.ndarray) -> np.ndarray | None:

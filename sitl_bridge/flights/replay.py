@@ -30,6 +30,7 @@ from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.core.frames import euler_to_quat_array, quat_error_angle, wrap_pi_array
 from sitl_bridge.core.types import AXES
+from sitl_bridge.fileio import save_figure
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.export import Window, write_scenario
 from sitl_bridge.flights.model import FlightLog
@@ -247,7 +248,10 @@ def replay(
         return ReplayReport(flight.path, flight.format, window, recorded, [], "", transport, math.nan,
                             math.nan, notes)  # fmt: skip
     recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="attitude")
-    scenario_path = write_scenario(flight, window, out_dir / "scenario" / "replay.toml", collective=collective)
+    scenario_dir = out_dir / "scenario"
+    if scenario_dir.is_symlink():  # a planted link would send the scenario files elsewhere
+        raise FlightLogError(f"{scenario_dir}: a symbolic link where the replay's scenario folder goes: refused")
+    scenario_path = write_scenario(flight, window, scenario_dir / "replay.toml", collective=collective)
     scenario = load_scenario(scenario_path, overrides)
     runs: list[ControllerReplay] = []
     for i, name in enumerate(controllers):
@@ -346,7 +350,7 @@ def plot_overlays(rep: ReplayReport, flight: FlightLog, out_dir: Path) -> list[P
         ax.set_title(f"{Path(rep.log_path).name} {w.label}: {a}", fontsize=10)
         fig.tight_layout()
         path = out_dir / f"replay-{a}.png"
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path, dpi=110)
         plt.close(fig)
         paths.append(path)
     return paths

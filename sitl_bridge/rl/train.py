@@ -29,6 +29,7 @@ import numpy as np
 from sitl_bridge.builders import make_controller
 from sitl_bridge.config import load_scenario
 from sitl_bridge.core.controller import PAPER_WC_RAD_S
+from sitl_bridge.fileio import write_text
 from sitl_bridge.loop import run_inprocess
 from sitl_bridge.policy import ACTOR_FILE, CARD_JSON, CARD_MD, ActorNetwork, PolicyScheduler
 from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
@@ -451,8 +452,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, name: str | None = None) -> dic
         "eval_history": state["history"],
         "torch": torch.__version__,
     }
-    (out / CARD_JSON).write_text(json.dumps(card, indent=2) + "\n", encoding="utf-8")
-    (out / CARD_MD).write_text(card_markdown(card, ev), encoding="utf-8")
+    write_text(out / CARD_JSON, json.dumps(card, indent=2) + "\n")
+    write_text(out / CARD_MD, card_markdown(card, ev))
     venv.close()
     log.info("wrote %s (%.0f s wall, beats all: %s)", out, wall_s, ev["beats_all"])
     return card
