@@ -178,8 +178,8 @@ def save_figure(fig: Any, path: str | os.PathLike[str], **kwargs: Any) -> None:
         fig.savefig(fh, format=p.suffix.lstrip(".") or "png", **kwargs)
 
 
-def open_exclusive_replacing(path: str | os.PathLike[str], newline: str | None = None) -> IO[str]:
-    """A text file, new and empty, already renamed to ``path``, for a file that grows as it goes.
+def open_exclusive_replacing(path: str | os.PathLike[str], mode: str = "w", newline: str | None = None) -> IO[Any]:
+    """A file, new and empty, already renamed to ``path``, for a file that grows as it goes.
 
     Created exclusively in the folder and renamed over ``path`` at once (a planted link is
     replaced), then kept open for appending: a reader (or a ``kill -9``) sees what was
@@ -196,4 +196,6 @@ def open_exclusive_replacing(path: str | os.PathLike[str], newline: str | None =
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    return os.fdopen(fd, "w", encoding="utf-8", newline=newline)
+    if "b" in mode:
+        return os.fdopen(fd, mode)
+    return os.fdopen(fd, mode, encoding="utf-8", newline=newline)

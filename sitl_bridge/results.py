@@ -26,6 +26,7 @@ import numpy as np
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.metrics import TERMINATION_PENALTY, TrackingMetrics, paper_metrics, rewards, tracking_metrics
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
+from sitl_bridge.fileio import open_exclusive_replacing
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +81,7 @@ class RowLog:
     def __init__(self, path: str | os.PathLike[str], n_columns: int = len(TRACE_COLUMNS)) -> None:
         self.path = Path(path)
         self.n_columns = n_columns
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+        self._f = open_exclusive_replacing(self.path, "wb")  # a new file: a planted link is replaced
         self._f.write(_ROWLOG_MAGIC + int(n_columns).to_bytes(4, "little") + bytes(4))
         self._f.flush()
         self.rows_written = 0
