@@ -151,11 +151,13 @@ def atomic_writer(
             fd = -1
             yield fh
         os.replace(tmp, p)
-    except BaseException:
+    except BaseException as exc:
         if fd >= 0:
             os.close(fd)
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None:
+            raise OSError(exc.errno, exc.strerror, str(p)) from None  # say which file (ENOSPC has no name)
         raise
 
 

@@ -158,3 +158,20 @@ def test_live_trace_on_a_full_disk_stops_cleanly(tmp_path) -> None:
         complete = [line for line in lines[1:] if line.count(",") == len(TRACE_COLUMNS) - 1]
         assert 0 < len(complete) < k0
         assert float(complete[0].split(",")[0]) == pytest.approx(0.001)
+
+
+def test_up_on_a_full_disk_stops_cleanly_keeping_what_was_written(tmp_path) -> None:
+    """`up --out` on a 2 MB tmpfs: each writer reports the full disk once (the tlog logged it
+    four times a second), the live trace.csv and flight.tlog stay, summary.json is written
+    (the hidden row files are removed first), and the command ends in one line, exit 2."""
+    with _tmpfs(tmp_path) as mnt:
+        out = mnt / "up"
+        proc = _cli("up", "paper-step", "--out", str(out), timeout=180.0)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
+        assert proc.stderr.strip().splitlines()[-1] == f"sitl-bridge: error: {out / 'trace.csv'}: No space left on device"
+        assert proc.stderr.count("tlog") <= 2 and proc.stderr.count("trace stopped") == 1
+        assert sorted(p.name for p in out.iterdir()) == ["flight.tlog", "summary.json", "trace.csv"]
+        lines = (out / "trace.csv").read_text().splitlines()
+        assert lines[0] == ",".join(TRACE_COLUMNS) and len(lines) > 100
+        assert '"scenario": "paper-step"' in (out / "summary.json").read_text()

@@ -202,8 +202,10 @@ def up(
     finally:
         if live is not None:
             live.close()
-    if result is not None and write_files:
-        write_run(result, out_dir)
+    # the row files are merged into ``result`` now: removed first, so that on a full disk
+    # their space goes to summary.json (the live trace.csv stays if the new one cannot be written)
     for f in plan.record_files():
         f.unlink(missing_ok=True)
+    if result is not None and write_files:
+        write_run(result, out_dir)
     return result

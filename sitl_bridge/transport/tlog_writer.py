@@ -14,6 +14,8 @@ import struct
 import time
 from pathlib import Path
 
+from sitl_bridge.fileio import open_exclusive_replacing
+
 log = logging.getLogger(__name__)
 
 _TLOG_TS = struct.Struct(">Q")
@@ -30,7 +32,11 @@ class TlogWriter:
     def __init__(self, path: str | os.PathLike[str], append: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "ab" if append else "wb")  # noqa: SIM115 - closed by close()
+        if append:  # continue the file, but never through a link planted at its name (ELOOP)
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+            self._f = os.fdopen(fd, "ab")
+        else:  # a new file renamed into place: a planted link is replaced
+            self._f = open_exclusive_replacing(self.path, "wb")
         self.packets = 0
         self._next_flush = time.monotonic() + TLOG_FLUSH_S
         self._failed = False
@@ -63,7 +69,9 @@ class TlogWriter:
             try:
                 self._f.flush()
             except (OSError, ValueError) as exc:
-                log.warning("tlog flush failed: %s", exc)
+                if not self._failed:  # once: a full disk fails every flush
+                    log.warning("tlog flush failed: %s", exc)
+                self._failed = True
 
     def close(self) -> None:
         """Close (idempotent)."""
@@ -71,4 +79,5 @@ class TlogWriter:
             try:
                 self._f.close()
             except OSError as exc:
-                log.warning("tlog close failed: %s", exc)
+                if not self._failed:
+                    log.warning("tlog close failed: %s", exc)
