@@ -205,3 +205,26 @@ def test_deeply_nested_campaign_file_is_one_line(tmp_path) -> None:
     proc = _cli(["campaign", str(spec), "--out", str(tmp_path / "out")])
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and err.strip().splitlines() == [f"sitl-bridge: error: {spec}: invalid TOML: nested too deeply"]
+
+
+def test_ray_executor_takes_tasks_only_as_workers_free_up() -> None:
+    pytest.importorskip("ray")
+    from sitl_bridge.evaluation.executors import IN_FLIGHT_PER_WORKER, RayExecutor
+
+    pulled = []
+
+    def tasks():
+        for k in itertools.count():
+            pulled.append(k)
+            yield k
+
+    ex = RayExecutor(1)
+    try:
+        it = ex.imap(json.dumps, tasks())  # any picklable Python function
+        first = [next(it) for _ in range(3)]
+        cpus = int(ex._ray.cluster_resources().get("CPU", 1))
+        assert all(r == json.dumps(i) for i, r in first)
+        assert len(pulled) <= cpus * IN_FLIGHT_PER_WORKER + len(first)
+        it.close()
+    finally:
+        ex.close()
