@@ -311,20 +311,8 @@ def read_ulog(path: str | Path) -> FlightLog:
         raise FlightLogError(f"{path}: ULog content could not be interpreted ({one_line(exc)})") from None
 
 
-def _convert(u, path: str) -> FlightLog:
-    if not u.data_list:
-        raise FlightLogError(f"{path}: ULog holds no data messages (truncated or empty log)")
-    t0 = np.int64(u.start_timestamp)
-    last = np.int64(u.last_timestamp)
-    duration = max(float(last - t0) * 1e-6, 0.0)
-    params = {k: float(v) for k, v in u.initial_parameters.items()}
-    info = dict(u.msg_info_dict)
-    series: dict[str, Series] = {}
-    missing: list[tuple[str, str]] = []
-    if getattr(u, "file_corruption", False):
-        missing.append(("integrity", "pyulog reported corruption: data after the damage may be lost"))
-
-    # attitude and rates
+def _attitude(u, t0: np.int64, series: dict[str, Series], missing: list[tuple[str, str]]) -> float | None:
+    """Attitude, body rates and the highest-rate gyro into ``series``; returns the gyro range, rad/s."""
     att = _dataset(u, "vehicle_attitude")
     if att is not None and (q := _cols(att, [f"q[{i}]" for i in range(4)])) is not None:
         series[S_ATTITUDE_Q] = make_series(
@@ -365,7 +353,11 @@ def _convert(u, path: str) -> FlightLog:
         else:
             missing.append((S_RATES, "no body rate topic"))
 
-    # setpoints
+    return gyro_range
+
+
+def _setpoints(u, t0: np.int64, series: dict[str, Series], missing: list[tuple[str, str]]) -> None:
+    """Attitude and rate setpoints and the collective thrust into ``series``."""
     sp = _dataset(u, "vehicle_attitude_setpoint")
     thrust_src = None
     if sp is not None:
@@ -425,7 +417,11 @@ def _convert(u, path: str) -> FlightLog:
         else:
             missing.append((S_THRUST_SP, "no thrust field in the attitude or rate setpoint"))
 
-    # vehicle status, type, mode, armed
+
+def _status(
+    u, t0: np.int64, params: dict[str, float], series: dict[str, Series], missing: list[tuple[str, str]]
+) -> tuple[str, list[str], int | None]:
+    """Mode, armed and landed into ``series``; returns (vehicle class, evidence, MAV_TYPE)."""
     vs = _dataset(u, "vehicle_status")
     mav_type = int(params["MAV_TYPE"]) if "MAV_TYPE" in params else None
     evidence = []
@@ -473,13 +469,13 @@ def _convert(u, path: str) -> FlightLog:
         )
     else:
         missing.append((S_LANDED, "no vehicle_land_detected topic: in-air found from armed and thrust"))
+    return vehicle, evidence, mav_type
 
-    frame, frame_note = _frame(params, mav_type)
-    if frame_note:
-        missing.append(("frame geometry", frame_note))
-    n_mot = frame.n_motors if frame is not None else 4
 
-    # motors
+def _motors(
+    u, t0: np.int64, params: dict[str, float], n_mot: int, series: dict[str, Series], missing: list[tuple[str, str]]
+) -> None:
+    """Motor outputs (0..1) into ``series``: actuator_motors, else actuator_outputs PWM."""
     am = _dataset(u, "actuator_motors")
     ao = _dataset(u, "actuator_outputs")
     if am is not None and (m := _cols(am, [f"control[{i}]" for i in range(n_mot)])) is not None:
@@ -504,6 +500,29 @@ def _convert(u, path: str) -> FlightLog:
         if _dataset(u, "actuator_controls_0") is not None:
             why += " (actuator_controls_0 holds torque demands, not motor outputs)"
         missing.append((S_MOTORS, why))
+
+
+def _convert(u, path: str) -> FlightLog:
+    if not u.data_list:
+        raise FlightLogError(f"{path}: ULog holds no data messages (truncated or empty log)")
+    t0 = np.int64(u.start_timestamp)
+    last = np.int64(u.last_timestamp)
+    duration = max(float(last - t0) * 1e-6, 0.0)
+    params = {k: float(v) for k, v in u.initial_parameters.items()}
+    info = dict(u.msg_info_dict)
+    series: dict[str, Series] = {}
+    missing: list[tuple[str, str]] = []
+    if getattr(u, "file_corruption", False):
+        missing.append(("integrity", "pyulog reported corruption: data after the damage may be lost"))
+
+    gyro_range = _attitude(u, t0, series, missing)
+    _setpoints(u, t0, series, missing)
+    vehicle, evidence, mav_type = _status(u, t0, params, series, missing)
+    frame, frame_note = _frame(params, mav_type)
+    if frame_note:
+        missing.append(("frame geometry", frame_note))
+    n_mot = frame.n_motors if frame is not None else 4
+    _motors(u, t0, params, n_mot, series, missing)
 
     hover = params.get("MPC_THR_HOVER")
     msgs = tuple(((float(np.int64(m.timestamp) - t0) * 1e-6), str(m.message)) for m in u.logged_messages)
