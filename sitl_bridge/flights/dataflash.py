@@ -258,6 +258,23 @@ def _column(msgs: list, field: str) -> np.ndarray | None:
     return v
 
 
+class _Columns:
+    """Time stamps and numeric fields of the collected rows, per message type."""
+
+    def __init__(self, rows: dict[str, list], t0: np.int64) -> None:
+        self.rows = rows
+        self.t0 = t0
+
+    def t(self, key: str) -> np.ndarray:
+        """Time stamps of type ``key``, s from the log start (-1 us where a row has none)."""
+        return (np.array([r[0] if r[0] is not None else -1 for r in self.rows[key]], dtype=np.int64) - self.t0) * 1e-6
+
+    def col(self, key: str, field: str) -> np.ndarray:
+        """Field ``field`` of type ``key`` as float64 (NaN when the type lacks it)."""
+        v = _column([r[1] for r in self.rows[key]], field)
+        return np.full(len(self.rows[key]), math.nan) if v is None else v
+
+
 def _convert(rows: dict[str, list], path: str) -> FlightLog:
     timed = [r[0] for t in rows for r in rows[t][:1] if r[0] is not None]
     if not timed:
@@ -267,14 +284,39 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
     duration = float(np.int64(t_last) - t0) * 1e-6
     series: dict[str, Series] = {}
     missing: list[tuple[str, str]] = []
+    tab = _Columns(rows, t0)
+    params, messages, ident = _identity(rows, t0)
+    firmware, firmware_version, vehicle, evidence, ver = ident
+    frame = _frame(params, vehicle, _frame_message(messages), missing)
+    _attitude_rates(tab, ver, series, missing)
+    hover, hover_src = _thrust(tab, params, series, missing)
+    _motors(tab, params, frame.n_motors if frame is not None else 4, series, missing)
+    _modes(tab, firmware, series, missing)
+    _armed_landed(rows, t0, series, missing)
+    return FlightLog(
+        path=path,
+        format="dataflash",
+        firmware=firmware,
+        firmware_version=firmware_version,
+        vehicle_type=vehicle,
+        vehicle_evidence=", ".join(evidence) or "no firmware banner or frame parameter",
+        frame=frame,
+        parameters=params,
+        series=series,
+        missing=tuple(missing),
+        duration_s=duration,
+        hover_thrust=hover,
+        hover_source=hover_src,
+        rate_modes=RATE_MODES if firmware == "ArduCopter" else frozenset(),
+        messages=tuple(messages),
+        gyro_range_rad_s=None,
+    )
 
-    def tcol(key: str) -> np.ndarray:
-        return (np.array([r[0] if r[0] is not None else -1 for r in rows[key]], dtype=np.int64) - t0) * 1e-6
 
-    def col(key: str, field: str) -> np.ndarray:
-        v = _column([r[1] for r in rows[key]], field)
-        return np.full(len(rows[key]), math.nan) if v is None else v
 
+
+def _identity(rows: dict[str, list], t0: np.int64) -> tuple[dict[str, float], list[tuple[float, str]], tuple]:
+    """Parameters, text messages and (firmware, version, vehicle class, evidence, version tuple)."""
     params: dict[str, float] = {}
     for _, m in rows["PARM"]:
         name = str(getattr(m, "Name", ""))
@@ -303,14 +345,23 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
         evidence.append(f"banner '{banner}'")
     if frame_msg:
         evidence.append(f"message '{frame_msg}'")
-    fr = params.get("FRAME_CLASS", params.get("FRAME"))
     if "FRAME_CLASS" in params:
         evidence.append(f"FRAME_CLASS={int(params['FRAME_CLASS'])}, FRAME_TYPE={int(params.get('FRAME_TYPE', -1))}")
     elif "FRAME" in params:
         evidence.append(f"FRAME={int(params['FRAME'])}")
     firmware_version = banner.split(maxsplit=1)[1] if banner and " " in banner else (banner or "unknown")
 
-    # frame
+    return params, messages, (firmware, firmware_version, vehicle, evidence, ver)
+
+
+def _frame_message(messages: list[tuple[float, str]]) -> str:
+    """The first "Frame: ..." message text ("" if none)."""
+    return next((text for _, text in messages if text.startswith("Frame:")), "")
+
+
+def _frame(params: dict[str, float], vehicle: str, frame_msg: str, missing: list[tuple[str, str]]) -> Frame | None:
+    """The frame from the frame message and FRAME/FRAME_CLASS/FRAME_TYPE (None: not recognised)."""
+    fr = params.get("FRAME_CLASS", params.get("FRAME"))
     frame = None
     is_quad = "QUAD" in frame_msg.upper() or params.get("FRAME_CLASS") == 1
     ftype = params.get("FRAME_TYPE") if "FRAME_CLASS" in params else params.get("FRAME")
@@ -326,14 +377,21 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
     if frame is not None:
         missing.append(("frame geometry", "ArduPilot logs no rotor positions: nominal layout on a unit arm"))
 
-    # attitude, setpoint
+    return frame
+
+
+def _attitude_rates(
+    tab: _Columns, ver: tuple[int, int] | None, series: dict[str, Series], missing: list[tuple[str, str]]
+) -> None:
+    """Attitude and its target (ATT), gyro (IMU) and body rates (RATE) into ``series``."""
+    rows = tab.rows
     if rows["ATT"]:
-        t = tcol("ATT")
-        e = np.radians(np.column_stack([col("ATT", "Roll"), col("ATT", "Pitch"), col("ATT", "Yaw")]))
+        t = tab.t("ATT")
+        e = np.radians(np.column_stack([tab.col("ATT", "Roll"), tab.col("ATT", "Pitch"), tab.col("ATT", "Yaw")]))
         series[S_ATTITUDE_EULER] = make_series(
             S_ATTITUDE_EULER, t, wrap_pi_array(e), "rad", "ATT.Roll/Pitch/Yaw deg (yaw 0..360 wrapped)", ("roll", "pitch", "yaw")
         )
-        d = np.radians(np.column_stack([col("ATT", "DesRoll"), col("ATT", "DesPitch"), col("ATT", "DesYaw")]))
+        d = np.radians(np.column_stack([tab.col("ATT", "DesRoll"), tab.col("ATT", "DesPitch"), tab.col("ATT", "DesYaw")]))
         series[S_ATTITUDE_SP_EULER] = make_series(
             S_ATTITUDE_SP_EULER, t, wrap_pi_array(d), "rad", "ATT.DesRoll/DesPitch/DesYaw deg", ("roll", "pitch", "yaw")
         )
@@ -345,17 +403,17 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
     # gyro (IMU)
     gyro = None
     if rows["IMU"]:
-        g = np.column_stack([col("IMU", "GyrX"), col("IMU", "GyrY"), col("IMU", "GyrZ")])
-        gyro = make_series(S_GYRO, tcol("IMU"), g, "rad/s", "IMU.GyrX/GyrY/GyrZ", ("p", "q", "r"))
+        g = np.column_stack([tab.col("IMU", "GyrX"), tab.col("IMU", "GyrY"), tab.col("IMU", "GyrZ")])
+        gyro = make_series(S_GYRO, tab.t("IMU"), g, "rad/s", "IMU.GyrX/GyrY/GyrZ", ("p", "q", "r"))
         series[S_GYRO] = gyro
     else:
         missing.append((S_GYRO, "no IMU messages"))
 
     # rates: centideg/s in 3.3
     if rows["RATE"]:
-        t = tcol("RATE")
-        r = np.column_stack([col("RATE", "R"), col("RATE", "P"), col("RATE", "Y")])
-        rd = np.column_stack([col("RATE", "RDes"), col("RATE", "PDes"), col("RATE", "YDes")])
+        t = tab.t("RATE")
+        r = np.column_stack([tab.col("RATE", "R"), tab.col("RATE", "P"), tab.col("RATE", "Y")])
+        rd = np.column_stack([tab.col("RATE", "RDes"), tab.col("RATE", "PDes"), tab.col("RATE", "YDes")])
         if ver is not None:
             centi = ver < (3, 4)
             why = f"firmware {ver[0]}.{ver[1]}"
@@ -375,17 +433,21 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
         missing.append((S_RATES, "no RATE or IMU messages"))
         missing.append((S_RATES_SP, "no RATE messages"))
 
-    # thrust
+
+
+def _thrust(tab: _Columns, params: dict[str, float], series: dict[str, Series], missing: list[tuple[str, str]]) -> tuple:
+    """Collective (CTUN) into ``series``; returns (hover thrust or None, its source)."""
+    rows = tab.rows
     if rows["CTUN"]:
         m0 = rows["CTUN"][0][1]
         fld = "ThrOut" if hasattr(m0, "ThrOut") else "ThO" if hasattr(m0, "ThO") else None
         if fld is not None:
-            th = col("CTUN", fld)
+            th = tab.col("CTUN", fld)
             per_mille = np.nanmax(np.abs(th)) > 1.5 if th.size else False
             if per_mille:
                 th = th / 1000.0
             series[S_THRUST_SP] = make_series(
-                S_THRUST_SP, tcol("CTUN"), th, "1", f"CTUN.{fld} ({'0..1000' if per_mille else '0..1'})"
+                S_THRUST_SP, tab.t("CTUN"), th, "1", f"CTUN.{fld} ({'0..1000' if per_mille else '0..1'})"
             )
         else:
             missing.append((S_THRUST_SP, "CTUN has no ThrOut/ThO field"))
@@ -397,12 +459,18 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
     elif params.get("THR_MID", 0) > 0:
         hover, hover_src = params["THR_MID"] / 1000.0, "THR_MID/1000"
 
-    # motors
-    n_mot = frame.n_motors if frame is not None else 4
+    return hover, hover_src
+
+
+def _motors(
+    tab: _Columns, params: dict[str, float], n_mot: int, series: dict[str, Series], missing: list[tuple[str, str]]
+) -> None:
+    """Motor outputs (RCOU PWM, 0..1) into ``series``."""
+    rows = tab.rows
     if rows["RCOU"]:
         m0 = rows["RCOU"][0][1]
         prefix = "C" if hasattr(m0, "C1") else "Ch"
-        pwm = np.column_stack([col("RCOU", f"{prefix}{i + 1}") for i in range(n_mot)])
+        pwm = np.column_stack([tab.col("RCOU", f"{prefix}{i + 1}") for i in range(n_mot)])
         if params.get("MOT_PWM_MIN", 0) > 0 and params.get("MOT_PWM_MAX", 0) > params.get("MOT_PWM_MIN", 0):
             lo, hi, rsrc = params["MOT_PWM_MIN"], params["MOT_PWM_MAX"], "MOT_PWM_MIN/MAX"
         elif params.get("RC3_MAX", 0) > params.get("RC3_MIN", 0) > 0:
@@ -414,11 +482,15 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
         note = f"RCOU.{prefix}1..{prefix}{n_mot} PWM {lo:.0f}..{hi:.0f} ({rsrc})"
         if expo:
             note += f"; MOT_THST_EXPO={expo:.2f} makes thrust nonlinear in this output"
-        series[S_MOTORS] = make_series(S_MOTORS, tcol("RCOU"), norm, "1", note, tuple(f"m{i + 1}" for i in range(n_mot)))
+        series[S_MOTORS] = make_series(S_MOTORS, tab.t("RCOU"), norm, "1", note, tuple(f"m{i + 1}" for i in range(n_mot)))
     else:
         missing.append((S_MOTORS, "no RCOU messages"))
 
-    # modes
+
+
+def _modes(tab: _Columns, firmware: str, series: dict[str, Series], missing: list[tuple[str, str]]) -> None:
+    """Flight mode names (MODE) into ``series``."""
+    rows = tab.rows
     if rows["MODE"]:
         names = []
         for _, m in rows["MODE"]:
@@ -427,10 +499,14 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
                 names.append(COPTER_MODES.get(int(num), f"MODE_{int(num)}") if firmware == "ArduCopter" else f"MODE_{int(num)}")
             except (TypeError, ValueError):
                 names.append(str(num))
-        series[S_MODE] = make_series(S_MODE, tcol("MODE"), np.array(names, dtype=object), "name", "MODE.ModeNum")
+        series[S_MODE] = make_series(S_MODE, tab.t("MODE"), np.array(names, dtype=object), "name", "MODE.ModeNum")
     else:
         missing.append((S_MODE, "no MODE messages"))
 
+
+
+def _armed_landed(rows: dict[str, list], t0: np.int64, series: dict[str, Series], missing: list[tuple[str, str]]) -> None:
+    """Armed and landed from EV events and ARM messages (disarmed and landed at log start)."""
     # armed / landed from events (initially disarmed and landed at log start)
     ev_t, ev_id = [], []
     for tu, m in rows["EV"]:
@@ -473,24 +549,6 @@ def _convert(rows: dict[str, list], path: str) -> FlightLog:
     else:
         missing.append((S_LANDED, "no land-detector events (EV 18/28)"))
 
-    return FlightLog(
-        path=path,
-        format="dataflash",
-        firmware=firmware,
-        firmware_version=firmware_version,
-        vehicle_type=vehicle,
-        vehicle_evidence=", ".join(evidence) or "no firmware banner or frame parameter",
-        frame=frame,
-        parameters=params,
-        series=series,
-        missing=tuple(missing),
-        duration_s=duration,
-        hover_thrust=hover,
-        hover_source=hover_src,
-        rate_modes=RATE_MODES if firmware == "ArduCopter" else frozenset(),
-        messages=tuple(messages),
-        gyro_range_rad_s=None,
-    )
 
 
 def _fill_event_times(rows: dict[str, list], ev_t: list, t0: np.int64) -> list[float]:
