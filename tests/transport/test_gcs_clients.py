@@ -192,3 +192,57 @@ def test_without_the_state_file_the_replay_was_accepted(tmp_path) -> None:
         with Link(f"udpin:127.0.0.1:{port}", 1, 1, require_v2=True, signing_key=KEY) as flight:
             _from("127.0.0.1", port, captured)
             assert [m.get_type() for m in _drain(flight)] == ["PARAM_SET"]
+
+
+def test_up_with_a_udpin_ground_station_port_survives_the_flood(tmp_path) -> None:
+    """The issue's attack on real processes: `up --gcs udpin:` flooded with one-byte datagrams
+    from 20,000 loopback addresses. None of them receives telemetry (each was kept as a client
+    before); a real ground station that then says HEARTBEAT gets ATTITUDE."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    port = free_udp_port()
+    env = dict(os.environ, PYTHONPATH=str(root))
+    up = subprocess.Popen(
+        [sys.executable, "-m", "sitl_bridge", "up", "hover", "--no-pilot", "--controller", "adrc", "--duration", "30",
+         "--gcs", f"udpin:127.0.0.1:{port}", "--sim-port", str(free_udp_port()), "--out", str(tmp_path / "up")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=root,
+    )  # fmt: skip
+    watcher = _Listener("127.0.0.77")  # one of the flooding addresses, listening for telemetry
+    try:
+        time.sleep(4.0)  # the processes start and fly
+        assert up.poll() is None, up.communicate()[0]
+        watcher.send(port, b"\x00")
+        for k in range(20_000):
+            _from(_address(k), port, b"\x00")
+        real = _Listener()
+        mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        rx = mavlink.MAVLink(None)
+        rx.robust_parsing = True
+        types: list[str] = []
+        t_end = time.monotonic() + 6.0
+        next_hb = 0.0
+        while time.monotonic() < t_end:
+            if time.monotonic() >= next_hb:
+                real.send(port, _heartbeat(mav))
+                next_hb = time.monotonic() + 1.0
+            try:
+                data = real.sock.recv(65535)
+            except TimeoutError:
+                continue
+            types += [m.get_type() for m in (rx.parse_buffer(data) or [])]
+        print("ATTITUDE in 6 s after the flood:", types.count("ATTITUDE"))
+        assert types.count("ATTITUDE") > 60, types[:20]  # 50 Hz nominal; on main: 20 (3 Hz)
+        assert watcher.received() == 0  # the flooder never became a client
+        real.sock.close()
+    finally:
+        watcher.sock.close()
+        up.terminate()
+        try:
+            up.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            up.kill()
+            up.communicate()
