@@ -30,6 +30,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from sitl_bridge.fileio import FileRefusedError, read_regular
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
@@ -108,12 +110,14 @@ def read_toml(path: Path, src: str, error: ErrorType = SchemaError, what: str = 
         Largest file read, bytes.
     """
     try:
-        with Path(path).open("rb") as fh:
-            raw = fh.read(max_bytes + 1)
+        # a regular file only (a FIFO would hang the read, /dev/zero never end), checked on the descriptor
+        raw = read_regular(path, max_bytes)
+    except FileRefusedError as exc:
+        if "larger than" in str(exc):
+            raise error(f"{src}: file larger than {max_bytes} bytes: not a {what}") from None
+        raise error(f"{src}: not a {what}: {exc}") from None
     except OSError as exc:
         raise error(f"{src}: cannot read {what}: {exc.strerror or exc}") from None
-    if len(raw) > max_bytes:
-        raise error(f"{src}: file larger than {max_bytes} bytes: not a {what}")
     if raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
         raise error(f"{src}: not UTF-8 text (UTF-16/32 byte-order mark): save the file as UTF-8")
     nul = raw.find(b"\0")

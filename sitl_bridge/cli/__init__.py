@@ -17,6 +17,7 @@ from sitl_bridge import __version__
 from sitl_bridge.cli import options
 from sitl_bridge.config import ScenarioError
 from sitl_bridge.errors import UsageError
+from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.policy import PolicyError
 
 log = logging.getLogger("sitl_bridge")
@@ -57,8 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         code = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, inside the handler below, not at exit
         return code
-    except (ScenarioError, UsageError, PolicyError) as exc:
+    except (ScenarioError, UsageError, PolicyError, FlightLogError) as exc:
         print(f"sitl-bridge: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk, a file that vanished: one line, what was written stays
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"sitl-bridge: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("sitl-bridge: interrupted", file=sys.stderr)

@@ -23,6 +23,7 @@ import csv
 import json
 import logging
 import math
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,6 +45,7 @@ from sitl_bridge.evaluation.campaign_spec import (
 from sitl_bridge.evaluation.controllers import ControllerChoice
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
+from sitl_bridge.fileio import atomic_writer, write_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -247,34 +249,54 @@ def run_campaign(
         raise UsageError(f"--runs must be in 1..{MAX_RUNS}, got {n}")
     out_dir.mkdir(parents=True, exist_ok=True)
     done = _load_done(out_dir, spec)
-    (out_dir / STATE_FILE).write_text(
+    write_text(
+        out_dir / STATE_FILE,
         json.dumps({"name": spec.name, "source": spec.source, "fingerprint": spec.fingerprint}, indent=2) + "\n",
-        encoding="utf-8",
     )
     base = base_tables(spec)
     choices = spec.choices()
-    params = [sample_run(spec, k) for k in range(n)]
-    tasks = [flight_task(spec, p, choices[c], base) for p in params for c in spec.controllers if (p["run"], c) not in done]
     total = n * len(spec.controllers)
     resumed = sum(1 for k in range(n) for c in spec.controllers if (k, c) in done)
     if resumed:
         log.info("%s: resuming, %d of %d flights already done", out_dir, resumed, total)
+    flying: dict[str, dict] = {}  # task id -> the run's parameters, for the tasks handed out only
+
+    def tasks():
+        """The flights still to fly, built one at a time as the executor asks for them."""
+        for k in range(n):
+            if all((k, c) in done for c in spec.controllers):
+                continue
+            p = sample_run(spec, k)
+            for c in spec.controllers:
+                if (k, c) not in done:
+                    task = flight_task(spec, p, choices[c], base)
+                    flying[task.task_id] = p
+                    yield task
+
     count = [resumed]
     if progress is not None:
         progress(count[0], total)
-    with (out_dir / ROWS_FILE).open("a", encoding="utf-8") as fh:
-        for i, o in executor.imap(fly, tasks):
-            k = int(tasks[i].task_id.split(":")[0])
-            row = _row(params[k], o)
+    flown = 0
+    with _open_rows(out_dir / ROWS_FILE) as fh:
+        for _, o in executor.imap(fly, tasks()):
+            p = flying.pop(o.task_id)
+            row = _row(p, o)
             fh.write(json.dumps(row) + "\n")
             fh.flush()
-            done[(k, o.key)] = row
+            done[(int(p["run"]), o.key)] = row
+            flown += 1
             count[0] += 1
             if progress is not None:
                 progress(count[0], total)
     rows = [done[(k, c)] for k in range(n) for c in spec.controllers]
     write_runs_csv(rows, out_dir / RUNS_CSV)
-    return CampaignResult(spec, rows, out_dir, len(tasks), resumed)
+    return CampaignResult(spec, rows, out_dir, flown, resumed)
+
+
+def _open_rows(path: Path):
+    """The rows file, opened to append; a symbolic link planted at its name is refused (ELOOP)."""
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    return os.fdopen(fd, "a", encoding="utf-8")
 
 
 def _cell(v: Any) -> str:
@@ -287,7 +309,7 @@ def _cell(v: Any) -> str:
 
 def write_runs_csv(rows: list[dict], path: Path) -> None:
     """runs.csv: :data:`CSV_COLUMNS`, floats as exact reprs, booleans true/false."""
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_writer(path, newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for r in rows:
@@ -347,6 +369,6 @@ def export_run(spec: CampaignSpec, run: int, out_dir: Path) -> list[Path]:
             f"Run {run} of campaign {spec.name} ({spec.source}), controller {key}.\n"
             f"Fly it alone: sitl-bridge run {p} --controller {name}"
         )
-        p.write_text(to_toml(doc, header), encoding="utf-8")
+        write_text(p, to_toml(doc, header))
         paths.append(p)
     return paths

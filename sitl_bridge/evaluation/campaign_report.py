@@ -21,6 +21,7 @@ import numpy as np
 
 from sitl_bridge.evaluation.campaign import CampaignResult
 from sitl_bridge.evaluation.stats import paired, summarise
+from sitl_bridge.fileio import save_figure, write_text
 from sitl_bridge.output import json_safe
 
 log = logging.getLogger(__name__)
@@ -60,7 +61,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
     """Write stats.json, summary.md (and the plots) into the campaign folder; returns the stats."""
     out = result.out_dir
     st = campaign_stats(result)
-    (out / "stats.json").write_text(json.dumps(json_safe(st), indent=2) + "\n", encoding="utf-8")
+    write_text(out / "stats.json", json.dumps(json_safe(st), indent=2) + "\n")
     spec = result.spec
     pct = int(round(100 * spec.confidence))
     lines = [
@@ -113,7 +114,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
             lines.append(f"- [{p.name}]({p.name}): {cap}")
         lines.append("")
     text = "\n".join(lines)
-    (out / "summary.md").write_text(text, encoding="utf-8")
+    write_text(out / "summary.md", text)
     from sitl_bridge.report_html import write_html_report
 
     write_html_report(out / "report.html", f"Campaign {spec.name}", text)
@@ -178,16 +179,20 @@ def write_campaign_plots(result: CampaignResult) -> list[tuple[Path, str]]:
             ax.grid(True, alpha=0.3)
     fig.tight_layout()
     p = out / "metrics.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, p, dpi=110)
+    finally:
+        plt.close(fig)
     made.append((p, "metric distributions per controller (box 25-75 %, whiskers 5-95 %), runs with a yaw gust in the "
                     "lower row"))  # fmt: skip
 
     def save(fig, name: str, caption: str, dpi: int = 100) -> None:
         fig.tight_layout()
         path = out / name
-        fig.savefig(path, dpi=dpi)
-        plt.close(fig)
+        try:
+            save_figure(fig, path, dpi=dpi)
+        finally:
+            plt.close(fig)
         made.append((path, caption))
 
     markers = ("x", "+", "^", "s", "D", "v", "P", "*")

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -146,9 +147,13 @@ def parse_dist(table: Table, key: str, default: Any, lo_hi: tuple[float, float] 
         raise table.err(key, "choice needs a non-empty list")
     opts = tuple(check_value(x) for x in opts)
     w = v.get("weights", [1.0] * len(opts))
-    if not (isinstance(w, list) and len(w) == len(opts)) or not all(is_number(x) and x >= 0 for x in w) or sum(w) <= 0:
+    valid = isinstance(w, list) and len(w) == len(opts) and all(is_number(x) and x >= 0 for x in w)
+    if not valid or not any(x > 0 for x in w):
         raise table.err(key, f"weights must be {len(opts)} non-negative numbers with a positive sum")
-    c = np.cumsum(np.asarray(w, dtype=float)) / float(sum(w))
+    wa = np.asarray(w, dtype=float)
+    if not math.isfinite(sum(float(x) for x in w)):  # huge weights (1e308) overflow the sum: scale first
+        wa = wa / wa.max()
+    c = np.cumsum(wa) / float(wa.sum())
     return Dist("choice", options=opts, cumulative=tuple(float(x) for x in c))
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from sitl_bridge.evaluation.controllers import BEST_KEY, is_fixed_adrc
 from sitl_bridge.evaluation.paper import PAPER_NOTES, PAPER_TABLES, TABLE_OF
 from sitl_bridge.evaluation.suite import SuiteResult
+from sitl_bridge.fileio import save_figure, write_text
 
 log = logging.getLogger(__name__)
 
@@ -292,7 +293,7 @@ def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Pa
         lines.append("")
     p = out_dir / "report.md"
     text = "\n".join(lines)
-    p.write_text(text, encoding="utf-8")
+    write_text(p, text)
     from sitl_bridge.report_html import write_html_report
 
     write_html_report(out_dir / "report.html", f"Paper evaluation ({result.spec.name} suite)", text)
@@ -393,8 +394,10 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
     def save(fig, name: str, caption: str) -> None:
         p = out_dir / name
         fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
+        try:
+            save_figure(fig, p, dpi=110)
+        finally:
+            plt.close(fig)
         made.append((p, caption))
 
     step, gust, sweep = "paper-step", "paper-gust", "paper-sweep"

@@ -208,10 +208,12 @@ def up(
             live.close()
     if result is not None and not pilot:
         result.extra["setpoints"] = "gcs"
+    # the row files are merged into ``result`` now: removed first, so that on a full disk
+    # their space goes to summary.json (the live trace.csv stays if the new one cannot be written)
+    for f in plan.record_files():
+        f.unlink(missing_ok=True)
     if result is not None and write_files:
         # trace.csv is complete when the live writer saw every step: it is not written again
         complete = live is not None and live.steps_done == len(result.trace["t_s"])
         write_run(result, out_dir, trace=not complete, every=trace_every)
-    for f in plan.record_files():
-        f.unlink(missing_ok=True)
     return result
