@@ -176,3 +176,13 @@ def test_summary_flags_the_oscillating_constant_and_not_the_papers_adrc() -> Non
     assert ring["oscillation"]["pitch"]["amplitude_deg"] > 1.0
     assert ring["effort"]["du_dt_rms"]["pitch"] > 5 * fixed["effort"]["du_dt_rms"]["pitch"]
     assert fixed["effort"]["time_at_motor_limit"] == 0.0 < ring["effort"]["time_at_motor_limit"]
+
+
+def test_the_mavlink_processes_refuse_a_scenario_with_realism_in_one_line(tmp_path: Path) -> None:
+    """Until the processes carry the models, `up` and `run --transport mavlink` refuse rather than fly another vehicle."""
+    from sitl_bridge.cli import main
+
+    for argv in (["up", "realistic-step", "--out", str(tmp_path / "a")],
+                 ["run", "realistic-step", "--transport", "mavlink", "--out", str(tmp_path / "b")]):  # fmt: skip
+        assert main(argv) == 2
+        assert not (tmp_path / "a" / "summary.json").exists()
