@@ -61,16 +61,16 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, UsageError, PolicyError, FlightLogError) as exc:
         print(f"sitl-bridge: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("sitl-bridge: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # before OSError, of which it is one
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     except OSError as exc:  # a full disk, a file that vanished: one line, what was written stays
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"sitl-bridge: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("sitl-bridge: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        _silence_stdout()
-        return EXIT_BROKEN_PIPE
 
 
 def _silence_stdout() -> None:

@@ -122,11 +122,41 @@ def run_document(spec: CampaignSpec, params: dict, choice: ControllerChoice, bas
             "amplitude_deg": params["command.sweep_amplitude_deg"],
         }
     doc["command"] = [prof if a == axis else {"axis": a, "kind": "steps", "steps": [[0.0, 0.0]]} for a in AXES]
+    realism = _realism_table(params, sim)
+    if realism:
+        doc["realism"] = realism
     table = choice.controller_table(ctrl)
     if choice.name == "ddpg-adrc" and spec.policy is not None:
         table["policy"] = spec.policy
     doc["controller"] = table
     return doc
+
+
+#: What a campaign's noise = "on" means: the realistic preset's IMU and estimator
+#: (``scenarios/presets/realistic.toml``: ADIS16448 at the control rate, calibrated turn-on biases).
+NOISE_ON = {"gyro_turn_on_bias_sigma_rad_s": 8.7e-4, "accel_turn_on_bias_sigma_m_s2": 0.02}
+
+
+def _realism_table(params: dict, sim: dict) -> dict:
+    """The run's ``[realism]`` table from its sampled realism parameters ({} : the ideal vehicle)."""
+    r: dict[str, Any] = {}
+    tau_ms = params["realism.rotor_tau_up_ms"]
+    if tau_ms > 0.0:
+        r["actuators"] = {"tau_up_s": tau_ms * 1e-3, "tau_down_s": tau_ms * params["realism.rotor_down_ratio"] * 1e-3}
+    delay = int(round(params["realism.delay_steps"]))
+    if delay:
+        r["delay_steps"] = delay
+    if params["realism.noise"] == "on":
+        r["imu"] = {"sample_rate_hz": int(sim.get("control_rate_hz", sim.get("physics_rate_hz", 1000))), **NOISE_ON}
+        r["estimator"] = {}
+    event = params["realism.event"]
+    if event == "rotor_loss":
+        r["event"] = [{"t_s": params["realism.event_t_s"], "kind": "rotor_loss", "rotor": int(params["realism.rotor"]),
+                       "fraction": params["realism.rotor_loss_fraction"]}]  # fmt: skip
+    elif event == "wind":
+        r["event"] = [{"t_s": params["realism.event_t_s"], "kind": "wind",
+                       "vector": [params["realism.wind_front_m_s"], math.radians(params["wind.from_deg"]), 0.0]}]  # fmt: skip
+    return r
 
 
 def csv_params(params: dict) -> dict:
@@ -158,6 +188,14 @@ def csv_params(params: dict) -> dict:
         "sweep_amplitude_deg": "" if steps else params["command.sweep_amplitude_deg"],
         "sweep_f0_hz": "" if steps else params["command.sweep_f0_hz"],
         "sweep_f1_hz": "" if steps else params["command.sweep_f1_hz"],
+        "rotor_tau_up_ms": params["realism.rotor_tau_up_ms"] or "",
+        "rotor_tau_down_ms": params["realism.rotor_tau_up_ms"] * params["realism.rotor_down_ratio"] or "",
+        "delay_steps": int(round(params["realism.delay_steps"])),
+        "noise": params["realism.noise"],
+        "event": params["realism.event"],
+        "event_t_s": params["realism.event_t_s"] if params["realism.event"] != "none" else "",
+        "event_value": (params["realism.rotor_loss_fraction"] if params["realism.event"] == "rotor_loss"
+                        else params["realism.wind_front_m_s"] if params["realism.event"] == "wind" else ""),  # fmt: skip
     }
 
 

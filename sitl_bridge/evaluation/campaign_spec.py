@@ -233,9 +233,20 @@ _PARAMS: tuple[tuple[str, str, Any, tuple[float, float] | None, tuple], ...] = (
     ("command", "sweep_amplitude_deg", 10.0, (1e-3, 45.0), ()),
     ("command", "sweep_f0_hz", 0.1, (0.0, 100.0), ()),
     ("command", "sweep_f1_hz", 1.0, (0.0, 100.0), ()),
+    # realism (issue 17), drawn after everything else so that older campaigns draw as before;
+    # at the defaults a run has no [realism] table (the ideal vehicle)
+    ("realism", "rotor_tau_up_ms", 0.0, (0.0, 200.0), ()),
+    ("realism", "rotor_down_ratio", 2.0, (0.5, 5.0), ()),
+    ("realism", "delay_steps", 0.0, (0.0, 100.0), ()),
+    ("realism", "noise", "off", None, ("off", "on")),
+    ("realism", "event", "none", None, ("none", "rotor_loss", "wind")),
+    ("realism", "event_t_s", 2.5, (0.0, 3600.0), ()),
+    ("realism", "rotor", 1, None, (1, 2, 3, 4)),
+    ("realism", "rotor_loss_fraction", 0.2, (0.0, 1.0), ()),
+    ("realism", "wind_front_m_s", 5.0, (0.0, 40.0), ()),
 )
 _TOP = ("name", "description", "runs", "seed", "base", "duration_s", "controllers", "reference", "policy",
-        "confidence", "bootstrap", "adrc_best", "payload", "gust", "wind", "command")  # fmt: skip
+        "confidence", "bootstrap", "adrc_best", "payload", "gust", "wind", "command", "realism")  # fmt: skip
 
 
 def load_campaign(path: str | Path) -> CampaignSpec:
@@ -283,7 +294,7 @@ def campaign_from_dict(data: dict, src: str = "<memory>") -> CampaignSpec:
             hint = " (give [adrc_best] b and wc)" if c == BEST_KEY else ""
             raise top.err("controllers", f"{exc}{hint}") from None
     sections = {s: top.table(s, tuple(k for sec, k, *_ in _PARAMS if sec == s))
-                for s in ("payload", "gust", "wind", "command")}  # fmt: skip
+                for s in ("payload", "gust", "wind", "command", "realism")}  # fmt: skip
     dists = {f"{s}.{k}": parse_dist(sections[s], k, d, r, o) for s, k, d, r, o in _PARAMS}
     sign = dists["gust.sign"]
     if sign.kind == "uniform" or not all(x in (-1.0, 1.0) for x in sign.values()):
