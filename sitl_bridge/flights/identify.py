@@ -462,6 +462,25 @@ def identify_trace_csv(
     )
 
 
+def _stretches(segs: Sequence) -> list:
+    """Contiguous runs of segments merged into one Segment each (mode "segments i-j (modes)")."""
+    from sitl_bridge.flights.segments import Segment
+
+    out: list[list] = []
+    for s in segs:
+        if out and abs(s.start_s - out[-1][-1].end_s) < 1e-6:
+            out[-1].append(s)
+        else:
+            out.append([s])
+    merged = []
+    for run in out:
+        a, b = run[0], run[-1]
+        modes = "/".join(dict.fromkeys(x.mode or "-" for x in run))
+        label = f"segment {a.index}" if a is b else f"segments {a.index}-{b.index}"
+        merged.append(Segment(a.index, a.start_s, b.end_s, f"{label} {modes}", a.control))
+    return merged
+
+
 def identify_flight(
     flight: FlightLog,
     axes: Sequence[str] = AXES,
@@ -513,11 +532,12 @@ def identify_flight(
     if mot.values.shape[1] != mixer.n_motors:
         return refuse_all(f"{mot.values.shape[1]} motor outputs for a {mixer.n_motors}-motor frame")
     results: dict[str, list[AxisIdentification]] = {a: [] for a in axes}
-    # fit over the longest segment (segments are contiguous in-air stretches)
-    seg = max(segs, key=lambda s: s.duration_s)
+    # fit over the longest in-air stretch: segments that touch (a mode change in the air)
+    # are one stretch, the dynamics do not change with the mode
+    seg = max(_stretches(segs), key=lambda s: s.duration_s)
     g = gyro.window(seg.start_s, seg.end_s)
     mo = mot.window(seg.start_s - 1.0 / max(mot.rate_hz, 1e-3), seg.end_s)
-    src = f"{flight.path} segment {seg.index} ({seg.mode}, {seg.start_s:.1f}-{seg.end_s:.1f} s): {gyro.source}; {mot.source}"
+    src = f"{flight.path} {seg.mode} ({seg.start_s:.1f}-{seg.end_s:.1f} s): {gyro.source}; {mot.source}"
     if len(g) < 3 or len(mo) < 3:
         return refuse_all(f"too few samples in segment {seg.index}")
     ident = identify_arrays(

@@ -50,6 +50,10 @@ S_ARMED = "armed"
 S_LANDED = "landed"
 #: Flight mode names (N,), str (object array).
 S_MODE = "mode"
+#: Height above the log's reference (local origin, home), m, positive up (N,).
+S_ALTITUDE = "altitude"
+#: Collective throttle output as the autopilot reports it (N,), 0..1 (not a setpoint).
+S_THROTTLE = "throttle"
 
 STANDARD_SERIES = (
     S_ATTITUDE_Q,

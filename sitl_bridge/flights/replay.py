@@ -10,7 +10,10 @@ compares, per axis with angles wrapped:
 * each simulated controller's tracking of the same setpoints at the control rate (RMS, max,
   ITAE/ITSE/IAE, quaternion error angle);
 * simulated against logged attitude at the logged attitude stamps (RMS, correlation, and the
-  lag from the cross-correlation peak on a uniform grid at the log's attitude rate).
+  lag from the cross-correlation peak on a uniform grid at the log's attitude rate). The lag
+  is a whole number of log samples: its resolution is one sample (100 ms at 10 Hz) and it is
+  positive when the simulation is behind the log. A correlation (and a lag) of signals at
+  noise level is flagged (:func:`at_noise_level`): it says nothing about the controllers.
 
 A rate-controlled segment (ACRO, manual rates, no attitude topic) gets the rate comparison
 of the recorded vehicle only: our controllers fly attitude setpoints.
@@ -41,6 +44,10 @@ log = logging.getLogger(__name__)
 
 #: Largest lag searched by the cross-correlation, s.
 MAX_LAG_S = 0.5
+#: A signal whose std is under this is at noise level whatever its smoothness, deg.
+NOISE_FLOOR_DEG = 0.05
+#: A signal whose std is under this many times its sample-to-sample noise is at noise level.
+NOISE_RATIO = 2.0
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,13 @@ class AxisComparison:
     lag_s : float
         Lag of the simulated attitude behind the logged one (cross-correlation peak; > 0:
         the simulation is late), on a uniform grid at the log's attitude rate.
+    lag_resolution_s : float
+        One sample of that grid, s: the lag is a multiple of it.
+    logged_std_deg : float
+        Standard deviation of the logged angle over the window (yaw unwrapped), deg.
+    noise_level : bool
+        The logged or the simulated angle is at noise level (:func:`at_noise_level`):
+        ``vs_log_corr`` and ``lag_s`` carry no information.
     """
 
     sim_rms_deg: float
@@ -70,6 +84,25 @@ class AxisComparison:
     vs_log_rms_deg: float
     vs_log_corr: float
     lag_s: float
+    lag_resolution_s: float = math.nan
+    logged_std_deg: float = math.nan
+    noise_level: bool = False
+
+
+def at_noise_level(x_deg: np.ndarray) -> bool:
+    """True when a sampled angle (deg) is indistinguishable from noise.
+
+    Its std is under ``NOISE_FLOOR_DEG``, or under ``NOISE_RATIO`` times the white-noise
+    level estimated from sample-to-sample differences (std(diff) / sqrt(2)): a signal that
+    changes as much between two samples as over the whole window.
+    """
+    x = np.asarray(x_deg, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < 4:
+        return True
+    sd = float(np.std(x))
+    noise = float(np.std(np.diff(x))) / math.sqrt(2.0)
+    return sd < NOISE_FLOOR_DEG or sd < NOISE_RATIO * noise
 
 
 @dataclass
@@ -175,8 +208,11 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
     for i, a in enumerate(AXES):
         e = np.degrees(err[:, i])
         corr = math.nan
+        noisy, ystd = True, math.nan
         if t_log.size > 2:
             x, y = _unwrap_cols(sim_at_log)[:, i], _unwrap_cols(logged)[:, i]
+            ystd = float(np.degrees(np.std(y)))
+            noisy = at_noise_level(np.degrees(x)) or at_noise_level(np.degrees(y))
             if np.std(x) > 0 and np.std(y) > 0:
                 corr = float(np.corrcoef(x, y)[0, 1])
         metric = si.get(a)
@@ -189,6 +225,9 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
             vs_log_rms_deg=float(np.sqrt(np.mean(diff[:, i] ** 2))) if diff.size else math.nan,
             vs_log_corr=corr,
             lag_s=_lag_s(sim_grid[:, i], log_grid[:, i], rate) if grid.size else math.nan,
+            lag_resolution_s=1.0 / rate if rate > 0 else math.nan,
+            logged_std_deg=ystd,
+            noise_level=bool(noisy),
         )
     return ControllerReplay(
         controller=result.controller,
@@ -270,6 +309,13 @@ def replay(
                         1.0 / scenario.sim.control_dt_s, flight.attitude_euler().rate_hz, notes)  # fmt: skip
 
 
+def _fmt_lag(lag_s: float, res_s: float) -> str:
+    """Lag in ms at its resolution (half a sample either way)."""
+    if not math.isfinite(lag_s):
+        return "-"
+    return f"{lag_s * 1e3:+.0f} +- {res_s * 0.5e3:.0f}"
+
+
 def format_report(rep: ReplayReport) -> str:
     """The ``report.md`` text."""
     w = rep.window
@@ -297,15 +343,28 @@ def format_report(rep: ReplayReport) -> str:
             f"## Simulated controllers on the same setpoints (tracking at {rep.control_rate_hz:.0f} Hz; "
             f"against the log at the logged attitude stamps, {rep.log_attitude_rate_hz:.1f} Hz)",
             "",
-            "| controller | axis | sim RMS deg | sim max deg | ITAE | ITSE | IAE | sim-log RMS deg | corr | lag s |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "| controller | axis | sim RMS deg | sim max deg | ITAE | ITSE | IAE | sim-log RMS deg | logged std deg | corr "
+            "| lag ms |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
+        flagged = False
         for c in rep.controllers:
             for a, m in c.axes.items():
+                flag = " (noise)" if m.noise_level else ""
+                flagged |= m.noise_level
                 lines.append(
                     f"| {c.controller} | {a} | {m.sim_rms_deg:.3f} | {m.sim_max_deg:.3f} | {m.itae:.4g} | {m.itse:.4g} | "
-                    f"{m.iae:.4g} | {m.vs_log_rms_deg:.3f} | {m.vs_log_corr:.3f} | {m.lag_s:.3f} |"
+                    f"{m.iae:.4g} | {m.vs_log_rms_deg:.3f} | {m.logged_std_deg:.3f} | {m.vs_log_corr:.3f}{flag} | "
+                    f"{_fmt_lag(m.lag_s, m.lag_resolution_s)}{flag} |"
                 )
+        res = next(iter(rep.controllers[0].axes.values())).lag_resolution_s
+        lines += ["", f"Lag: cross-correlation peak of simulated against logged attitude on a {1.0 / res:.1f} Hz grid; "
+                  f"a whole number of samples, resolution {res * 1e3:.0f} ms; > 0: the simulation is behind "
+                  "the log."]  # fmt: skip
+        if flagged:
+            lines.append("(noise): the logged or simulated angle is at noise level on that axis "
+                         f"(std < {NOISE_FLOOR_DEG:g} deg or < {NOISE_RATIO:g} x its sample-to-sample noise): "
+                         "correlation and lag say nothing there.")  # fmt: skip
         lines += ["", "| controller | quaternion error RMS deg | max deg | diverged | real-time factor |"]
         lines += ["|---|---:|---:|---|---:|"]
         for c in rep.controllers:

@@ -11,7 +11,7 @@ import math
 import os
 
 from sitl_bridge.flights.model import FlightLog
-from sitl_bridge.flights.segments import find_segments, in_air_windows
+from sitl_bridge.flights.segments import find_segments, in_air_windows, liftoff_s
 
 FORMAT_NAMES = {"ulog": "PX4 ULog", "dataflash": "ArduPilot DataFlash (.bin)", "tlog": "MAVLink telemetry log (.tlog)"}
 
@@ -55,6 +55,10 @@ def format_info(flight: FlightLog) -> str:
     else:
         total = sum(b - a for a, b in windows)
         lines.append(f"in air    {total:.1f} s in {len(windows)} window(s), by {method}")
+        for a, b in windows:
+            t_lift, how = liftoff_s(flight, a, b)
+            if how and t_lift > a:
+                lines.append(f"lift-off  the window from {a:.2f} s starts its segments at {how}")
         lines.append("segments  #  start s    end s   dur s  mode                 control")
         for s in segs:
             lines.append(

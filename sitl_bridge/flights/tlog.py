@@ -12,7 +12,12 @@ Owns the telemetry-specific knowledge:
   main/sub mode), landed from EXTENDED_SYS_STATE.landed_state;
 - ATTITUDE (Euler, rates), ATTITUDE_QUATERNION, ATTITUDE_TARGET (q, body rates, thrust,
   honouring type_mask), SERVO_OUTPUT_RAW / ACTUATOR_OUTPUT_STATUS (PWM) or
-  HIL_ACTUATOR_CONTROLS (0..1), gyro from HIGHRES_IMU / HIL_SENSOR / SCALED_IMU.
+  HIL_ACTUATOR_CONTROLS (0..1), gyro from HIGHRES_IMU / HIL_SENSOR / SCALED_IMU;
+- ArduPilot sends no ATTITUDE_TARGET: its attitude target is NAV_CONTROLLER_OUTPUT
+  nav_roll / nav_pitch (deg) and nav_bearing (deg, int16: 1 deg resolution, the target yaw);
+- height from GLOBAL_POSITION_INT.relative_alt (mm above home) or VFR_HUD.alt, and the
+  throttle output from VFR_HUD.throttle (%): with armed state and servo outputs they tell
+  in-air when there is no EXTENDED_SYS_STATE (ArduCopter sends none).
 """
 
 from __future__ import annotations
@@ -29,9 +34,11 @@ from sitl_bridge.flights.dataflash import COPTER_MODES
 from sitl_bridge.flights.dataflash import RATE_MODES as COPTER_RATE_MODES
 from sitl_bridge.flights.errors import FlightLogError, one_line, quiet
 from sitl_bridge.flights.model import (
+    S_ALTITUDE,
     S_ARMED,
     S_ATTITUDE_EULER,
     S_ATTITUDE_Q,
+    S_ATTITUDE_SP_EULER,
     S_ATTITUDE_SP_Q,
     S_GYRO,
     S_LANDED,
@@ -39,6 +46,7 @@ from sitl_bridge.flights.model import (
     S_MOTORS,
     S_RATES,
     S_RATES_SP,
+    S_THROTTLE,
     S_THRUST_SP,
     FlightLog,
     Series,
@@ -68,6 +76,9 @@ TYPES = [
     "PARAM_VALUE",
     "STATUSTEXT",
     "AUTOPILOT_VERSION",
+    "GLOBAL_POSITION_INT",
+    "VFR_HUD",
+    "NAV_CONTROLLER_OUTPUT",
 ]
 
 MAV_TYPE_GCS = 6
@@ -229,7 +240,7 @@ def _convert(msgs: list, path: str) -> FlightLog:
             S_LANDED, et, np.array([m.landed_state == 1 for m in ext]), "bool", "EXTENDED_SYS_STATE.landed_state == ON_GROUND"
         )
     else:
-        missing.append((S_LANDED, "no EXTENDED_SYS_STATE: in-air found from armed and thrust"))
+        missing.append((S_LANDED, "no EXTENDED_SYS_STATE: in-air found from armed and thrust, throttle, height or motors"))
 
     att, at = pick("ATTITUDE")
     if att:
@@ -276,9 +287,31 @@ def _convert(msgs: list, path: str) -> FlightLog:
         else:
             missing.append((S_THRUST_SP, "ATTITUDE_TARGET.type_mask ignores the thrust"))
     else:
-        missing.append((S_ATTITUDE_SP_Q, "no ATTITUDE_TARGET from the vehicle"))
+        nav, navt = pick("NAV_CONTROLLER_OUTPUT")
+        if nav:
+            e = np.radians(np.array([[m.nav_roll, m.nav_pitch, m.nav_bearing] for m in nav], dtype=float))
+            series[S_ATTITUDE_SP_EULER] = make_series(
+                S_ATTITUDE_SP_EULER, navt, wrap_pi_array(e), "rad",
+                "NAV_CONTROLLER_OUTPUT.nav_roll/nav_pitch deg, nav_bearing deg (int16, 1 deg steps)",
+                ("roll", "pitch", "yaw"),
+            )  # fmt: skip
+            missing.append((S_ATTITUDE_SP_Q, "no ATTITUDE_TARGET: attitude target from NAV_CONTROLLER_OUTPUT (Euler)"))
+        else:
+            missing.append((S_ATTITUDE_SP_Q, "no ATTITUDE_TARGET or NAV_CONTROLLER_OUTPUT from the vehicle"))
         missing.append((S_RATES_SP, "no ATTITUDE_TARGET from the vehicle"))
         missing.append((S_THRUST_SP, "no ATTITUDE_TARGET from the vehicle"))
+
+    gp, gpt = pick("GLOBAL_POSITION_INT")
+    hud, hudt = pick("VFR_HUD")
+    if gp:
+        h = np.array([m.relative_alt for m in gp], dtype=float) * 1e-3
+        series[S_ALTITUDE] = make_series(S_ALTITUDE, gpt, h, "m", "GLOBAL_POSITION_INT.relative_alt mm (above home)")
+    elif hud:
+        h = np.array([m.alt for m in hud], dtype=float)
+        series[S_ALTITUDE] = make_series(S_ALTITUDE, hudt, h, "m", "VFR_HUD.alt m (MSL or relative, firmware dependent)")
+    if hud:
+        thr = np.array([m.throttle for m in hud], dtype=float) / 100.0
+        series[S_THROTTLE] = make_series(S_THROTTLE, hudt, np.clip(thr, 0.0, 1.0), "1", "VFR_HUD.throttle % (output)")
 
     # gyro: highest-rate IMU message
     cands = []

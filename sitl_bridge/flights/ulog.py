@@ -21,6 +21,7 @@ import numpy as np
 
 from sitl_bridge.flights.errors import FlightLogError, one_line, quiet
 from sitl_bridge.flights.model import (
+    S_ALTITUDE,
     S_ARMED,
     S_ATTITUDE_Q,
     S_ATTITUDE_SP_EULER,
@@ -56,6 +57,7 @@ TOPICS = [
     "actuator_armed",
     "vehicle_status",
     "vehicle_land_detected",
+    "vehicle_local_position",
 ]
 
 #: vehicle_status.nav_state names (PX4; 6-9, 16 differ between versions, named as of 1.15
@@ -346,6 +348,15 @@ def _convert(u, path: str) -> FlightLog:
         )
     else:
         missing.append((S_LANDED, "no vehicle_land_detected topic: in-air found from armed and thrust"))
+
+    lp = _dataset(u, "vehicle_local_position")
+    if lp is not None and "z" in lp.data:
+        z = lp.data["z"].astype(float)
+        ok = lp.data["z_valid"].astype(bool) if "z_valid" in lp.data else np.isfinite(z)
+        if ok.any():
+            series[S_ALTITUDE] = make_series(
+                S_ALTITUDE, _time(lp, t0, False)[ok], -z[ok], "m", "-vehicle_local_position.z (up from the local origin)"
+            )
 
     frame, frame_note = _frame(params, mav_type)
     if frame_note:
