@@ -21,13 +21,13 @@ from sitl_bridge.policy import default_policy_dir
 log = logging.getLogger(__name__)
 
 
-def _load(path: str):
+def _load(path: str, index: int = 1):
     if not Path(path).is_file():
         raise UsageError(f"{path}: no such file")
     size_mb = Path(path).stat().st_size / 1e6
     log.info("reading %s (%.1f MB)", path, size_mb)
     try:
-        return load_flight(path)
+        return load_flight(path, index)
     except FlightLogError as exc:
         raise UsageError(str(exc)) from None
 
@@ -67,7 +67,7 @@ def cmd_log_info(args: argparse.Namespace) -> int:
 
 def cmd_to_scenario(args: argparse.Namespace) -> int:
     """Write a segment's setpoints as a scenario file (+ side CSV)."""
-    flight = _load(args.log)
+    flight = _load(args.log, args.flight)
     require_replayable(flight)
     window = _window(flight, args)
     out = Path(args.out)
@@ -84,7 +84,7 @@ def cmd_to_scenario(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Fly a log's setpoints with several controllers; write report.md, results.json, PNGs."""
-    flight = _load(args.log)
+    flight = _load(args.log, args.flight)
     try:
         require_replayable(flight)
     except FlightLogError as exc:
@@ -113,7 +113,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out = Path(args.out)
     _writable_dir(out.parent if str(out.parent) else Path("."))
     try:
-        data = identify_log(args.log, tuple(args.axis or AXES), out, strict=args.strict)
+        data = identify_log(args.log, tuple(args.axis or AXES), out, strict=args.strict, flight_index=args.flight)
     except FlightLogError as exc:
         raise UsageError(str(exc)) from None
     for axis, r in data.items():
@@ -126,7 +126,12 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_flight(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--flight", type=int, default=1, help="flight in the file, 1-based (a blackbox holds several; default 1)")
+
+
 def _add_window(p: argparse.ArgumentParser) -> None:
+    _add_flight(p)
     p.add_argument("--segment", type=int, default=None, help="in-air segment (see log info; default the first attitude one)")
     p.add_argument("--from", dest="from_s", type=float, default=None, help="window start, s from the log start")
     p.add_argument("--to", dest="to_s", type=float, default=None, help="window end, s from the log start")
@@ -139,7 +144,7 @@ def register(subparsers) -> None:
     lg = subparsers.add_parser("log", help="recorded flights: summary, conversion to a scenario")
     sub = lg.add_subparsers(dest="log_command", required=True, parser_class=options.Parser)
     p = sub.add_parser("info", help="format, firmware, vehicle, in-air segments, channels with rates, what is missing")
-    p.add_argument("log", help="PX4 .ulg, ArduPilot .bin or MAVLink .tlog")
+    p.add_argument("log", help="PX4 .ulg, ArduPilot .bin, MAVLink .tlog or Betaflight blackbox .bbl/.bfl")
     p.set_defaults(func=cmd_log_info)
     p = sub.add_parser("to-scenario", help="a segment's setpoints as a scenario file (+ side CSV)")
     p.add_argument("log")
@@ -160,8 +165,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_replay)
 
     p = subparsers.add_parser("identify", help="control effectiveness b, delay and motor lag from a log or a trace.csv")
-    p.add_argument("log", help="ULog, DataFlash .bin, .tlog or a trace.csv of a run")
+    p.add_argument("log", help="ULog, DataFlash .bin, .tlog, blackbox or a trace.csv of a run")
     p.add_argument("--axis", action="append", choices=AXES, default=None, help="axis (repeatable; default all)")
     p.add_argument("--out", default="identify.json", help="JSON to write (identify.toml beside it)")
     p.add_argument("--strict", action="store_true", help="exit 2 when any requested axis is not identifiable")
+    _add_flight(p)
     p.set_defaults(func=cmd_identify)

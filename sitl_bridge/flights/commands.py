@@ -19,7 +19,7 @@ from pathlib import Path
 
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.identify import AXES, Identification, identify_flight, identify_trace_csv
-from sitl_bridge.flights.loader import load_flight
+from sitl_bridge.flights.loader import flight_count, load_flight
 from sitl_bridge.flights.summary import format_info
 from sitl_bridge.output import json_safe
 
@@ -27,19 +27,25 @@ log = logging.getLogger(__name__)
 
 
 def log_info(path: str) -> str:
-    """Readable summary of a recorded flight.
+    """Readable summary of a recorded flight (of each flight, for a file that holds several).
 
     Parameters
     ----------
     path : str
-        ULog, DataFlash .bin or .tlog file.
+        ULog, DataFlash .bin, .tlog or blackbox file.
 
     Raises
     ------
     FlightLogError
         Unknown, truncated or corrupt file.
     """
-    return format_info(load_flight(path))
+    n = flight_count(path)
+    if n == 1:
+        return format_info(load_flight(path))
+    parts = [f"flights   {n} in the file (--flight N picks one)"]
+    for i in range(1, n + 1):
+        parts += ["", f"## flight {i} of {n}", format_info(load_flight(path, i))]
+    return "\n".join(parts)
 
 
 def _is_trace_csv(path: str) -> bool:
@@ -90,6 +96,7 @@ def identify_log(
     axes: Sequence[str] = AXES,
     out_path: str | Path = "identify.json",
     strict: bool = False,
+    flight_index: int = 1,
     **kw,
 ) -> dict:
     """Identify control effectiveness from a log or a trace.csv and write the results.
@@ -104,6 +111,8 @@ def identify_log(
         JSON file (``{axis: {...}}``); ``identify.toml`` is written beside it (same stem).
     strict : bool
         Refuse (raise) when any requested axis is not identifiable; by default only when none is.
+    flight_index : int
+        Flight in the file, 1-based (a blackbox holds several).
     **kw
         Thresholds passed to :func:`~sitl_bridge.flights.identify.identify_arrays`.
 
@@ -125,7 +134,7 @@ def identify_log(
     if _is_trace_csv(path):
         ident = identify_trace_csv(path, axes, **kw)
     else:
-        ident = identify_flight(load_flight(path), axes, **kw)
+        ident = identify_flight(load_flight(path, flight_index), axes, **kw)
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     data = ident.to_dict()

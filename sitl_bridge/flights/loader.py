@@ -7,7 +7,9 @@ Owns format detection and the guarantee that importing any file either returns a
 - ULog starts with ``b"ULog\\x01\\x12\\x35"``;
 - DataFlash binary starts with ``0xA3 0x95`` (the message header);
 - a .tlog is records of an 8-byte big-endian receive time (us) followed by a MAVLink frame,
-  so byte 8 is ``0xFE`` (MAVLink 1) or ``0xFD`` (MAVLink 2).
+  so byte 8 is ``0xFE`` (MAVLink 1) or ``0xFD`` (MAVLink 2);
+- a Betaflight / Cleanflight / INAV blackbox starts with ``H Product:Blackbox flight data
+  recorder`` and may hold several flights (``index`` picks one, 1-based).
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def detect_format(path: str | Path) -> str:
     try:
         size = os.path.getsize(p)
         with open(p, "rb") as fh:
-            head = fh.read(16)
+            head = fh.read(64)
     except OSError as exc:
         raise FlightLogError(f"{p}: cannot read ({exc.strerror or one_line(exc)})") from None
     if size == 0:
@@ -57,24 +59,39 @@ def detect_format(path: str | Path) -> str:
         return "dataflash"
     if len(head) >= 9 and head[8] in MAVLINK_STX:
         return "tlog"
+    from sitl_bridge.flights.blackbox import is_blackbox
+
+    if is_blackbox(head):
+        return "blackbox"
     for magic, what in _KNOWN:
         if head.startswith(magic):
             raise FlightLogError(f"{p}: not a flight log, this is {what}")
     if len(head) < len(ULOG_MAGIC) and ULOG_MAGIC.startswith(head):
         raise FlightLogError(f"{p}: truncated ULog header ({size} bytes)")
-    text = all(32 <= b < 127 or b in (9, 10, 13) for b in head)
+    text = all(32 <= b < 127 or b in (9, 10, 13) for b in head[:16])
     kind = "a text file" if text else f"unknown content (first bytes {head[:8].hex(' ')})"
-    raise FlightLogError(f"{p}: not a ULog, DataFlash .bin or MAVLink .tlog: {kind}")
+    raise FlightLogError(f"{p}: not a ULog, DataFlash .bin, MAVLink .tlog or blackbox: {kind}")
 
 
-def load_flight(path: str | Path) -> FlightLog:
+def flight_count(path: str | Path) -> int:
+    """Number of flights in a file (several only in a blackbox; 1 for the other formats)."""
+    if detect_format(path) != "blackbox":
+        return 1
+    from sitl_bridge.flights.blackbox import blackbox_log_count
+
+    return blackbox_log_count(path)
+
+
+def load_flight(path: str | Path, index: int = 1) -> FlightLog:
     """Import a recorded flight of any supported format.
 
     Parameters
     ----------
     path : str or Path
-        PX4 ULog (.ulg), ArduPilot DataFlash (.bin) or MAVLink telemetry log (.tlog); the
-        format is found from the content.
+        PX4 ULog (.ulg), ArduPilot DataFlash (.bin), MAVLink telemetry log (.tlog) or
+        Betaflight blackbox (.bbl, .bfl); the format is found from the content.
+    index : int
+        Flight in the file, 1-based (a blackbox holds several; the other formats one).
 
     Returns
     -------
@@ -87,8 +104,14 @@ def load_flight(path: str | Path) -> FlightLog:
         for logs that hold no flight data.
     """
     fmt = detect_format(path)
+    if index != 1 and fmt != "blackbox":
+        raise FlightLogError(f"{path}: a {fmt} file holds one flight (asked for flight {index})")
     try:
-        if fmt == "ulog":
+        if fmt == "blackbox":
+            from sitl_bridge.flights.blackbox import read_blackbox
+
+            flight = read_blackbox(path, index)
+        elif fmt == "ulog":
             from sitl_bridge.flights.ulog import read_ulog
 
             flight = read_ulog(path)

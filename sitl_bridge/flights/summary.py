@@ -13,13 +13,45 @@ import os
 from sitl_bridge.flights.model import FlightLog
 from sitl_bridge.flights.segments import find_segments, in_air_windows, liftoff_s
 
-FORMAT_NAMES = {"ulog": "PX4 ULog", "dataflash": "ArduPilot DataFlash (.bin)", "tlog": "MAVLink telemetry log (.tlog)"}
+FORMAT_NAMES = {
+    "ulog": "PX4 ULog",
+    "dataflash": "ArduPilot DataFlash (.bin)",
+    "tlog": "MAVLink telemetry log (.tlog)",
+    "blackbox": "Betaflight/Cleanflight blackbox (.bbl/.bfl)",
+}
+
+#: Blackbox headers shown by ``log info`` (the controller and the motors).
+BLACKBOX_HEADERS = ("looptime", "pid_process_denom", "rollPID", "pitchPID", "yawPID", "feedforward_weight",
+                    "rates_type", "rc_rates", "rates", "rc_expo", "motor_pwm_protocol", "motorOutput", "dshot_bidir")
 
 
 def _fmt_rate(hz: float, n: int) -> str:
     if n < 10 or not math.isfinite(hz) or hz <= 0:
         return "events"
     return f"{hz:.1f} Hz" if hz < 100 else f"{hz:.0f} Hz"
+
+
+def _blackbox_headers(flight: FlightLog) -> list[str]:
+    """looptime, PID gains, rates, motor protocol and range, from the flattened headers."""
+    from sitl_bridge.flights.blackbox import MOTOR_PROTOCOLS
+
+    p = flight.parameters
+    out = []
+    for name in BLACKBOX_HEADERS:
+        if name in p:
+            v = p[name]
+            text = f"{v:g}"
+            if name == "motor_pwm_protocol":
+                text += f" ({MOTOR_PROTOCOLS.get(int(v), 'unknown')})"
+            elif name == "looptime":
+                text += f" us ({1e6 / v:.0f} Hz gyro loop)" if v > 0 else " us"
+        elif f"{name}[0]" in p:
+            vals = [p[f"{name}[{i}]"] for i in range(8) if f"{name}[{i}]" in p]
+            text = "/".join(f"{x:g}" for x in vals)
+        else:
+            continue
+        out.append(f"header    {name} = {text}")
+    return out
 
 
 def format_info(flight: FlightLog) -> str:
@@ -46,6 +78,8 @@ def format_info(flight: FlightLog) -> str:
     else:
         lines.append("frame     unknown")
     lines.append(f"duration  {flight.duration_s:.1f} s")
+    if flight.format == "blackbox":
+        lines += _blackbox_headers(flight)
     if flight.hover_thrust is not None:
         lines.append(f"hover     {flight.hover_thrust:.3f} ({flight.hover_source})")
     windows, method = in_air_windows(flight)

@@ -17,7 +17,9 @@ ARDU_TLOG = "arducopter-3.4-ground.tlog"
 PX4_HANDHELD = "px4-auav-x21-handheld.ulg"
 PX4_S250 = "px4-s250-manual-rates.ulg"
 PX4_SITL = "px4-sitl-takeoff-hover-rtl.ulg"
-ALL_LOGS = (ARDU_BIN, ARDU_TLOG, PX4_HANDHELD, PX4_S250, PX4_SITL)
+BF_GECKO = "betaflight-4.2-gecko-500hz.bbl"
+BF_AR8 = "betaflight-4.2-ar8-1khz.bfl"
+ALL_LOGS = (ARDU_BIN, ARDU_TLOG, PX4_HANDHELD, PX4_S250, PX4_SITL, BF_GECKO, BF_AR8)
 
 
 def log_path(name: str) -> Path:
