@@ -271,7 +271,7 @@ def _convert(path: str, index: int, n_logs: int, names: list[str], rows: list[tu
         frame = _bf_quad_x(reversed_yaw)
         missing.append(("frame geometry", "the blackbox holds no rotor positions: Betaflight quad X on a unit arm assumed"))
         if reversed_yaw is None:
-            missing.append(("prop direction", "no yaw_motors_reversed header: props in assumed (a wrong yaw sign means props out)"))
+            missing.append(("prop direction", "no yaw_motors_reversed header: props in assumed (wrong yaw sign: props out)"))
     else:
         missing.append(("frame geometry", f"{n_mot} motors: only the quad X layout is known"))
     if n_mot:
@@ -320,7 +320,8 @@ def _convert(path: str, index: int, n_logs: int, names: list[str], rows: list[tu
         mode = np.where((flags >> BOX_ANGLE) & 1 == 1, "ANGLE", np.where((flags >> BOX_HORIZON) & 1 == 1, "HORIZON", "ACRO"))
         series[S_ARMED] = make_series(S_ARMED, t, armed.astype(bool), "bool",
                                       "flightModeFlags bit 0 (BOXARM); armed before the first slow frame")  # fmt: skip
-        series[S_MODE] = make_series(S_MODE, t, mode.astype(object), "name", "flightModeFlags bits 1/2 (ANGLE/HORIZON), else ACRO")
+        series[S_MODE] = make_series(S_MODE, t, mode.astype(object), "name",
+                                     "flightModeFlags bits 1/2 (ANGLE/HORIZON), else ACRO")  # fmt: skip
     else:
         series[S_ARMED] = make_series(S_ARMED, t[[0, -1]], np.array([True, False]), "bool",
                                       "logged span (the recorder writes while armed)")  # fmt: skip
@@ -331,7 +332,8 @@ def _convert(path: str, index: int, n_logs: int, names: list[str], rows: list[tu
 
     craft = str(headers.get("Craft name", "")).strip()
     board = str(headers.get("Board information", "")).strip()
-    evidence = f"firmware '{revision or ftype}'" + (f", craft '{craft}'" if craft else "") + (f", board '{board}'" if board else "")
+    evidence = f"firmware '{revision or ftype}'" + (f", craft '{craft}'" if craft else "")
+    evidence += f", board '{board}'" if board else ""
     vehicle = "multicopter" if n_mot >= 3 else "unknown"
     return FlightLog(
         path=path,
