@@ -22,6 +22,11 @@ Method
 - Samples dropped: any motor within ``MixerSpec.sat_margin`` of its floor or ceiling, the
   gyro within 2 % of its range, and the filter's reach around them.
 
+Below ``MIN_RATE_HZ`` (a 10-50 Hz log), ``method="auto"`` uses the multi-step prediction
+fit of :mod:`sitl_bridge.flights.output_error` instead: no derivatives, the model run over
+short horizons from the logged actuator differential with the rate reset to the log, and a
+95 % bootstrap interval of b (``b_ci95``).
+
 Honest by construction: an axis is "not identifiable" (``b`` None, with a reason saying
 what to log instead) when the gyro or actuator rate is under ``MIN_RATE_HZ``, there are
 fewer than ``MIN_SAMPLES`` usable samples, the excitation (std of the differential relative
@@ -92,6 +97,15 @@ class AxisIdentification:
         Derivative filter used.
     source : str
         Data the fit came from.
+    method : str
+        ``"derivative"`` (high-rate least squares of d(omega)/dt) or ``"multistep"``
+        (prediction over ``horizon_s`` with the rate reset to the log).
+    b_ci95 : (float, float) or None
+        95 % interval of b (multi-step: moving-block bootstrap over horizon starts).
+    horizon_s : float or None
+        Prediction horizon of the multi-step fit, s.
+    rms_pred_rad_s : float or None
+        RMS prediction error of the rate at the horizon's end, rad/s.
     """
 
     axis: str
@@ -108,6 +122,10 @@ class AxisIdentification:
     excitation: float | None = None
     filter: str = ""
     source: str = ""
+    method: str = "derivative"
+    b_ci95: tuple[float, float] | None = None
+    horizon_s: float | None = None
+    rms_pred_rad_s: float | None = None
 
     def to_dict(self) -> dict:
         """Plain dict (JSON)."""
@@ -306,6 +324,8 @@ def identify_arrays(
     delays_s: Sequence[float] | None = None,
     taus_s: Sequence[float] = TAU_GRID_S,
     source: str = "arrays",
+    method: str = "auto",
+    seed: int = 0,
 ) -> Identification:
     """Identify b, delay, motor lag and disturbance per axis from body rates and motor outputs.
 
@@ -333,11 +353,18 @@ def identify_arrays(
         Grids searched, s.
     source : str
         Description of the data, kept in the result.
+    method : {"auto", "derivative", "multistep"}
+        ``"auto"``: derivative when gyro and actuators reach ``min_rate_hz``, else the
+        multi-step prediction fit (:mod:`~sitl_bridge.flights.output_error`).
+    seed : int
+        Seed of the multi-step fit's bootstrap.
 
     Returns
     -------
     Identification
     """
+    if method not in ("auto", "derivative", "multistep"):
+        raise ValueError(f"method must be auto, derivative or multistep, got {method!r}")
     t = np.asarray(t_s, dtype=float)
     w = np.asarray(rates_rad_s, dtype=float).reshape(-1, 3)
     m = np.asarray(motors, dtype=float)
@@ -354,7 +381,10 @@ def identify_arrays(
 
     g_rate = median_rate_hz(t)
     m_rate = median_rate_hz(mt)
-    if g_rate < min_rate_hz or m_rate < min_rate_hz:
+    low = g_rate < min_rate_hz or m_rate < min_rate_hz
+    if method == "multistep" or (method == "auto" and low):
+        return _identify_multistep(t, w, mt, m, mixer, axes, gyro_range_rad_s, source, seed, min_excitation)
+    if low:
         what = []
         if g_rate < min_rate_hz:
             what.append(f"gyro at {g_rate:.0f} Hz")
@@ -405,6 +435,93 @@ def identify_arrays(
             taus_s=taus_s,
         )
         log.info("identify %s: %s", a, out[a].reason or f"b={out[a].b:.4g} R^2={out[a].r2:.3f}")
+    return Identification(out, mixer)
+
+
+def _identify_multistep(
+    t: np.ndarray,
+    w: np.ndarray,
+    mt: np.ndarray,
+    m: np.ndarray,
+    mixer: MixerSpec,
+    axes: Sequence[str],
+    gyro_range_rad_s: float | None,
+    source: str,
+    seed: int,
+    min_excitation: float,
+) -> Identification:
+    """The multi-step prediction fit per axis (see :mod:`sitl_bridge.flights.output_error`)."""
+    from sitl_bridge.flights import output_error as oe
+    from sitl_bridge.flights.model import median_rate_hz
+
+    g_rate, m_rate = median_rate_hz(t), median_rate_hz(mt)
+    common = {"rate_hz": g_rate, "source": source, "method": "multistep",
+              "filter": f"none (gyro {g_rate:.1f} Hz; actuators {m_rate:.1f} Hz interpolated linearly)"}  # fmt: skip
+    if g_rate < oe.MIN_RATE_HZ or m_rate < oe.MIN_RATE_HZ:
+        reason = (f"gyro at {g_rate:.1f} Hz, actuator outputs at {m_rate:.1f} Hz: the multi-step fit needs "
+                  f">= {oe.MIN_RATE_HZ:g} Hz of both")  # fmt: skip
+        return Identification({a: _refuse(a, reason, **common) for a in axes}, mixer)
+    rng = mixer.ceiling - mixer.floor
+    sat_m = np.any((m <= mixer.floor + mixer.sat_margin * rng) | (m >= mixer.ceiling - mixer.sat_margin * rng), axis=1)
+    sat_m |= ~np.all(np.isfinite(m), axis=1)
+    forces = mixer.forces(np.where(np.isfinite(m), m, 0.0))
+    level = float(np.mean(forces[~sat_m])) if (~sat_m).any() else 0.0
+    dt = 1.0 / g_rate
+    # contiguous stretches of the gyro (a gap of more than 5 samples, e.g. between segments, cuts)
+    cut = np.nonzero(np.diff(t) > 5.0 * dt)[0]
+    bounds = np.split(np.arange(t.size), cut + 1)
+    out = {}
+    for a in axes:
+        i = AXES.index(a)
+        c = mixer.coefficients(a)
+        u = forces @ c
+        ok = ~sat_m
+        b_unit = mixer.input_unit.get(a, "differential")
+        if ok.sum() < 10:
+            out[a] = _refuse(a, f"only {int(ok.sum())} unsaturated actuator samples", b_unit=b_unit, **common)
+            continue
+        exc = float(np.std(u[ok]) / max(float(np.sum(np.abs(c))) * level, 1e-12))
+        if exc < min_excitation:
+            out[a] = _refuse(a, f"excitation too small on {a} (differential std {exc:.2%} of the motor level < "
+                                f"{min_excitation:.1%}); fly a doublet or chirp on {a}",
+                             excitation=exc, b_unit=b_unit, **common)  # fmt: skip
+            continue
+        stretches = []
+        for idx in bounds:
+            if idx.size < 5:
+                continue
+            tt = t[idx]
+            grid = np.arange(tt[0], tt[-1] + 1e-9, dt)
+            om = np.interp(grid, tt, w[idx, i])
+            j = np.clip(np.searchsorted(mt, grid, side="right") - 1, 0, mt.size - 1)
+            j2 = np.clip(j + 1, 0, mt.size - 1)
+            valid = ~(sat_m[j] | sat_m[j2]) & (grid >= mt[0]) & (grid <= mt[-1])
+            if gyro_range_rad_s:
+                valid &= np.abs(om) < 0.98 * gyro_range_rad_s
+            stretches.append(oe.make_stretch(grid, om, valid, mt[ok], u[ok]))
+        fit, why = oe.fit_multistep(stretches, seed=seed)
+        if fit is None:
+            out[a] = _refuse(a, why, excitation=exc, b_unit=b_unit, **common)
+            continue
+        res = {"b_ci95": fit.ci95, "horizon_s": fit.horizon_s, "rms_pred_rad_s": fit.rms_pred_rad_s, "r2": fit.r2,
+               "delay_s": fit.delay_s, "tau_s": fit.tau_s, "n_samples": fit.n_horizons, "excitation": exc,
+               "b_unit": b_unit}  # fmt: skip
+        lo, hi = fit.ci95
+        half = 0.5 * (hi - lo) if math.isfinite(lo) and math.isfinite(hi) else math.inf
+        ci_text = f"95 % interval {lo:.4g}..{hi:.4g}"
+        if fit.r2 < oe.R2_MIN:
+            out[a] = _refuse(a, f"multi-step prediction too poor on {a} (R^2 {fit.r2:.2f} < {oe.R2_MIN:.2f} over "
+                                f"{fit.horizon_s:.2f} s horizons; b {fit.b:.4g}, {ci_text})", **res, **common)  # fmt: skip
+        elif fit.b <= 0:
+            out[a] = _refuse(a, f"wrong sign on {a} (b = {fit.b:.3g} <= 0, {ci_text}): motor order, prop direction "
+                                "or mixer description wrong", **res, **common)  # fmt: skip
+        elif half > oe.MAX_REL_CI * fit.b:
+            out[a] = _refuse(a, f"b poorly determined on {a} (b {fit.b:.4g}, {ci_text}: wider than "
+                                f"+-{oe.MAX_REL_CI:.0%}); log the actuator outputs faster or fly more excitation",
+                             **res, **common)  # fmt: skip
+        else:
+            out[a] = AxisIdentification(axis=a, identifiable=True, b=fit.b, disturbance=fit.disturbance, **res, **common)
+        log.info("identify %s (multistep): %s", a, out[a].reason or f"b={fit.b:.4g} {ci_text} R^2={fit.r2:.3f}")
     return Identification(out, mixer)
 
 
@@ -532,6 +649,22 @@ def identify_flight(
     if mot.values.shape[1] != mixer.n_motors:
         return refuse_all(f"{mot.values.shape[1]} motor outputs for a {mixer.n_motors}-motor frame")
     results: dict[str, list[AxisIdentification]] = {a: [] for a in axes}
+    if min(gyro.rate_hz, mot.rate_hz) < kw.get("min_rate_hz", MIN_RATE_HZ) and kw.get("method", "auto") == "auto":
+        kw = {**kw, "method": "multistep"}
+    if kw.get("method") == "multistep":  # every in-air stretch (the fit sums over them)
+        spans = _stretches(segs)
+        keep_g = np.zeros(len(gyro), dtype=bool)
+        keep_m = np.zeros(len(mot), dtype=bool)
+        for s in spans:
+            keep_g |= (gyro.t_s >= s.start_s) & (gyro.t_s <= s.end_s)
+            keep_m |= (mot.t_s >= s.start_s - 1.0 / max(mot.rate_hz, 1e-3)) & (mot.t_s <= s.end_s + 1.0 / max(mot.rate_hz, 1e-3))
+        total = sum(s.duration_s for s in spans)
+        src = f"{flight.path} {len(spans)} in-air stretch(es), {total:.1f} s: {gyro.source}; {mot.source}"
+        if keep_g.sum() < 3 or keep_m.sum() < 3:
+            return refuse_all("too few samples in the air")
+        return identify_arrays(gyro.t_s[keep_g], gyro.values[keep_g], mot.values[keep_m], mixer, axes,
+                               motor_t_s=mot.t_s[keep_m], gyro_range_rad_s=flight.gyro_range_rad_s, source=src,
+                               **kw)  # fmt: skip
     # fit over the longest in-air stretch: segments that touch (a mode change in the air)
     # are one stretch, the dynamics do not change with the mode
     seg = max(_stretches(segs), key=lambda s: s.duration_s)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -67,8 +68,8 @@ def test_identify_log_writes_json_and_toml(paper_step_trace, tmp_path) -> None:
 @pytest.mark.parametrize(
     ("name", "reason"),
     [
-        (ARDU_BIN, "gyro at 50 Hz"),
-        (PX4_SITL, "actuator outputs at 10 Hz"),
+        (ARDU_BIN, "multi-step prediction too poor"),  # 50 Hz gyro and motors: the multi-step fit, R^2 0.01-0.02
+        (PX4_SITL, "multi-step prediction too poor|excitation too small on yaw"),  # 10 Hz motors
         (PX4_S250, "no motor outputs"),
         ("px4-auav-x21-handheld.ulg", "did not fly"),
         ("arducopter-3.4-ground.tlog", "did not fly"),
@@ -78,7 +79,7 @@ def test_refuses_on_the_shipped_real_logs(flight, tmp_path, name, reason) -> Non
     r = identify_flight(flight(name))
     for a in ("roll", "pitch", "yaw"):
         assert not r.axes[a].identifiable and r.axes[a].b is None
-        assert r.axes[a].reason.startswith("not identifiable") and reason in r.axes[a].reason
+        assert r.axes[a].reason.startswith("not identifiable") and re.search(reason, r.axes[a].reason)
     with pytest.raises(FlightLogError, match="not identifiable") as info:
         identify_log(str(log_path(name)), out_path=tmp_path / "identify.json")
     assert "\n" not in str(info.value)
@@ -87,7 +88,7 @@ def test_refuses_on_the_shipped_real_logs(flight, tmp_path, name, reason) -> Non
 
 def test_forced_past_the_rate_check_the_fit_is_still_refused(flight) -> None:
     """Even with the rate floor removed, decimated closed-loop data give a poor R^2."""
-    r = identify_flight(flight(ARDU_BIN), min_rate_hz=0.0)
+    r = identify_flight(flight(ARDU_BIN), min_rate_hz=0.0, method="derivative")
     for a in ("roll", "pitch", "yaw"):
         ax = r.axes[a]
         assert not ax.identifiable
@@ -114,8 +115,12 @@ def test_wrong_sign_and_low_rate_are_refused() -> None:
     assert ok.axes["pitch"].disturbance == pytest.approx(0.3, abs=0.2)
     flipped = identify_arrays(t, -rates, motors, mixer, ("pitch",))
     assert "wrong sign" in flipped.axes["pitch"].reason
-    slow = identify_arrays(t[::20], rates[::20], motors[::20], mixer, ("pitch",))
+    slow = identify_arrays(t[::20], rates[::20], motors[::20], mixer, ("pitch",), method="derivative")
     assert "gyro at 25 Hz and actuator outputs at 25 Hz < 200 Hz" in slow.axes["pitch"].reason
+    # at 25 Hz the multi-step prediction fit takes over, and says how sure it is
+    ms = identify_arrays(t[::20], rates[::20], motors[::20], mixer, ("pitch",)).axes["pitch"]
+    assert ms.method == "multistep" and ms.identifiable, ms.reason
+    assert ms.b == pytest.approx(b, rel=0.1) and ms.b_ci95[0] < ms.b < ms.b_ci95[1]
     unrelated = np.column_stack([np.zeros(n), np.cumsum(rng.standard_normal(n)) * 0.05, np.zeros(n)])
     poor = identify_arrays(t, unrelated, motors, mixer, ("pitch",))
     assert not poor.axes["pitch"].identifiable and "R^2" in poor.axes["pitch"].reason
