@@ -113,15 +113,19 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out = Path(args.out)
     _writable_dir(out.parent if str(out.parent) else Path("."))
     try:
-        data = identify_log(args.log, tuple(args.axis or AXES), out, strict=args.strict, flight_index=args.flight)
+        data = identify_log(args.log, tuple(args.axis or AXES), out, strict=args.strict, flight_index=args.flight,
+                            method=args.method)
     except FlightLogError as exc:
         raise UsageError(str(exc)) from None
     for axis, r in data.items():
         if r.get("identifiable"):
-            print(f"{axis}: b = {r['b']:.4g} per {r.get('b_unit', '')}, R^2 {r['r2']:.3f}, delay {r['delay_s'] * 1e3:.1f} ms, "
-                  f"tau {r['tau_s'] * 1e3:.1f} ms")  # fmt: skip
+            ci = r.get("b_ci95")
+            ci_text = f" (95 % {ci[0]:.4g}..{ci[1]:.4g})" if ci else ""
+            fit = "fit" if r.get("method") == "closed-loop" else "R^2"
+            print(f"{axis}: b = {r['b']:.4g}{ci_text} per {r.get('b_unit', '')}, {r.get('method', '')}, {fit} {r['r2']:.3f}, "
+                  f"delay {r['delay_s'] * 1e3:.1f} ms, tau {r['tau_s'] * 1e3:.1f} ms")  # fmt: skip
         else:
-            print(f"{axis}: not identifiable: {r.get('reason', '')}")
+            print(f"{axis}: {r.get('reason', '')}")
     print(f"wrote {out} and {out.with_suffix('.toml')}")
     return 0
 
@@ -169,5 +173,8 @@ def register(subparsers) -> None:
     p.add_argument("--axis", action="append", choices=AXES, default=None, help="axis (repeatable; default all)")
     p.add_argument("--out", default="identify.json", help="JSON to write (identify.toml beside it)")
     p.add_argument("--strict", action="store_true", help="exit 2 when any requested axis is not identifiable")
+    p.add_argument("--method", choices=("auto", "derivative", "multistep"), default="auto",
+                   help="auto: derivative at >= 200 Hz, else multi-step prediction (then the closed loop with the "
+                        "vehicle's own controller when that fails)")  # fmt: skip
     _add_flight(p)
     p.set_defaults(func=cmd_identify)

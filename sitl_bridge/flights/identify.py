@@ -579,6 +579,41 @@ def identify_trace_csv(
     )
 
 
+def _with_closed_loop(
+    flight: FlightLog, axis: str, open_loop: AxisIdentification, window: tuple[float, float], mixer: MixerSpec
+) -> AxisIdentification:
+    """The open-loop multi-step result, or the closed-loop fit with the vehicle's own controller
+    (:mod:`~sitl_bridge.flights.closed_loop`) when the open-loop one is refused for its fit."""
+    from sitl_bridge.flights import closed_loop as cl
+
+    if open_loop.identifiable or "excitation too small" in open_loop.reason:
+        return open_loop
+    ctrl = cl.vehicle_controller(flight, axis)
+    if ctrl is None:
+        return open_loop
+    fit, why = cl.fit_closed_loop(flight, axis, window, mixer, ctrl)
+    src = f"{flight.path} {window[0]:.1f}-{window[1]:.1f} s, closed loop with {ctrl.notes}"
+    common = {"method": "closed-loop", "rate_hz": open_loop.rate_hz, "b_unit": open_loop.b_unit, "source": src,
+              "excitation": open_loop.excitation,
+              "filter": "none (simulated at 1 kHz, compared at the log's stamps)"}  # fmt: skip
+    if fit is None:
+        return _refuse(axis, f"{open_loop.reason.removeprefix('not identifiable: ')}; closed loop: {why}", **common)
+    lo, hi = fit.ci95
+    half = 0.5 * (hi - lo) if math.isfinite(lo) and math.isfinite(hi) else math.inf
+    res = {"b_ci95": fit.ci95, "r2": fit.fit, "tau_s": fit.tau_s, "delay_s": 0.0, "n_samples": fit.n_rate + fit.n_output,
+           "rms_pred_rad_s": fit.rate_rms_rad_s, **common}  # fmt: skip
+    text = f"b {fit.b:.4g}, 95 % interval {lo:.4g}..{hi:.4g}, fit {fit.fit:.2f}"
+    if fit.fit < cl.FIT_MIN:
+        return _refuse(axis, f"{open_loop.reason.removeprefix('not identifiable: ')}; the closed loop with the vehicle's "
+                             f"controller does not fit either ({text} < {cl.FIT_MIN:g})", **res)  # fmt: skip
+    if not fit.b > 0:
+        return _refuse(axis, f"wrong sign on {axis} in the closed-loop fit ({text})", **res)
+    if half > cl.MAX_REL_CI * fit.b:
+        return _refuse(axis, f"b poorly determined on {axis} in the closed-loop fit ({text}, wider than "
+                             f"+-{cl.MAX_REL_CI:.0%})", **res)  # fmt: skip
+    return AxisIdentification(axis=axis, identifiable=True, b=fit.b, disturbance=0.0, **res)
+
+
 def _stretches(segs: Sequence) -> list:
     """Contiguous runs of segments merged into one Segment each (mode "segments i-j (modes)")."""
     from sitl_bridge.flights.segments import Segment
@@ -616,7 +651,9 @@ def identify_flight(
     mixer : MixerSpec, optional
         Default: from the log's frame geometry (normalised outputs).
     **kw
-        Passed to :func:`identify_arrays` (thresholds).
+        Passed to :func:`identify_arrays` (thresholds, ``method``); ``closed_loop=False``
+        keeps a refused low-rate axis refused instead of trying the closed-loop fit with the
+        vehicle's own controller (:mod:`~sitl_bridge.flights.closed_loop`).
 
     Returns
     -------
@@ -648,6 +685,7 @@ def identify_flight(
         mixer = flight.frame.mixer()
     if mot.values.shape[1] != mixer.n_motors:
         return refuse_all(f"{mot.values.shape[1]} motor outputs for a {mixer.n_motors}-motor frame")
+    closed_loop = bool(kw.pop("closed_loop", True))
     results: dict[str, list[AxisIdentification]] = {a: [] for a in axes}
     if min(gyro.rate_hz, mot.rate_hz) < kw.get("min_rate_hz", MIN_RATE_HZ) and kw.get("method", "auto") == "auto":
         kw = {**kw, "method": "multistep"}
@@ -662,9 +700,14 @@ def identify_flight(
         src = f"{flight.path} {len(spans)} in-air stretch(es), {total:.1f} s: {gyro.source}; {mot.source}"
         if keep_g.sum() < 3 or keep_m.sum() < 3:
             return refuse_all("too few samples in the air")
-        return identify_arrays(gyro.t_s[keep_g], gyro.values[keep_g], mot.values[keep_m], mixer, axes,
-                               motor_t_s=mot.t_s[keep_m], gyro_range_rad_s=flight.gyro_range_rad_s, source=src,
-                               **kw)  # fmt: skip
+        ident = identify_arrays(gyro.t_s[keep_g], gyro.values[keep_g], mot.values[keep_m], mixer, axes,
+                                motor_t_s=mot.t_s[keep_m], gyro_range_rad_s=flight.gyro_range_rad_s, source=src,
+                                **kw)  # fmt: skip
+        if not closed_loop:
+            return ident
+        longest = max(spans, key=lambda s: s.duration_s)
+        return Identification({a: _with_closed_loop(flight, a, r, (longest.start_s, longest.end_s), mixer)
+                               for a, r in ident.axes.items()}, mixer)  # fmt: skip
     # fit over the longest in-air stretch: segments that touch (a mode change in the air)
     # are one stretch, the dynamics do not change with the mode
     seg = max(_stretches(segs), key=lambda s: s.duration_s)

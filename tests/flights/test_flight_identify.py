@@ -136,3 +136,52 @@ def test_savgol_derivative_of_a_parabola_is_exact() -> None:
 @pytest.mark.parametrize("name", ALL_LOGS)
 def test_identify_never_raises_anything_else(flight, name) -> None:
     identify_flight(flight(name), ("pitch",))
+
+
+def _decimated_trace(src, dst, step: int) -> None:
+    """Every ``step``-th row of a trace.csv (what a log at a lower rate holds: snapshots)."""
+    lines = src.read_text().splitlines()
+    dst.write_text("\n".join([lines[0], *lines[1::step]]) + "\n")
+
+
+def test_decimated_to_50_hz_the_multistep_fit_agrees_with_the_full_rate_fit(paper_step_trace, tmp_path) -> None:
+    """Issue 19 check: a high-rate log decimated to 50 Hz gives the full-rate b within 15 %.
+
+    The shipped high-rate logs (Betaflight, 500 Hz / 1 kHz) are refused at full rate (R^2 0.3-0.5
+    for both methods, acro flips), so the check runs on our own 1 kHz run."""
+    full = identify_trace_csv(paper_step_trace, ("pitch",)).axes["pitch"]
+    assert full.identifiable and full.method == "derivative"
+    low = tmp_path / "trace-50hz.csv"
+    _decimated_trace(paper_step_trace, low, 20)
+    r = identify_trace_csv(low, ("roll", "pitch"))
+    p = r.axes["pitch"]
+    assert p.identifiable, p.reason
+    assert p.method == "multistep" and p.rate_hz == pytest.approx(50.0)
+    assert p.b == pytest.approx(full.b, rel=0.15)
+    lo, hi = p.b_ci95
+    assert lo < p.b < hi and hi - lo < 0.5 * p.b  # an interval, and a useful one
+    # no excitation on roll: still refused, and it says why
+    assert not r.axes["roll"].identifiable and "excitation too small on roll" in r.axes["roll"].reason
+    # at 10 Hz the snapshots miss the step response: refused (no closed loop for a trace.csv)
+    very_low = tmp_path / "trace-10hz.csv"
+    _decimated_trace(paper_step_trace, very_low, 100)
+    q = identify_trace_csv(very_low, ("pitch",)).axes["pitch"]
+    assert not q.identifiable and q.b is None and q.b_ci95 is not None
+
+
+def test_the_shipped_high_rate_logs_are_refused_at_full_rate_and_at_50_hz(flight) -> None:
+    from dataclasses import replace
+
+    from conftest import BF_AR8
+
+    from sitl_bridge.flights.model import Series
+
+    f = flight(BF_AR8)
+    for method in ("derivative", "multistep"):
+        r = identify_flight(f, ("roll", "pitch"), method=method, closed_loop=False)
+        for a in ("roll", "pitch"):
+            assert not r.axes[a].identifiable and "R^2" in r.axes[a].reason, (method, r.axes[a].reason)
+    dec = {k: Series(s.name, s.t_s[::20], s.values[::20], s.unit, s.source, s.rate_hz / 20, s.columns)
+           for k, s in f.series.items()}  # fmt: skip
+    r = identify_flight(replace(f, series=dec), ("pitch",), closed_loop=False)
+    assert r.axes["pitch"].method == "multistep" and not r.axes["pitch"].identifiable

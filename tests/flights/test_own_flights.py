@@ -28,6 +28,16 @@ STREAMS = (("SR_ATT_HZ", 250.0), ("SR_SERVO_HZ", 250.0))
 
 
 @pytest.fixture(scope="module")
+def own_tlog_default_rates(tmp_path_factory):
+    """``up --pilot`` of paper-step at the default stream rates (ATTITUDE 50 Hz, SERVO 10 Hz)."""
+    out = tmp_path_factory.mktemp("own-default") / "up"
+    res = up(load_scenario("paper-step"), out, gcs_url="", pilot=True, sim_url=f"udpin:127.0.0.1:{free_udp_port()}",
+             controller_name="adrc")  # fmt: skip
+    assert res is not None and not res.diverged
+    return out / "flight.tlog"
+
+
+@pytest.fixture(scope="module")
 def own_tlog(tmp_path_factory):
     out = tmp_path_factory.mktemp("own") / "up"
     res = up(load_scenario("paper-step"), out, gcs_url="", pilot=True, sim_url=f"udpin:127.0.0.1:{free_udp_port()}",
@@ -67,3 +77,24 @@ def test_identify_recovers_pitch_b_from_our_own_tlog(own_tlog) -> None:
     assert pitch.identifiable, pitch.reason
     assert pitch.b == pytest.approx(NOMINAL.b_pitch, rel=0.05)
     assert pitch.r2 > 0.9
+
+
+def test_identify_at_the_default_stream_rates_within_10_percent(own_tlog_default_rates) -> None:
+    """Issue 19 check: ATTITUDE at 50 Hz and SERVO_OUTPUT_RAW at 10 Hz. The open-loop multi-step
+    fit cannot rebuild a 0.3 s step response from 10 Hz snapshots and is refused; the closed
+    loop with the vehicle's own controller (our ADRC) gives b within 10 %."""
+    flight = load_flight(own_tlog_default_rates)
+    assert flight.get("motors").rate_hz == pytest.approx(10.0, rel=0.05)
+    assert flight.get("rates").rate_hz == pytest.approx(50.0, rel=0.05)
+    open_loop = identify_flight(flight, ("pitch",), closed_loop=False).axes["pitch"]
+    assert open_loop.method == "multistep" and not open_loop.identifiable
+    ident = identify_flight(flight, ("roll", "pitch"))
+    pitch = ident.axes["pitch"]
+    assert pitch.identifiable, pitch.reason
+    assert pitch.method == "closed-loop" and "ADRC" in pitch.source
+    assert pitch.b == pytest.approx(NOMINAL.b_pitch, rel=0.10)
+    lo, hi = pitch.b_ci95
+    assert lo < pitch.b < hi and lo < NOMINAL.b_pitch * 1.1 and hi > NOMINAL.b_pitch * 0.9
+    assert pitch.tau_s == pytest.approx(NOMINAL.rotor_time_constant_s, abs=0.008)
+    # paper-step does not move roll: refused, with why
+    assert not ident.axes["roll"].identifiable and "excitation too small on roll" in ident.axes["roll"].reason
