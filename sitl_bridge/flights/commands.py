@@ -84,11 +84,22 @@ def override_toml(ident: Identification, source: str) -> str:
     for a, r in ident.axes.items():
         if not r.identifiable:
             lines.append(f"# {a}: {r.reason}")
+    sim: list[str] = []
+    if rp is not None and rp.b_unit == "N" and rp.tau_s is not None and 0.0 < rp.tau_s <= 1.0:
+        sim.append(f"rotor_time_constant_s = {rp.tau_s:.4f}  # identified motor lag ({rp.method})")
     if ctrl:
         lines += ["", "[controller]", *ctrl]
     if payload:
         lines += ["", "[payload]", *payload]
+    if sim:
+        lines += ["", "[sim]", *sim]
     return "\n".join(lines) + "\n"
+
+
+def twin_path(identify_json: str | Path) -> Path:
+    """``twin.json`` beside an identify JSON (``NAME.json`` -> ``NAME.twin.json``)."""
+    p = Path(identify_json)
+    return p.with_name(p.stem + ".twin.json")
 
 
 def identify_log(
@@ -131,16 +142,25 @@ def identify_log(
     unknown = [a for a in axes if a not in AXES]
     if unknown:
         raise FlightLogError(f"unknown axis {unknown[0]!r}: use roll, pitch, yaw")
+    flight = None
     if _is_trace_csv(path):
         ident = identify_trace_csv(path, axes, **kw)
     else:
-        ident = identify_flight(load_flight(path, flight_index), axes, **kw)
+        flight = load_flight(path, flight_index)
+        ident = identify_flight(flight, axes, **kw)
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     data = ident.to_dict()
     out.write_text(json.dumps(json_safe(data), indent=2) + "\n", encoding="utf-8")
     out.with_suffix(".toml").write_text(override_toml(ident, path), encoding="utf-8")
     log.info("wrote %s and %s", out, out.with_suffix(".toml"))
+    if flight is not None and ident.validation_window is not None and ident.mixer is not None and ident.any_identifiable:
+        from sitl_bridge.flights.twin import twin_description
+
+        twin = twin_description(flight, ident, ident.mixer, ident.validation_window, ident.held_out)
+        twin["override"] = str(out.with_suffix(".toml"))
+        twin_path(out).write_text(json.dumps(json_safe(twin), indent=2) + "\n", encoding="utf-8")
+        log.info("wrote %s", twin_path(out))
     refused = [r for r in ident.axes.values() if not r.identifiable]
     if refused and (strict or len(refused) == len(ident.axes)):
         r = refused[0]

@@ -142,10 +142,16 @@ class Identification:
         Axis name -> :class:`AxisIdentification`.
     mixer : MixerSpec or None
         Mixer description used.
+    validation_window : (float, float) or None
+        Part of the flight kept for validating the twin, s (:mod:`~sitl_bridge.flights.twin`).
+    held_out : bool
+        True when that part was not used for fitting (else the validation is in-sample).
     """
 
     axes: dict[str, AxisIdentification]
     mixer: MixerSpec | None = field(default=None)
+    validation_window: tuple[float, float] | None = None
+    held_out: bool = False
 
     def to_dict(self) -> dict:
         """``{axis: {"b", "r2", "delay_s", "tau_s", "disturbance", ...}}``."""
@@ -685,12 +691,25 @@ def identify_flight(
         mixer = flight.frame.mixer()
     if mot.values.shape[1] != mixer.n_motors:
         return refuse_all(f"{mot.values.shape[1]} motor outputs for a {mixer.n_motors}-motor frame")
+    from sitl_bridge.flights.segments import Segment
+    from sitl_bridge.flights.twin import split_for_validation
+
     closed_loop = bool(kw.pop("closed_loop", True))
     results: dict[str, list[AxisIdentification]] = {a: [] for a in axes}
+    spans = _stretches(segs)
+    longest = max(spans, key=lambda s: s.duration_s)
+    fit_w, val_w, held = split_for_validation(longest.start_s, longest.end_s)
+    if held:  # the held-out end of the longest stretch is not fitted
+        cut = Segment(longest.index, fit_w[0], fit_w[1], f"{longest.mode} (first {fit_w[1] - fit_w[0]:.1f} s)", longest.control)
+        spans = [cut if s is longest else s for s in spans]
+        longest = cut
+
+    def done(ident: Identification) -> Identification:
+        return Identification(ident.axes, ident.mixer, val_w, held)
+
     if min(gyro.rate_hz, mot.rate_hz) < kw.get("min_rate_hz", MIN_RATE_HZ) and kw.get("method", "auto") == "auto":
         kw = {**kw, "method": "multistep"}
     if kw.get("method") == "multistep":  # every in-air stretch (the fit sums over them)
-        spans = _stretches(segs)
         keep_g = np.zeros(len(gyro), dtype=bool)
         keep_m = np.zeros(len(mot), dtype=bool)
         for s in spans:
@@ -704,13 +723,12 @@ def identify_flight(
                                 motor_t_s=mot.t_s[keep_m], gyro_range_rad_s=flight.gyro_range_rad_s, source=src,
                                 **kw)  # fmt: skip
         if not closed_loop:
-            return ident
-        longest = max(spans, key=lambda s: s.duration_s)
-        return Identification({a: _with_closed_loop(flight, a, r, (longest.start_s, longest.end_s), mixer)
-                               for a, r in ident.axes.items()}, mixer)  # fmt: skip
+            return done(ident)
+        return done(Identification({a: _with_closed_loop(flight, a, r, (longest.start_s, longest.end_s), mixer)
+                                    for a, r in ident.axes.items()}, mixer))  # fmt: skip
     # fit over the longest in-air stretch: segments that touch (a mode change in the air)
     # are one stretch, the dynamics do not change with the mode
-    seg = max(_stretches(segs), key=lambda s: s.duration_s)
+    seg = longest
     g = gyro.window(seg.start_s, seg.end_s)
     mo = mot.window(seg.start_s - 1.0 / max(mot.rate_hz, 1e-3), seg.end_s)
     src = f"{flight.path} {seg.mode} ({seg.start_s:.1f}-{seg.end_s:.1f} s): {gyro.source}; {mot.source}"
@@ -721,4 +739,4 @@ def identify_flight(
     )
     for a in axes:
         results[a].append(ident.axes[a])
-    return Identification({a: results[a][0] for a in axes}, mixer)
+    return done(Identification({a: results[a][0] for a in axes}, mixer))

@@ -297,3 +297,36 @@ def fit_multistep(
         delay_range_s=(min(dels), max(dels)),
     )
     return fit, ""
+
+
+def prediction_rms(
+    stretches: Sequence[Stretch],
+    b: float,
+    disturbance: float,
+    tau_s: float,
+    delay_s: float,
+    horizons_s: Sequence[float] = (0.1, 0.5, 1.0),
+) -> dict[float, tuple[float, int]]:
+    """RMS multi-step prediction error of the rate at each horizon, rad/s, and the count.
+
+    The model is run from the logged actuator differential with the rate reset to the log at
+    every horizon start (one start per measurement sample whose whole horizon is valid),
+    as the IDSIA nano-drone benchmark scores its models.
+    """
+    out: dict[float, tuple[float, int]] = {}
+    for hz in horizons_s:
+        se, n = 0.0, 0
+        for st in stretches:
+            if st.t_s.size < 3:
+                continue
+            dt = float(np.median(np.diff(st.t_s)))
+            k = max(1, int(round(hz / dt)))
+            starts = _starts(st, k, 1)
+            if starts.size == 0:
+                continue
+            x1s, x2, y = _design(st, tau_s, [delay_s], hz, np.array([k]), starts)
+            r = y[:, 0] - b * x1s[0][:, 0] - disturbance * x2[:, 0]
+            se += float(r @ r)
+            n += int(r.size)
+        out[float(hz)] = (math.sqrt(se / n) if n else math.nan, n)
+    return out

@@ -133,11 +133,13 @@ class ReplayReport:
     control_rate_hz: float
     log_attitude_rate_hz: float
     notes: list[str]
+    airframe: str = ""
 
     def to_dict(self) -> dict:
         """Every number of the report (JSON)."""
         return {
             "log": self.log_path,
+            "airframe": self.airframe,
             "format": self.log_format,
             "window": {"start_s": self.window.start_s, "end_s": self.window.end_s, "label": self.window.label,
                        "control": self.recorded.kind},  # fmt: skip
@@ -241,6 +243,35 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
     )
 
 
+def airframe_text(scenario, overrides: tuple[str, ...]) -> str:
+    """Which airframe the simulated controllers fly: the paper's, or a twin (``*.twin.json``
+    beside an override written by ``identify``) and how well it reproduces its log."""
+    import json
+
+    from sitl_bridge.core.params import NOMINAL
+
+    k = scenario.payload.inertia_scale
+    tau = scenario.sim.rotor_time_constant_s
+    body = (f"inertia x{k:g} (Jyy {NOMINAL.jyy_kg_m2 * k:.5f} kg m^2, b = l/J = {NOMINAL.b_pitch / k:.2f} (rad/s^2)/N), "
+            f"rotor lag {tau * 1e3:.1f} ms")  # fmt: skip
+    for ov in overrides:
+        twin = Path(ov).with_name(Path(ov).stem + ".twin.json")
+        if twin.is_file():
+            try:
+                t = json.loads(twin.read_text())
+            except (OSError, ValueError):
+                continue
+            from sitl_bridge.flights.twin import twin_summary
+
+            how = twin_summary(t) or "no axis identified"
+            return (f"the twin of `{t.get('log', '?')}` ({t.get('vehicle', {}).get('frame') or 'frame unknown'}) from "
+                    f"`{ov}`: {body}. How well it reproduces the logged vehicle: {how}")  # fmt: skip
+    if overrides:
+        return f"the paper's 1.4 kg quadrotor with {', '.join(f'`{o}`' for o in overrides)} (no twin description): {body}"
+    return (f"the paper's 1.4 kg quadrotor (Table 1), not the logged vehicle: {body}. No twin given "
+            "(`identify LOG` writes one; pass its identify.toml with --override)")
+
+
 def replay(
     flight: FlightLog,
     window: Window,
@@ -282,9 +313,11 @@ def replay(
     if control == "rate" or flight.attitude_euler() is None:
         recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="rate")
         why = flight.why_missing("attitude_q") or "rate-controlled segment"
-        notes.append(f"rate-controlled window ({why}): recorded rate tracking only; our controllers fly attitude setpoints")
+        notes.append(f"rate-controlled window ({why}): compared is the logged body rate against the logged rate "
+                     "setpoint (the recorded vehicle's own rate tracking); our controllers fly attitude setpoints, "
+                     "so none is flown")  # fmt: skip
         return ReplayReport(flight.path, flight.format, window, recorded, [], "", transport, math.nan,
-                            math.nan, notes)  # fmt: skip
+                            math.nan, notes, "none flown (rate-controlled window)")  # fmt: skip
     recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="attitude")
     scenario_path = write_scenario(flight, window, out_dir / "scenario" / "replay.toml", collective=collective)
     scenario = load_scenario(scenario_path, overrides)
@@ -306,7 +339,8 @@ def replay(
     else:
         notes.append("collective: the log's, open loop, scaled to our hover")
     return ReplayReport(flight.path, flight.format, window, recorded, runs, str(scenario_path), transport,
-                        1.0 / scenario.sim.control_dt_s, flight.attitude_euler().rate_hz, notes)  # fmt: skip
+                        1.0 / scenario.sim.control_dt_s, flight.attitude_euler().rate_hz, notes,
+                        airframe_text(scenario, tuple(overrides)))  # fmt: skip
 
 
 def _fmt_lag(lag_s: float, res_s: float) -> str:
@@ -326,6 +360,8 @@ def format_report(rep: ReplayReport) -> str:
         "",
         f"Window {w.start_s:.3f}..{w.end_s:.3f} s of the log ({w.end_s - w.start_s:.2f} s), control: {rec.kind}. "
         f"Transport: {rep.transport}. Scenario: `{rep.scenario_path or '-'}`.",
+        "",
+        f"Simulated airframe: {rep.airframe or '-'}.",
         "",
         f"## Recorded vehicle: its own tracking ({rec.kind}, {unit}, at {rec.rate_hz:.1f} Hz over "
         f"{rec.n_samples} samples, native {rec.native_rate_hz:.1f} Hz)",

@@ -98,3 +98,29 @@ def test_identify_at_the_default_stream_rates_within_10_percent(own_tlog_default
     assert pitch.tau_s == pytest.approx(NOMINAL.rotor_time_constant_s, abs=0.008)
     # paper-step does not move roll: refused, with why
     assert not ident.axes["roll"].identifiable and "excitation too small on roll" in ident.axes["roll"].reason
+
+
+def test_identify_writes_a_validated_twin_that_replay_flies_and_names(own_tlog_default_rates, tmp_path) -> None:
+    import json
+
+    from sitl_bridge.flights.commands import identify_log, twin_path
+    from sitl_bridge.flights.replay import format_report
+
+    out = tmp_path / "identify.json"
+    identify_log(str(own_tlog_default_rates), ("pitch",), out)
+    twin = json.loads(twin_path(out).read_text())
+    p = twin["axes"]["pitch"]
+    assert p["method"] == "closed-loop" and twin["in_our_units"]
+    val = p["validation"]
+    assert set(val["prediction_rms_rad_s"]) == {"0.1", "0.5", "1"}
+    assert not val["held_out"] and "in-sample" in val["note"]  # a 5 s flight: nothing to hold out
+    assert val["closed_loop"]["rate_corr"] > 0.95 and not val["closed_loop"]["noise_level"]
+    toml = (tmp_path / "identify.toml").read_text()
+    assert "[sim]" in toml and "rotor_time_constant_s" in toml and "inertia_scale" in toml
+    flight = load_flight(own_tlog_default_rates)
+    window = Window(0.0, flight.duration_s)
+    on_twin = replay(flight, window, ["adrc"], tmp_path / "twin", overrides=(str(tmp_path / "identify.toml"),))
+    assert on_twin.airframe.startswith("the twin of") and "rate corr" in on_twin.airframe
+    assert "Simulated airframe: the twin of" in format_report(on_twin)
+    paper = replay(flight, window, ["adrc"], tmp_path / "paper")
+    assert paper.airframe.startswith("the paper's 1.4 kg quadrotor") and "not the logged vehicle" in paper.airframe
