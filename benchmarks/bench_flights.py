@@ -6,7 +6,14 @@ best of ``--repeat``:
 - ULog: ``pyulog.ULog(path)`` (every topic) vs ``load_flight``;
 - DataFlash: a bare DFReader pass over every message, and one over the message types the
   importer decodes (type filter), vs ``load_flight``;
-- tlog: a bare ``mavlogfile`` pass over every message vs ``load_flight``.
+- tlog: a bare ``mavlogfile`` pass over every message vs ``load_flight``;
+- blackbox: a bare orangebox pass (``Parser.load`` and every frame of every flight) vs
+  ``load_flight`` of each flight.
+
+Then identification time of a 2-minute log, per method: the ArduCopter log's 170 s in the
+air at 50 Hz (multi-step prediction, with the closed-loop fit tried on the refused axes),
+the Betaflight Gecko's 151 s at 500 Hz (derivative) and the same decimated to 50 Hz
+(multi-step); target under 30 s on 2 cores.
 
 Prints MB/s and the ratio import time / bare time (target: within 1.5x of the bare parse).
 
@@ -16,7 +23,7 @@ more than any of them holds, and the ACRO flips after it are a rate segment) wit
 in real-time factor per controller (target > 20x), beside bare JSBSim stepping of the same
 length measured in the same run.
 
-    .venv/bin/python benchmarks/bench_flights.py [--repeat 3] [--no-replay] [LOG ...]
+    .venv/bin/python benchmarks/bench_flights.py [--repeat 3] [--no-replay] [--no-identify] [LOG ...]
 """
 
 from __future__ import annotations
@@ -64,17 +71,73 @@ def bare_tlog(path: str) -> None:
         pass
 
 
+def bare_blackbox(path: str) -> int:
+    """Frames of every flight of a blackbox file decoded by orangebox alone."""
+    import logging
+
+    from orangebox import Parser
+    from orangebox.reader import Reader
+
+    logging.getLogger("orangebox").setLevel(logging.ERROR)
+    n = 0
+    for i in range(1, Reader(path).log_count + 1):
+        try:
+            for _ in Parser.load(path, log_index=i).frames():
+                n += 1
+        except ValueError:  # a truncated end of log, as the importer tolerates
+            pass
+    return n
+
+
+def load_all(path: str) -> None:
+    """``load_flight`` of every flight in the file."""
+    from sitl_bridge.flights.loader import flight_count, load_flight
+
+    for i in range(1, flight_count(path) + 1):
+        load_flight(path, i)
+
+
+def bench_identify() -> None:
+    """Wall time of ``identify_flight`` on the 2-minute logs (see the module docstring)."""
+    from dataclasses import replace
+
+    from sitl_bridge.flights import find_segments, load_flight
+    from sitl_bridge.flights.identify import identify_flight
+    from sitl_bridge.flights.model import Series
+
+    cases = []
+    ardu = FLIGHTS / "arducopter-3.3-loiter-acro.bin"
+    gecko = FLIGHTS / "betaflight-4.2-gecko-500hz.bbl"
+    if ardu.is_file():
+        cases.append(("ArduCopter .bin, 50 Hz", load_flight(ardu), {}))
+    if gecko.is_file():
+        g = load_flight(gecko)
+        cases.append(("Betaflight Gecko, 500 Hz", g, {}))
+        dec = {k: Series(s.name, s.t_s[::10], s.values[::10], s.unit, s.source, s.rate_hz / 10, s.columns)
+               for k, s in g.series.items()}  # fmt: skip
+        cases.append(("Betaflight Gecko decimated to 50 Hz", replace(g, series=dec), {}))
+    print("identify (all three axes), wall time:")
+    for label, f, kw in cases:
+        air = sum(s.duration_s for s in find_segments(f))
+        t0 = time.perf_counter()
+        r = identify_flight(f, **kw)
+        wall = time.perf_counter() - t0
+        how = ", ".join(f"{a} {x.method} " + (f"b={x.b:.3g}" if x.identifiable else "refused") for a, x in r.axes.items())
+        print(f"  {label:38s} {air:6.1f} s in the air: {wall:6.1f} s ({how}) (target < 30 s)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logs", nargs="*")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-replay", action="store_true")
+    ap.add_argument("--no-identify", action="store_true")
     ap.add_argument("--replay-s", type=float, default=200.0)
     args = ap.parse_args(argv)
-    from sitl_bridge.flights import detect_format, load_flight
+    from sitl_bridge.flights import detect_format
     from sitl_bridge.flights.dataflash import TYPES as DF_TYPES
 
-    logs = args.logs or sorted(str(p) for p in FLIGHTS.glob("*") if p.suffix in (".ulg", ".bin", ".tlog"))
+    logs = args.logs or sorted(str(p) for p in FLIGHTS.glob("*") if p.suffix in (".ulg", ".bin", ".tlog", ".bbl", ".bfl"))
     if not logs:
         print(f"no logs (looked in {FLIGHTS})")
         return 1
@@ -88,15 +151,19 @@ def main(argv: list[str] | None = None) -> int:
         elif fmt == "dataflash":
             rows.append(("DFReader all", _best(lambda p=p: bare_dataflash(p), args.repeat)))
             rows.append(("DFReader filtered", _best(lambda p=p: bare_dataflash(p, DF_TYPES), args.repeat)))
+        elif fmt == "blackbox":
+            rows.append(("orangebox frames", _best(lambda p=p: bare_blackbox(p), args.repeat)))
         else:
             rows.append(("mavlogfile all", _best(lambda p=p: bare_tlog(p), args.repeat)))
-        t_imp = _best(lambda p=p: load_flight(p), args.repeat)
+        t_imp = _best(lambda p=p: load_all(p), args.repeat)
         for i, (label, t_bare) in enumerate(rows):
             name = Path(p).name if i == 0 else ""
             size = f"{mb:6.2f}" if i == 0 else " " * 6
             imp = f"{mb / t_imp:7.1f} MB/s {t_imp * 1e3:5.0f}ms" if i == 0 else ""
             print(f"{name:36s} {size} {label:>17s} {mb / t_bare:6.1f} MB/s {imp:>16s} {t_imp / t_bare:5.2f}x")
     print("ratio = import time / bare parse time (target <= 1.5)")
+    if not args.no_identify:
+        bench_identify()
     if not args.no_replay:
         bench_replay(args.replay_s)
     return 0

@@ -6,7 +6,8 @@ parameters, built by :mod:`sitl_bridge.core.firmware`) and :func:`fit_closed_loo
 A 10 Hz servo log cannot say what the actuators did between two samples (a step response
 is over in 0.3 s), so an open-loop fit that rebuilds the input from those samples fails. With
 the controller known, the whole loop can be run instead: the logged setpoints drive the
-vehicle's own controller at ``CONTROL_HZ``, its output drives the axis model
+vehicle's own controller at ``CONTROL_HZ`` (a firmware PID at ``PID_CONTROL_HZ``), its
+output drives the axis model
 
     d(omega)/dt = b_c * u_lag(t - delay) + d,   tau * du_lag/dt = u - u_lag,
 
@@ -44,14 +45,17 @@ from sitl_bridge.flights.model import S_RATES_SP, FlightLog, MixerSpec
 log = logging.getLogger(__name__)
 
 AXES = ("roll", "pitch", "yaw")
-#: Rate the controller and the model run at, Hz.
+#: Rate the controller and the model run at, Hz (our own ADRC runs at 1 kHz).
 CONTROL_HZ = 1000.0
+#: Rate a firmware PID is run at here, Hz (PX4 and ArduPilot run their rate loops at 400 Hz
+#: and more; a pure-Python loop is the cost of the fit).
+PID_CONTROL_HZ = 400.0
 #: Motor time constants tried, s.
-TAU_GRID_S = (0.0, 0.005, 0.0125, 0.025, 0.04)
+TAU_GRID_S = (0.0, 0.005, 0.0125, 0.025)
 #: The b grid spans this factor either side of the start value.
 B_SPAN = 8.0
 #: Longest stretch simulated for a fit, s (a pure-Python loop at CONTROL_HZ).
-FIT_MAX_S = 30.0
+FIT_MAX_S = 10.0
 #: Largest accepted half-width of the 95 % interval relative to b.
 MAX_REL_CI = 0.25
 #: Lowest fit quality accepted (1 - normalised cost / 2: 1 perfect, 0 no better than zero).
@@ -183,8 +187,9 @@ def fit_closed_loop(
     if rates is None or mot is None:
         return None, "closed-loop fit needs body rates and motor outputs"
     rate_mode = ctrl.gains is not None and ctrl.gains.angle_p == 0.0
-    dt = 1.0 / CONTROL_HZ
-    grid = t0 + np.arange(int((t1 - t0) * CONTROL_HZ)) * dt
+    hz = CONTROL_HZ if ctrl.kind == "adrc" else PID_CONTROL_HZ
+    dt = 1.0 / hz
+    grid = t0 + np.arange(int((t1 - t0) * hz)) * dt
     if grid.size < 100:
         return None, f"window {t0:.2f}..{t1:.2f} s too short"
     asp = rsp = None
@@ -219,7 +224,7 @@ def fit_closed_loop(
     fixed_k = ctrl.kind == "adrc"
 
     def residuals(log_bc: float, tau: float) -> tuple[np.ndarray, float]:
-        _, w_sim, u_sim = simulate_axis(ctrl, grid, asp, rsp, angle0, rate0, math.exp(log_bc), tau)
+        _, w_sim, u_sim = simulate_axis(ctrl, grid, asp, rsp, angle0, rate0, math.exp(log_bc), tau, dt_s=dt)
         us = u_sim[ku][ok_u]
         k = 1.0 if fixed_k else (float(us @ u_log[ok_u]) / float(us @ us) if float(us @ us) > 0 else 1.0)
         rw_ = (w_sim[kr] - w_log) / math.sqrt(var_w * w_log.size)
@@ -233,13 +238,13 @@ def fit_closed_loop(
 
     b0 = ctrl.adrc[0] if ctrl.adrc is not None else 50.0
     span = B_SPAN if ctrl.adrc is not None else 40.0
-    lgrid = np.linspace(math.log(b0 / span), math.log(b0 * span), 17)
+    lgrid = np.linspace(math.log(b0 / span), math.log(b0 * span), 13)
     best = None
     for tau in TAU_GRID_S:
         cs = [cost(x, tau) for x in lgrid]
         j = int(np.argmin(cs))
         lo, hi = lgrid[max(j - 1, 0)], lgrid[min(j + 1, lgrid.size - 1)]
-        res = minimize_scalar(lambda x, tau=tau: cost(x, tau), bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
+        res = minimize_scalar(lambda x, tau=tau: cost(x, tau), bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
         if best is None or res.fun < best[0]:
             best = (float(res.fun), float(res.x), tau)
     c_best, x_best, tau_best = best
@@ -259,7 +264,7 @@ def fit_closed_loop(
     ci = (b * math.exp(-1.96 * sd), b * math.exp(1.96 * sd)) if math.isfinite(sd) else (math.nan, math.nan)
     if k_out < 0:
         ci = (min(ci), max(ci))
-    _, w_sim, _ = simulate_axis(ctrl, grid, asp, rsp, angle0, rate0, bc, tau_best)
+    _, w_sim, _ = simulate_axis(ctrl, grid, asp, rsp, angle0, rate0, bc, tau_best, dt_s=dt)
     rms = float(np.sqrt(np.mean((w_sim[kr] - w_log) ** 2)))
     fit = ClosedLoopFit(b=float(b), ci95=(float(ci[0]), float(ci[1])), k_out=float(k_out), tau_s=float(tau_best),
                         fit=1.0 - c_best / 2.0, rate_rms_rad_s=rms, n_rate=int(w_log.size), n_output=int(ok_u.sum()),

@@ -47,10 +47,10 @@ MAX_STEPS = 10
 START_SPACING_S = 0.01
 #: Finest integration step, s.
 FINE_DT_S = 0.002
-#: Motor time constants searched, s.
-TAU_GRID_S = tuple(0.005 * i for i in range(0, 13))
+#: Motor time constants searched, s (10 ms steps: a 10-50 Hz log resolves no finer).
+TAU_GRID_S = tuple(0.01 * i for i in range(0, 7))
 #: Pure delays searched, s.
-DELAY_GRID_S = tuple(0.005 * i for i in range(0, 13))
+DELAY_GRID_S = tuple(0.01 * i for i in range(0, 7))
 #: Minimum prediction R^2 of the rate increments.
 R2_MIN = 0.5
 #: Minimum number of usable horizon starts.
@@ -229,10 +229,8 @@ def fit_multistep(
     stats_at: dict[tuple[int, int], list] = {}
     for it, tau in enumerate(taus_s):
         per_delay: list[list] = [[] for _ in delays]
-        ys = []
         for st, steps, starts, block, _ in pieces:
             x1s, x2, y = _design(st, float(tau), delays, horizon_s, steps, starts)
-            ys.append((y, block))
             for jd, x1 in enumerate(x1s):
                 per_delay[jd].append((x1, x2, y, block))
         for jd in range(len(delays)):
