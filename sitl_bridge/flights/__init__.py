@@ -1,11 +1,13 @@
-"""Recorded flights: import PX4 ULog, ArduPilot DataFlash and MAVLink tlog files into one
-:class:`FlightLog`, find in-air segments, summarise, measure recorded tracking and identify
-control effectiveness.
+"""Recorded flights: import PX4 ULog, ArduPilot DataFlash, MAVLink tlog and Betaflight blackbox
+files into one :class:`FlightLog`, find in-air segments, summarise, measure recorded tracking,
+identify control effectiveness and describe the logged vehicle's twin.
 
 Owns the package's public API; each module says what it owns:
 ``model`` (FlightLog, Series, geometry), ``loader`` (format detection, ``load_flight``),
-``ulog`` / ``dataflash`` / ``tlog`` (one adapter per format), ``segments``, ``summary``,
-``tracking``, ``identify``, ``commands`` (what the CLI calls), ``errors``.
+``ulog`` / ``dataflash`` / ``tlog`` / ``blackbox`` (one adapter per format), ``segments``,
+``summary``, ``tracking``, ``identify`` (derivative fit, method choice), ``output_error``
+(multi-step prediction fit), ``closed_loop`` (fit with the vehicle's own controller),
+``twin`` (twin description and validation), ``commands`` (what the CLI calls), ``errors``.
 """
 
 from sitl_bridge.flights.errors import FlightLogError
