@@ -20,7 +20,9 @@ For a controller whose output is a normalised torque, the logged differential is
 ADRC the output is the differential itself (``k_out = 1``).
 
 Search: a log-spaced grid of ``b_c`` over ``B_SPAN`` around a start value for each ``tau``
-of ``TAU_GRID_S``, refined by a bounded scalar minimisation. Uncertainty: a 95 % interval of
+of ``TAU_GRID_S``, refined by a bounded scalar minimisation; then the time the logged
+setpoint changed within its sample interval (``SHIFT_FRACTIONS``; a 50 Hz setpoint is 20 ms
+uncertain, which matters when a 10 Hz servo sample falls in a step response). Uncertainty: a 95 % interval of
 b from the Gauss-Newton covariance of log b (numerical Jacobian of the residuals), inflated
 by the residuals' lag-1 autocorrelation (effective sample size).
 """
@@ -60,6 +62,8 @@ FIT_MAX_S = 10.0
 MAX_REL_CI = 0.25
 #: Lowest fit quality accepted (1 - normalised cost / 2: 1 perfect, 0 no better than zero).
 FIT_MIN = 0.5
+#: Shifts of the logged setpoint tried, as fractions of its sample interval.
+SHIFT_FRACTIONS = (0.0, 0.2, 0.4, 0.6, 0.8, 0.95)
 
 
 def vehicle_controller(flight: FlightLog, axis: str) -> AxisController | None:
@@ -99,6 +103,9 @@ class ClosedLoopFit:
         Logged samples compared.
     controller : str
         The controller flown (its notes).
+    setpoint_shift_s : float
+        How much earlier than its logged stamp the setpoint is taken to change, s (searched
+        within one setpoint sample interval).
     """
 
     b: float
@@ -110,6 +117,7 @@ class ClosedLoopFit:
     n_rate: int
     n_output: int
     controller: str
+    setpoint_shift_s: float = 0.0
 
 
 def simulate_axis(
@@ -192,17 +200,17 @@ def fit_closed_loop(
     grid = t0 + np.arange(int((t1 - t0) * hz)) * dt
     if grid.size < 100:
         return None, f"window {t0:.2f}..{t1:.2f} s too short"
-    asp = rsp = None
-    if rate_mode:
-        rs = flight.get(S_RATES_SP)
-        if rs is None:
-            return None, "rate-mode controller but no rate setpoint in the log"
-        rsp = rs.at(grid)[:, i].astype(float)
-    else:
-        sp = flight.setpoint_euler()
-        if sp is None:
-            return None, "no attitude setpoint in the log"
-        asp = sp.at(grid)[:, i].astype(float)
+    sp_series = flight.get(S_RATES_SP) if rate_mode else flight.setpoint_euler()
+    if sp_series is None:
+        return None, "rate-mode controller but no rate setpoint in the log" if rate_mode else "no attitude setpoint in the log"
+
+    def setpoints(shift_s: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The logged setpoint held on the grid, seen ``shift_s`` earlier (a logged sample says
+        the setpoint changed at some time since the previous sample)."""
+        v = sp_series.at(grid + shift_s)[:, i].astype(float)
+        return (None, v) if rate_mode else (v, None)
+
+    asp, rsp = setpoints(0.0)
     att = flight.attitude_euler()
     angle0 = float(att.at(np.array([t0]))[0, i]) if att is not None else 0.0
     rw = rates.window(t0, t1)
@@ -214,9 +222,7 @@ def fit_closed_loop(
     kr = np.clip(np.rint((rw.t_s - t0) / dt).astype(int), 0, grid.size - 1)
     u_log = mixer.forces(mw.values.astype(float)) @ mixer.coefficients(axis)
     ku = np.clip(np.rint((mw.t_s - t0) / dt).astype(int), 0, grid.size - 1)
-    rng = mixer.ceiling - mixer.floor
-    ok_u = ~np.any((mw.values <= mixer.floor + mixer.sat_margin * rng) | (mw.values >= mixer.ceiling - mixer.sat_margin * rng),
-                   axis=1)  # fmt: skip
+    ok_u = ~mixer.saturated(mw.values)
     var_w = float(np.var(w_log)) or 1e-12
     var_u = float(np.var(u_log[ok_u])) if ok_u.sum() > 2 else 0.0
     if var_u <= 0:
@@ -224,7 +230,7 @@ def fit_closed_loop(
     fixed_k = ctrl.kind == "adrc"
 
     def residuals(log_bc: float, tau: float) -> tuple[np.ndarray, float]:
-        _, w_sim, u_sim = simulate_axis(ctrl, grid, asp, rsp, angle0, rate0, math.exp(log_bc), tau, dt_s=dt)
+        _, w_sim, u_sim = simulate_axis(ctrl, grid, sp_now[0], sp_now[1], angle0, rate0, math.exp(log_bc), tau, dt_s=dt)
         us = u_sim[ku][ok_u]
         k = 1.0 if fixed_k else (float(us @ u_log[ok_u]) / float(us @ us) if float(us @ us) > 0 else 1.0)
         rw_ = (w_sim[kr] - w_log) / math.sqrt(var_w * w_log.size)
@@ -236,6 +242,7 @@ def fit_closed_loop(
         v = float(r @ r)
         return v if math.isfinite(v) else 1e9
 
+    sp_now = [asp, rsp]
     b0 = ctrl.adrc[0] if ctrl.adrc is not None else 50.0
     span = B_SPAN if ctrl.adrc is not None else 40.0
     lgrid = np.linspace(math.log(b0 / span), math.log(b0 * span), 13)
@@ -248,6 +255,20 @@ def fit_closed_loop(
         if best is None or res.fun < best[0]:
             best = (float(res.fun), float(res.x), tau)
     c_best, x_best, tau_best = best
+    # the setpoint's change time within its sample interval: a few shifts, b refined at each
+    sp_dt = 1.0 / sp_series.rate_hz if sp_series.rate_hz > 0 else 0.0
+    shift_best = 0.0
+    for frac in SHIFT_FRACTIONS[1:]:
+        shift = frac * sp_dt
+        if shift < dt:
+            continue
+        sp_now[:] = list(setpoints(shift))
+        res = minimize_scalar(lambda x: cost(x, tau_best), bounds=(x_best - 0.4, x_best + 0.4), method="bounded",
+                              options={"xatol": 1e-3})  # fmt: skip
+        if res.fun < c_best:
+            c_best, x_best, shift_best = float(res.fun), float(res.x), shift
+    sp_now[:] = list(setpoints(shift_best))
+    asp, rsp = sp_now
     r, k_out = residuals(x_best, tau_best)
     h = 1e-3
     r_plus, _ = residuals(x_best + h, tau_best)
@@ -268,7 +289,7 @@ def fit_closed_loop(
     rms = float(np.sqrt(np.mean((w_sim[kr] - w_log) ** 2)))
     fit = ClosedLoopFit(b=float(b), ci95=(float(ci[0]), float(ci[1])), k_out=float(k_out), tau_s=float(tau_best),
                         fit=1.0 - c_best / 2.0, rate_rms_rad_s=rms, n_rate=int(w_log.size), n_output=int(ok_u.sum()),
-                        controller=ctrl.notes)  # fmt: skip
+                        controller=ctrl.notes, setpoint_shift_s=shift_best)  # fmt: skip
     log.info("closed-loop %s: b %.4g (95 %% %.4g..%.4g), k_out %.4g, tau %.4f s, fit %.3f", axis, fit.b, *fit.ci95,
              fit.k_out, fit.tau_s, fit.fit)  # fmt: skip
     return fit, ""

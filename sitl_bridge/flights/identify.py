@@ -411,9 +411,7 @@ def identify_arrays(
     idx = np.clip(np.searchsorted(mt, grid, side="right") - 1, 0, mt.size - 1)
     mg = m[idx]
     valid &= grid >= mt[0]
-    rng = mixer.ceiling - mixer.floor
-    sat = np.any((mg <= mixer.floor + mixer.sat_margin * rng) | (mg >= mixer.ceiling - mixer.sat_margin * rng), axis=1)
-    sat |= ~np.all(np.isfinite(mg), axis=1)
+    sat = mixer.saturated(mg)
     if gyro_range_rad_s:
         sat |= np.any(np.abs(wg) >= 0.98 * gyro_range_rad_s, axis=1)
     valid &= ~sat
@@ -467,9 +465,7 @@ def _identify_multistep(
         reason = (f"gyro at {g_rate:.1f} Hz, actuator outputs at {m_rate:.1f} Hz: the multi-step fit needs "
                   f">= {oe.MIN_RATE_HZ:g} Hz of both")  # fmt: skip
         return Identification({a: _refuse(a, reason, **common) for a in axes}, mixer)
-    rng = mixer.ceiling - mixer.floor
-    sat_m = np.any((m <= mixer.floor + mixer.sat_margin * rng) | (m >= mixer.ceiling - mixer.sat_margin * rng), axis=1)
-    sat_m |= ~np.all(np.isfinite(m), axis=1)
+    sat_m = mixer.saturated(m)
     forces = mixer.forces(np.where(np.isfinite(m), m, 0.0))
     level = float(np.mean(forces[~sat_m])) if (~sat_m).any() else 0.0
     dt = 1.0 / g_rate

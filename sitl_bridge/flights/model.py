@@ -200,6 +200,14 @@ class MixerSpec:
         """Coefficient vector of ``axis`` ("roll", "pitch", "yaw")."""
         return np.asarray(getattr(self, axis), dtype=float)
 
+    def saturated(self, motors: np.ndarray) -> np.ndarray:
+        """Per sample (row): any motor within ``sat_margin`` of its floor or ceiling, or not finite."""
+        m = np.asarray(motors, dtype=float)
+        rng = self.ceiling - self.floor
+        with np.errstate(invalid="ignore"):
+            sat = np.any((m <= self.floor + self.sat_margin * rng) | (m >= self.ceiling - self.sat_margin * rng), axis=1)
+        return sat | ~np.all(np.isfinite(m), axis=1)
+
     def forces(self, motors: np.ndarray) -> np.ndarray:
         """Per-motor thrust-like quantity (N for rad/s input, else the 0..1 output itself)."""
         m = np.asarray(motors, dtype=float)

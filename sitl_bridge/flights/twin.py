@@ -58,9 +58,7 @@ def _stretch(flight: FlightLog, axis: str, window: tuple[float, float], mixer: M
     dt = 1.0 / median_rate_hz(gw.t_s)
     grid = np.arange(gw.t_s[0], gw.t_s[-1] + 1e-9, dt)
     om = np.interp(grid, gw.t_s, gw.values[:, i])
-    rng = mixer.ceiling - mixer.floor
-    sat = np.any((mw.values <= mixer.floor + mixer.sat_margin * rng) | (mw.values >= mixer.ceiling - mixer.sat_margin * rng),
-                 axis=1)  # fmt: skip
+    sat = mixer.saturated(mw.values)
     u = mixer.forces(mw.values.astype(float)) @ mixer.coefficients(axis)
     j = np.clip(np.searchsorted(mw.t_s, grid, side="right") - 1, 0, mw.t_s.size - 1)
     valid = ~sat[j] & (grid >= mw.t_s[0])
