@@ -20,7 +20,7 @@ from pathlib import Path
 from sitl_bridge.fileio import write_text
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.identify import AXES, Identification, identify_flight, identify_trace_csv
-from sitl_bridge.flights.loader import load_flight
+from sitl_bridge.flights.loader import flight_count, load_flight
 from sitl_bridge.flights.summary import format_info
 from sitl_bridge.output import json_safe
 
@@ -28,19 +28,25 @@ log = logging.getLogger(__name__)
 
 
 def log_info(path: str) -> str:
-    """Readable summary of a recorded flight.
+    """Readable summary of a recorded flight (of each flight, for a file that holds several).
 
     Parameters
     ----------
     path : str
-        ULog, DataFlash .bin or .tlog file.
+        ULog, DataFlash .bin, .tlog or blackbox file.
 
     Raises
     ------
     FlightLogError
         Unknown, truncated or corrupt file.
     """
-    return format_info(load_flight(path))
+    n = flight_count(path)
+    if n == 1:
+        return format_info(load_flight(path))
+    parts = [f"flights   {n} in the file (--flight N picks one)"]
+    for i in range(1, n + 1):
+        parts += ["", f"## flight {i} of {n}", format_info(load_flight(path, i))]
+    return "\n".join(parts)
 
 
 def _is_trace_csv(path: str) -> bool:
@@ -79,11 +85,22 @@ def override_toml(ident: Identification, source: str) -> str:
     for a, r in ident.axes.items():
         if not r.identifiable:
             lines.append(f"# {a}: {r.reason}")
+    sim: list[str] = []
+    if rp is not None and rp.b_unit == "N" and rp.tau_s is not None and 0.0 < rp.tau_s <= 1.0:
+        sim.append(f"rotor_time_constant_s = {rp.tau_s:.4f}  # identified motor lag ({rp.method})")
     if ctrl:
         lines += ["", "[controller]", *ctrl]
     if payload:
         lines += ["", "[payload]", *payload]
+    if sim:
+        lines += ["", "[sim]", *sim]
     return "\n".join(lines) + "\n"
+
+
+def twin_path(identify_json: str | Path) -> Path:
+    """``twin.json`` beside an identify JSON (``NAME.json`` -> ``NAME.twin.json``)."""
+    p = Path(identify_json)
+    return p.with_name(p.stem + ".twin.json")
 
 
 def identify_log(
@@ -91,6 +108,7 @@ def identify_log(
     axes: Sequence[str] = AXES,
     out_path: str | Path = "identify.json",
     strict: bool = False,
+    flight_index: int = 1,
     **kw,
 ) -> dict:
     """Identify control effectiveness from a log or a trace.csv and write the results.
@@ -105,6 +123,8 @@ def identify_log(
         JSON file (``{axis: {...}}``); ``identify.toml`` is written beside it (same stem).
     strict : bool
         Refuse (raise) when any requested axis is not identifiable; by default only when none is.
+    flight_index : int
+        Flight in the file, 1-based (a blackbox holds several).
     **kw
         Thresholds passed to :func:`~sitl_bridge.flights.identify.identify_arrays`.
 
@@ -127,15 +147,24 @@ def identify_log(
     for p in (out, out.with_suffix(".toml")):  # before the work, not after it
         if p.is_dir() and not p.is_symlink():
             raise FlightLogError(f"--out {p}: is a folder, not a file name")
+    flight = None
     if _is_trace_csv(path):
         ident = identify_trace_csv(path, axes, **kw)
     else:
-        ident = identify_flight(load_flight(path), axes, **kw)
+        flight = load_flight(path, flight_index)
+        ident = identify_flight(flight, axes, **kw)
     out.parent.mkdir(parents=True, exist_ok=True)
     data = ident.to_dict()
     write_text(out, json.dumps(json_safe(data), indent=2) + "\n")
     write_text(out.with_suffix(".toml"), override_toml(ident, path))
     log.info("wrote %s and %s", out, out.with_suffix(".toml"))
+    if flight is not None and ident.validation_window is not None and ident.mixer is not None and ident.any_identifiable:
+        from sitl_bridge.flights.twin import twin_description
+
+        twin = twin_description(flight, ident, ident.mixer, ident.validation_window, ident.held_out)
+        twin["override"] = str(out.with_suffix(".toml"))
+        twin_path(out).write_text(json.dumps(json_safe(twin), indent=2) + "\n", encoding="utf-8")
+        log.info("wrote %s", twin_path(out))
     refused = [r for r in ident.axes.values() if not r.identifiable]
     if refused and (strict or len(refused) == len(ident.axes)):
         r = refused[0]

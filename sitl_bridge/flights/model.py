@@ -50,6 +50,10 @@ S_ARMED = "armed"
 S_LANDED = "landed"
 #: Flight mode names (N,), str (object array).
 S_MODE = "mode"
+#: Height above the log's reference (local origin, home), m, positive up (N,).
+S_ALTITUDE = "altitude"
+#: Collective throttle output as the autopilot reports it (N,), 0..1 (not a setpoint).
+S_THROTTLE = "throttle"
 
 STANDARD_SERIES = (
     S_ATTITUDE_Q,
@@ -195,6 +199,14 @@ class MixerSpec:
     def coefficients(self, axis: str) -> np.ndarray:
         """Coefficient vector of ``axis`` ("roll", "pitch", "yaw")."""
         return np.asarray(getattr(self, axis), dtype=float)
+
+    def saturated(self, motors: np.ndarray) -> np.ndarray:
+        """Per sample (row): any motor within ``sat_margin`` of its floor or ceiling, or not finite."""
+        m = np.asarray(motors, dtype=float)
+        rng = self.ceiling - self.floor
+        with np.errstate(invalid="ignore"):
+            sat = np.any((m <= self.floor + self.sat_margin * rng) | (m >= self.ceiling - self.sat_margin * rng), axis=1)
+        return sat | ~np.all(np.isfinite(m), axis=1)
 
     def forces(self, motors: np.ndarray) -> np.ndarray:
         """Per-motor thrust-like quantity (N for rad/s input, else the 0..1 output itself)."""

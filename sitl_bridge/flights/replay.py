@@ -10,7 +10,10 @@ compares, per axis with angles wrapped:
 * each simulated controller's tracking of the same setpoints at the control rate (RMS, max,
   ITAE/ITSE/IAE, quaternion error angle);
 * simulated against logged attitude at the logged attitude stamps (RMS, correlation, and the
-  lag from the cross-correlation peak on a uniform grid at the log's attitude rate).
+  lag from the cross-correlation peak on a uniform grid at the log's attitude rate). The lag
+  is a whole number of log samples: its resolution is one sample (100 ms at 10 Hz) and it is
+  positive when the simulation is behind the log. A correlation (and a lag) of signals at
+  noise level is flagged (:func:`at_noise_level`): it says nothing about the controllers.
 
 A rate-controlled segment (ACRO, manual rates, no attitude topic) gets the rate comparison
 of the recorded vehicle only: our controllers fly attitude setpoints.
@@ -42,6 +45,10 @@ log = logging.getLogger(__name__)
 
 #: Largest lag searched by the cross-correlation, s.
 MAX_LAG_S = 0.5
+#: A signal whose std is under this is at noise level whatever its smoothness, deg.
+NOISE_FLOOR_DEG = 0.05
+#: A signal whose std is under this many times its sample-to-sample noise is at noise level.
+NOISE_RATIO = 2.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,13 @@ class AxisComparison:
     lag_s : float
         Lag of the simulated attitude behind the logged one (cross-correlation peak; > 0:
         the simulation is late), on a uniform grid at the log's attitude rate.
+    lag_resolution_s : float
+        One sample of that grid, s: the lag is a multiple of it.
+    logged_std_deg : float
+        Standard deviation of the logged angle over the window (yaw unwrapped), deg.
+    noise_level : bool
+        The logged or the simulated angle is at noise level (:func:`at_noise_level`):
+        ``vs_log_corr`` and ``lag_s`` carry no information.
     """
 
     sim_rms_deg: float
@@ -71,6 +85,25 @@ class AxisComparison:
     vs_log_rms_deg: float
     vs_log_corr: float
     lag_s: float
+    lag_resolution_s: float = math.nan
+    logged_std_deg: float = math.nan
+    noise_level: bool = False
+
+
+def at_noise_level(x_deg: np.ndarray) -> bool:
+    """True when a sampled angle (deg) is indistinguishable from noise.
+
+    Its std is under ``NOISE_FLOOR_DEG``, or under ``NOISE_RATIO`` times the white-noise
+    level estimated from sample-to-sample differences (std(diff) / sqrt(2)): a signal that
+    changes as much between two samples as over the whole window.
+    """
+    x = np.asarray(x_deg, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < 4:
+        return True
+    sd = float(np.std(x))
+    noise = float(np.std(np.diff(x))) / math.sqrt(2.0)
+    return sd < NOISE_FLOOR_DEG or sd < NOISE_RATIO * noise
 
 
 @dataclass
@@ -101,11 +134,13 @@ class ReplayReport:
     control_rate_hz: float
     log_attitude_rate_hz: float
     notes: list[str]
+    airframe: str = ""
 
     def to_dict(self) -> dict:
         """Every number of the report (JSON)."""
         return {
             "log": self.log_path,
+            "airframe": self.airframe,
             "format": self.log_format,
             "window": {"start_s": self.window.start_s, "end_s": self.window.end_s, "label": self.window.label,
                        "control": self.recorded.kind},  # fmt: skip
@@ -176,8 +211,11 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
     for i, a in enumerate(AXES):
         e = np.degrees(err[:, i])
         corr = math.nan
+        noisy, ystd = True, math.nan
         if t_log.size > 2:
             x, y = _unwrap_cols(sim_at_log)[:, i], _unwrap_cols(logged)[:, i]
+            ystd = float(np.degrees(np.std(y)))
+            noisy = at_noise_level(np.degrees(x)) or at_noise_level(np.degrees(y))
             if np.std(x) > 0 and np.std(y) > 0:
                 corr = float(np.corrcoef(x, y)[0, 1])
         metric = si.get(a)
@@ -190,6 +228,9 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
             vs_log_rms_deg=float(np.sqrt(np.mean(diff[:, i] ** 2))) if diff.size else math.nan,
             vs_log_corr=corr,
             lag_s=_lag_s(sim_grid[:, i], log_grid[:, i], rate) if grid.size else math.nan,
+            lag_resolution_s=1.0 / rate if rate > 0 else math.nan,
+            logged_std_deg=ystd,
+            noise_level=bool(noisy),
         )
     return ControllerReplay(
         controller=result.controller,
@@ -201,6 +242,35 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
         realtime_factor=result.realtime_factor,
         result=result,
     )
+
+
+def airframe_text(scenario, overrides: tuple[str, ...]) -> str:
+    """Which airframe the simulated controllers fly: the paper's, or a twin (``*.twin.json``
+    beside an override written by ``identify``) and how well it reproduces its log."""
+    import json
+
+    from sitl_bridge.core.params import NOMINAL
+
+    k = scenario.payload.inertia_scale
+    tau = scenario.sim.rotor_time_constant_s
+    body = (f"inertia x{k:g} (Jyy {NOMINAL.jyy_kg_m2 * k:.5f} kg m^2, b = l/J = {NOMINAL.b_pitch / k:.2f} (rad/s^2)/N), "
+            f"rotor lag {tau * 1e3:.1f} ms")  # fmt: skip
+    for ov in overrides:
+        twin = Path(ov).with_name(Path(ov).stem + ".twin.json")
+        if twin.is_file():
+            try:
+                t = json.loads(twin.read_text())
+            except (OSError, ValueError):
+                continue
+            from sitl_bridge.flights.twin import twin_summary
+
+            how = twin_summary(t) or "no axis identified"
+            return (f"the twin of `{t.get('log', '?')}` ({t.get('vehicle', {}).get('frame') or 'frame unknown'}) from "
+                    f"`{ov}`: {body}. How well it reproduces the logged vehicle: {how}")  # fmt: skip
+    if overrides:
+        return f"the paper's 1.4 kg quadrotor with {', '.join(f'`{o}`' for o in overrides)} (no twin description): {body}"
+    return (f"the paper's 1.4 kg quadrotor (Table 1), not the logged vehicle: {body}. No twin given "
+            "(`identify LOG` writes one; pass its identify.toml with --override)")
 
 
 def replay(
@@ -244,9 +314,11 @@ def replay(
     if control == "rate" or flight.attitude_euler() is None:
         recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="rate")
         why = flight.why_missing("attitude_q") or "rate-controlled segment"
-        notes.append(f"rate-controlled window ({why}): recorded rate tracking only; our controllers fly attitude setpoints")
+        notes.append(f"rate-controlled window ({why}): compared is the logged body rate against the logged rate "
+                     "setpoint (the recorded vehicle's own rate tracking); our controllers fly attitude setpoints, "
+                     "so none is flown")  # fmt: skip
         return ReplayReport(flight.path, flight.format, window, recorded, [], "", transport, math.nan,
-                            math.nan, notes)  # fmt: skip
+                            math.nan, notes, "none flown (rate-controlled window)")  # fmt: skip
     recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="attitude")
     scenario_dir = out_dir / "scenario"
     if scenario_dir.is_symlink():  # a planted link would send the scenario files elsewhere
@@ -271,7 +343,15 @@ def replay(
     else:
         notes.append("collective: the log's, open loop, scaled to our hover")
     return ReplayReport(flight.path, flight.format, window, recorded, runs, str(scenario_path), transport,
-                        1.0 / scenario.sim.control_dt_s, flight.attitude_euler().rate_hz, notes)  # fmt: skip
+                        1.0 / scenario.sim.control_dt_s, flight.attitude_euler().rate_hz, notes,
+                        airframe_text(scenario, tuple(overrides)))  # fmt: skip
+
+
+def _fmt_lag(lag_s: float, res_s: float) -> str:
+    """Lag in ms at its resolution (half a sample either way)."""
+    if not math.isfinite(lag_s):
+        return "-"
+    return f"{lag_s * 1e3:+.0f} +- {res_s * 0.5e3:.0f}"
 
 
 def format_report(rep: ReplayReport) -> str:
@@ -284,6 +364,8 @@ def format_report(rep: ReplayReport) -> str:
         "",
         f"Window {w.start_s:.3f}..{w.end_s:.3f} s of the log ({w.end_s - w.start_s:.2f} s), control: {rec.kind}. "
         f"Transport: {rep.transport}. Scenario: `{rep.scenario_path or '-'}`.",
+        "",
+        f"Simulated airframe: {rep.airframe or '-'}.",
         "",
         f"## Recorded vehicle: its own tracking ({rec.kind}, {unit}, at {rec.rate_hz:.1f} Hz over "
         f"{rec.n_samples} samples, native {rec.native_rate_hz:.1f} Hz)",
@@ -301,15 +383,28 @@ def format_report(rep: ReplayReport) -> str:
             f"## Simulated controllers on the same setpoints (tracking at {rep.control_rate_hz:.0f} Hz; "
             f"against the log at the logged attitude stamps, {rep.log_attitude_rate_hz:.1f} Hz)",
             "",
-            "| controller | axis | sim RMS deg | sim max deg | ITAE | ITSE | IAE | sim-log RMS deg | corr | lag s |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "| controller | axis | sim RMS deg | sim max deg | ITAE | ITSE | IAE | sim-log RMS deg | logged std deg | corr "
+            "| lag ms |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
+        flagged = False
         for c in rep.controllers:
             for a, m in c.axes.items():
+                flag = " (noise)" if m.noise_level else ""
+                flagged |= m.noise_level
                 lines.append(
                     f"| {c.controller} | {a} | {m.sim_rms_deg:.3f} | {m.sim_max_deg:.3f} | {m.itae:.4g} | {m.itse:.4g} | "
-                    f"{m.iae:.4g} | {m.vs_log_rms_deg:.3f} | {m.vs_log_corr:.3f} | {m.lag_s:.3f} |"
+                    f"{m.iae:.4g} | {m.vs_log_rms_deg:.3f} | {m.logged_std_deg:.3f} | {m.vs_log_corr:.3f}{flag} | "
+                    f"{_fmt_lag(m.lag_s, m.lag_resolution_s)}{flag} |"
                 )
+        res = next(iter(rep.controllers[0].axes.values())).lag_resolution_s
+        lines += ["", f"Lag: cross-correlation peak of simulated against logged attitude on a {1.0 / res:.1f} Hz grid; "
+                  f"a whole number of samples, resolution {res * 1e3:.0f} ms; > 0: the simulation is behind "
+                  "the log."]  # fmt: skip
+        if flagged:
+            lines.append("(noise): the logged or simulated angle is at noise level on that axis "
+                         f"(std < {NOISE_FLOOR_DEG:g} deg or < {NOISE_RATIO:g} x its sample-to-sample noise): "
+                         "correlation and lag say nothing there.")  # fmt: skip
         lines += ["", "| controller | quaternion error RMS deg | max deg | diverged | real-time factor |"]
         lines += ["|---|---:|---:|---|---:|"]
         for c in rep.controllers:

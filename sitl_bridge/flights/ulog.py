@@ -28,6 +28,7 @@ import numpy as np
 
 from sitl_bridge.flights.errors import FlightLogError, one_line, quiet
 from sitl_bridge.flights.model import (
+    S_ALTITUDE,
     S_ARMED,
     S_ATTITUDE_Q,
     S_ATTITUDE_SP_EULER,
@@ -63,6 +64,7 @@ TOPICS = [
     "actuator_armed",
     "vehicle_status",
     "vehicle_land_detected",
+    "vehicle_local_position",
 ]
 
 #: vehicle_status.nav_state names (PX4; 6-9, 16 differ between versions, named as of 1.15
@@ -472,6 +474,18 @@ def _status(
     return vehicle, evidence, mav_type
 
 
+
+def _local_height(u, t0: np.int64, series: dict[str, Series]) -> None:
+    """Height above the local origin (``-vehicle_local_position.z``), where the estimate is valid."""
+    lp = _dataset(u, "vehicle_local_position")
+    if lp is not None and "z" in lp.data:
+        z = lp.data["z"].astype(float)
+        ok = lp.data["z_valid"].astype(bool) if "z_valid" in lp.data else np.isfinite(z)
+        if ok.any():
+            series[S_ALTITUDE] = make_series(
+                S_ALTITUDE, _time(lp, t0, False)[ok], -z[ok], "m", "-vehicle_local_position.z (up from the local origin)"
+            )
+
 def _motors(
     u, t0: np.int64, params: dict[str, float], n_mot: int, series: dict[str, Series], missing: list[tuple[str, str]]
 ) -> None:
@@ -518,6 +532,7 @@ def _convert(u, path: str) -> FlightLog:
     gyro_range = _attitude(u, t0, series, missing)
     _setpoints(u, t0, series, missing)
     vehicle, evidence, mav_type = _status(u, t0, params, series, missing)
+    _local_height(u, t0, series)
     frame, frame_note = _frame(params, mav_type)
     if frame_note:
         missing.append(("frame geometry", frame_note))

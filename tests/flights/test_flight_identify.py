@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -69,8 +70,8 @@ def test_identify_log_writes_json_and_toml(paper_step_trace, tmp_path) -> None:
 @pytest.mark.parametrize(
     ("name", "reason"),
     [
-        (ARDU_BIN, "gyro at 50 Hz"),
-        (PX4_SITL, "actuator outputs at 10 Hz"),
+        (ARDU_BIN, "multi-step prediction too poor"),  # 50 Hz gyro and motors: the multi-step fit, R^2 0.01-0.02
+        (PX4_SITL, "multi-step prediction too poor|excitation too small on yaw"),  # 10 Hz motors
         (PX4_S250, "no motor outputs"),
         ("px4-auav-x21-handheld.ulg", "did not fly"),
         ("arducopter-3.4-ground.tlog", "did not fly"),
@@ -80,7 +81,7 @@ def test_refuses_on_the_shipped_real_logs(flight, tmp_path, name, reason) -> Non
     r = identify_flight(flight(name))
     for a in ("roll", "pitch", "yaw"):
         assert not r.axes[a].identifiable and r.axes[a].b is None
-        assert r.axes[a].reason.startswith("not identifiable") and reason in r.axes[a].reason
+        assert r.axes[a].reason.startswith("not identifiable") and re.search(reason, r.axes[a].reason)
     with pytest.raises(FlightLogError, match="not identifiable") as info:
         identify_log(str(log_path(name)), out_path=tmp_path / "identify.json")
     assert "\n" not in str(info.value)
@@ -89,7 +90,7 @@ def test_refuses_on_the_shipped_real_logs(flight, tmp_path, name, reason) -> Non
 
 def test_forced_past_the_rate_check_the_fit_is_still_refused(flight) -> None:
     """Even with the rate floor removed, decimated closed-loop data give a poor R^2."""
-    r = identify_flight(flight(ARDU_BIN), min_rate_hz=0.0)
+    r = identify_flight(flight(ARDU_BIN), min_rate_hz=0.0, method="derivative")
     for a in ("roll", "pitch", "yaw"):
         ax = r.axes[a]
         assert not ax.identifiable
@@ -116,8 +117,12 @@ def test_wrong_sign_and_low_rate_are_refused() -> None:
     assert ok.axes["pitch"].disturbance == pytest.approx(0.3, abs=0.2)
     flipped = identify_arrays(t, -rates, motors, mixer, ("pitch",))
     assert "wrong sign" in flipped.axes["pitch"].reason
-    slow = identify_arrays(t[::20], rates[::20], motors[::20], mixer, ("pitch",))
+    slow = identify_arrays(t[::20], rates[::20], motors[::20], mixer, ("pitch",), method="derivative")
     assert "gyro at 25 Hz and actuator outputs at 25 Hz < 200 Hz" in slow.axes["pitch"].reason
+    # at 25 Hz the multi-step prediction fit takes over, and says how sure it is
+    ms = identify_arrays(t[::20], rates[::20], motors[::20], mixer, ("pitch",)).axes["pitch"]
+    assert ms.method == "multistep" and ms.identifiable, ms.reason
+    assert ms.b == pytest.approx(b, rel=0.1) and ms.b_ci95[0] < ms.b < ms.b_ci95[1]
     unrelated = np.column_stack([np.zeros(n), np.cumsum(rng.standard_normal(n)) * 0.05, np.zeros(n)])
     poor = identify_arrays(t, unrelated, motors, mixer, ("pitch",))
     assert not poor.axes["pitch"].identifiable and "R^2" in poor.axes["pitch"].reason
@@ -157,3 +162,52 @@ def test_identify_cli_exit_status_and_one_refusal_each(paper_step_trace, tmp_pat
     # none identified: exit 2 without --strict
     r = _identify_cli(str(paper_step_trace), "--axis", "roll", "--out", str(tmp_path / "r.json"))
     assert r.returncode == 2 and "not identifiable: not identifiable" not in r.stderr
+
+
+def _decimated_trace(src, dst, step: int) -> None:
+    """Every ``step``-th row of a trace.csv (what a log at a lower rate holds: snapshots)."""
+    lines = src.read_text().splitlines()
+    dst.write_text("\n".join([lines[0], *lines[1::step]]) + "\n")
+
+
+def test_decimated_to_50_hz_the_multistep_fit_agrees_with_the_full_rate_fit(paper_step_trace, tmp_path) -> None:
+    """Issue 19 check: a high-rate log decimated to 50 Hz gives the full-rate b within 15 %.
+
+    The shipped high-rate logs (Betaflight, 500 Hz / 1 kHz) are refused at full rate (R^2 0.3-0.5
+    for both methods, acro flips), so the check runs on our own 1 kHz run."""
+    full = identify_trace_csv(paper_step_trace, ("pitch",)).axes["pitch"]
+    assert full.identifiable and full.method == "derivative"
+    low = tmp_path / "trace-50hz.csv"
+    _decimated_trace(paper_step_trace, low, 20)
+    r = identify_trace_csv(low, ("roll", "pitch"))
+    p = r.axes["pitch"]
+    assert p.identifiable, p.reason
+    assert p.method == "multistep" and p.rate_hz == pytest.approx(50.0)
+    assert p.b == pytest.approx(full.b, rel=0.15)
+    lo, hi = p.b_ci95
+    assert lo < p.b < hi and hi - lo < 0.5 * p.b  # an interval, and a useful one
+    # no excitation on roll: still refused, and it says why
+    assert not r.axes["roll"].identifiable and "excitation too small on roll" in r.axes["roll"].reason
+    # at 10 Hz the snapshots miss the step response: refused (no closed loop for a trace.csv)
+    very_low = tmp_path / "trace-10hz.csv"
+    _decimated_trace(paper_step_trace, very_low, 100)
+    q = identify_trace_csv(very_low, ("pitch",)).axes["pitch"]
+    assert not q.identifiable and q.b is None and q.b_ci95 is not None
+
+
+def test_the_shipped_high_rate_logs_are_refused_at_full_rate_and_at_50_hz(flight) -> None:
+    from dataclasses import replace
+
+    from conftest import BF_AR8
+
+    from sitl_bridge.flights.model import Series
+
+    f = flight(BF_AR8)
+    for method in ("derivative", "multistep"):
+        r = identify_flight(f, ("roll", "pitch"), method=method, closed_loop=False)
+        for a in ("roll", "pitch"):
+            assert not r.axes[a].identifiable and "R^2" in r.axes[a].reason, (method, r.axes[a].reason)
+    dec = {k: Series(s.name, s.t_s[::20], s.values[::20], s.unit, s.source, s.rate_hz / 20, s.columns)
+           for k, s in f.series.items()}  # fmt: skip
+    r = identify_flight(replace(f, series=dec), ("pitch",), closed_loop=False)
+    assert r.axes["pitch"].method == "multistep" and not r.axes["pitch"].identifiable
