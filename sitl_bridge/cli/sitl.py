@@ -18,9 +18,9 @@ from sitl_bridge.errors import UsageError
 from sitl_bridge.output import check_writable, default_out_dir
 from sitl_bridge.transport.addresses import LinkError, check_udp_port_free, is_loopback, parse_url
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, DEFAULT_SIM_CONNECT, ControllerOptions, serve_controller
-from sitl_bridge.transport.launch import install_stop_handlers
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, DEFAULT_SIM_PORT, SimOptions, serve_sim
 from sitl_bridge.transport.sitl import up
+from sitl_bridge.transport.stop import install_stop_handlers
 
 log = logging.getLogger(__name__)
 
@@ -62,9 +62,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
         startup_timeout_s=3600.0,
         allow_remote=args.allow_remote,
     )
-    install_stop_handlers()
+    stop = install_stop_handlers()
     try:
-        rep = serve_sim(scenario, opts)
+        rep = serve_sim(scenario, opts, stop=stop)
     except LinkError as exc:
         raise UsageError(str(exc)) from None
     print(f"sim: {rep.steps} steps, real-time factor {rep.realtime_factor:.1f}, resends {rep.resends}"
@@ -98,9 +98,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
         allow_remote=args.allow_remote,
         params=_params(args),
     )
-    install_stop_handlers()
+    stop = install_stop_handlers()
     try:
-        rep = serve_controller(scenario, opts)
+        rep = serve_controller(scenario, opts, stop=stop)
     except LinkError as exc:
         raise UsageError(str(exc)) from None
     print(f"controller: {rep.answers} steps answered, {rep.duplicates} duplicates, {rep.failsafes} failsafes, "

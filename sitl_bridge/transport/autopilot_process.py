@@ -34,11 +34,11 @@ from sitl_bridge.core.types import VehicleState
 from sitl_bridge.stages import ControllerStage
 from sitl_bridge.transport import codec, wire
 from sitl_bridge.transport.autopilot import Autopilot
-from sitl_bridge.transport.launch import StopFlag
 from sitl_bridge.transport.link import Link, LinkStats
 from sitl_bridge.transport.reports import ControllerReport
 from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_PORT, END_TEXT, save_report
+from sitl_bridge.transport.stop import StopRequest
 from sitl_bridge.transport.tlog_writer import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -254,8 +254,8 @@ class AutopilotProcess:
             if m.get_type() != "HEARTBEAT":
                 self.autopilot.handle_gcs(link, m)
 
-    def run(self) -> ControllerReport:
-        """Serve both links until stopped (or the simulator's end, with ``exit_with_sim``).
+    def run(self, stop: StopRequest | None = None) -> ControllerReport:
+        """Serve both links until ``stop`` is set (or the simulator's end, with ``exit_with_sim``).
 
         While the simulator flies (states arriving) the loop blocks on the simulator link
         alone (:meth:`Link.recv_hil`, the lean path) and looks at the ground-station links
@@ -264,6 +264,7 @@ class AutopilotProcess:
         heartbeats) run at the same moments. Otherwise it blocks on every link with ``select``.
         """
         opts = self.opts
+        stop = StopRequest() if stop is None else stop
         sim_link = self.sim_link
         gcs_socks = {link.conn.port: link for link in self.gcs_links}
         gcs_list = list(gcs_socks)
@@ -272,7 +273,7 @@ class AutopilotProcess:
         recv_hil, decode_state = sim_link.recv_hil, wire.decode_state_datagram
         on_state_values = self.on_state_values
         flying_wait_s = FLYING_WAIT_S if gcs_socks else IDLE_WAIT_S
-        while not StopFlag.requested and not self.ended:
+        while not stop.requested and not self.ended:
             next_hello = self._housekeeping(time.monotonic(), next_hello)
             if self.got_state and opts.spin_s <= 0.0:
                 # Flying: the lean path, GCS and timers every few states.
@@ -347,18 +348,19 @@ def serve_controller(
     rows_path: str | None = None,
     report_path: str | None = None,
     spill: bool = False,
+    stop: StopRequest | None = None,
 ) -> ControllerReport:
-    """Run the autopilot process's loop until stopped (or the simulator's end, if asked).
+    """Run the autopilot process's loop until ``stop`` is set (or the simulator's end, if asked).
 
     ``record_path`` (``.npz`` at the end), ``rows_path`` (rows streamed as the run goes),
-    ``report_path`` (JSON at the end) and ``spill`` as for
+    ``report_path`` (JSON at the end), ``spill`` and ``stop`` as for
     :func:`~sitl_bridge.transport.sim_process.serve_sim`.
     """
     process = AutopilotProcess(scenario, opts)
     if rows_path is not None:
         process.autopilot.recorder.stream_to(rows_path, spill=spill)
     try:
-        process.run()
+        process.run(stop)
     finally:
         report = process.close()
         if record_path is not None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import struct
+from operator import attrgetter
 from typing import Any, NamedTuple
 
 from sitl_bridge.core.frames import quat_to_euler
@@ -183,8 +184,7 @@ class StateFields(NamedTuple):
 
 
 _F32X16 = struct.Struct("<16f")
-_new_tuple = tuple.__new__
-_sqrt, _isfinite, _atan2, _asin = math.sqrt, math.isfinite, math.atan2, math.asin
+_isfinite, _nan = math.isfinite, math.nan
 
 
 def state_fields(state: VehicleState, home: Home = HOME) -> StateFields:
@@ -221,110 +221,66 @@ def state_fields(state: VehicleState, home: Home = HOME) -> StateFields:
     )
 
 
-def fields_to_state(f: StateFields, home: Home = HOME) -> VehicleState:
-    """What the autopilot reconstructs from the two messages' fields.
+def state_from_values(
+    time_usec: int,
+    qw: float,
+    qx: float,
+    qy: float,
+    qz: float,
+    p: float,
+    q: float,
+    r: float,
+    lat_e7: int,
+    lon_e7: int,
+    alt_mm: int,
+    vx_cm_s: int,
+    vy_cm_s: int,
+    vz_cm_s: int,
+    ax_m_s2: float,
+    ay_m_s2: float,
+    az_m_s2: float,
+    home: Home = HOME,
+) -> VehicleState:
+    """What the autopilot reconstructs from the wire values of HIL_STATE_QUATERNION + HIL_SENSOR.
 
-    Rotor speeds are not in either message and come back as NaN.
+    The one decoding of the simulator's state: :func:`decode_state` (pymavlink's messages),
+    :func:`fields_to_state` and the lockstep's
+    :func:`~sitl_bridge.transport.wire.decode_state_datagram` all call it. The quaternion
+    (float32 values as floats) and rates rad/s, lat/lon degE7, altitude mm AMSL, NED velocity
+    cm/s are HIL_STATE_QUATERNION's; the specific force m/s^2 HIL_SENSOR's (float32, finer
+    than the mG fields). Rotor speeds are in neither message and come back as NaN. The
+    quaternion must have a finite, non-zero norm (:func:`quaternion_rates_valid`).
     """
-    north_m, east_m = lat_lon_e7_to_ned(f.lat_e7, f.lon_e7, home)
-    alt_m = mm_to_alt(f.alt_mm, home)
-    roll, pitch, yaw = quat_to_euler(*f.q)
-    nan = math.nan
+    north_m, east_m = lat_lon_e7_to_ned(lat_e7, lon_e7, home)
+    alt_m = mm_to_alt(alt_mm, home)
+    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
+    nan = _nan
     return VehicleState(
-        us_to_s(f.time_usec),
-        north_m,
-        east_m,
-        -alt_m,
-        cm_s_to_m_s(f.vel_cm_s[0]),
-        cm_s_to_m_s(f.vel_cm_s[1]),
-        cm_s_to_m_s(f.vel_cm_s[2]),
-        f.q[0],
-        f.q[1],
-        f.q[2],
-        f.q[3],
-        roll,
-        pitch,
-        yaw,
-        f.rates[0],
-        f.rates[1],
-        f.rates[2],
-        f.acc_m_s2[0],
-        f.acc_m_s2[1],
-        f.acc_m_s2[2],
-        nan,
-        nan,
-        nan,
-        nan,
-        alt_m,
-    )
+        t_s=us_to_s(time_usec), north_m=north_m, east_m=east_m, down_m=-alt_m,
+        vn_m_s=cm_s_to_m_s(vx_cm_s), ve_m_s=cm_s_to_m_s(vy_cm_s), vd_m_s=cm_s_to_m_s(vz_cm_s),
+        qw=qw, qx=qx, qy=qy, qz=qz, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+        p_rad_s=p, q_rad_s=q, r_rad_s=r, ax_m_s2=ax_m_s2, ay_m_s2=ay_m_s2, az_m_s2=az_m_s2,
+        motor1_rad_s=nan, motor2_rad_s=nan, motor3_rad_s=nan, motor4_rad_s=nan, alt_m=alt_m,
+    )  # fmt: skip
+
+
+def fields_to_state(f: StateFields, home: Home = HOME) -> VehicleState:
+    """:func:`state_from_values` of wire-typed fields (rotor speeds NaN)."""
+    (vx, vy, vz), (ax, ay, az) = f.vel_cm_s, f.acc_m_s2
+    return state_from_values(f.time_usec, *f.q, *f.rates, f.lat_e7, f.lon_e7, f.alt_mm, vx, vy, vz, ax, ay, az, home)
 
 
 def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) -> VehicleState:
-    """(HIL_STATE_QUATERNION, HIL_SENSOR) -> the VehicleState the controller sees.
+    """(HIL_STATE_QUATERNION, HIL_SENSOR) -> the VehicleState the controller sees (:func:`state_from_values`).
 
-    Attitude, rates, position and velocity come from HIL_STATE_QUATERNION, the specific force
-    from HIL_SENSOR (float32, finer than the mG fields).
+    Works on pymavlink's messages and on :class:`~sitl_bridge.transport.wire.WireMessage`.
     """
     m, s = hil_state_quaternion, hil_sensor
-    f = StateFields(
-        time_usec=m.time_usec,
-        q=tuple(float(v) for v in m.attitude_quaternion),  # type: ignore[arg-type]
-        rates=(m.rollspeed, m.pitchspeed, m.yawspeed),
-        lat_e7=m.lat,
-        lon_e7=m.lon,
-        alt_mm=m.alt,
-        vel_cm_s=(m.vx, m.vy, m.vz),
-        acc_mg=(m.xacc, m.yacc, m.zacc),
-        ground_speed_cm_s=m.true_airspeed,
-        acc_m_s2=(s.xacc, s.yacc, s.zacc),
-        mag_gauss=(s.xmag, s.ymag, s.zmag),
-        abs_pressure_hpa=s.abs_pressure,
-        pressure_alt_m=s.pressure_alt,
-        temperature_c=s.temperature,
-    )
-    return fields_to_state(f, home)
-
-
-def decode_state_values(hsq: tuple, sensor: tuple, home: Home = HOME) -> VehicleState:
-    """:func:`decode_state` of the flat payload values (wire order) of the two messages.
-
-    The readable form of the lockstep's lean decoding (on the values of
-    :func:`~sitl_bridge.transport.wire.unpack_state_datagram`): :func:`fields_to_state`'s
-    operations in the same order, on the values straight from the payload structs (equality
-    with :func:`decode_state` is tested). The autopilot process runs it written out in
-    :func:`~sitl_bridge.transport.wire.decode_state_datagram`, which is tested against it.
-    """
-    (t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz) = hsq[:14]
-    alt_m = alt_mm * 1e-3 - home.alt_m
-    roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
-    nan = math.nan
-    return _new_tuple(VehicleState, (
-        t_us * 1e-6, (lat_e7 * 1e-7 - home.lat_deg) * home.north_m_per_deg,
-        (lon_e7 * 1e-7 - home.lon_deg) * home.east_m_per_deg, -alt_m,
-        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz, roll, pitch, yaw,
-        p, q, r, sensor[1], sensor[2], sensor[3], nan, nan, nan, nan, alt_m,
-    ))  # fmt: skip
-
-
-def decode_actuator_values(values: tuple) -> tuple[float, float, float, float]:
-    """:func:`decode_actuators`'s rotor commands from ``(time_usec, flags, c0, c1, c2, c3, mode)``.
-
-    The readable form of the simulator's lean decoding (on the values of
-    :func:`~sitl_bridge.transport.wire.unpack_actuators_datagram`); :func:`control_to_rotor`
-    written out (equality with :func:`decode_actuators` is tested). The simulator process
-    runs it inside :func:`~sitl_bridge.transport.wire.decode_actuators_datagram`, which is
-    tested against it.
-    """
-    if not values[6] & MODE_FLAG_SAFETY_ARMED:
-        return (0.0, 0.0, 0.0, 0.0)
-    m = ROTOR_MAX_RAD_S
-    c1, c2, c3, c4 = values[2:6]
-    return (
-        (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
-        (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
-        (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
-        (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
-    )
+    qw, qx, qy, qz = (float(v) for v in m.attitude_quaternion)
+    return state_from_values(
+        m.time_usec, qw, qx, qy, qz, m.rollspeed, m.pitchspeed, m.yawspeed, m.lat, m.lon, m.alt, m.vx, m.vy, m.vz,
+        s.xacc, s.yacc, s.zacc, home,
+    )  # fmt: skip
 
 
 _ROUND_MAGIC = 1.5 * 2.0**52
@@ -367,10 +323,12 @@ def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
     north = (_wire_round((lat0 + state.north_m / n_per_deg) * 1e7) * 1e-7 - lat0) * n_per_deg
     east = (_wire_round((lon0 + state.east_m / e_per_deg) * 1e7) * 1e-7 - lon0) * e_per_deg
     nan = math.nan
-    return _new_tuple(VehicleState, (
-        t, north, east, -alt, _wire_cm_s(state.vn_m_s), _wire_cm_s(state.ve_m_s), vd, qw, qx, qy, qz, roll, pitch, yaw,
-        p, q, r, ax, ay, az, nan, nan, nan, nan, alt,
-    ))  # fmt: skip
+    return VehicleState(
+        t_s=t, north_m=north, east_m=east, down_m=-alt, vn_m_s=_wire_cm_s(state.vn_m_s), ve_m_s=_wire_cm_s(state.ve_m_s),
+        vd_m_s=vd, qw=qw, qx=qx, qy=qy, qz=qz, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, p_rad_s=p, q_rad_s=q,
+        r_rad_s=r, ax_m_s2=ax, ay_m_s2=ay, az_m_s2=az, motor1_rad_s=nan, motor2_rad_s=nan, motor3_rad_s=nan,
+        motor4_rad_s=nan, alt_m=alt,
+    )  # fmt: skip
 
 
 def controller_view(state: VehicleState, home: Home = HOME) -> tuple[float, float, float, float, float, float, float, float]:
@@ -380,8 +338,7 @@ def controller_view(state: VehicleState, home: Home = HOME) -> tuple[float, floa
     quaternion and body rates through float32, the down velocity through int16 cm/s and the
     height through int32 mm AMSL. This runs every control step of the in-process loop.
     """
-    (_t, _n, _e, _d, _vn, _ve, vd, qw, qx, qy, qz, _roll, _pitch, _yaw,
-     p, q, r, _ax, _ay, _az, _w1, _w2, _w3, _w4, alt) = state  # fmt: skip
+    qw, qx, qy, qz, p, q, r, vd, alt = _VIEW_FIELDS(state)
     qw, qx, qy, qz, p, q, r = _F32X7.unpack(_F32X7.pack(qw, qx, qy, qz, p, q, r))
     alt0 = home.alt_m
     roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
@@ -389,20 +346,26 @@ def controller_view(state: VehicleState, home: Home = HOME) -> tuple[float, floa
 
 
 _F32X7 = struct.Struct("<7f")
+#: The fields of a VehicleState that :func:`controller_view` reads, by name.
+_VIEW_FIELDS = attrgetter("qw", "qx", "qy", "qz", "p_rad_s", "q_rad_s", "r_rad_s", "vd_m_s", "alt_m")
+
+
+def quaternion_rates_valid(qw: float, qx: float, qy: float, qz: float, p: float, q: float, r: float) -> bool:
+    """Whether a received attitude is usable: a finite quaternion of norm^2 above 0.5 and finite body rates.
+
+    The one check of a received state (:func:`state_is_valid` and
+    :func:`~sitl_bridge.transport.wire.decode_state_datagram` call it); a state that fails
+    it is counted and dropped.
+    """
+    n = qw * qw + qx * qx + qy * qy + qz * qz
+    return _isfinite(n) and n > 0.5 and _isfinite(p) and _isfinite(q) and _isfinite(r)
 
 
 def state_is_valid(hil_state_quaternion: Any) -> bool:
-    """Whether a received HIL_STATE_QUATERNION has a usable (finite, non-zero) quaternion."""
-    q = hil_state_quaternion.attitude_quaternion
-    n = sum(v * v for v in q)
-    return (
-        math.isfinite(n)
-        and n > 0.5
-        and all(
-            math.isfinite(v)
-            for v in (hil_state_quaternion.rollspeed, hil_state_quaternion.pitchspeed, hil_state_quaternion.yawspeed)
-        )
-    )
+    """Whether a received HIL_STATE_QUATERNION has a usable (finite, non-zero) quaternion and finite rates."""
+    m = hil_state_quaternion
+    qw, qx, qy, qz = m.attitude_quaternion
+    return quaternion_rates_valid(qw, qx, qy, qz, m.rollspeed, m.pitchspeed, m.yawspeed)
 
 
 # ---------------------------------------------------------------- autopilot -> simulator
@@ -428,38 +391,36 @@ class ActuatorCommand(NamedTuple):
     lockstep: bool
 
 
+def actuator_rotors(mode: int, c1: float, c2: float, c3: float, c4: float) -> tuple[float, float, float, float]:
+    """Rotor speed commands rad/s of HIL_ACTUATOR_CONTROLS ``mode`` and ``controls[0..3]`` (disarmed: zeros).
+
+    The one decoding of the autopilot's answer: :func:`decode_actuators` (messages) and
+    :func:`~sitl_bridge.transport.wire.decode_actuators_datagram` (the simulator's lean
+    path) call it; each control through :func:`control_to_rotor`.
+    """
+    if not mode & MODE_FLAG_SAFETY_ARMED:
+        return (0.0, 0.0, 0.0, 0.0)
+    return (control_to_rotor(c1), control_to_rotor(c2), control_to_rotor(c3), control_to_rotor(c4))
+
+
 def decode_actuators(msg: Any) -> ActuatorCommand:
-    """HIL_ACTUATOR_CONTROLS -> rotor speed commands rad/s (disarmed -> zeros)."""
-    armed = bool(msg.mode & MODE_FLAG_SAFETY_ARMED)
+    """HIL_ACTUATOR_CONTROLS -> rotor speed commands rad/s (disarmed -> zeros), :func:`actuator_rotors`."""
+    mode = msg.mode
     c = msg.controls
-    if armed:
-        motors = (control_to_rotor(c[0]), control_to_rotor(c[1]), control_to_rotor(c[2]), control_to_rotor(c[3]))
-    else:
-        motors = (0.0, 0.0, 0.0, 0.0)
-    return ActuatorCommand(msg.time_usec, motors, armed, bool(msg.flags & FLAG_LOCKSTEP))
+    motors = actuator_rotors(mode, c[0], c[1], c[2], c[3])
+    return ActuatorCommand(msg.time_usec, motors, bool(mode & MODE_FLAG_SAFETY_ARMED), bool(msg.flags & FLAG_LOCKSTEP))
 
 
 def quantize_motors(motor_rad_s: tuple[float, ...]) -> tuple[float, float, float, float]:
     """Exactly the rotor commands the simulator decodes from an armed HIL_ACTUATOR_CONTROLS.
 
-    :func:`rotor_to_control`, the float32 round trip and :func:`control_to_rotor`, written
-    out (this runs every control step); equality with the message path is tested.
+    :func:`rotor_to_control`, the float32 round trip (one struct for the four) and
+    :func:`control_to_rotor` per rotor; equality with the message path is tested.
     """
     w1, w2, w3, w4 = motor_rad_s[:4]
-    m = ROTOR_MAX_RAD_S
-    c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
-    c1, c2, c3, c4 = _F32X4.unpack(_F32X4.pack(
-        (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
-        (c2 if c2 < 1.0 else 1.0) if c2 > 0.0 else 0.0,
-        (c3 if c3 < 1.0 else 1.0) if c3 > 0.0 else 0.0,
-        (c4 if c4 < 1.0 else 1.0) if c4 > 0.0 else 0.0,
-    ))  # fmt: skip
-    return (
-        (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
-        (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
-        (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
-        (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
-    )
+    to_control, to_rotor = rotor_to_control, control_to_rotor
+    c1, c2, c3, c4 = _F32X4.unpack(_F32X4.pack(to_control(w1), to_control(w2), to_control(w3), to_control(w4)))
+    return (to_rotor(c1), to_rotor(c2), to_rotor(c3), to_rotor(c4))
 
 
 _F32X4 = struct.Struct("<4f")
@@ -496,5 +457,3 @@ def decode_attitude_target_set(msg: Any, previous: AttitudeSetpoint | None = Non
         if not math.isfinite(thrust) or thrust < 0.0 or thrust > 1.0:
             return None
     return AttitudeSetpoint(roll, pitch, yaw, thrust)
-
-

@@ -22,6 +22,8 @@ import socket
 import time
 from dataclasses import dataclass, field
 
+from sitl_bridge.transport.stop import StopRequest, install_stop_handlers
+
 log = logging.getLogger(__name__)
 
 
@@ -172,13 +174,14 @@ class LossyProxy:
         self.back.close()
 
 
-def serve_proxy(front_port: int, back_port: int, up: FaultSpec, down: FaultSpec, seed: int = 0) -> ProxyStats:
-    """Run a :class:`LossyProxy` until SIGINT/SIGTERM (:class:`~sitl_bridge.transport.launch.StopFlag`)."""
-    from sitl_bridge.transport.launch import StopFlag
-
+def serve_proxy(
+    front_port: int, back_port: int, up: FaultSpec, down: FaultSpec, seed: int = 0, stop: StopRequest | None = None
+) -> ProxyStats:
+    """Run a :class:`LossyProxy` until ``stop`` is set (SIGINT/SIGTERM, :mod:`sitl_bridge.transport.stop`)."""
+    stop = StopRequest() if stop is None else stop
     proxy = LossyProxy(front_port, back_port, up, down, seed)
     try:
-        while not StopFlag.requested:
+        while not stop.requested:
             proxy.step(0.05)
     finally:
         proxy.close()
@@ -188,8 +191,6 @@ def serve_proxy(front_port: int, back_port: int, up: FaultSpec, down: FaultSpec,
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m sitl_bridge.transport.faults``: a lossy proxy from the shell."""
-    from sitl_bridge.transport.launch import install_stop_handlers
-
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--front", type=int, required=True, help="port the autopilot sends to")
     p.add_argument("--back", type=int, required=True, help="the simulator's port")
@@ -201,8 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     spec = FaultSpec(a.drop, a.duplicate, a.reorder, a.delay, a.jitter)
     logging.basicConfig(level=logging.INFO)
-    install_stop_handlers()
-    serve_proxy(a.front, a.back, spec, spec, a.seed)
+    serve_proxy(a.front, a.back, spec, spec, a.seed, stop=install_stop_handlers())
     return 0
 
 

@@ -1,8 +1,10 @@
 """Starting, watching and stopping the SITL processes: one scheme for ``run`` and ``up``.
 
-* :class:`StopFlag` and :func:`install_stop_handlers`: SIGINT and SIGTERM set a flag that
-  every loop (simulator, autopilot, pilot and the parent) checks; nothing raises out of a
-  signal handler, so shutdown itself is never interrupted.
+* Every process makes its own :class:`~sitl_bridge.transport.stop.StopRequest` here (the
+  parent in :func:`fly`, each child in its entry point), has SIGINT and SIGTERM set it
+  (:func:`~sitl_bridge.transport.stop.install_stop_handlers`) and passes it to its loop
+  (simulator, autopilot, pilot, proxy, the parent's wait); nothing raises out of a signal
+  handler, so shutdown itself is never interrupted.
 * :func:`fly`: spawn the processes of a :class:`FlightPlan` (simulator, autopilot, optional
   pilot) with the ``spawn`` start method, optionally pinned to one CPU, wait for the
   simulator to finish (or a stop request), stop the rest (join, SIGTERM, SIGKILL), and merge
@@ -10,8 +12,8 @@
 * Each child streams its rows to a :class:`~sitl_bridge.results.RowLog` as it flies and
   writes its report (JSON) when it ends, so a child killed with SIGKILL still leaves its rows
   up to its last 0.25 s; the result is merged from those files.
-* A child watches its parent (:func:`watch_parent`): when the parent dies (``kill -9``), the
-  child stops as on SIGTERM, closing its files.
+* A child watches its parent (:func:`~sitl_bridge.transport.stop.watch_parent`): when the
+  parent dies (``kill -9``), the child stops as on SIGTERM, closing its files.
 * A dead autopilot (``restart_controller``) is started again, up to :data:`MAX_RESTARTS`
   times; a dead simulator ends the flight, and the result is merged from what it left.
   Neither makes :func:`fly` raise.
@@ -24,7 +26,6 @@ import multiprocessing as mp
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,53 +37,12 @@ import numpy as np
 from sitl_bridge.config import Scenario
 from sitl_bridge.results import CONTROL_READ_COLUMNS, RunResult, columns, fill_control, iter_rows, read_rows, result_from_trace
 from sitl_bridge.transport.reports import ControllerReport, SimReport
+from sitl_bridge.transport.stop import StopRequest, install_stop_handlers, watch_parent
 
 log = logging.getLogger(__name__)
 
 #: A dead autopilot is restarted at most this many times per flight.
 MAX_RESTARTS = 5
-#: Children check that their parent is alive this often, s.
-PARENT_POLL_S = 0.1
-
-
-class StopFlag:
-    """Set when the process was asked to stop (SIGINT, SIGTERM)."""
-
-    requested = False
-    signum: int | None = None
-
-
-def install_stop_handlers() -> None:
-    """Make SIGINT and SIGTERM set :class:`StopFlag` instead of raising."""
-
-    def handler(signum: int, frame: Any) -> None:
-        StopFlag.requested = True
-        StopFlag.signum = signum
-
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
-
-
-def watch_parent(poll_s: float = PARENT_POLL_S) -> threading.Thread:
-    """Stop this process (as SIGTERM would) when its parent dies; returns the watching thread.
-
-    A daemon thread compares ``os.getppid()`` with the parent at start every ``poll_s``: an
-    orphan is re-parented (to init or a subreaper), so a change means the parent is gone.
-    """
-    parent = os.getppid()
-
-    def watch() -> None:
-        while not StopFlag.requested:
-            if os.getppid() != parent:
-                logging.getLogger(__name__).warning("parent process %d died: stopping", parent)
-                StopFlag.requested = True
-                StopFlag.signum = signal.SIGHUP
-                return
-            time.sleep(poll_s)
-
-    thread = threading.Thread(target=watch, name="watch-parent", daemon=True)
-    thread.start()
-    return thread
 
 
 def child_logging(level: int) -> None:
@@ -205,14 +165,20 @@ class FlightPlan:
         return files
 
 
+def _child_stop() -> StopRequest:
+    """A child's stop request: set by SIGINT, SIGTERM and its parent's death."""
+    stop = install_stop_handlers(StopRequest())
+    watch_parent(stop)
+    return stop
+
+
 def _sim_entry(plan: FlightPlan, level: int) -> None:
     from sitl_bridge.transport.sim_process import serve_sim
 
     child_logging(level)
-    install_stop_handlers()
-    watch_parent()
+    stop = _child_stop()
     report = profiled("sim", serve_sim, plan.scenario, plan.sim_options, None, str(plan.sim_rows), str(plan.sim_report),
-                      plan.spill)  # fmt: skip
+                      plan.spill, stop)  # fmt: skip
     sys.exit(1 if report.error else 0)
 
 
@@ -220,28 +186,24 @@ def _controller_entry(plan: FlightPlan, level: int, incarnation: int = 0) -> Non
     from sitl_bridge.transport.autopilot_process import serve_controller
 
     child_logging(level)
-    install_stop_handlers()
-    watch_parent()
+    stop = _child_stop()
     profiled("controller", serve_controller, plan.scenario, plan.controller_options, None,
-             str(plan.controller_rows(incarnation)), str(plan.controller_report(incarnation)), plan.spill)  # fmt: skip
+             str(plan.controller_rows(incarnation)), str(plan.controller_report(incarnation)), plan.spill, stop)  # fmt: skip
 
 
 def _pilot_entry(plan: FlightPlan, level: int) -> None:
     from sitl_bridge.transport.pilot import serve_pilot
 
     child_logging(level)
-    install_stop_handlers()
-    watch_parent()
-    serve_pilot(plan.scenario, plan.pilot_url, signing_key=getattr(plan.controller_options, "signing_key", None))
+    stop = _child_stop()
+    serve_pilot(plan.scenario, plan.pilot_url, signing_key=getattr(plan.controller_options, "signing_key", None), stop=stop)
 
 
 def _proxy_entry(plan: FlightPlan, level: int) -> None:
     from sitl_bridge.transport.faults import serve_proxy
 
     child_logging(level)
-    install_stop_handlers()
-    watch_parent()
-    serve_proxy(*plan.proxy)
+    serve_proxy(*plan.proxy, stop=_child_stop())
 
 
 def _exit_text(code: int | None) -> str:
@@ -268,8 +230,7 @@ def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: flo
         f.unlink(missing_ok=True)
     level = logging.getLogger().getEffectiveLevel()
     old_handlers = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
-    StopFlag.requested = False
-    install_stop_handlers()
+    stop = install_stop_handlers(StopRequest())
     processes: list[mp.process.BaseProcess] = []
     sim_process = None
     controller_process = None
@@ -293,14 +254,9 @@ def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: flo
             os.sched_setaffinity(0, saved_affinity)
             saved_affinity = None
         next_tick = time.monotonic() + tick_s
-        while sim_process.is_alive() and not StopFlag.requested:
+        while sim_process.is_alive() and not stop.requested:
             sim_process.join(0.05)
-            if (
-                plan.restart_controller
-                and not controller_process.is_alive()
-                and sim_process.is_alive()
-                and not StopFlag.requested
-            ):
+            if plan.restart_controller and not controller_process.is_alive() and sim_process.is_alive() and not stop.requested:
                 text = _exit_text(controller_process.exitcode)
                 if incarnation >= MAX_RESTARTS:
                     log.error("the autopilot died (%s) %d times: giving up", text, incarnation + 1)
@@ -317,7 +273,7 @@ def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: flo
                     on_tick()
                 except Exception as exc:  # noqa: BLE001 - a live writer must not end the flight
                     log.error("live output failed: %s", exc)
-        if StopFlag.requested:
+        if stop.requested:
             log.info("interrupted, shutting down")
             for p in processes:
                 if p.is_alive():

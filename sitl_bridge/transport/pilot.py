@@ -14,16 +14,19 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_bridge.config import Scenario
 from sitl_bridge.stages import ScenarioTables
 from sitl_bridge.transport import wire
-from sitl_bridge.transport.launch import StopFlag
 from sitl_bridge.transport.link import Link
 from sitl_bridge.transport.signing import SigningKey
+from sitl_bridge.transport.stop import StopRequest
 
 PILOT_SYSID = 255
 PILOT_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 
-def serve_pilot(scenario: Scenario, url: str, arm: bool = True, signing_key: SigningKey | None = None) -> int:
-    """Fly the scenario's commands until stopped (signed with ``signing_key``); returns the setpoints sent."""
+def serve_pilot(
+    scenario: Scenario, url: str, arm: bool = True, signing_key: SigningKey | None = None, stop: StopRequest | None = None
+) -> int:
+    """Fly the scenario's commands until ``stop`` is set (signed with ``signing_key``); returns the setpoints sent."""
+    stop = StopRequest() if stop is None else stop
     tables = ScenarioTables.from_scenario(scenario)
     dt_s = scenario.sim.control_dt_s
     link = Link(url, PILOT_SYSID, PILOT_COMPID, accept_targets=False, signing_key=signing_key)
@@ -34,7 +37,7 @@ def serve_pilot(scenario: Scenario, url: str, arm: bool = True, signing_key: Sig
     next_arm = 0.0
     sent = 0
     try:
-        while not StopFlag.requested:
+        while not stop.requested:
             now = time.monotonic()
             if now >= next_hb:
                 link.send(hb)

@@ -30,6 +30,7 @@ import hmac
 import math
 import struct
 import time
+from operator import attrgetter
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -167,12 +168,7 @@ _SENSOR_PACK = HIL_SENSOR.unpacker.pack
 _HSQ_SIZE = HIL_STATE_QUATERNION.size
 _SENSOR_SIZE = HIL_SENSOR.size
 _ACT_SIZE = HIL_ACTUATOR_CONTROLS.size
-_HSQ_UNPACK = HIL_STATE_QUATERNION.unpacker.unpack_from
-_SENSOR_UNPACK = HIL_SENSOR.unpacker.unpack_from
-#: What the simulator reads of HIL_ACTUATOR_CONTROLS: time_usec, flags, controls[0..3] (mode apart).
-_ACT_HEAD = struct.Struct("<QQ4f")
-_ACT_HEAD_UNPACK = _ACT_HEAD.unpack_from
-#: The same without flags: time_usec, controls[0..3].
+#: What the simulator reads of HIL_ACTUATOR_CONTROLS (mode apart): time_usec, controls[0..3].
 _ACT_CONTROLS_UNPACK = struct.Struct("<Q8x4f").unpack_from
 #: What the autopilot reads of HIL_STATE_QUATERNION (time_usec .. vz) and HIL_SENSOR (time_usec .. zacc).
 _HSQ_HEAD = struct.Struct("<Q4ffffiiihhh")
@@ -193,9 +189,8 @@ _G = G_M_S2
 _SENSOR_FIELDS = codec.HIL_SENSOR_FIELDS_ALL
 _hypot = math.hypot
 _clamp = codec.clamp_int
-_ROTOR_MAX = codec.ROTOR_MAX_RAD_S
+_rotor_to_control = codec.rotor_to_control
 _FLAG_LOCKSTEP = codec.FLAG_LOCKSTEP
-_SAFETY_ARMED = codec.MODE_FLAG_SAFETY_ARMED
 _MODE_DISARMED = codec.MODE_FLAG_CUSTOM_MODE_ENABLED | codec.MODE_FLAG_HIL_ENABLED
 _MODE_ARMED = _MODE_DISARMED | codec.MODE_FLAG_SAFETY_ARMED
 _CRC_PACK = _CRC.pack
@@ -261,52 +256,20 @@ def parse_datagram(data: bytes) -> list[WireMessage] | None:
     return out
 
 
-def unpack_state_datagram(data: bytes) -> tuple[tuple, tuple] | None:
-    """The field values of a datagram that is exactly HIL_STATE_QUATERNION + HIL_SENSOR, else None.
-
-    The readable form of the autopilot's lean path (the process calls
-    :func:`decode_state_datagram`, tested against this): both frames unsigned MAVLink 2 with
-    good CRCs, in that order, with the same ``time_usec``, nothing else in the datagram.
-    Returns the flat values of both payloads in wire order
-    (``attitude_quaternion`` as four values), as pymavlink unpacks them (tested), for
-    :func:`~sitl_bridge.transport.codec.decode_state_values`. Anything else (one half only,
-    other messages, signed frames, a bad CRC) returns None: the caller hands the datagram to
-    the general parser, which counts and drops what is bad.
-    """
-    n = len(data)
-    if n < 24 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_HSQ:
-        return None
-    p1 = data[1]
-    e1 = 12 + p1
-    if p1 > _HSQ_SIZE or n < e1 + 12 or data[e1] != 0xFD or data[e1 + 2] != 0 or data[e1 + 7 : e1 + 10] != _MSGID_SENSOR:
-        return None
-    p2 = data[e1 + 1]
-    if p2 > _SENSOR_SIZE or n != e1 + 12 + p2:
-        return None
-    if _mcrf4xx(data[1 : e1 - 2] + _EXTRA_HSQ, 0xFFFF) != _CRC_UNPACK(data, e1 - 2)[0]:
-        return None
-    if _mcrf4xx(data[e1 + 1 : n - 2] + _EXTRA_SENSOR, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
-        return None
-    hsq = _HSQ_UNPACK(data, 10) if p1 == _HSQ_SIZE else _HSQ_UNPACK(data[10 : 10 + p1] + bytes(_HSQ_SIZE - p1))
-    if p2 == _SENSOR_SIZE:
-        sensor = _SENSOR_UNPACK(data, e1 + 10)
-    else:
-        sensor = _SENSOR_UNPACK(data[e1 + 10 : e1 + 10 + p2] + bytes(_SENSOR_SIZE - p2))
-    if hsq[0] != sensor[0]:
-        return None  # halves of two states: paired by time stamp on the general path
-    return hsq, sensor
-
-
 def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleState | None] | None:
     """``(time_usec, observed)`` of a datagram that is exactly HIL_STATE_QUATERNION + HIL_SENSOR, else None.
 
-    The autopilot's lean path in one call: :func:`unpack_state_datagram`'s checks (the same
-    datagrams are accepted), :func:`state_values_valid` and
-    :func:`~sitl_bridge.transport.codec.decode_state_values`, written out with the same
-    operations in the same order (equality with them is tested). Only the fields the decoding
-    reads are unpacked (HIL_STATE_QUATERNION up to ``vz``, HIL_SENSOR up to ``zacc``).
-    ``observed`` is None when the state is not valid (no usable quaternion or rates): the
-    caller counts it. This runs every control step.
+    The autopilot's lean path (it runs every control step): both frames unsigned MAVLink 2
+    with good CRCs, in that order, with the same ``time_usec``, nothing else in the datagram;
+    payloads cut of their trailing zeros are zero-filled, as MAVLink 2 says. Only the fields
+    the decoding reads are unpacked (HIL_STATE_QUATERNION up to ``vz``, HIL_SENSOR up to
+    ``zacc``); the check and the decoding are the codec's
+    (:func:`~sitl_bridge.transport.codec.quaternion_rates_valid`,
+    :func:`~sitl_bridge.transport.codec.state_from_values`), as for pymavlink's messages
+    (tested against pymavlink's own parsing). ``observed`` is None when the state is not valid
+    (no usable quaternion or rates): the caller counts it. Anything else (one half only,
+    other messages, signed frames, a bad CRC) returns None: the caller hands the datagram to
+    the general parser, which counts and drops what is bad.
     """
     n = len(data)
     if n < 24 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_HSQ:
@@ -334,56 +297,19 @@ def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleS
         t2, ax, ay, az = _SENSOR_HEAD_UNPACK(data[e1 + 10 : e1 + 10 + p2] + bytes(_SENSOR_HEAD_SIZE - p2))
     if t_us != t2:
         return None  # halves of two states: paired by time stamp on the general path
-    # state_values_valid
-    n2 = qw * qw + qx * qx + qy * qy + qz * qz
-    if not (_isfinite(n2) and n2 > 0.5 and _isfinite(p) and _isfinite(q) and _isfinite(r)):
+    if not _state_valid(qw, qx, qy, qz, p, q, r):
         return t_us, None
-    # codec.decode_state_values (its quat_to_euler written out; the norm is finite and not 0 here)
-    alt_m = alt_mm * 1e-3 - home.alt_m
-    n = _sqrt(n2)
-    w, i, j, k = qw / n, qx / n, qy / n, qz / n
-    s = 2.0 * (w * j - k * i)
-    nan = _nan
-    return t_us, _new_tuple(VehicleState, (
-        t_us * 1e-6, (lat_e7 * 1e-7 - home.lat_deg) * home.north_m_per_deg,
-        (lon_e7 * 1e-7 - home.lon_deg) * home.east_m_per_deg, -alt_m,
-        vx * 0.01, vy * 0.01, vz * 0.01, qw, qx, qy, qz,
-        _atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
-        _asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
-        _atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
-        p, q, r, ax, ay, az, nan, nan, nan, nan, alt_m,
-    ))  # fmt: skip
-
-
-def unpack_actuators_datagram(data: bytes) -> tuple | None:
-    """``(time_usec, flags, c0, c1, c2, c3, mode)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
-
-    The readable form of the simulator's lean path (unsigned MAVLink 2, CRC checked; values
-    as pymavlink unpacks them, tested): only the fields it reads, for
-    :func:`~sitl_bridge.transport.codec.decode_actuator_values`. Anything else returns None.
-    The process itself calls :func:`decode_actuators_datagram`, tested against the two.
-    """
-    n = len(data)
-    if n < 13 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_ACT:
-        return None
-    plen = data[1]
-    if plen > _ACT_SIZE or n != 12 + plen:
-        return None
-    if _mcrf4xx(data[1 : n - 2] + _EXTRA_ACT, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
-        return None
-    if plen == _ACT_SIZE:
-        return (*_ACT_HEAD_UNPACK(data, 10), data[10 + _ACT_MODE_AT])
-    payload = data[10 : 10 + plen] + bytes(_ACT_SIZE - plen)
-    return (*_ACT_HEAD_UNPACK(payload), payload[_ACT_MODE_AT])
+    return t_us, _state_from_values(t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz, ax, ay, az, home)
 
 
 def decode_actuators_datagram(data: bytes) -> tuple[int, tuple[float, float, float, float]] | None:
     """``(time_usec, motor_rad_s)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
 
-    The simulator's lean path in one call: :func:`unpack_actuators_datagram`'s checks (the
-    same datagrams are accepted) and :func:`~sitl_bridge.transport.codec.decode_actuator_values`
-    (disarmed: zeros), written out with the same operations (equality with them is tested);
-    ``flags`` is not read. This runs every control step.
+    The simulator's lean path (it runs every control step): an unsigned MAVLink 2 frame with
+    a good CRC, nothing else; a payload cut of its trailing zeros is zero-filled. The rotor
+    commands are :func:`~sitl_bridge.transport.codec.actuator_rotors` of ``mode`` and
+    ``controls[0..3]`` (disarmed: zeros), as :func:`~sitl_bridge.transport.codec.decode_actuators`
+    gives for pymavlink's message (tested); ``flags`` is not read. Anything else returns None.
     """
     n = len(data)
     if n < 13 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_ACT:
@@ -400,27 +326,10 @@ def decode_actuators_datagram(data: bytes) -> tuple[int, tuple[float, float, flo
         payload = data[10 : 10 + plen] + bytes(_ACT_SIZE - plen)
         t_us, c1, c2, c3, c4 = _ACT_CONTROLS_UNPACK(payload)
         mode = payload[_ACT_MODE_AT]
-    if not mode & _SAFETY_ARMED:
-        return t_us, (0.0, 0.0, 0.0, 0.0)
-    m = _ROTOR_MAX
-    return t_us, (
-        (c1 if c1 < 1.0 else 1.0) * m if c1 > 0.0 else 0.0,
-        (c2 if c2 < 1.0 else 1.0) * m if c2 > 0.0 else 0.0,
-        (c3 if c3 < 1.0 else 1.0) * m if c3 > 0.0 else 0.0,
-        (c4 if c4 < 1.0 else 1.0) * m if c4 > 0.0 else 0.0,
-    )
+    return t_us, _actuator_rotors(mode, c1, c2, c3, c4)
 
 
-def state_values_valid(hsq: tuple) -> bool:
-    """:func:`~sitl_bridge.transport.codec.state_is_valid` on the values of :func:`unpack_state_datagram`."""
-    qw, qx, qy, qz, p, q, r = hsq[1:8]
-    n = qw * qw + qx * qx + qy * qy + qz * qz
-    return _isfinite(n) and n > 0.5 and _isfinite(p) and _isfinite(q) and _isfinite(r)
-
-
-_isfinite = math.isfinite
-_sqrt, _atan2, _asin, _nan = math.sqrt, math.atan2, math.asin, math.nan
-_new_tuple = tuple.__new__
+_state_valid, _state_from_values, _actuator_rotors = codec.quaternion_rates_valid, codec.state_from_values, codec.actuator_rotors
 
 
 # ---------------------------------------------------------------- message builders
@@ -442,8 +351,7 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
     payload's own ``struct`` (packing a double as ``f`` rounds it exactly as the codec's round
     trip does).
     """
-    (t_s, north_m, east_m, _down, vn, ve, vd, w, x, y, z, _roll, _pitch, _yaw,
-     p, q, r, ax, ay, az, _w1, _w2, _w3, _w4, alt_m) = state  # fmt: skip
+    t_s, north_m, east_m, vn, ve, vd, w, x, y, z, p, q, r, ax, ay, az, alt_m = _PACK_FIELDS(state)
     alt_amsl_m = home.alt_m + alt_m
     # magnetometer_gauss: sensors.ned_to_frd(q, MAG_NED_GAUSS), written out; each product once, and
     # float 1.0, 2.0 for its int 1, 2 (the same values: an int operand is converted exactly)
@@ -491,6 +399,13 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
         t_us, ax, ay, az, p, q, r, mx, my, mz, pres, 0.0, alt_amsl_m, temp, _SENSOR_FIELDS,
     )  # fmt: skip
     return f1 + _CRC_PACK(_mcrf4xx(f1[1:] + _EXTRA_HSQ, 0xFFFF)) + f2 + _CRC_PACK(_mcrf4xx(f2[1:] + _EXTRA_SENSOR, 0xFFFF))
+
+
+#: The fields of a VehicleState that :func:`pack_state` sends, by name.
+_PACK_FIELDS = attrgetter(
+    "t_s", "north_m", "east_m", "vn_m_s", "ve_m_s", "vd_m_s", "qw", "qx", "qy", "qz",
+    "p_rad_s", "q_rad_s", "r_rad_s", "ax_m_s2", "ay_m_s2", "az_m_s2", "alt_m",
+)  # fmt: skip
 
 
 def fields_to_messages(f: codec.StateFields) -> tuple[Any, Any]:
@@ -551,19 +466,15 @@ def pack_actuators(
 ) -> bytes:
     """The bytes of :func:`encode_actuators`'s message, packed directly (tested equal).
 
-    :func:`~sitl_bridge.transport.codec.actuator_fields` written out (``rotor_to_control`` per
-    rotor, the float32 rounding done by the payload's struct): this runs every step.
+    The fields of :func:`~sitl_bridge.transport.codec.actuator_fields` packed straight into
+    one frame (:func:`~sitl_bridge.transport.codec.rotor_to_control` per rotor, the float32
+    rounding done by the payload's struct): this runs every step.
     """
     w1, w2, w3, w4 = motor_rad_s[:4]
-    m = _ROTOR_MAX
-    c1, c2, c3, c4 = w1 / m, w2 / m, w3 / m, w4 / m
+    to_control = _rotor_to_control
     body = _ACT_FRAME_PACK(
         _MAGIC_V2, _ACT_SIZE, 0, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0,
-        time_usec, _FLAG_LOCKSTEP if lockstep else 0,
-        (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
-        (c2 if c2 < 1.0 else 1.0) if c2 > 0.0 else 0.0,
-        (c3 if c3 < 1.0 else 1.0) if c3 > 0.0 else 0.0,
-        (c4 if c4 < 1.0 else 1.0) if c4 > 0.0 else 0.0,
+        time_usec, _FLAG_LOCKSTEP if lockstep else 0, to_control(w1), to_control(w2), to_control(w3), to_control(w4),
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         _MODE_ARMED if armed else _MODE_DISARMED,
     )  # fmt: skip

@@ -87,6 +87,4 @@ def test_quantize_motors_is_bitwise_the_message_path() -> None:
     for i in range(300):
         w = specials[i] if i < len(specials) else tuple(r.uniform(-50, 900) for _ in range(4))
         d = codec.decode_actuators(rx.parse_buffer(wire.encode_actuators(7, w, armed=True).pack(tx))[0])
-        ref = tuple(codec.control_to_rotor(codec.f32(codec.rotor_to_control(x))) for x in w)
-        got = codec.quantize_motors(w)
-        assert _bits(got) == _bits(d.motor_rad_s) == _bits(ref)
+        assert _bits(codec.quantize_motors(w)) == _bits(d.motor_rad_s)
