@@ -13,8 +13,8 @@ Then:
 
 4. transport lockstep: the simulator's and autopilot's MAVLink work only (pack
    HIL_STATE_QUATERNION + HIL_SENSOR, receive, decode, pack HIL_ACTUATOR_CONTROLS, receive,
-   decode, with the processes' one-call decoders ``wire.decode_state_datagram`` and
-   ``wire.decode_actuators_datagram``) through :class:`~sitl_bridge.transport.link.Link` on
+   decode, with the processes' one-call decoders ``hil_frames.decode_state_datagram`` and
+   ``hil_frames.decode_actuators_datagram``) through :class:`~sitl_bridge.transport.link.Link` on
    one CPU, no physics, no controller;
 5. full lockstep: ``run_lockstep`` of a scenario at 1 kHz with the default controller
    (``ddpg-adrc`` with the shipped policy), what ``sitl-bridge run --transport mavlink`` flies.
@@ -114,18 +114,18 @@ def ping_pong(n: int, mode: str) -> float:
 
 
 def _autopilot_echo(port: int, n: int) -> None:
-    from sitl_bridge.transport import wire
+    from sitl_bridge.transport import hil_frames, wire
 
     link = Link(f"udpout:127.0.0.1:{port}", 1, 1)
     link.send(wire.heartbeat(2, 8, 0, 0, 4))  # hello
     answered = 0
     while answered < n:
-        got = link.recv_hil(1.0, wire.decode_state_datagram, 2)
+        got = link.recv_hil(1.0, hil_frames.decode_state_datagram, 2)
         if got is None:
             link.take_backlog()
             continue
         t_us, st = got
-        link.send_packed(wire.pack_actuators(t_us, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
+        link.send_packed(hil_frames.pack_actuators(t_us, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1))
         answered += 1
     link.close()
 
@@ -133,7 +133,7 @@ def _autopilot_echo(port: int, n: int) -> None:
 def transport_lockstep(n: int) -> float:
     """us per step of the MAVLink HIL exchange alone (codec + framing + UDP, no physics), one CPU."""
     from sitl_bridge.core.types import VehicleState
-    from sitl_bridge.transport import codec, wire
+    from sitl_bridge.transport import codec, hil_frames
 
     saved = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {_cpus()[0]})
@@ -151,9 +151,9 @@ def transport_lockstep(n: int) -> float:
         for k in range(n):
             st = base._replace(t_s=k * 1e-3)
             t_us = codec.s_to_us(st.t_s)
-            link.send_packed(wire.pack_state(st, link.next_seq(2), 1, 51), 2)
+            link.send_packed(hil_frames.pack_state(st, link.next_seq(2), 1, 51), 2)
             while True:
-                act = link.recv_hil(1.0, wire.decode_actuators_datagram, 1)
+                act = link.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1)
                 if act is not None and act[0] == t_us:
                     break
                 link.take_backlog()

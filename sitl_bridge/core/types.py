@@ -65,6 +65,20 @@ class VehicleState(NamedTuple):
     alt_m: float
 
 
+#: VehicleState's field names in their tuple order. A hot path that builds a VehicleState
+#: with ``tuple.__new__`` (25 keyword arguments cost about 4 us a state, ``tuple.__new__``
+#: 0.2 us) writes the names of the order it relies on next to it and checks them with
+#: :func:`check_state_layout` at import: a field added, removed or moved here then fails
+#: there at once instead of shifting every value after it.
+STATE_LAYOUT: tuple[str, ...] = VehicleState._fields
+
+
+def check_state_layout(names: tuple[str, ...], where: str) -> None:
+    """Raise ImportError naming ``where`` unless ``names`` is exactly :data:`STATE_LAYOUT`."""
+    if tuple(names) != STATE_LAYOUT:
+        raise ImportError(f"{where}: written for the VehicleState fields {names}, not {STATE_LAYOUT}")
+
+
 class AttitudeSetpoint(NamedTuple):
     """What the attitude controller is asked to hold.
 

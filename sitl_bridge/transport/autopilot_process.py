@@ -32,7 +32,7 @@ from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.stages import ControllerStage
-from sitl_bridge.transport import codec, wire
+from sitl_bridge.transport import codec, hil_frames, wire
 from sitl_bridge.transport.autopilot import Autopilot
 from sitl_bridge.transport.link import Link, LinkStats
 from sitl_bridge.transport.reports import ControllerReport
@@ -211,7 +211,8 @@ class AutopilotProcess:
             return
         out = ap.on_state(t_us, observed)
         link = self.sim_link
-        self.cached_answer = answer = wire.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1)
+        answer = hil_frames.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1)
+        self.cached_answer = answer
         link.send_packed(answer)
         self.report.answers += 1
         self.last_t_us = t_us
@@ -220,7 +221,7 @@ class AutopilotProcess:
     def on_state_values(self, values: tuple) -> None:
         """``(time_usec, observed)`` of a state datagram on the lean path (never raises).
 
-        What :func:`~sitl_bridge.transport.wire.decode_state_datagram` returns (``observed``
+        What :func:`~sitl_bridge.transport.hil_frames.decode_state_datagram` returns (``observed``
         None: the state is not valid).
         """
         try:
@@ -270,7 +271,7 @@ class AutopilotProcess:
         gcs_list = list(gcs_socks)
         all_socks = [sim_link.conn.port, *gcs_socks]
         next_hello = 0.0
-        recv_hil, decode_state = sim_link.recv_hil, wire.decode_state_datagram
+        recv_hil, decode_state = sim_link.recv_hil, hil_frames.decode_state_datagram
         on_state_values = self.on_state_values
         flying_wait_s = FLYING_WAIT_S if gcs_socks else IDLE_WAIT_S
         while not stop.requested and not self.ended:

@@ -22,7 +22,7 @@ This module works on field values only (``struct`` and the standard library): im
 does not import pymavlink, so the in-process loop and the gymnasium environment stay free
 of it. Building and framing MAVLink messages from these fields is
 :mod:`sitl_bridge.transport.wire`'s job; decoding reads message attributes, so it works on
-pymavlink's messages and on :class:`~sitl_bridge.transport.wire.WireMessage` alike.
+pymavlink's messages and on :class:`~sitl_bridge.transport.hil_frames.WireMessage` alike.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from typing import Any, NamedTuple
 
 from sitl_bridge.core.frames import quat_to_euler
 from sitl_bridge.core.params import G_M_S2, NOMINAL
-from sitl_bridge.core.types import AttitudeSetpoint, VehicleState
+from sitl_bridge.core.types import AttitudeSetpoint, VehicleState, check_state_layout
 from sitl_bridge.sim.sensors import (
     HOME,
     Home,
@@ -245,7 +245,7 @@ def state_from_values(
 
     The one decoding of the simulator's state: :func:`decode_state` (pymavlink's messages),
     :func:`fields_to_state` and the lockstep's
-    :func:`~sitl_bridge.transport.wire.decode_state_datagram` all call it. The quaternion
+    :func:`~sitl_bridge.transport.hil_frames.decode_state_datagram` all call it. The quaternion
     (float32 values as floats) and rates rad/s, lat/lon degE7, altitude mm AMSL, NED velocity
     cm/s are HIL_STATE_QUATERNION's; the specific force m/s^2 HIL_SENSOR's (float32, finer
     than the mG fields). Rotor speeds are in neither message and come back as NaN. The
@@ -255,13 +255,25 @@ def state_from_values(
     alt_m = mm_to_alt(alt_mm, home)
     roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
     nan = _nan
-    return VehicleState(
-        t_s=us_to_s(time_usec), north_m=north_m, east_m=east_m, down_m=-alt_m,
-        vn_m_s=cm_s_to_m_s(vx_cm_s), ve_m_s=cm_s_to_m_s(vy_cm_s), vd_m_s=cm_s_to_m_s(vz_cm_s),
-        qw=qw, qx=qx, qy=qy, qz=qz, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-        p_rad_s=p, q_rad_s=q, r_rad_s=r, ax_m_s2=ax_m_s2, ay_m_s2=ay_m_s2, az_m_s2=az_m_s2,
-        motor1_rad_s=nan, motor2_rad_s=nan, motor3_rad_s=nan, motor4_rad_s=nan, alt_m=alt_m,
-    )  # fmt: skip
+    return _new_state(VehicleState, (  # in the order of _DECODED_LAYOUT
+        us_to_s(time_usec), north_m, east_m, -alt_m,
+        cm_s_to_m_s(vx_cm_s), cm_s_to_m_s(vy_cm_s), cm_s_to_m_s(vz_cm_s),
+        qw, qx, qy, qz, roll, pitch, yaw,
+        p, q, r, ax_m_s2, ay_m_s2, az_m_s2,
+        nan, nan, nan, nan, alt_m,
+    ))  # fmt: skip
+
+
+#: The order in which :func:`state_from_values` writes a VehicleState (checked against core.types at import).
+_DECODED_LAYOUT = (
+    "t_s", "north_m", "east_m", "down_m",
+    "vn_m_s", "ve_m_s", "vd_m_s",
+    "qw", "qx", "qy", "qz", "roll_rad", "pitch_rad", "yaw_rad",
+    "p_rad_s", "q_rad_s", "r_rad_s", "ax_m_s2", "ay_m_s2", "az_m_s2",
+    "motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s", "alt_m",
+)  # fmt: skip
+check_state_layout(_DECODED_LAYOUT, __name__)
+_new_state = tuple.__new__
 
 
 def fields_to_state(f: StateFields, home: Home = HOME) -> VehicleState:
@@ -273,7 +285,7 @@ def fields_to_state(f: StateFields, home: Home = HOME) -> VehicleState:
 def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) -> VehicleState:
     """(HIL_STATE_QUATERNION, HIL_SENSOR) -> the VehicleState the controller sees (:func:`state_from_values`).
 
-    Works on pymavlink's messages and on :class:`~sitl_bridge.transport.wire.WireMessage`.
+    Works on pymavlink's messages and on :class:`~sitl_bridge.transport.hil_frames.WireMessage`.
     """
     m, s = hil_state_quaternion, hil_sensor
     qw, qx, qy, qz = (float(v) for v in m.attitude_quaternion)
@@ -354,7 +366,7 @@ def quaternion_rates_valid(qw: float, qx: float, qy: float, qz: float, p: float,
     """Whether a received attitude is usable: a finite quaternion of norm^2 above 0.5 and finite body rates.
 
     The one check of a received state (:func:`state_is_valid` and
-    :func:`~sitl_bridge.transport.wire.decode_state_datagram` call it); a state that fails
+    :func:`~sitl_bridge.transport.hil_frames.decode_state_datagram` call it); a state that fails
     it is counted and dropped.
     """
     n = qw * qw + qx * qx + qy * qy + qz * qz
@@ -395,7 +407,7 @@ def actuator_rotors(mode: int, c1: float, c2: float, c3: float, c4: float) -> tu
     """Rotor speed commands rad/s of HIL_ACTUATOR_CONTROLS ``mode`` and ``controls[0..3]`` (disarmed: zeros).
 
     The one decoding of the autopilot's answer: :func:`decode_actuators` (messages) and
-    :func:`~sitl_bridge.transport.wire.decode_actuators_datagram` (the simulator's lean
+    :func:`~sitl_bridge.transport.hil_frames.decode_actuators_datagram` (the simulator's lean
     path) call it; each control through :func:`control_to_rotor`.
     """
     if not mode & MODE_FLAG_SAFETY_ARMED:

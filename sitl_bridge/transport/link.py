@@ -50,7 +50,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sitl_bridge.transport import wire
+from sitl_bridge.transport import hil_frames, wire
 from sitl_bridge.transport.addresses import DEFAULT_HOST, LinkError, check_udp_port_free, is_loopback, parse_url
 from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.tlog_writer import TlogWriter
@@ -361,7 +361,7 @@ class Link:
         or after the socket's receive timeout (SO_RCVTIMEO, set only when ``timeout_s``
         changes; the kernel rounds it up to its clock tick), no ``select``, no read ending in
         EAGAIN. A datagram from the paired peer (any, if the link does not pair) that
-        ``decode`` accepts (``wire.decode_state_datagram``, ``wire.decode_actuators_datagram``:
+        ``decode`` accepts (``hil_frames.decode_state_datagram``, ``hil_frames.decode_actuators_datagram``:
         not None) counts ``n_messages`` good messages and its decoding is returned. Any
         other datagram goes through the same checks as in :meth:`poll` (pairing, CRC,
         targets, counting what is dropped); its good messages are appended to
@@ -480,7 +480,7 @@ class Link:
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
             mav.have_prefix_error = False
         if self.fast_hil:
-            fast = wire.parse_datagram(data)
+            fast = hil_frames.parse_datagram(data)
             if fast is not None:  # only valid lockstep frames: no pymavlink needed
                 stats.rx_messages += len(fast)
                 if self._tlog is not None:

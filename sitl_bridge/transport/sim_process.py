@@ -49,7 +49,7 @@ from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.results import Recorder
 from sitl_bridge.stages import SimulatorStage
-from sitl_bridge.transport import codec, wire
+from sitl_bridge.transport import codec, hil_frames, wire
 from sitl_bridge.transport.link import Link, LinkStats
 from sitl_bridge.transport.reports import SimReport
 from sitl_bridge.transport.stop import StopRequest
@@ -242,7 +242,7 @@ def _fly(
     pacer = Pacer(wall0, dt_s, opts.speed) if opts.realtime else None
     lockstep = opts.lockstep
     sysid, compid = link.source_system, link.source_component
-    pack_state = wire.pack_state
+    pack_state = hil_frames.pack_state
     record_sim, torque, diverged = recorder.record_sim, stage.torque, stage.diverged
     # SimulatorStage.advance written out below (this runs every step): the disturbance
     # torque set when it changes, then the FDM's advance (QuadrotorFDM.advance).
@@ -300,7 +300,7 @@ def receive_lockstep(
     (the flight pauses); :class:`LockstepStallError` after ``opts.stall_limit_s``. Returns
     None only when ``stop`` is set. Answers to other steps are counted as stale.
     """
-    recv_hil, decode_actuators = link.recv_hil, wire.decode_actuators_datagram
+    recv_hil, decode_actuators = link.recv_hil, hil_frames.decode_actuators_datagram
     resend_s = opts.resend_timeout_s
     sent_at = time.perf_counter()
     resend_at = sent_at + resend_s

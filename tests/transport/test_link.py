@@ -85,32 +85,32 @@ def test_poll_without_peer_never_raises() -> None:
 
 def test_recv_hil_lean_path_pairing_backlog_and_timeout() -> None:
     from sitl_bridge.core.types import VehicleState
-    from sitl_bridge.transport import codec, wire
+    from sitl_bridge.transport import codec, hil_frames, wire
 
     port = free_udp_port()
     with Link(f"udpin:127.0.0.1:{port}", 1, 51, pair=True) as sim, Link(f"udpout:127.0.0.1:{port}", 1, 1) as ap:
         stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         stranger.bind(("127.0.0.1", 0))
-        act = wire.pack_actuators(1000, (0.5 * codec.ROTOR_MAX_RAD_S,) * 4, True, 0, 1, 1)
+        act = hil_frames.pack_actuators(1000, (0.5 * codec.ROTOR_MAX_RAD_S,) * 4, True, 0, 1, 1)
         t0 = time.monotonic()
-        assert sim.recv_hil(0.02, wire.decode_actuators_datagram, 1) is None  # nothing: the timeout
+        assert sim.recv_hil(0.02, hil_frames.decode_actuators_datagram, 1) is None  # nothing: the timeout
         assert 0.015 <= time.monotonic() - t0 < 1.0
         ap.send_packed(act)  # before pairing: not accepted, counted
-        assert sim.recv_hil(1.0, wire.decode_actuators_datagram, 1) is None and sim.stats.foreign == 1
+        assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) is None and sim.stats.foreign == 1
         ap.send(wire.heartbeat(2, 8, 0, 0, 4))  # the hello pairs, and goes to the backlog
-        assert sim.recv_hil(1.0, wire.decode_actuators_datagram, 1) is None
+        assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) is None
         assert [m.get_type() for m in sim.take_backlog()] == ["HEARTBEAT"] and sim.backlog == []
         assert sim.peer == ap.local_address()
         stranger.sendto(act, ("127.0.0.1", port))  # someone else: dropped, counted
         ap.send_packed(act)
-        assert sim.recv_hil(1.0, wire.decode_actuators_datagram, 1) is None and sim.stats.foreign == 2
+        assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) is None and sim.stats.foreign == 2
         rx_before = sim.stats.rx_messages
-        assert sim.recv_hil(1.0, wire.decode_actuators_datagram, 1) == (1000, (0.5 * codec.ROTOR_MAX_RAD_S,) * 4)
+        assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) == (1000, (0.5 * codec.ROTOR_MAX_RAD_S,) * 4)
         assert sim.stats.rx_messages == rx_before + 1
         ap.send_bytes(act[:-1] + bytes([act[-1] ^ 1]))  # bad CRC: the general parser counts it
-        assert sim.recv_hil(1.0, wire.decode_actuators_datagram, 1) is None and sim.backlog == []
+        assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) is None and sim.backlog == []
         assert sim.stats.bad_data == 1
-        sim.send_packed(wire.pack_state(VehicleState(*([0.0] * 7), 1.0, *([0.0] * 17)), 0, 1, 51), 2)
-        values = ap.recv_hil(1.0, wire.decode_state_datagram, 2)
+        sim.send_packed(hil_frames.pack_state(VehicleState(*([0.0] * 7), 1.0, *([0.0] * 17)), 0, 1, 51), 2)
+        values = ap.recv_hil(1.0, hil_frames.decode_state_datagram, 2)
         assert values is not None and values[0] == 0 and values[1].qw == 1.0 and ap.stats.rx_messages == 2
         stranger.close()

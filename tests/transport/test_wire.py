@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.core.frames import euler_to_quat
 from sitl_bridge.core.types import VehicleState
-from sitl_bridge.transport import codec, wire
+from sitl_bridge.transport import codec, hil_frames, wire
 
 
 def _state(r: random.Random) -> VehicleState:
@@ -34,7 +34,7 @@ def test_pack_state_is_byte_for_byte_pymavlink() -> None:
         ref = hsq.pack(mav)
         mav.seq = (seq + 1) % 256
         ref += sensor.pack(mav)
-        assert wire.pack_state(s, seq, 1, 51) == ref
+        assert hil_frames.pack_state(s, seq, 1, 51) == ref
 
 
 @pytest.mark.parametrize("armed", [True, False])
@@ -46,7 +46,7 @@ def test_pack_actuators_is_byte_for_byte_pymavlink(armed: bool) -> None:
         t_us = r.randrange(0, 2**40)
         mav.seq = k % 256
         ref = wire.encode_actuators(t_us, motors, armed).pack(mav)
-        assert wire.pack_actuators(t_us, motors, armed, k % 256, 7, 1) == ref
+        assert hil_frames.pack_actuators(t_us, motors, armed, k % 256, 7, 1) == ref
 
 
 def _same_fields(fast, ref) -> None:
@@ -65,8 +65,9 @@ def test_parse_gives_pymavlink_fields() -> None:
     r = random.Random(5)
     rx = mavlink.MAVLink(None)
     for k in range(200):
-        data = wire.pack_state(_state(r), k % 256, 1, 51) + wire.pack_actuators(k, (r.uniform(0, 800),) * 4, True, 9, 1, 1)
-        fast = wire.parse_datagram(data)
+        data = hil_frames.pack_state(_state(r), k % 256, 1, 51)
+        data += hil_frames.pack_actuators(k, (r.uniform(0, 800),) * 4, True, 9, 1, 1)
+        fast = hil_frames.parse_datagram(data)
         ref = rx.parse_buffer(data)
         assert fast is not None and len(fast) == len(ref) == 3
         for a, b in zip(fast, ref):
@@ -79,10 +80,10 @@ def test_parse_gives_pymavlink_fields() -> None:
 
 
 def test_anything_else_falls_back_to_pymavlink() -> None:
-    good = wire.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
+    good = hil_frames.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
     hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
     bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
     for data in (hb, good + hb, bad_crc, good[:-3], b"garbage!" * 3, b"", bytes([0xFE]) + good[1:]):
-        assert wire.parse_datagram(data) is None or data == b""
-    assert wire.parse_datagram(b"") == []
-    assert [m.get_type() for m in wire.parse_datagram(good + good)] == ["HIL_ACTUATOR_CONTROLS"] * 2
+        assert hil_frames.parse_datagram(data) is None or data == b""
+    assert hil_frames.parse_datagram(b"") == []
+    assert [m.get_type() for m in hil_frames.parse_datagram(good + good)] == ["HIL_ACTUATOR_CONTROLS"] * 2

@@ -1,6 +1,6 @@
 """The live lean decoders against pymavlink's own parsing, on good and on hostile datagrams.
 
-``wire.decode_state_datagram`` (the autopilot) and ``wire.decode_actuators_datagram`` (the
+``hil_frames.decode_state_datagram`` (the autopilot) and ``hil_frames.decode_actuators_datagram`` (the
 simulator) run every lockstep step. Whatever they accept must decode bit for bit as
 pymavlink's parser followed by ``codec.decode_state`` / ``codec.decode_actuators`` (the
 general path) decodes the same bytes; what they refuse (None) goes to that general path,
@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_bridge.core.frames import euler_to_quat, quat_to_euler
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.sim.sensors import HOME, Home
-from sitl_bridge.transport import codec, wire
+from sitl_bridge.transport import codec, hil_frames, wire
 
 F32 = st.one_of(
     st.floats(width=32, allow_nan=True, allow_infinity=True),
@@ -43,6 +43,12 @@ def _state(r: random.Random) -> VehicleState:
         0.0, 0.0, 0.0, r.uniform(-3, 3), r.uniform(-3, 3), r.uniform(-3, 3),
         r.uniform(-20, 20), r.uniform(-20, 20), r.uniform(-30, 5), 0.0, 0.0, 0.0, 0.0, r.uniform(0, 100),
     )  # fmt: skip
+
+
+def _frames(hsq: list, sensor: list) -> bytes:
+    """A state datagram framed from any flat field values (good CRCs)."""
+    first = hil_frames.frame(hil_frames.HIL_STATE_QUATERNION, hsq, 0, 1, 51)
+    return first + hil_frames.frame(hil_frames.HIL_SENSOR, sensor, 1, 1, 51)
 
 
 def _parsed(data: bytes, types: list[str]) -> list | None:
@@ -76,7 +82,7 @@ def _reference_actuators(data: bytes) -> tuple | None:
 
 
 def _check_state(data: bytes, home: Home = HOME) -> tuple | None:
-    got, ref = wire.decode_state_datagram(data, home), _reference_state(data, home)
+    got, ref = hil_frames.decode_state_datagram(data, home), _reference_state(data, home)
     if ref is None or ref[1] is None:
         assert got == ref
     else:
@@ -90,7 +96,7 @@ def _check_state(data: bytes, home: Home = HOME) -> tuple | None:
 
 
 def _check_actuators(data: bytes) -> tuple | None:
-    got, ref = wire.decode_actuators_datagram(data), _reference_actuators(data)
+    got, ref = hil_frames.decode_actuators_datagram(data), _reference_actuators(data)
     assert (got is None) == (ref is None)
     if got is not None:
         assert got[0] == ref[0] and _bits(got[1]) == _bits(ref[1])
@@ -108,7 +114,7 @@ def test_decode_state_datagram_is_pymavlinks_decoding(home: Home) -> None:
             s = s._replace(vn_m_s=1e4, ve_m_s=-1e4, vd_m_s=math.nan, az_m_s2=0.0, ax_m_s2=1e6)
         if k % 40 == 1:  # not valid: no quaternion, or a non-finite rate
             s = s._replace(qw=0.0, qx=0.0, qy=0.0, qz=0.0) if k % 80 == 1 else s._replace(q_rad_s=math.inf)
-        got = _check_state(wire.pack_state(s, k % 256, 1, 51, home), home)
+        got = _check_state(hil_frames.pack_state(s, k % 256, 1, 51, home), home)
         assert got is not None and got[0] == round(s.t_s * 1e6)  # every datagram the simulator sends is taken
         invalid += got[1] is None
         if got[1] is not None:  # the attitude survives the float32 wire to about 1e-7 rad
@@ -128,7 +134,7 @@ def test_decode_state_datagram_reads_short_payloads() -> None:
             hsq[i] = 0
         for i in range(4 - sensor_tail, len(sensor)):
             sensor[i] = 0
-        data = wire.frame(wire.HIL_STATE_QUATERNION, hsq, 0, 1, 51) + wire.frame(wire.HIL_SENSOR, sensor, 1, 1, 51)
+        data = _frames(hsq, sensor)
         if sensor_tail >= 3 or hsq_tail >= 6:
             assert data[1] < 54 or data[data[1] + 13] < 20  # the cut reaches into what is read
         got = _check_state(data)
@@ -137,10 +143,10 @@ def test_decode_state_datagram_reads_short_payloads() -> None:
 
 def test_decode_state_datagram_refuses_anything_else() -> None:
     s = _state(random.Random(12))
-    good = wire.pack_state(s, 0, 1, 51)
+    good = hil_frames.pack_state(s, 0, 1, 51)
     hsq_len = good[1] + 12
-    other = wire.pack_state(s._replace(t_s=s.t_s + 0.001), 2, 1, 51)
-    act = wire.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
+    other = hil_frames.pack_state(s._replace(t_s=s.t_s + 0.001), 2, 1, 51)
+    act = hil_frames.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
     hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
     signed = mavlink.MAVLink(None, 1, 51)
     signed.signing.secret_key, signed.signing.sign_outgoing = b"k" * 32, True
@@ -162,7 +168,7 @@ def test_decode_state_datagram_refuses_anything_else() -> None:
         b"",
         b"\xfd" * 40,
     ):
-        assert wire.decode_state_datagram(data) is None
+        assert hil_frames.decode_state_datagram(data) is None
         _check_state(data)
 
 
@@ -182,7 +188,7 @@ def test_hostile_state_fields_decode_as_pymavlink_or_are_refused(q, rates, ints,
     # quaternions, extreme integers; both paths take or refuse the same and decode the same.
     hsq = [t_us, *q, *rates, *ints, 0, 0, 0, 0, 0]
     sensor = [t_us, *acc, *rates, 0.0, 0.0, 0.0, 1000.0, 0.0, 0.0, 15.0, 0x1FFF, 0]
-    data = wire.frame(wire.HIL_STATE_QUATERNION, hsq, 0, 1, 51) + wire.frame(wire.HIL_SENSOR, sensor, 1, 1, 51)
+    data = _frames(hsq, sensor)
     got = _check_state(data)
     assert got is not None and got[0] == t_us
     n2 = sum(float(v) ** 2 for v in q)
@@ -211,7 +217,7 @@ def _mutated(data: bytes, draw) -> bytes:
 @HYPOTHESIS
 def test_hostile_state_bytes_never_raise_and_agree_with_pymavlink(data) -> None:
     s = _state(random.Random(data.draw(st.integers(0, 50))))
-    _check_state(_mutated(wire.pack_state(s, 3, 1, 51), data.draw))
+    _check_state(_mutated(hil_frames.pack_state(s, 3, 1, 51), data.draw))
 
 
 @pytest.mark.parametrize("armed", [True, False])
@@ -220,7 +226,7 @@ def test_decode_actuators_datagram_is_pymavlinks_decoding(armed: bool) -> None:
     for k in range(300):
         motors = tuple(r.choice([0.0, 800.0, 1e9, -5.0, -0.0, r.uniform(0, 900), math.nan, math.inf]) for _ in range(4))
         t_us = r.randrange(0, 2**40)
-        got = _check_actuators(wire.pack_actuators(t_us, motors, armed, k % 256, 1, 1, lockstep=k % 2 == 0))
+        got = _check_actuators(hil_frames.pack_actuators(t_us, motors, armed, k % 256, 1, 1, lockstep=k % 2 == 0))
         assert got is not None and got[0] == t_us
         if armed:  # the rotor clamp: 0..ROTOR_MAX, NaN -> 0, within float32 of the command
             for w, c in zip(got[1], motors):
@@ -229,22 +235,22 @@ def test_decode_actuators_datagram_is_pymavlinks_decoding(armed: bool) -> None:
         else:
             assert got[1] == (0.0, 0.0, 0.0, 0.0)
     # payload cut inside the controls (trailing zeros): zero-filled
-    short = wire.frame(wire.HIL_ACTUATOR_CONTROLS, [7, 0, 0.5, 0.0, 0.0, 0.0] + [0.0] * 12 + [0], 0, 1, 1)
+    short = hil_frames.frame(hil_frames.HIL_ACTUATOR_CONTROLS, [7, 0, 0.5, 0.0, 0.0, 0.0] + [0.0] * 12 + [0], 0, 1, 1)
     assert short[1] < 28
     assert _check_actuators(short) == (7, (0.0, 0.0, 0.0, 0.0))
-    armed_short = wire.frame(wire.HIL_ACTUATOR_CONTROLS, [7, 0, 0.5, 0.25, 0.0, 0.0] + [0.0] * 12 + [128], 0, 1, 1)
+    armed_short = hil_frames.frame(hil_frames.HIL_ACTUATOR_CONTROLS, [7, 0, 0.5, 0.25, 0.0, 0.0] + [0.0] * 12 + [128], 0, 1, 1)
     assert _check_actuators(armed_short) == (7, (400.0, 200.0, 0.0, 0.0))
 
 
 def test_decode_actuators_datagram_refuses_anything_else() -> None:
-    act = wire.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
-    good = wire.pack_state(_state(random.Random(14)), 0, 1, 51)
+    act = hil_frames.pack_actuators(1, (400.0,) * 4, True, 0, 1, 1)
+    good = hil_frames.pack_state(_state(random.Random(14)), 0, 1, 51)
     hb = mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
     signed = mavlink.MAVLink(None, 1, 1)
     signed.signing.secret_key, signed.signing.sign_outgoing = b"k" * 32, True
     for data in (act + act, act[:-1], act[:-1] + bytes([act[-1] ^ 1]), bytes([act[0], act[1], 1]) + act[3:], good, hb, b"",
                  act[:5], b"\xfd" * 40, wire.encode_actuators(1, (400.0,) * 4, True).pack(signed)):  # fmt: skip
-        assert wire.decode_actuators_datagram(data) is None
+        assert hil_frames.decode_actuators_datagram(data) is None
         _check_actuators(data)
 
 
@@ -252,7 +258,7 @@ def test_decode_actuators_datagram_refuses_anything_else() -> None:
        t_us=st.integers(0, 2**64 - 1))  # fmt: skip
 @HYPOTHESIS
 def test_hostile_actuator_fields_decode_as_pymavlink(controls, mode, flags, t_us) -> None:
-    got = _check_actuators(wire.frame(wire.HIL_ACTUATOR_CONTROLS, [t_us, flags, *controls, mode], 0, 1, 1))
+    got = _check_actuators(hil_frames.frame(hil_frames.HIL_ACTUATOR_CONTROLS, [t_us, flags, *controls, mode], 0, 1, 1))
     assert got is not None and got[0] == t_us
     if not mode & codec.MODE_FLAG_SAFETY_ARMED:
         assert got[1] == (0.0, 0.0, 0.0, 0.0)
@@ -261,5 +267,5 @@ def test_hostile_actuator_fields_decode_as_pymavlink(controls, mode, flags, t_us
 @given(data=st.data())
 @HYPOTHESIS
 def test_hostile_actuator_bytes_never_raise_and_agree_with_pymavlink(data) -> None:
-    act = wire.pack_actuators(data.draw(st.integers(0, 2**40)), (400.0, 0.0, 800.0, 123.0), True, 0, 1, 1)
+    act = hil_frames.pack_actuators(data.draw(st.integers(0, 2**40)), (400.0, 0.0, 800.0, 123.0), True, 0, 1, 1)
     _check_actuators(_mutated(act, data.draw))
