@@ -66,8 +66,9 @@ class VehicleState(NamedTuple):
 
 
 #: VehicleState's field names in their tuple order. A hot path that builds a VehicleState
-#: with ``tuple.__new__`` (25 keyword arguments cost about 4 us a state, ``tuple.__new__``
-#: 0.2 us) writes the names of the order it relies on next to it and checks them with
+#: with ``tuple.__new__`` (25 keyword arguments cost about 15,700 CPU instructions a state
+#: more, 1.5-2 us, measured with callgrind) writes the names of the order it relies on next
+#: to it and checks them with
 #: :func:`check_state_layout` at import: a field added, removed or moved here then fails
 #: there at once instead of shifting every value after it.
 STATE_LAYOUT: tuple[str, ...] = VehicleState._fields
