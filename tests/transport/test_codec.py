@@ -118,3 +118,15 @@ def test_mode_flag_constants_match_pymavlink() -> None:
     assert codec.MODE_FLAG_HIL_ENABLED == mavlink.MAV_MODE_FLAG_HIL_ENABLED
     assert codec.MODE_FLAG_CUSTOM_MODE_ENABLED == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert codec.MODE_FLAG_STABILIZE_ENABLED == mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+
+
+def test_the_decoders_state_layout_is_checked_by_name() -> None:
+    from sitl_bridge.core.types import STATE_LAYOUT, VehicleState, check_state_layout
+
+    assert STATE_LAYOUT == VehicleState._fields and len(STATE_LAYOUT) == 25
+    check_state_layout(tuple(STATE_LAYOUT), "codec")
+    moved = (STATE_LAYOUT[1], STATE_LAYOUT[0], *STATE_LAYOUT[2:])
+    with pytest.raises(ImportError, match="codec: written for the VehicleState fields"):
+        check_state_layout(moved, "codec")
+    with pytest.raises(ImportError):
+        check_state_layout((*STATE_LAYOUT, "extra_m"), "codec")
