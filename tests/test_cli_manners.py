@@ -71,7 +71,7 @@ def test_train_config_paths_are_relative_to_the_file(tmp_path) -> None:
     config = REPO / "scenarios" / "training" / "campaign-extended.toml"
     code = (
         "import sys; from pathlib import Path\n"
-        "from sitl_bridge.rl.train import load_train_config\n"
+        "from sitl_bridge.rl.train_config import load_train_config\n"
         "from sitl_bridge.rl.env import QuadAttitudeEnv\n"
         f"cfg = load_train_config({str(config)!r})\n"
         "p = Path(cfg.env.campaign); assert p.is_absolute() and p.is_file(), p\n"

@@ -26,18 +26,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "sitl_bridge"
 
 # Known cycles, as the sorted tuple of the modules in one strongly connected component.
 # Owned by the control-step half of issue 16 (the integrator empties this list):
-ALLOWED_CYCLES: set[tuple[str, ...]] = {
-    # launch.fly spawns the processes; sim_process, autopilot_process, pilot and faults import
-    # launch back for StopFlag (class attributes) and install_stop_handlers: the stop state
-    # should be an object passed in (issue 16, launch.py StopFlag).
-    (
-        "sitl_bridge.transport.autopilot_process",
-        "sitl_bridge.transport.faults",
-        "sitl_bridge.transport.launch",
-        "sitl_bridge.transport.pilot",
-        "sitl_bridge.transport.sim_process",
-    ),
-}
+ALLOWED_CYCLES: set[tuple[str, ...]] = set()
 
 # Known cycles between packages (and the package's top-level modules), as above.
 # Owned by the control-step half of issue 16 (the integrator empties this list):

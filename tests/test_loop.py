@@ -26,6 +26,11 @@ def test_every_shipped_scenario_runs_without_diverging(name):
         r = run_inprocess(sc, make_controller(sc, ctrl))
         assert not r.diverged, (ctrl, r.reason)
         assert len(r.trace["t_s"]) == sc.n_control_steps
+        if sc.realism.active:
+            # the paper's gains do not fly the realistic vehicle level (README, Realism: they
+            # oscillate at the motor limits and the asymmetric rotor lag makes it climb);
+            # tests/test_realism.py holds what it does
+            continue
         # attitude scenarios fly level at altitude: height held within 0.5 m
         assert np.max(np.abs(r.trace["alt_m"] - sc.sim.initial_altitude_m)) < 0.5
         for i in sc.commanded_axes:

@@ -37,7 +37,7 @@ from sitl_bridge.fileio import save_figure
 from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.export import Window, write_scenario
 from sitl_bridge.flights.model import FlightLog
-from sitl_bridge.flights.tracking import TrackingResult, recorded_tracking
+from sitl_bridge.flights.tracking import NOISE_FLOOR_DEG, NOISE_RATIO, TrackingResult, at_noise_level, recorded_tracking
 from sitl_bridge.loop import run_inprocess
 from sitl_bridge.results import RunResult
 
@@ -45,10 +45,6 @@ log = logging.getLogger(__name__)
 
 #: Largest lag searched by the cross-correlation, s.
 MAX_LAG_S = 0.5
-#: A signal whose std is under this is at noise level whatever its smoothness, deg.
-NOISE_FLOOR_DEG = 0.05
-#: A signal whose std is under this many times its sample-to-sample noise is at noise level.
-NOISE_RATIO = 2.0
 
 
 @dataclass(frozen=True)
@@ -88,22 +84,6 @@ class AxisComparison:
     lag_resolution_s: float = math.nan
     logged_std_deg: float = math.nan
     noise_level: bool = False
-
-
-def at_noise_level(x_deg: np.ndarray) -> bool:
-    """True when a sampled angle (deg) is indistinguishable from noise.
-
-    Its std is under ``NOISE_FLOOR_DEG``, or under ``NOISE_RATIO`` times the white-noise
-    level estimated from sample-to-sample differences (std(diff) / sqrt(2)): a signal that
-    changes as much between two samples as over the whole window.
-    """
-    x = np.asarray(x_deg, dtype=float)
-    x = x[np.isfinite(x)]
-    if x.size < 4:
-        return True
-    sd = float(np.std(x))
-    noise = float(np.std(np.diff(x))) / math.sqrt(2.0)
-    return sd < NOISE_FLOOR_DEG or sd < NOISE_RATIO * noise
 
 
 @dataclass

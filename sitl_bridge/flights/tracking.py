@@ -20,6 +20,28 @@ from sitl_bridge.flights.errors import FlightLogError
 from sitl_bridge.flights.model import S_RATES, S_RATES_SP, FlightLog
 from sitl_bridge.flights.segments import Segment
 
+#: A signal whose std is under this is at noise level whatever its smoothness, deg.
+NOISE_FLOOR_DEG = 0.05
+#: A signal whose std is under this many times its sample-to-sample noise is at noise level.
+NOISE_RATIO = 2.0
+
+
+def at_noise_level(x_deg: np.ndarray) -> bool:
+    """True when a sampled angle (deg) is indistinguishable from noise.
+
+    Its std is under ``NOISE_FLOOR_DEG``, or under ``NOISE_RATIO`` times the white-noise
+    level estimated from sample-to-sample differences (std(diff) / sqrt(2)): a signal that
+    changes as much between two samples as over the whole window.
+    """
+    x = np.asarray(x_deg, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < 4:
+        return True
+    sd = float(np.std(x))
+    noise = float(np.std(np.diff(x))) / math.sqrt(2.0)
+    return sd < NOISE_FLOOR_DEG or sd < NOISE_RATIO * noise
+
+
 log = logging.getLogger(__name__)
 
 AXES = ("roll", "pitch", "yaw")

@@ -44,7 +44,7 @@ def split_for_validation(start_s: float, end_s: float) -> tuple[tuple[float, flo
 
 
 def _stretch(flight: FlightLog, axis: str, window: tuple[float, float], mixer: MixerSpec):
-    from sitl_bridge.flights.identify import AXES
+    from sitl_bridge.core.types import AXES
     from sitl_bridge.flights.model import median_rate_hz
     from sitl_bridge.flights.output_error import make_stretch
 
@@ -69,7 +69,7 @@ def validate_axis(flight: FlightLog, axis: str, r, mixer: MixerSpec, window: tup
     """Validation figures of one identified axis (see the module docstring)."""
     from sitl_bridge.flights import closed_loop as cl
     from sitl_bridge.flights.output_error import prediction_rms
-    from sitl_bridge.flights.replay import at_noise_level
+    from sitl_bridge.flights.tracking import at_noise_level
 
     out: dict = {"window_s": list(window), "held_out": held_out,
                  "note": "" if held_out else "in-sample: the flight is too short to hold a part out"}  # fmt: skip
