@@ -1,5 +1,5 @@
 # Two commands do everything on a fresh machine:
-#   make run    create .venv if missing, install, fly the default scenario with the shipped policy
+#   make run    create .venv if missing, install, fly the default scenario (paper-step) with the shipped policy
 #   make test   create .venv if missing, install, run the test suite
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/sitl-bridge run
+	$(BIN)/sitl-bridge run paper-step --controller ddpg-adrc
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -69,17 +69,26 @@ def make_controller(
 
 
 def best_controller_name(scenario: Scenario, policy: str | None = None) -> str:
-    """The controller ``name=None`` stands for.
+    """The controller ``name=None`` stands for (:func:`controller_reason` says why)."""
+    return _choice(scenario, policy)[0]
 
-    ``ddpg-adrc`` when a policy is given, or when the scenario asks for the plain ADRC and
-    the shipped policy is there; else the scenario's own controller.
-    """
-    name = scenario.controller.name
+
+def controller_reason(scenario: Scenario, name: str | None, policy: str | None) -> str:
+    """Why the controller a command flies is the one it flies, in a few words."""
+    if name is not None:
+        return "--controller"
+    return _choice(scenario, policy)[1]
+
+
+def _choice(scenario: Scenario, policy: str | None) -> tuple[str, str]:
+    # a given policy, then the scenario's own [controller] name, then the best available
     if policy is not None:
-        return "ddpg-adrc"
-    if name == "adrc" and default_policy_dir().is_dir():
-        return "ddpg-adrc"
-    return name
+        return "ddpg-adrc", "--policy given"
+    if scenario.controller.named:
+        return scenario.controller.name, "the scenario's [controller] (--controller picks another)"
+    if default_policy_dir().is_dir():
+        return "ddpg-adrc", "the scenario names no controller: the shipped policy"
+    return scenario.controller.name, "the scenario names no controller and no policy is shipped"
 
 
 def resolve_controller(scenario: Scenario, name: str | None, policy: str | None) -> AttitudeController:

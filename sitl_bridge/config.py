@@ -338,6 +338,7 @@ def _load_sweep(cs: Table, axis: int) -> SweepCommand:
 def _load_controller(cc: Table, ctrl_dt_s: float) -> ControllerConfig:
     """``[controller]``: the controller's name and gains (rad/s, (rad/s^2)/N), MPC weights."""
     controller = ControllerConfig(
+        named="name" in cc,
         name=cc.get("name", str, "adrc", lambda v: v in CONTROLLERS, f"must be one of {', '.join(CONTROLLERS)}"),
         wc=cc.get("wc", float, PAPER_WC_RAD_S, lambda v: 0.5 <= v <= 200, "must be in 0.5..200 rad/s"),
         b=cc.get("b", float, PAPER_B, lambda v: 0.1 <= v <= 1000, "must be in 0.1..1000"),

@@ -100,7 +100,9 @@ class ControllerConfig:
     ``b`` and ``b_yaw`` are the model gains of ``adrc`` and ``mpc`` alike. The ``mpc_*``
     keys set :class:`~sitl_bridge.core.controller.MpcGains`: horizon (moves), prediction
     step (s, None = control step), weights q_angle (1/(rad^2 s)), q_rate (1/((rad/s)^2 s)),
-    r (on (u/u_max)^2, 1/s), and whether to track the TD output.
+    r (on (u/u_max)^2, 1/s), and whether to track the TD output. ``named``: the file's
+    ``[controller]`` table gives ``name`` (then that controller flies unless a command line
+    says otherwise; "best available" is only for a scenario that names none).
     """
 
     name: str = "adrc"
@@ -116,6 +118,7 @@ class ControllerConfig:
     mpc_q_rate: float = DEFAULT_Q_RATE
     mpc_r: float = DEFAULT_R
     mpc_td: bool = False
+    named: bool = False
 
 
 @dataclass(frozen=True)

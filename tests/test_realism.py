@@ -186,3 +186,17 @@ def test_the_mavlink_processes_refuse_a_scenario_with_realism_in_one_line(tmp_pa
                  ["run", "realistic-step", "--transport", "mavlink", "--out", str(tmp_path / "b")]):  # fmt: skip
         assert main(argv) == 2
         assert not (tmp_path / "a" / "summary.json").exists()
+
+
+def test_the_scenarios_own_controller_flies_unless_the_command_line_says_otherwise(tmp_path: Path) -> None:
+    """Issue 18 item 4: slow-rotors names adrc, so adrc flies; a scenario naming none gets the best available."""
+    from sitl_bridge.builders import controller_reason, resolve_controller
+
+    sc = load_scenario(ROOT / "scenarios" / "slow-rotors.toml")
+    assert sc.controller.named
+    assert resolve_controller(sc, None, None).name == "adrc"
+    assert "scenario's [controller]" in controller_reason(sc, None, None)
+    assert resolve_controller(sc, "pid", None).name == "pid" and controller_reason(sc, "pid", None) == "--controller"
+    unnamed = scenario_from_dict({k: v for k, v in BASE.items() if k != "controller"}, "t.toml")
+    assert not unnamed.controller.named
+    assert resolve_controller(unnamed, None, None).name == "ddpg-adrc"  # the shipped policy

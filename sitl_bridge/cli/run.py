@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from sitl_bridge.builders import resolve_controller
+from sitl_bridge.builders import controller_reason, resolve_controller
 from sitl_bridge.cli import options
 from sitl_bridge.config import load_scenario
 from sitl_bridge.loop import run_inprocess
@@ -27,6 +27,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         result = run_inprocess(scenario, controller)
     summary = write_run(result, out, every=every)
+    print(f"controller {controller.name}: {controller_reason(scenario, args.controller, args.policy)}")
     print(metrics_table(summary))
     print(f"wrote {out}/summary.json, trace.csv, response.png, report.html")
     if result.diverged:
