@@ -242,11 +242,7 @@ def _fly(
     sysid, compid = link.source_system, link.source_component
     pack_state = hil_frames.pack_state
     record_sim, torque, diverged = recorder.record_sim, stage.torque, stage.diverged
-    # SimulatorStage.advance written out below (this runs every step): the disturbance
-    # torque set when it changes, then the FDM's advance (QuadrotorFDM.advance).
-    fdm = stage.fdm
-    n_sub, advance = stage.n_sub, fdm.advance
-    applied_torque = (0.0, 0.0, 0.0)  # what stage.reset() left
+    plant = stage.plant  # the plant's one step (sim.vehicle.plant_step): the torque, then the FDM
     for k in steps:
         if stop.requested:
             report.reason = "stopped by signal"
@@ -271,11 +267,7 @@ def _fly(
             report.reason = reason
             report.diverged = True
             break
-        if tq != applied_torque:
-            fdm.set_disturbance_torque(*tq)
-            applied_torque = tq
-        w1, w2, w3, w4 = motors
-        state = advance(w1, w2, w3, w4, n_sub)
+        state = plant(k, k * dt_s, motors)
         if pacer is not None:
             pacer.wait(k)
 
