@@ -323,10 +323,13 @@ def merge_flight(plan: FlightPlan, incarnations: int = 1, notes: list[str] | Non
     sim_report = _read_report(plan.sim_report, SimReport)
     faults = list(notes or [])
     if sim_report is None:
-        sim_report = SimReport(steps=len(sim_rows), reason="simulator died", diverged=True,
+        died = any(n.startswith("simulator died") for n in faults)
+        # a simulator that ended by itself but could not write its report (a full disk) did
+        # not die: its rows say how far it flew
+        sim_report = SimReport(steps=len(sim_rows), reason="simulator died" if died else "", diverged=died,
                                sim_s=len(sim_rows) * scenario.sim.control_dt_s)  # fmt: skip
-        if not any(n.startswith("simulator died") for n in faults):
-            faults.append("simulator left no report")
+        if not died:
+            faults.append("simulator left no report (it ended by itself; the report could not be written)")
     # The controllers' rows, only the columns the merge takes, a chunk at a time, into the
     # simulator's rows in place (a long flight's rows are never held twice); later
     # incarnations' rows win for a step recorded twice.

@@ -47,6 +47,7 @@ from pathlib import Path
 from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import VehicleState
+from sitl_bridge.fileio import write_text
 from sitl_bridge.results import Recorder
 from sitl_bridge.stages import SimulatorStage
 from sitl_bridge.transport import hil_frames, wire
@@ -129,11 +130,9 @@ class SimOptions:
 def save_report(path: str | Path, report: object) -> None:
     """Write a report (a dataclass with ``to_dict``) as JSON, atomically (never raises)."""
     p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
     try:
         doc = report.to_dict() if hasattr(report, "to_dict") else report
-        tmp.write_text(json.dumps(doc, default=str))
-        tmp.replace(p)
+        write_text(p, json.dumps(doc, default=str))  # a new file beside it, then renamed: no planted link followed
     except (OSError, TypeError, ValueError) as exc:
         log.error("cannot write %s: %s", p, exc)
 
