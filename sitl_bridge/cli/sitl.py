@@ -35,6 +35,17 @@ def _check_exposure(args: argparse.Namespace, urls: list[str]) -> None:
                     ", ".join(remote))  # fmt: skip
 
 
+def _instance(text: str) -> int:
+    """``--instance N``: an integer 0..253."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if not 0 <= value <= 253:
+        raise argparse.ArgumentTypeError(f"must be in 0..253 (system id 1 + N), got {text!r}")
+    return value
+
+
 def _check_listen(url: str, flag: str) -> None:
     scheme, host, port = parse_url(url)
     if scheme in ("udpin", "udp") and port != 0:
@@ -75,7 +86,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def cmd_controller(args: argparse.Namespace) -> int:
     """The autopilot process (runs until Ctrl-C / SIGTERM)."""
     scenario = load_scenario(args.scenario, options.overrides(args))
-    resolve_controller(scenario, args.controller, args.policy)  # bad input: one line, before the links open
+    ctrl = resolve_controller(scenario, args.controller, args.policy)  # bad input: one line, before the links open
+    _check_ctrl_type(args, ctrl.name)
     gcs_urls = list(args.gcs or [DEFAULT_GCS])
     _check_exposure(args, [args.sim, *gcs_urls])
     for url in gcs_urls:
@@ -97,6 +109,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         signing_key=key,
         allow_remote=args.allow_remote,
         params=_params(args),
+        sysid=_sysid(args),
     )
     install_stop_handlers()
     try:
@@ -124,16 +137,36 @@ def _params(args: argparse.Namespace) -> tuple[tuple[str, float], ...]:
     return tuple(out)
 
 
+def _check_ctrl_type(args: argparse.Namespace, controller: str) -> None:
+    """``--param CTRL_TYPE=N`` must name the controller that flies (it is chosen by ``--controller``)."""
+    from sitl_bridge.transport.params import CONTROLLER_IDS
+
+    for name, value in args.param or []:
+        if name == "CTRL_TYPE" and value != CONTROLLER_IDS.get(controller):
+            raise UsageError(f"--param CTRL_TYPE={value:g}: the controller is {controller} "
+                             f"(CTRL_TYPE {CONTROLLER_IDS.get(controller)}); choose it with --controller")  # fmt: skip
+
+
+def _sysid(args: argparse.Namespace) -> int:
+    """Our MAVLink system id: ``--param SYSID_THISMAV=N`` (checked by :func:`_params`), else 1 + ``--instance``."""
+    for name, value in args.param or []:
+        if name == "SYSID_THISMAV":
+            return int(value)
+    return 1 + getattr(args, "instance", 0)
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     """Simulator + autopilot (+ pilot) as separate processes."""
     realtime, speed = options.pace(args)
     if not args.pilot:
         realtime = True  # a person flies: wall-clock pacing (x --speed), as PX4 SITL does
     scenario = load_scenario(args.scenario, options.overrides(args))
-    resolve_controller(scenario, args.controller, args.policy)  # a bad controller or policy fails here, not in a child
+    ctrl = resolve_controller(scenario, args.controller, args.policy)  # a bad controller or policy fails here, not in a child
+    _check_ctrl_type(args, ctrl.name)
     out = Path(args.out) if args.out else default_out_dir(scenario, "", suffix="up")
     check_writable(out)
-    sim_url = f"udpin:127.0.0.1:{args.sim_port}"
+    sim_port = args.sim_port if args.sim_port is not None else DEFAULT_SIM_PORT + args.instance
+    sim_url = f"udpin:127.0.0.1:{sim_port}"
     _check_exposure(args, [args.gcs] if args.gcs else [])
     _check_listen(sim_url, "--sim-port")
     if args.gcs:
@@ -154,6 +187,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         signing_key=key,
         allow_remote=args.allow_remote,
         params=_params(args),
+        sysid=_sysid(args),
     )
     if result is None:
         print("up: the simulator left no record; nothing written but flight.tlog")
@@ -193,6 +227,7 @@ def register(subparsers) -> None:
                    help=f"ground-station link, repeatable (default {DEFAULT_GCS})")  # fmt: skip
     p.add_argument("--setpoints", choices=("gcs", "scenario"), default="gcs", help="setpoint source (default gcs)")
     options.add_param(p)
+    p.add_argument("--instance", type=_instance, default=0, help="vehicle instance N: system id 1 + N")
     p.add_argument("--tlog", default=None, help="telemetry log of the GCS links (default none)")
     p.add_argument("--disarmed", action="store_true", help="start disarmed")
     options.add_exposure(p)
@@ -213,8 +248,10 @@ def register(subparsers) -> None:
         "and flies until stopped (Ctrl-C) unless --duration is given",
     )
     options.add_out(p, "runs/<scenario>-up")
-    p.add_argument("--sim-port", type=options.udp_port, default=DEFAULT_SIM_PORT,
-                   help=f"simulator UDP port (default {DEFAULT_SIM_PORT})")  # fmt: skip
+    p.add_argument("--sim-port", type=options.udp_port, default=None,
+                   help=f"simulator UDP port (default {DEFAULT_SIM_PORT} + --instance)")  # fmt: skip
+    p.add_argument("--instance", type=_instance, default=0,
+                   help="vehicle instance N, as PX4's -i: system id 1 + N, simulator port 4560 + N (default 0)")  # fmt: skip
     options.add_controller(p)
     options.add_duration(p)
     options.add_exposure(p)

@@ -1068,7 +1068,8 @@ class Autopilot:
                 | mavlink.MAV_SYS_STATUS_SENSOR_GPS
                 | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
             )
-        return wire.sys_status(sensors, self.dropped_count(), received, health=health)
+        # No geofence here: not present, and no error either (health 1), else MAVProxy says "fence breach".
+        return wire.sys_status(sensors, self.dropped_count(), received, health=health | mavlink.MAV_SYS_STATUS_GEOFENCE)
 
     def autopilot_version(self) -> Any:
         """AUTOPILOT_VERSION (capabilities: MAVLink 2, C-cast param encoding, attitude and position targets, missions)."""

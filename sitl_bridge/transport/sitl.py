@@ -143,6 +143,7 @@ def up(
     allow_remote: bool = False,
     unbounded: bool | None = None,
     params: tuple[tuple[str, float], ...] = (),
+    sysid: int = 1,
 ) -> RunResult | None:
     """Start simulator, autopilot and (optionally) the pilot as separate processes; fly; write files.
 
@@ -152,7 +153,8 @@ def up(
     ``response.png``) are still written from what was flown; ``trace.csv`` and
     ``flight.tlog`` also grow as the flight goes (flushed every 0.25 s), so a ``kill -9``
     leaves them readable. A dead autopilot is restarted (the simulator waits for it in
-    lockstep); a dead simulator ends the flight with what it recorded.
+    lockstep); a dead simulator ends the flight with what it recorded. ``sysid`` is the
+    autopilot's MAVLink system id (``--instance``, ``SYSID_THISMAV``).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -182,6 +184,7 @@ def up(
         signing_key=signing_key,
         allow_remote=allow_remote,
         params=tuple(params),
+        sysid=sysid,
     )
     plan = FlightPlan(with_duration(scenario, duration_s), sim_opts, ctrl_opts, pilot_url=pilot_url, record_dir=out_dir,
                       transport="mavlink-up", spill=True, restart_controller=True)  # fmt: skip

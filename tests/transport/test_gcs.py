@@ -94,7 +94,8 @@ def test_ground_station_session(up_no_pilot) -> None:
     proc, port, out = up_no_pilot
     gcs = Gcs(port)
     hb = gcs.wait("HEARTBEAT", 30.0)
-    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert mavutil.mode_string_v10(hb) == "LOITER"  # before any setpoint: hold position
     assert hb.get_srcSystem() == 1 and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
     # Full parameter list with the right count and indices.
@@ -118,7 +119,7 @@ def test_ground_station_session(up_no_pilot) -> None:
     gcs.wait("ATTITUDE", 30.0)  # the simulator is flying
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED  # in the air
-    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500) == mavlink.MAV_RESULT_UNSUPPORTED
     assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mavlink.MAV_RESULT_ACCEPTED
     gcs.wait("AUTOPILOT_VERSION", 5)
     assert (
@@ -143,10 +144,10 @@ def test_ground_station_session(up_no_pilot) -> None:
         gcs.conn.port.sendto(b"\xfe\x09garbage-not-mavlink", addr)
     gcs.wait("SYS_STATUS", 5, lambda m: m.errors_comm >= 6)
 
-    # Setpoint loss -> failsafe: level, hold altitude, STATUSTEXT, mode in the heartbeat.
+    # Setpoint loss -> failsafe: hold position (LOITER), STATUSTEXT, mode and state in the heartbeat.
     gcs.fly_to(10.0)
     gcs.wait("STATUSTEXT", 5, lambda m: "failsafe" in m.text)
-    gcs.wait("HEARTBEAT", 5, lambda m: m.custom_mode == 2)
+    gcs.wait("HEARTBEAT", 5, lambda m: mavutil.mode_string_v10(m) == "LOITER" and m.system_status == mavlink.MAV_STATE_CRITICAL)
     gcs.wait("ATTITUDE", 10, lambda m: abs(math.degrees(m.pitch)) < 0.5)
 
     # Clean shutdown on SIGTERM writes the run's files.

@@ -105,7 +105,7 @@ def test_hostile_command_params_are_denied_and_counted(autopilot) -> None:
     n = 0
     for bad in HOSTILE:
         gcs.send(wire.command_long(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, bad))
-        if not math.isfinite(bad):  # (a disarm with a finite param2 on the ground is legitimate)
+        if math.isinf(bad):  # (a disarm with a finite or NaN = default param2 on the ground is legitimate)
             gcs.send(wire.command_long(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, bad))
         gcs.send(wire.command_long(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, bad, 20000))
         gcs.send(wire.command_long(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, bad))
