@@ -233,6 +233,7 @@ class Autopilot:
                 overrides[nw] = wc
         overrides["TD_WN"] = ctrl.spec.adrc.td_wn_rad_s
         self.params = ParamTable(overrides=overrides)
+        self._start_values = {name: overrides[name] for name in _READ_AT_START}
         self._scheduled_axes = tuple(getattr(ctrl.scheduler, "axes", ())) if ctrl.scheduler is not None else ()
         for name, (axis, which) in _AXIS_PARAMS.items():
             if which == 0 or ctrl.is_adrc:
@@ -440,8 +441,10 @@ class Autopilot:
             self._posctl_targets(s, dt)
         elif mode is modes.TAKEOFF:
             if abs(s.alt_m + self._target_pos[2]) < ALT_REACHED_M:
+                target = self._target_pos
                 self.statustext(mavlink.MAV_SEVERITY_INFO, f"takeoff done at {s.alt_m:.1f} m")
                 self._set_mode(modes.LOITER, s)
+                self._target_pos = target  # hold the takeoff point, as PX4
         elif mode is modes.LAND:
             self._land_targets(s)
         elif mode is modes.RTL:
@@ -643,7 +646,8 @@ class Autopilot:
                 ax.set_td_bandwidth(value)
             return True
         if name in _READ_AT_START:
-            return True if value == self.params.values.get(name) else f"{name} {_READ_AT_START[name]}"
+            # (The table holds the new value while the callbacks run: compare with the start value.)
+            return True if value == self._start_values[name] else f"{name} {_READ_AT_START[name]}"
         if name.startswith("SR_"):
             for msgid, pname in STREAM_PARAMS.items():
                 if pname == name:

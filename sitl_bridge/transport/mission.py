@@ -99,6 +99,8 @@ def decode_item(msg: Any, home: Home = HOME) -> tuple[MissionItem | None, int]:
     if not (math.isnan(z) or abs(z) < 1e5):
         return None, mavlink.MAV_MISSION_INVALID_PARAM7
     alt_m = z if frame in _RELATIVE_FRAMES else z - home.alt_m
+    if alt_m < 0.0 and cmd != NAV_LAND:
+        return None, mavlink.MAV_MISSION_INVALID_PARAM7  # below the ground (e.g. a home line at 0 m AMSL)
     if lat_deg == 0.0 and lon_deg == 0.0:
         north_m = east_m = math.nan  # "here" (takeoff, land)
     else:
