@@ -27,6 +27,7 @@ from sitl_bridge.config import Scenario
 from sitl_bridge.output import LiveTrace, write_run
 from sitl_bridge.results import RunResult
 from sitl_bridge.transport.addresses import free_udp_port, parse_url
+from sitl_bridge.transport.autopilot import IN_AIR_ALT_M
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, ControllerOptions
 from sitl_bridge.transport.launch import MAX_RESTARTS, FlightPlan, fly
 from sitl_bridge.transport.signing import SigningKey
@@ -185,6 +186,7 @@ def up(
         allow_remote=allow_remote,
         params=tuple(params),
         sysid=sysid,
+        armed=scenario.sim.initial_altitude_m > IN_AIR_ALT_M,  # a flight that starts on the ground starts disarmed
     )
     plan = FlightPlan(with_duration(scenario, duration_s), sim_opts, ctrl_opts, pilot_url=pilot_url, record_dir=out_dir,
                       transport="mavlink-up", spill=True, restart_controller=True)  # fmt: skip
