@@ -1,15 +1,25 @@
-"""MAVProxy (non-interactive) connects to a running ``up --no-pilot``, sees it and fetches params."""
+"""MAVProxy connects to a running ``up --no-pilot``: heartbeat, parameters, modes, missions (real processes).
+
+MAVProxy reads its commands from a pipe (its ordinary console), as a user types them.
+Its ``mode NAME`` command cannot set a PX4 mode with MAVProxy 1.8.75 / pymavlink 2.4.50: it
+hands pymavlink's ``set_mode_px4`` the already looked-up (base, main, sub) tuple and fails
+with "required argument is not a float" before anything is sent. ``long DO_SET_MODE 1 MAIN SUB``
+is the MAVProxy way that works (what ``mode`` would send).
+"""
 
 from __future__ import annotations
 
+import selectors
 import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from sitl_bridge.sim.sensors import ned_to_lat_lon_deg
 from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.params import default_specs
 
@@ -17,44 +27,88 @@ ROOT = Path(__file__).resolve().parents[2]
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 
 
+class Console:
+    """MAVProxy's console on pipes, its output lines time-stamped."""
+
+    def __init__(self, port: int, tmp_path: Path) -> None:
+        exe = str(MAVPROXY) if MAVPROXY.exists() else "mavproxy.py"
+        self.proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={tmp_path}"], cwd=tmp_path,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     bufsize=1)  # fmt: skip
+        self.sel = selectors.DefaultSelector()
+        assert self.proc.stdout is not None
+        self.sel.register(self.proc.stdout, selectors.EVENT_READ)
+        self.lines: list[tuple[float, str]] = []
+
+    def wait_for(self, text: str, timeout_s: float) -> float:
+        """Read lines until one contains ``text``; returns its time (monotonic)."""
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if self.sel.select(0.1):
+                ln = self.proc.stdout.readline()
+                if not ln:
+                    break
+                self.lines.append((time.monotonic(), ln.rstrip()))
+                if text in ln:
+                    return self.lines[-1][0]
+        raise AssertionError(f"MAVProxy did not print {text!r} within {timeout_s} s:\n" + "\n".join(ln for _, ln in self.lines))
+
+    def do(self, command: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
 @pytest.mark.skipif(not MAVPROXY.exists() and shutil.which("mavproxy.py") is None, reason="MAVProxy not installed")
-def test_mavproxy_fetches_params_and_sees_heartbeat(tmp_path) -> None:
+def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
     gcs_port, sim_port = free_udp_port(), free_udp_port()
     up = subprocess.Popen(
-        [sys.executable, "-m", "sitl_bridge", "up", "paper-step", "--no-pilot", "--realtime",
-         "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--sim-port", str(sim_port), "--duration", "60",
+        [sys.executable, "-m", "sitl_bridge", "up", "hover", "--no-pilot", "--realtime",
+         "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--sim-port", str(sim_port), "--duration", "120",
          "--out", str(tmp_path / "run"), "--controller", "adrc"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
+    mp = Console(gcs_port, tmp_path)
     try:
-        proc = subprocess.Popen(
-            [str(MAVPROXY) if MAVPROXY.exists() else "mavproxy.py", f"--master=udpin:127.0.0.1:{gcs_port}",
-             "--non-interactive", f"--state-basedir={tmp_path}", "--cmd=param fetch"],
-            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL,
-        )  # fmt: skip
-        lines: list[str] = []
-        assert proc.stdout is not None
-        import selectors
-        import time
-
-        sel = selectors.DefaultSelector()
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        t_end = time.monotonic() + 25
-        while time.monotonic() < t_end and not any("Received" in ln and "parameters" in ln for ln in lines):
-            if sel.select(0.2):
-                ln = proc.stdout.readline()
-                if not ln:
-                    break
-                lines.append(ln)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        text = "".join(lines)
-        assert "online system 1" in text, text
-        assert f"Received {len(default_specs())} parameters" in text, text
+        t_online = mp.wait_for("online system 1", 60)
+        # The mode name from the HEARTBEAT (PX4's custom mode), no "fence breach".
+        mp.wait_for("Mode LOITER", 5)
+        # Parameters: MAVFTP is answered with a NAK at once, the parameter protocol completes within 3 s.
+        t_params = mp.wait_for(f"Received {len(default_specs())} parameters", 10)
+        assert t_params - t_online < 3.0, t_params - t_online
+        mp.do("param show ADRC_P_WC")
+        mp.wait_for("ADRC_P_WC", 5)
+        mp.do("long DO_SET_MODE 1 3 0")  # POSCTL
+        mp.wait_for("Mode POSCTL", 10)
+        mp.do("long DO_SET_MODE 1 4 3")  # AUTO LOITER
+        mp.wait_for("Mode LOITER", 10)
+        # wp load: a mission file in QGC WPL 110 (three waypoints 10 m up), then fly it.
+        wps = [(8.0, 0.0), (8.0, 8.0), (0.0, 8.0)]
+        lines = ["QGC WPL 110"]
+        for i, (n, e) in enumerate(wps):
+            lat, lon = ned_to_lat_lon_deg(n, e)
+            lines.append(f"{i}\t0\t3\t16\t0\t1\t0\t0\t{lat:.8f}\t{lon:.8f}\t10.000000\t1")
+        (tmp_path / "square.txt").write_text("\n".join(lines) + "\n")
+        mp.do(f"wp load {tmp_path / 'square.txt'}")
+        mp.wait_for("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10)
+        mp.do("wp list")
+        mp.wait_for("Saved 3 waypoints", 10)
+        mp.do("long MISSION_START")
+        mp.wait_for("Mode MISSION", 10)
+        mp.wait_for("waypoint 2", 60)  # MISSION_CURRENT
+        mp.wait_for("AP: mission complete", 60)
+        mp.wait_for("Mode LOITER", 10)  # the mission's end: hold
+        text = "\n".join(ln for _, ln in mp.lines)
+        assert "fence breach" not in text and "ALT_HOLD" not in text, text
     finally:
+        mp.close()
         up.send_signal(signal.SIGTERM)
         up.wait(30)
     assert (tmp_path / "run" / "flight.tlog").is_file()
