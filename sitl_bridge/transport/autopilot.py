@@ -63,6 +63,8 @@ from sitl_bridge.transport.params import CONTROLLER_IDS, ParamTable
 
 log = logging.getLogger(__name__)
 
+_OFFBOARD = modes.OFFBOARD
+
 #: Magic param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
 FORCE_DISARM_MAGIC = 21196
 #: AUTOPILOT_VERSION.uid: "QuadARCC" in ASCII.
@@ -251,6 +253,7 @@ class Autopilot:
                 raise ValueError(f"parameter {pname}={pvalue!r}: unknown or refused (names and ranges: PARAM_REQUEST_LIST)")
         self.params.on_refused = self._param_refused
         self._apply_position_limits()
+        self._sp_loss_us = round(self.params["COM_SP_LOSS_T"] * 1e6)
         for msgid, pname in STREAM_PARAMS.items():
             self.intervals_us[msgid] = _hz_to_interval_us(self.params[pname])
         self.mission = MissionProtocol(lambda link, m: link.send(m), self._on_new_mission, self._on_mission_current)
@@ -342,24 +345,27 @@ class Autopilot:
         return out
 
     def _choose_setpoint(self, k: int, s: VehicleState) -> AttitudeSetpoint:
-        """The setpoint of a step with setpoints from the ground stations (mode, failsafe, outer loops)."""
+        """The setpoint of a step with setpoints from the ground stations (mode, failsafe, outer loops).
+
+        Between two outer-loop steps this is a few comparisons (the outer loops' attitude
+        setpoint is held): it runs every control step.
+        """
         mode = self.mode
-        if mode is modes.OFFBOARD:
-            timeout_us = round(self.params["COM_SP_LOSS_T"] * 1e6)
-            if self.last_setpoint_us is None or self.t_us - self.last_setpoint_us > timeout_us:
+        if mode is _OFFBOARD:
+            if self.last_setpoint_us is None or self.t_us - self.last_setpoint_us > self._sp_loss_us:
                 self._enter_failsafe(s, "failsafe: setpoint lost, holding position")
             elif self.offboard_target is None:
-                assert self.gcs_setpoint is not None
                 return self.gcs_setpoint
-        elif mode in modes.MANUAL_MODES and self.sticks is not None:
-            assert self.last_sticks_us is not None
+        elif self.sticks is not None and mode in modes.MANUAL_MODES:
             if self.t_us - self.last_sticks_us > round(self.params["COM_RC_LOSS_T"] * 1e6):
                 self.sticks = None
                 self._enter_failsafe(s, "failsafe: manual control lost, holding position")
-        if k >= self._next_outer_k or k < self._next_outer_k - self._outer_every:
-            self._next_outer_k = k + self._outer_every
-            self._outer_sp = self._outer_step(s)
-        return self._outer_sp
+        nxt = self._next_outer_k
+        if nxt - self._outer_every <= k < nxt:
+            return self._outer_sp
+        self._next_outer_k = k + self._outer_every
+        self._outer_sp = sp = self._outer_step(s)
+        return sp
 
     # ------------------------------------------------------------ outer loops and modes
 
@@ -653,6 +659,9 @@ class Autopilot:
                 if pname == name:
                     self.intervals_us[msgid] = _hz_to_interval_us(value)
                     self._next_due_us.pop(msgid, None)
+            return True
+        if name == "COM_SP_LOSS_T":
+            self._sp_loss_us = round(value * 1e6)
             return True
         if name in _POSITION_PARAMS or name == "MIS_TAKEOFF_ALT":
             old = self.params.values[name]
