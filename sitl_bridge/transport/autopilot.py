@@ -376,18 +376,16 @@ class Autopilot:
         self._target_yaw = s.yaw_rad
 
     def _enter_failsafe(self, s: VehicleState, text: str) -> None:
-        self.failsafe = True
         self.failsafe_count += 1
-        self._set_mode(modes.LOITER, s)
-        self.failsafe = True
+        self._set_mode(modes.LOITER, s, failsafe=True)
         self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
 
-    def _set_mode(self, mode: Mode, s: VehicleState | None = None) -> None:
-        """Enter ``mode`` now (from the current state)."""
+    def _set_mode(self, mode: Mode, s: VehicleState | None = None, failsafe: bool = False) -> None:
+        """Enter ``mode`` now (from the current state); ``failsafe``: entered by a failsafe."""
         s = s if s is not None else self.observed
         prev = self.mode
         self.mode = mode
-        self.failsafe = False
+        self.failsafe = failsafe
         self._phase = ""
         self._hold_until_us = None
         self._landed_since_us = None
@@ -409,6 +407,13 @@ class Autopilot:
             self._target_yaw = s.yaw_rad
         if prev is not mode:
             log.info("mode %s -> %s", prev.name, mode.name)
+            self._announce()
+
+    def _announce(self) -> None:
+        """A HEARTBEAT now (a mode or arming change), besides the 1 Hz ones: ground stations and logs see it when it happens."""
+        hb = self.heartbeat()
+        for link in self.gcs_links:
+            link.send(hb)
 
     _takeoff_alt_m = 2.5
     _mission_start_ne = (0.0, 0.0)
@@ -513,6 +518,7 @@ class Autopilot:
             elif self.t_us - self._landed_since_us >= LANDED_TIME_S * 1e6:
                 self.armed = False
                 self.statustext(mavlink.MAV_SEVERITY_INFO, "landed, disarmed")
+                self._announce()
                 self._landed_since_us = None
         else:
             self._landed_since_us = None
@@ -880,6 +886,7 @@ class Autopilot:
                         if self.setpoint_source == "gcs":
                             self._set_mode(modes.LOITER)
                     self.statustext(mavlink.MAV_SEVERITY_INFO, "armed")
+                    self._announce()
                 self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
             else:
                 in_air = self.observed is not None and self.observed.alt_m > IN_AIR_ALT_M
@@ -890,6 +897,7 @@ class Autopilot:
                     if self.armed:
                         self.armed = False
                         self.statustext(mavlink.MAV_SEVERITY_WARNING, "disarmed" + (" (forced in the air)" if in_air else ""))
+                        self._announce()
                     self._ack(link, command, mavlink.MAV_RESULT_ACCEPTED)
         elif command == mavlink.MAV_CMD_DO_SET_MODE:
             base = _whole(p[0], 0, 255)

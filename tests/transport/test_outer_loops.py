@@ -157,8 +157,9 @@ def test_offboard_position_and_velocity_targets() -> None:
     assert b.s.vn_m_s == pytest.approx(2.0, abs=0.2) and abs(b.s.ve_m_s) < 0.2 and abs(b.s.vd_m_s) < 0.2
     # Setpoints stop: failsafe holds position.
     b.run(1.0)
-    assert b.ap.mode is modes.LOITER and b.ap.failsafe and b.out.of("HEARTBEAT") == []
-    assert b.ap.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
+    assert b.ap.mode is modes.LOITER and b.ap.failsafe
+    hb = b.out.of("HEARTBEAT")[-1]  # sent at the mode change, not only at 1 Hz
+    assert modes.from_custom_mode(hb.custom_mode) is modes.LOITER and hb.system_status == mavlink.MAV_STATE_CRITICAL
     here = (b.s.north_m, b.s.east_m)
     b.run(8.0)
     assert b.horizontal_m(*here) < 2.5 and abs(b.s.vn_m_s) < 0.1
