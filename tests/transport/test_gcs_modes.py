@@ -82,6 +82,7 @@ def test_mavsdk_flies_the_whole_sequence(tmp_path) -> None:
             n, e = lat_lon_deg_to_ned(p.latitude_deg, p.longitude_deg)
             return n, e, p.relative_altitude_m
 
+        until(lambda: math.isfinite(tel.position().latitude_deg), 60, "a position (the simulator flying)")
         until(lambda: tel.flight_mode() == FlightMode.HOLD, 30, "HOLD (LOITER) before anything")
         assert not tel.armed() and not tel.in_air()
         act.arm()  # COMPONENT_ARM_DISARM with param2 NaN

@@ -78,11 +78,13 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
     mp = Console(gcs_port, tmp_path)
     try:
         t_online = mp.wait_for("online system 1", 60)
-        # The mode name from the HEARTBEAT (PX4's custom mode), no "fence breach".
-        mp.wait_for("Mode LOITER", 5)
+        mp.do("param fetch")  # at once (MAVProxy's own periodic check may come seconds later)
         # Parameters: MAVFTP is answered with a NAK at once, the parameter protocol completes within 3 s.
+        mp.wait_for("Requested parameter list (ftp)", 5)
         t_params = mp.wait_for(f"Received {len(default_specs())} parameters", 10)
-        assert t_params - t_online < 3.0, t_params - t_online
+        assert t_params - t_online < 3.0, "\n".join(f"{t - t_online:6.2f} {ln}" for t, ln in mp.lines)
+        # The mode name from the HEARTBEAT (PX4's custom mode), no "fence breach".
+        assert any("Mode LOITER" in ln for _, ln in mp.lines)
         mp.do("param show ADRC_P_WC")
         mp.wait_for("ADRC_P_WC", 5)
         mp.do("long DO_SET_MODE 1 3 0")  # POSCTL
