@@ -155,6 +155,22 @@ FTP_ERR_FAIL = 1
 FTP_ERR_FILE_NOT_FOUND = 10
 _FTP_HEADER = struct.Struct("<HBBBBBBI")
 
+#: Messages packed into one datagram: 20 PARAM_VALUE (37 bytes each) or 12 stream messages
+#: (at most 60 bytes each) stay well below a 1472-byte UDP payload (no IP fragmentation).
+PARAMS_PER_DATAGRAM = 20
+STREAM_MSGS_PER_DATAGRAM = 12
+
+
+def _send_many(link: Any, msgs: list[Any]) -> None:
+    """Several messages in one datagram where the link can (a :class:`Link`), else one by one."""
+    many = getattr(link, "send_many", None)
+    if many is not None:
+        many(msgs)
+    else:
+        for m in msgs:
+            link.send(m)
+
+
 #: Start of the STATUSTEXT that tells a log reader our frame (as ArduPilot's "Frame: QUAD").
 FRAME_TEXT_PREFIX = "sitl-bridge frame: quad X"
 
@@ -700,8 +716,8 @@ class Autopilot:
         mtype = msg.get_type()
         if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             replies, changed = self.params.handle(msg)
-            for r in replies:
-                link.send(r)
+            for i in range(0, len(replies), PARAMS_PER_DATAGRAM):
+                _send_many(link, replies[i : i + PARAMS_PER_DATAGRAM])
             for name in changed:
                 log.info("parameter %s = %g", name, self.params[name])
         elif mtype == "COMMAND_LONG":
@@ -1165,7 +1181,11 @@ class Autopilot:
         return []
 
     def _send_streams(self, t_us: int, s: VehicleState, out: ControlOutput) -> None:
+        """The streams due at ``t_us``, packed into one datagram per link (MAVLink allows several
+        packets per datagram): a slow ground station's receive buffer holds more of them, and a
+        burst of telemetry does not crowd out a PARAM_VALUE or COMMAND_ACK."""
         due = self._next_due_us
+        msgs: list[Any] = []
         for msgid, interval in self.intervals_us.items():
             if interval <= 0:
                 continue
@@ -1173,6 +1193,8 @@ class Autopilot:
             if nxt is not None and t_us < nxt and t_us >= nxt - 2 * interval:
                 continue
             due[msgid] = t_us + interval
-            for m in self._stream_messages(msgid, t_us, s, out):
-                for link in self.gcs_links:
-                    link.send(m)
+            msgs.extend(self._stream_messages(msgid, t_us, s, out))
+        if msgs:
+            for link in self.gcs_links:
+                for i in range(0, len(msgs), STREAM_MSGS_PER_DATAGRAM):
+                    _send_many(link, msgs[i : i + STREAM_MSGS_PER_DATAGRAM])
