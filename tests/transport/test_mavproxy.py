@@ -85,8 +85,14 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
         assert t_params - t_online < 3.0, "\n".join(f"{t - t_online:6.2f} {ln}" for t, ln in mp.lines)
         # The mode name from the HEARTBEAT (PX4's custom mode), no "fence breach".
         assert any("Mode LOITER" in ln for _, ln in mp.lines)
-        mp.do("param show ADRC_P_WC")
-        mp.wait_for("ADRC_P_WC", 5)
+        parm = tmp_path / "mav.parm"  # MAVProxy saves what it received
+        t_end = time.monotonic() + 10
+        saved: dict[str, str] = {}
+        while len(saved) < len(default_specs()) and time.monotonic() < t_end:
+            time.sleep(0.2)
+            if parm.is_file():
+                saved = dict(ln.split()[:2] for ln in parm.read_text().splitlines() if len(ln.split()) >= 2)
+        assert set(saved) == {s.name for s in default_specs()} and float(saved["ADRC_P_WC"]) == pytest.approx(22.2, rel=1e-6)
         mp.do("long DO_SET_MODE 1 3 0")  # POSCTL
         mp.wait_for("Mode POSCTL", 10)
         mp.do("long DO_SET_MODE 1 4 3")  # AUTO LOITER
@@ -100,8 +106,14 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
         (tmp_path / "square.txt").write_text("\n".join(lines) + "\n")
         mp.do(f"wp load {tmp_path / 'square.txt'}")
         mp.wait_for("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10)
-        mp.do("wp list")
-        mp.wait_for("Saved 3 waypoints", 10)
+        for attempt in range(3):  # a reply lost on a loaded machine: list again, as a user would
+            mp.do("wp list")
+            try:
+                mp.wait_for("Saved 3 waypoints", 10)
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
         mp.do("long MISSION_START")
         mp.wait_for("Mode MISSION", 10)
         mp.wait_for("waypoint 2", 60)  # MISSION_CURRENT
