@@ -1,7 +1,9 @@
 """MAVProxy connects to a running ``up --no-pilot``: heartbeat, parameters, modes, missions (real processes).
 
 MAVProxy reads its commands from a pipe (its ordinary console), as a user types them.
-Its ``mode NAME`` command cannot set a PX4 mode with MAVProxy 1.8.75 / pymavlink 2.4.50: it
+Only the parameter download is timed (the issue's 3 s); the other waits are generous, since
+MAVProxy's console lags by many seconds on a loaded machine. Its ``mode NAME`` command
+cannot set a PX4 mode with MAVProxy 1.8.75 / pymavlink 2.4.50: it
 hands pymavlink's ``set_mode_px4`` the already looked-up (base, main, sub) tuple and fails
 with "required argument is not a float" before anything is sent. ``long DO_SET_MODE 1 MAIN SUB``
 is the MAVProxy way that works (what ``mode`` would send).
@@ -94,9 +96,9 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
                 saved = dict(ln.split()[:2] for ln in parm.read_text().splitlines() if len(ln.split()) >= 2)
         assert set(saved) == {s.name for s in default_specs()} and float(saved["ADRC_P_WC"]) == pytest.approx(22.2, rel=1e-6)
         mp.do("long DO_SET_MODE 1 3 0")  # POSCTL
-        mp.wait_for("Mode POSCTL", 10)
+        mp.wait_for("Mode POSCTL", 30)
         mp.do("long DO_SET_MODE 1 4 3")  # AUTO LOITER
-        mp.wait_for("Mode LOITER", 10)
+        mp.wait_for("Mode LOITER", 30)
         # wp load: a mission file in QGC WPL 110 (three waypoints 10 m up), then fly it.
         wps = [(8.0, 0.0), (8.0, 8.0), (0.0, 8.0)]
         lines = ["QGC WPL 110"]
@@ -105,7 +107,7 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
             lines.append(f"{i}\t0\t3\t16\t0\t1\t0\t0\t{lat:.8f}\t{lon:.8f}\t10.000000\t1")
         (tmp_path / "square.txt").write_text("\n".join(lines) + "\n")
         mp.do(f"wp load {tmp_path / 'square.txt'}")
-        mp.wait_for("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10)
+        mp.wait_for("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 30)
         for attempt in range(3):  # a reply lost on a loaded machine: list again, as a user would
             mp.do("wp list")
             try:
@@ -115,10 +117,10 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
                 if attempt == 2:
                     raise
         mp.do("long MISSION_START")
-        mp.wait_for("Mode MISSION", 10)
-        mp.wait_for("waypoint 2", 60)  # MISSION_CURRENT
-        mp.wait_for("AP: mission complete", 60)
-        mp.wait_for("Mode LOITER", 10)  # the mission's end: hold
+        mp.wait_for("Mode MISSION", 60)
+        mp.wait_for("waypoint 2", 90)  # MISSION_CURRENT
+        mp.wait_for("AP: mission complete", 90)
+        mp.wait_for("Mode LOITER", 60)  # the mission's end: hold
         text = "\n".join(ln for _, ln in mp.lines)
         assert "fence breach" not in text and "ALT_HOLD" not in text, text
     finally:

@@ -293,6 +293,7 @@ def test_manual_control_stabilized_and_altitude_modes() -> None:
     # Sticks stop: failsafe holds position.
     b.run(1.0)
     assert b.ap.mode is modes.LOITER and b.ap.failsafe
+    assert "failsafe: manual control lost, holding position" in b.ap.statustexts
     # Hostile sticks are counted and dropped.
     n = b.ap.manual_rejected
     b.send(mavlink.MAVLink_manual_control_message(1, 5000, 0, 500, 0, 0))
