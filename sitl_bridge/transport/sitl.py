@@ -28,6 +28,7 @@ from sitl_bridge.errors import UsageError
 from sitl_bridge.output import LiveTrace, write_run
 from sitl_bridge.results import RunResult
 from sitl_bridge.transport.addresses import free_udp_port, parse_url
+from sitl_bridge.transport.autopilot import IN_AIR_ALT_M
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, ControllerOptions
 from sitl_bridge.transport.launch import MAX_RESTARTS, FlightPlan, fly
 from sitl_bridge.transport.signing import SigningKey
@@ -155,6 +156,7 @@ def up(
     unbounded: bool | None = None,
     params: tuple[tuple[str, float], ...] = (),
     trace_every: int = 1,
+    sysid: int = 1,
 ) -> RunResult | None:
     """Start simulator, autopilot and (optionally) the pilot as separate processes; fly; write files.
 
@@ -166,7 +168,8 @@ def up(
     leaves them readable. A dead autopilot is restarted (the simulator waits for it in
     lockstep); a dead simulator ends the flight with what it recorded. ``trace_every``:
     ``trace.csv`` holds every ``trace_every``-th control step (the summary uses them all).
-    Without the pilot the summary has no reward (no scenario command was flown).
+    Without the pilot the summary has no reward (no scenario command was flown). ``sysid`` is the
+    autopilot's MAVLink system id (``--instance``, ``SYSID_THISMAV``).
     """
     refuse_realism(scenario)
     out_dir = Path(out_dir)
@@ -197,6 +200,8 @@ def up(
         signing_key=signing_key,
         allow_remote=allow_remote,
         params=tuple(params),
+        sysid=sysid,
+        armed=scenario.sim.initial_altitude_m > IN_AIR_ALT_M,  # a flight that starts on the ground starts disarmed
     )
     plan = FlightPlan(with_duration(scenario, duration_s), sim_opts, ctrl_opts, pilot_url=pilot_url, record_dir=out_dir,
                       transport="mavlink-up", spill=True, restart_controller=True)  # fmt: skip
