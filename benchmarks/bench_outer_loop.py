@@ -23,7 +23,7 @@ def make(mode: str):
     from sitl_bridge.builders import resolve_controller, with_duration
     from sitl_bridge.config import load_scenario
     from sitl_bridge.core.frames import euler_to_quat
-    from sitl_bridge.loop import ControllerStage
+    from sitl_bridge.stages import ControllerStage
     from sitl_bridge.transport.autopilot import Autopilot
 
     sc = with_duration(load_scenario("hover"), 3600.0)
@@ -39,7 +39,7 @@ def states(n: int):
     """A hover flight's states (real JSBSim, the position hold flying), quantised as the link does."""
     from sitl_bridge.builders import with_duration
     from sitl_bridge.config import load_scenario
-    from sitl_bridge.loop import SimulatorStage
+    from sitl_bridge.stages import SimulatorStage
     from sitl_bridge.transport import codec
 
     sc = with_duration(load_scenario("hover"), 3600.0)

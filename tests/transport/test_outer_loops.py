@@ -17,8 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.builders import resolve_controller, with_duration
 from sitl_bridge.config import load_scenario
-from sitl_bridge.loop import ControllerStage, SimulatorStage
 from sitl_bridge.sim.sensors import HOME, ned_to_lat_lon_deg
+from sitl_bridge.stages import ControllerStage, SimulatorStage
 from sitl_bridge.transport import codec, modes, wire
 from sitl_bridge.transport.autopilot import Autopilot
 from sitl_bridge.transport.link import LinkStats
