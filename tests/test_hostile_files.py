@@ -163,15 +163,22 @@ def test_live_trace_on_a_full_disk_stops_cleanly(tmp_path) -> None:
 def test_up_on_a_full_disk_stops_cleanly_keeping_what_was_written(tmp_path) -> None:
     """`up --out` on a 2 MB tmpfs: each writer reports the full disk once (the tlog logged it
     four times a second), the live trace.csv and flight.tlog stay, summary.json is written
-    (the hidden row files are removed first), and the command ends in one line, exit 2."""
+    (the hidden row files are removed first), and the command ends in one line, exit 2 --
+    unless the end of the flight, with the row files' space freed, could write the whole
+    trace.csv again: then nothing was lost and it is exit 0 (which of the two depends on how
+    far the live trace got, so the test takes both, each with what it must leave)."""
     with _tmpfs(tmp_path) as mnt:
         out = mnt / "up"
         proc = _cli("up", "paper-step", "--out", str(out), timeout=180.0)
-        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert proc.returncode in (0, 2), proc.stderr[-2000:]
         assert "Traceback" not in proc.stderr
-        assert proc.stderr.strip().splitlines()[-1] == f"sitl-bridge: error: {out / 'trace.csv'}: No space left on device"
+        assert "simulator died" not in proc.stderr  # it finished; only its report could not be written
         assert proc.stderr.count("tlog") <= 2 and proc.stderr.count("trace stopped") == 1
         assert sorted(p.name for p in out.iterdir()) == ["flight.tlog", "summary.json", "trace.csv"]
         lines = (out / "trace.csv").read_text().splitlines()
         assert lines[0] == ",".join(TRACE_COLUMNS) and len(lines) > 100
         assert '"scenario": "paper-step"' in (out / "summary.json").read_text()
+        if proc.returncode == 2:
+            assert proc.stderr.strip().splitlines()[-1] == f"sitl-bridge: error: {out / 'trace.csv'}: No space left on device"
+        else:
+            assert len(lines) == 1 + 5000  # the whole flight, every step
