@@ -74,7 +74,6 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.signal import lfilter
 
 #: IMU samples whose random numbers are drawn (and whose noise is computed) at once.
 BLOCK_SAMPLES = 1024
@@ -277,6 +276,8 @@ class ImuModel:
         return self.turn_on_bias + self._bias_block[self._row - 1]
 
     def _next_block(self) -> None:
+        from scipy.signal import lfilter  # here, not at import: scipy.signal costs 0.7 s to load
+
         n = self._rng.standard_normal((BLOCK_SAMPLES, 12))
         drive = np.concatenate([n[:, 0:3], n[:, 6:9]], axis=1) * self._bias_sigma
         white = np.concatenate([n[:, 3:6], n[:, 9:12]], axis=1) * self._white_sigma
