@@ -53,31 +53,34 @@ def make_observe(
     cfg = realism.estimator
     gps_every = max(1, control_rate_hz // GPS_RATE_HZ)
     gps_dt_s = gps_every / control_rate_hz
-    est: list = [None, -1, None, 0, None, (0.0, 0.0, 0.0)]  # estimator, samples seen, last output, calls, v, a
+    estimator: AttitudeEstimator | None = None  # made at the first call (boot alignment)
+    seen = -1  # IMU samples fused so far
+    last: tuple[float, ...] | None = None  # the estimate's attitude and rates
+    calls = 0
+    v_fix: tuple[float, float, float] | None = None  # the last velocity fix, m/s (NED)
+    accel_ned = (0.0, 0.0, 0.0)  # its derivative over the last fix interval, m/s^2
 
     def observe_estimated(state: VehicleState) -> View:
-        roll, pitch, yaw, _p, _q, _r, vd, alt = controller_view(state)
-        if est[3] % gps_every == 0:  # a new velocity fix: the acceleration over the last interval
-            q = quantize_state(state)
-            v = (q.vn_m_s, q.ve_m_s, q.vd_m_s)
-            if est[4] is not None:
-                v0 = est[4]
-                est[5] = ((v[0] - v0[0]) / gps_dt_s, (v[1] - v0[1]) / gps_dt_s, (v[2] - v0[2]) / gps_dt_s)
-            est[4] = v
-        est[3] += 1
+        nonlocal estimator, seen, last, calls, v_fix, accel_ned
+        roll, pitch, yaw, p, q, r, vd, alt = controller_view(state)
+        if calls % gps_every == 0:  # a new velocity fix: the acceleration over the last interval
+            s = quantize_state(state)
+            v = (s.vn_m_s, s.ve_m_s, s.vd_m_s)
+            if v_fix is not None:
+                accel_ned = ((v[0] - v_fix[0]) / gps_dt_s, (v[1] - v_fix[1]) / gps_dt_s, (v[2] - v_fix[2]) / gps_dt_s)
+            v_fix = v
+        calls += 1
         n, sample = sensor()
-        e = est[0]
-        if e is None:  # boot alignment: the initial attitude as the codec delivers it
-            e = est[0] = AttitudeEstimator(cfg, initial_q=euler_to_quat(roll, pitch, yaw))
-        if n != est[1]:
+        if estimator is None:  # boot alignment: the initial attitude as the codec delivers it
+            estimator = AttitudeEstimator(cfg, initial_q=euler_to_quat(roll, pitch, yaw))
+        if n != seen:
             g = unpack(pack(*sample))
-            out = e.update(g[:3], g[3:], dt_s, None, est[5])
-            est[1] = n
+            out = estimator.update(g[:3], g[3:], dt_s, None, accel_ned)
+            seen = n
             if out is not None:
-                est[2] = (out.roll_rad, out.pitch_rad, out.yaw_rad, out.p_rad_s, out.q_rad_s, out.r_rad_s)
-        if est[2] is None:
-            return roll, pitch, yaw, _p, _q, _r, vd, alt
-        a = est[2]
-        return a[0], a[1], a[2], a[3], a[4], a[5], vd, alt
+                last = (out.roll_rad, out.pitch_rad, out.yaw_rad, out.p_rad_s, out.q_rad_s, out.r_rad_s)
+        if last is None:
+            return roll, pitch, yaw, p, q, r, vd, alt
+        return last[0], last[1], last[2], last[3], last[4], last[5], vd, alt
 
     return observe_estimated

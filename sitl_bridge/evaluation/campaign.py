@@ -20,6 +20,7 @@ rewritten, sorted by run and controller, after every run of the campaign is done
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import logging
 import math
@@ -46,6 +47,8 @@ from sitl_bridge.evaluation.controllers import ControllerChoice
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
 from sitl_bridge.fileio import atomic_writer, write_text
+from sitl_bridge.paths import scenarios_dir
+from sitl_bridge.schema import read_toml
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -132,9 +135,14 @@ def run_document(spec: CampaignSpec, params: dict, choice: ControllerChoice, bas
     return doc
 
 
-#: What a campaign's noise = "on" means: the realistic preset's IMU and estimator
-#: (``scenarios/presets/realistic.toml``: ADIS16448 at the control rate, calibrated turn-on biases).
-NOISE_ON = {"gyro_turn_on_bias_sigma_rad_s": 8.7e-4, "accel_turn_on_bias_sigma_m_s2": 0.02}
+@functools.cache
+def _preset_noise() -> tuple[dict, dict]:
+    """What a campaign's noise = "on" means: the ``[realism.imu]`` and ``[realism.estimator]``
+    tables of the realistic preset (``scenarios/presets/realistic.toml``), read once."""
+    path = scenarios_dir() / "presets" / "realistic.toml"
+    doc = read_toml(path, str(path), CampaignError, "realism preset")
+    realism = doc.get("realism", {})
+    return dict(realism.get("imu", {})), dict(realism.get("estimator", {}))
 
 
 def _realism_table(params: dict, sim: dict) -> dict:
@@ -147,8 +155,9 @@ def _realism_table(params: dict, sim: dict) -> dict:
     if delay:
         r["delay_steps"] = delay
     if params["realism.noise"] == "on":
-        r["imu"] = {"sample_rate_hz": int(sim.get("control_rate_hz", sim.get("physics_rate_hz", 1000))), **NOISE_ON}
-        r["estimator"] = {}
+        imu, estimator = _preset_noise()
+        r["imu"] = {**imu, "sample_rate_hz": int(sim.get("control_rate_hz", sim.get("physics_rate_hz", 1000)))}
+        r["estimator"] = estimator
     event = params["realism.event"]
     if event == "rotor_loss":
         r["event"] = [{"t_s": params["realism.event_t_s"], "kind": "rotor_loss", "rotor": int(params["realism.rotor"]),

@@ -149,25 +149,18 @@ def plant_step(
     """
     n_table = len(torques)
     set_torque = fdm.set_disturbance_torque
-    last: list = [ZERO_TORQUE]  # the torque the FDM has (a fresh reset: zero)
-    if vehicle is None:
-        advance = fdm.advance
+    last = ZERO_TORQUE  # the torque the FDM has (a fresh reset: zero)
+    advance = fdm.advance
+    vstep = vehicle.step if vehicle is not None else None
 
-        def step(k: int, t_s: float, motors: tuple) -> VehicleState:
-            tq = torques[k] if k < n_table else ZERO_TORQUE
-            if tq is not last[0] and tq != last[0]:
-                set_torque(*tq)
-                last[0] = tq
+    def step(k: int, t_s: float, motors: tuple) -> VehicleState:
+        nonlocal last
+        tq = torques[k] if k < n_table else ZERO_TORQUE
+        if tq is not last and tq != last:
+            set_torque(*tq)
+            last = tq
+        if vstep is None:
             return advance(motors[0], motors[1], motors[2], motors[3], n_sub)
-
-    else:
-        vstep = vehicle.step
-
-        def step(k: int, t_s: float, motors: tuple) -> VehicleState:
-            tq = torques[k] if k < n_table else ZERO_TORQUE
-            if tq is not last[0] and tq != last[0]:
-                set_torque(*tq)
-                last[0] = tq
-            return vstep(t_s, motors[0], motors[1], motors[2], motors[3])
+        return vstep(t_s, motors[0], motors[1], motors[2], motors[3])
 
     return step
