@@ -81,6 +81,18 @@ def vehicle_controller(flight: FlightLog, axis: str) -> AxisController | None:
     return None
 
 
+def first_sample_at_or_after(t_s: np.ndarray, start_s: float) -> float:
+    """The first stamp of ``t_s`` at or after ``start_s`` (``start_s`` when there is none).
+
+    A fit starts on a logged rate sample, not on a segment boundary: in a tlog the boundary
+    comes from a HEARTBEAT (no vehicle time stamp, placed by its receive time), which lands
+    a few milliseconds differently in every flight of the same scenario; started there, the
+    fit's grid and initial state moved with it (pitch b 13.32..13.45 over four identical
+    flights, where it is now one number)."""
+    later = t_s[t_s >= start_s]
+    return float(later[0]) if later.size else float(start_s)
+
+
 @dataclass(frozen=True)
 class ClosedLoopFit:
     """Result of :func:`fit_closed_loop` for one axis.
@@ -131,8 +143,14 @@ def simulate_axis(
     tau_s: float,
     disturbance: float = 0.0,
     dt_s: float = 1.0 / CONTROL_HZ,
+    delay_s: float = 0.0,
+    u_limit: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fly the axis model with the vehicle's controller on the setpoints held on ``t_s``.
+
+    ``delay_s`` holds the controller's output back by whole steps (rounded) before the motor
+    lag; ``u_limit`` clips it to +-``u_limit`` (in the model's input unit) before the
+    controller is told what was applied.
 
     Returns the angle (rad), rate (rad/s) and controller output on ``t_s`` (uniform, ``dt_s``).
     """
@@ -145,11 +163,20 @@ def simulate_axis(
     asp = angle_sp.tolist() if angle_sp is not None else None
     rsp = rate_sp.tolist() if rate_sp is not None else None
     adrc = ctrl.kind == "adrc"
+    n_delay = int(round(delay_s / dt_s)) if delay_s > 0 else 0
+    pending = [0.0] * n_delay  # outputs on their way to the motors, oldest first
     for k in range(n):
         u = c.update(asp[k] if asp is not None else None, rsp[k] if rsp is not None else None, th, w)
+        if u_limit is not None:
+            u = max(-u_limit, min(u_limit, u))
         if adrc:
             c.set_applied(u)
-        ul += a * (u - ul)
+        if n_delay:
+            pending.append(u)
+            u_in = pending.pop(0)
+        else:
+            u_in = u
+        ul += a * (u_in - ul)
         w += dt_s * (b_c * ul + disturbance)
         th += dt_s * w
         out_a[k], out_w[k], out_u[k] = th, w, u
@@ -188,12 +215,12 @@ def fit_closed_loop(
     if ctrl is None:
         return None, f"no model of the {flight.firmware} controller (or its gains are not in the log)"
     i = AXES.index(axis)
-    t0, t1 = window
-    t1 = min(t1, t0 + FIT_MAX_S)
     rates = flight.get("gyro") or flight.get("rates")
     mot = flight.get("motors")
     if rates is None or mot is None:
         return None, "closed-loop fit needs body rates and motor outputs"
+    t0, t1 = first_sample_at_or_after(rates.t_s, window[0]), window[1]
+    t1 = min(t1, t0 + FIT_MAX_S)
     rate_mode = ctrl.gains is not None and ctrl.gains.angle_p == 0.0
     hz = CONTROL_HZ if ctrl.kind == "adrc" else PID_CONTROL_HZ
     dt = 1.0 / hz

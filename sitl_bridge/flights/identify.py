@@ -106,6 +106,9 @@ class AxisIdentification:
         Prediction horizon of the multi-step fit, s.
     rms_pred_rad_s : float or None
         RMS prediction error of the rate at the horizon's end, rad/s.
+    k_out : float or None
+        Closed-loop fit: the logged differential per unit of the vehicle's controller output
+        (what flies a firmware PID on the twin; None for the other methods).
     """
 
     axis: str
@@ -126,6 +129,7 @@ class AxisIdentification:
     b_ci95: tuple[float, float] | None = None
     horizon_s: float | None = None
     rms_pred_rad_s: float | None = None
+    k_out: float | None = None
 
     def to_dict(self) -> dict:
         """Plain dict (JSON)."""
@@ -603,7 +607,7 @@ def _with_closed_loop(
     lo, hi = fit.ci95
     half = 0.5 * (hi - lo) if math.isfinite(lo) and math.isfinite(hi) else math.inf
     res = {"b_ci95": fit.ci95, "r2": fit.fit, "tau_s": fit.tau_s, "delay_s": 0.0, "n_samples": fit.n_rate + fit.n_output,
-           "rms_pred_rad_s": fit.rate_rms_rad_s, **common}  # fmt: skip
+           "rms_pred_rad_s": fit.rate_rms_rad_s, "k_out": fit.k_out, **common}  # fmt: skip
     text = f"b {fit.b:.4g}, 95 % interval {lo:.4g}..{hi:.4g}, fit {fit.fit:.2f}"
     if fit.fit < cl.FIT_MIN:
         return _refuse(axis, f"{open_loop.reason.removeprefix('not identifiable: ')}; the closed loop with the vehicle's "
