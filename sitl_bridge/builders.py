@@ -19,13 +19,14 @@ from sitl_bridge.sim.fdm import FDMConfig
 
 
 def fdm_config(scenario: Scenario) -> FDMConfig:
-    """The FDM configuration a scenario asks for."""
+    """The FDM configuration a scenario asks for (its [payload] on its twin, when it flies one)."""
+    twin = scenario.twin
     return FDMConfig(
         physics_rate_hz=scenario.sim.physics_rate_hz,
         initial_altitude_m=scenario.sim.initial_altitude_m,
         initial_attitude_rad=scenario.sim.initial_attitude_rad,
-        mass_scale=scenario.payload.mass_scale,
-        inertia_scale=scenario.payload.inertia_scale,
+        mass_scale=scenario.payload.mass_scale if twin is None else scenario.payload.mass_scale * twin.mass_scale,
+        inertia_scale=scenario.payload.inertia_scale if twin is None else scenario.payload.inertia_scale * twin.inertia_scale,
         cg_offset_m=scenario.payload.cg_offset_m,
         rotor_time_constant_s=scenario.sim.rotor_time_constant_s,
         wind_speed_m_s=scenario.wind.speed_m_s,

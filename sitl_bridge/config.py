@@ -84,7 +84,7 @@ SERIES_COLUMNS = ("roll_deg", "pitch_deg", "yaw_deg", "thrust")
 MAX_SERIES_FILE_BYTES = 128 << 20
 
 TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "payload", "disturbance", "wind", "command", "controller",
-            "provenance", "realism")  # fmt: skip
+            "provenance", "realism", "twin")  # fmt: skip
 SIM_KEYS = ("physics_rate_hz", "control_rate_hz", "initial_altitude_m", "initial_attitude_deg", "rotor_time_constant_s",
             "divergence_deg")  # fmt: skip
 PAYLOAD_KEYS = ("mass_scale", "inertia_scale", "cg_offset_m")
@@ -196,7 +196,7 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
     controller = _load_controller(top.table("controller", CONTROLLER_KEYS), sim.control_dt_s)
     provenance = _load_provenance(top.table("provenance", PROVENANCE_KEYS))
     realism = _load_realism(top, sim)
-    return Scenario(
+    scenario = Scenario(
         name=name,
         description=description,
         duration_s=duration_s,
@@ -212,6 +212,20 @@ def scenario_from_dict(data: dict, src: str = "<memory>") -> Scenario:
         provenance=provenance,
         realism=realism,
     )
+    return _with_twin(top, scenario, src)
+
+
+def _with_twin(top: Table, scenario: Scenario, src: str) -> Scenario:
+    """``twin = "NAME.twin.json"`` (relative to the file): the identified vehicle is the airframe."""
+    value = top.get("twin", str, None)
+    if value is None:
+        return scenario
+    from sitl_bridge.twin import TwinError, apply_twin, load_twin, resolve_twin_path
+
+    try:
+        return apply_twin(scenario, load_twin(resolve_twin_path(value, src)))
+    except TwinError as exc:
+        raise top.err("twin", str(exc)) from None
 
 
 def _load_sim(top: Table, duration_s: float) -> SimConfig:

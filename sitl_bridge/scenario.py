@@ -16,6 +16,7 @@ from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 from sitl_bridge.schema import SchemaError
 from sitl_bridge.sim.realism import RealismConfig
+from sitl_bridge.twin import VehicleTwin
 
 AXIS_INDEX = {"roll": 0, "pitch": 1, "yaw": 2}
 TURBULENCE = ("none", "light", "moderate", "severe")
@@ -139,6 +140,7 @@ class Scenario:
     source: str = "<memory>"
     provenance: tuple[tuple[str, str], ...] = ()
     realism: RealismConfig = field(default_factory=RealismConfig)
+    twin: VehicleTwin | None = None  # the airframe flown (None: Table 1's); [payload] scales multiply it
 
     @property
     def commanded_axes(self) -> tuple[int, ...]:

@@ -46,14 +46,19 @@ def _executor(args: argparse.Namespace):
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Fly the paper suite and write report.md, results.json and the figures."""
+    import dataclasses
+
     from sitl_bridge.evaluation.report import write_report
     from sitl_bridge.evaluation.suite import SUITES, run_suite, write_results
 
     spec = SUITES[args.suite]
     if args.scenarios:
-        import dataclasses
-
         spec = dataclasses.replace(spec, scenarios=tuple(args.scenarios))
+    if args.twin:
+        from sitl_bridge.twin import load_twin
+
+        load_twin(args.twin)  # a bad twin is one line before anything flies
+        spec = dataclasses.replace(spec, twin=args.twin)
     out = Path(args.out) if args.out else Path("runs") / f"evaluate-{spec.name}"
     check_writable(out)  # before flying the suite, not after
     executor = _executor(args)
@@ -73,6 +78,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     b = result.best
     tuned = ", ".join(b["tuned_on"])
     print(f"adrc-best: b = {b['b']:g}, w_c = {b['wc_rad_s']:g} rad/s (grid over the policy's bounds, tuned on {tuned})")
+    frames = set(result.airframe.values())
+    print("airframe: " + (next(iter(frames)) if len(frames) == 1 else "per scenario, see report.md"))
     print(f"wrote {out}/report.md, report.html, results.json and figures")
     return 0
 
@@ -83,6 +90,10 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from sitl_bridge.evaluation.campaign_report import write_campaign_report
 
     spec = load_campaign(args.spec)
+    if args.twin:
+        from sitl_bridge.evaluation.campaign_spec import with_twin
+
+        spec = with_twin(spec, args.twin)
     out = Path(args.out) if args.out else Path("runs") / f"campaign-{spec.name}"
     check_writable(out)
     if args.export_run is not None:
@@ -121,6 +132,7 @@ def register(subparsers) -> None:
     e.add_argument(
         "--scenarios", nargs="+", default=None, help="scenario names or files (default paper-step paper-gust paper-sweep)"
     )
+    options.add_twin(e)
     options.add_out(e, "runs/evaluate-<suite>")
     options.add_parallel(e)
     e.add_argument("--no-figures", action="store_true", help="no PNG figures")
@@ -129,6 +141,7 @@ def register(subparsers) -> None:
     c = subparsers.add_parser("campaign", help="Monte Carlo campaign from a TOML file (runs.csv, stats, plots; resumable)")
     c.add_argument("spec", help="campaign file (TOML), e.g. scenarios/campaigns/robustness.toml")
     c.add_argument("--runs", type=options.positive_int, default=None, help="number of runs (default: the file's)")
+    options.add_twin(c)
     options.add_out(c, "runs/campaign-<name>")
     options.add_parallel(c)
     c.add_argument(

@@ -89,6 +89,13 @@ def add_override(parser: argparse.ArgumentParser) -> None:
                         help="partial scenario merged over it, e.g. the identify.toml of `identify` (repeatable)")  # fmt: skip
 
 
+def add_twin(parser: argparse.ArgumentParser) -> None:
+    """``--twin FILE``: the identified vehicle (``identify``'s NAME.twin.json) is the airframe flown."""
+    parser.add_argument("--twin", default=None, metavar="FILE",
+                        help="fly the twin of a logged vehicle (the NAME.twin.json `identify` writes) instead of "
+                             "the paper's airframe")  # fmt: skip
+
+
 def overrides(args: argparse.Namespace) -> tuple[str, ...]:
     """The ``--override`` files given (none: empty)."""
     return tuple(getattr(args, "override", None) or ())

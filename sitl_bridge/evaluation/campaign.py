@@ -87,6 +87,7 @@ def run_document(spec: CampaignSpec, params: dict, choice: ControllerChoice, bas
         "description": f"campaign {spec.name} run {k} ({spec.source}), controller {choice.key}",
         "duration_s": spec.duration_s,
         "seed": params["seed"],
+        **({"twin": spec.twin} if spec.twin else {}),
         "sim": sim,
         "payload": {
             "mass_scale": params["payload.mass_scale"],

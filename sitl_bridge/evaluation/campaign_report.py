@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl_bridge.evaluation.campaign import CampaignResult
+from sitl_bridge.evaluation.campaign_spec import campaign_airframe
 from sitl_bridge.evaluation.stats import paired, summarise
 from sitl_bridge.fileio import save_figure, write_text
 from sitl_bridge.output import json_safe
@@ -45,6 +46,7 @@ def campaign_stats(result: CampaignResult) -> dict:
         "runs": len(result.rows) // max(1, len(spec.controllers)),
         "controllers": list(spec.controllers),
         "reference": spec.reference,
+        "airframe": campaign_airframe(spec),
         "confidence": spec.confidence,
         "bootstrap": spec.bootstrap,
         "convention": "paper convention (sums over 1 kHz samples, rad) summed over roll, pitch and yaw; reward eqs. 9-11",
@@ -71,6 +73,8 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
         "",
         f"{st['runs']} runs x {len(spec.controllers)} controllers from `{spec.source}` (seed {spec.seed}); metrics "
         f"{st['convention']}. Percentiles over the runs that did not diverge.",
+        "",
+        f"Airframe: {st['airframe']}.",
         "",
         "ITAE in rad s, ITSE in rad^2 s, IAE in rad (sums over 1 kHz samples of the error in rad, no dt: the "
         "convention of the paper's tables); p50 is the median.",

@@ -187,7 +187,10 @@ class CampaignSpec:
     dists : dict
         ``{section.key: Dist}`` in the sampling order.
     fingerprint : str
-        SHA-256 of the file's content without ``runs`` (resume checks it).
+        SHA-256 of the file's content without ``runs`` (resume checks it), and of the twin's.
+    twin : str or None
+        Absolute path of the twin every run flies (``twin = "NAME.twin.json"``, relative to
+        the campaign file, or ``campaign --twin``); the drawn payloads are payloads on it.
     """
 
     name: str
@@ -205,6 +208,7 @@ class CampaignSpec:
     bootstrap: int
     dists: dict = field(repr=False)
     fingerprint: str = ""
+    twin: str | None = None
 
     def choices(self) -> dict[str, ControllerChoice]:
         """Controller key -> choice."""
@@ -246,7 +250,7 @@ _PARAMS: tuple[tuple[str, str, Any, tuple[float, float] | None, tuple], ...] = (
     ("realism", "wind_front_m_s", 5.0, (0.0, 40.0), ()),
 )
 _TOP = ("name", "description", "runs", "seed", "base", "duration_s", "controllers", "reference", "policy",
-        "confidence", "bootstrap", "adrc_best", "payload", "gust", "wind", "command", "realism")  # fmt: skip
+        "confidence", "bootstrap", "adrc_best", "payload", "gust", "wind", "command", "realism", "twin")  # fmt: skip
 
 
 def load_campaign(path: str | Path) -> CampaignSpec:
@@ -301,7 +305,8 @@ def campaign_from_dict(data: dict, src: str = "<memory>") -> CampaignSpec:
         raise sections["gust"].err("sign", "must be 1, -1 or a choice of them")
     body = {k: v for k, v in data.items() if k != "runs"}
     fp = hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
-    return CampaignSpec(
+    twin = top.get("twin", str, None)
+    spec = CampaignSpec(
         name=name,
         description=top.get("description", str, ""),
         source=src,
@@ -318,6 +323,36 @@ def campaign_from_dict(data: dict, src: str = "<memory>") -> CampaignSpec:
         dists=dists,
         fingerprint=fp,
     )
+    if twin is None:
+        return spec
+    from sitl_bridge.twin import TwinError, resolve_twin_path
+
+    try:
+        return with_twin(spec, resolve_twin_path(twin, None if src == "<memory>" else src))
+    except TwinError as exc:
+        raise top.err("twin", str(exc)) from None
+
+
+def with_twin(spec: CampaignSpec, path: str | Path) -> CampaignSpec:
+    """``spec`` with every run flying the twin at ``path`` (checked now; its content is part of
+    the fingerprint, so a resume never mixes two vehicles)."""
+    import dataclasses
+
+    from sitl_bridge.twin import load_twin
+
+    p = Path(path).resolve()
+    load_twin(p)
+    digest = hashlib.sha256((spec.fingerprint + "\0").encode() + p.read_bytes()).hexdigest()
+    return dataclasses.replace(spec, twin=str(p), fingerprint=digest)
+
+
+def campaign_airframe(spec: CampaignSpec) -> str:
+    """Which airframe the campaign's runs fly (before their drawn payloads), one line."""
+    if spec.twin is None:
+        return "the paper's 1.4 kg quadrotor (Table 1); payloads drawn on it"
+    from sitl_bridge.twin import load_twin
+
+    return load_twin(spec.twin).describe() + "; payloads drawn on it"
 
 
 def sample_run(spec: CampaignSpec, run: int) -> dict:

@@ -253,6 +253,16 @@ def _gaps(result: SuiteResult) -> list[str]:
     return out
 
 
+def _airframe_lines(result: SuiteResult) -> list[str]:
+    """Which airframe flew: one line when every scenario flew the same, else one per scenario."""
+    frames = result.airframe or {}
+    if not frames:
+        return []
+    if len(set(frames.values())) == 1:
+        return [f"- Airframe: {next(iter(frames.values()))}."]
+    return [f"- Airframe of {s}: {t}." for s, t in frames.items()]
+
+
 def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Path:
     """Write ``report.md`` (and the figures) into ``out_dir``; returns the report's path."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -267,6 +277,7 @@ def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Pa
         "in it against its 9.45 / 0.194 / 18.9); reward eqs. 9-11 (-1000 on divergence). SI integrals follow each "
         "table. `diff` is (ours - paper) / |paper|, left out (\"sign differs\") where the two have opposite signs.",
         "",
+        *_airframe_lines(result),
         f"- Policy: `{result.policy}`.",
         f"- MPC: horizon {result.mpc.get('horizon')} moves, q_angle {result.mpc.get('q_angle')}, "
         f"q_rate {result.mpc.get('q_rate')}, r {result.mpc.get('r')} (see `core/mpc.py`).",

@@ -32,6 +32,7 @@ from sitl_bridge.evaluation.search import GridSpec, best_point, score
 from sitl_bridge.fileio import write_text
 from sitl_bridge.output import json_safe
 from sitl_bridge.policy import load_policy
+from sitl_bridge.twin import airframe_text, apply_twin, load_twin
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,9 @@ class SuiteSpec:
         Refine the search around the best coarse point.
     duration_s : float or None
         Override every scenario's duration, s (None: the scenarios' own).
+    twin : str or None
+        A twin file (``identify``'s NAME.twin.json): every scenario flies that vehicle
+        (:mod:`sitl_bridge.twin`); None: the scenarios' own airframe.
     """
 
     name: str
@@ -70,6 +74,7 @@ class SuiteSpec:
     grid_wc: int = 6
     refine: bool = True
     duration_s: float | None = None
+    twin: str | None = None
 
     def matrix(self) -> tuple[ControllerChoice, ...]:
         """The fixed columns (MPC, fixed ADRC, DDPG-ADRC); adrc-best comes from the search."""
@@ -114,6 +119,7 @@ class SuiteResult:
     search: list
     policy: str
     mpc: dict = field(default_factory=dict)
+    airframe: dict = field(default_factory=dict)
 
     def results_json(self) -> dict:
         """The results.json document (paper convention under ``scenarios``, SI under ``si``)."""
@@ -129,6 +135,7 @@ class SuiteResult:
             "controllers": {},
             "policy": self.policy,
             "mpc": self.mpc,
+            "airframe": self.airframe,
             "paper": {s: PAPER_TABLES[s] for s in self.scenarios if s in PAPER_TABLES},
         }
         for s in self.scenarios:
@@ -143,10 +150,11 @@ class SuiteResult:
 
 
 def _load(spec: SuiteSpec) -> list[Scenario]:
+    twin = load_twin(spec.twin) if spec.twin else None
     out = []
     for name in spec.scenarios:
         sc = with_duration(load_scenario(name), spec.duration_s)
-        out.append(sc)
+        out.append(sc if twin is None else apply_twin(sc, twin))
     names = [s.name for s in out]
     if len(set(names)) != len(names):
         raise UsageError(f"--scenarios: scenario names must differ, got {', '.join(names)}")
@@ -277,7 +285,9 @@ def run_suite(
     mpc = {"horizon": c0.mpc_horizon, "pred_dt_s": c0.mpc_pred_dt_s, "q_angle": c0.mpc_q_angle,
            "q_rate": c0.mpc_q_rate, "r": c0.mpc_r, "td": c0.mpc_td}  # fmt: skip
     log.info("adrc-best: b = %g, w_c = %g rad/s (score %.4f)", bb, bw, s_best)
-    return SuiteResult(spec, tuple(sc.name for sc in scenarios), tuple(keys), outcomes, best, search, str(pdir), mpc)
+    airframe = {sc.name: airframe_text(sc) for sc in scenarios}
+    return SuiteResult(spec, tuple(sc.name for sc in scenarios), tuple(keys), outcomes, best, search, str(pdir), mpc,
+                       airframe)  # fmt: skip
 
 
 def write_results(result: SuiteResult, out_dir: Path) -> Path:
