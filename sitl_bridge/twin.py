@@ -197,6 +197,11 @@ def twin_from_dict(doc: Any, path: str = "<memory>") -> VehicleTwin:
 
 def load_twin(path: str | Path) -> VehicleTwin:
     """Read a ``twin.json`` (a regular file of at most 1 MiB) into a :class:`VehicleTwin`."""
+    return twin_from_dict(read_twin_document(path), str(path))
+
+
+def read_twin_document(path: str | Path) -> dict:
+    """The JSON document of a twin file (a regular file of at most 1 MiB, with an ``axes`` table)."""
     p = Path(path)
     if not p.is_file():
         raise TwinError(f"{path}: twin file not found" if not p.exists() else f"{path}: not a regular file")
@@ -206,7 +211,9 @@ def load_twin(path: str | Path) -> VehicleTwin:
         doc = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise TwinError(f"{path}: cannot read as JSON ({exc})") from None
-    return twin_from_dict(doc, str(path))
+    if not isinstance(doc, dict) or not isinstance(doc.get("axes"), dict):
+        raise TwinError(f"{path}: not a twin file (no 'axes' table; `sitl-bridge identify LOG` writes NAME.twin.json)")
+    return doc
 
 
 def apply_twin(scenario: Any, twin: VehicleTwin) -> Any:

@@ -109,7 +109,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     out = _writable_dir(Path(args.out) if args.out else Path("runs") / f"replay-{Path(args.log).stem}")
     try:
         rep = replay(flight, window, names, out, transport=args.transport, policy=args.policy, collective=args.collective,
-                     overrides=options.overrides(args))
+                     overrides=options.overrides(args), twin=args.twin)
     except FlightLogError as exc:
         raise UsageError(str(exc)) from None
     text = format_report(rep)
@@ -194,6 +194,9 @@ def register(subparsers) -> None:
     p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess",
                    help="inprocess (default) or mavlink: through the SITL processes in lockstep, the same numbers")  # fmt: skip
     options.add_override(p)
+    p.add_argument("--twin", default=None, metavar="FILE",
+                   help="a twin of the logged vehicle (identify's NAME.twin.json): its own controller and ours fly "
+                        "the twin from the log's setpoints (and the JSBSim flights fly it when it is in our units)")  # fmt: skip
     options.add_out(p, "runs/replay-<log>")
     p.set_defaults(func=cmd_replay)
 

@@ -8,6 +8,7 @@ import json
 import logging
 from pathlib import Path
 
+from sitl_bridge.cli import options
 from sitl_bridge.errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -23,10 +24,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg = load_train_config(args.config, timesteps=args.timesteps, seed=args.seed, algo=args.algo)
     except TrainConfigError as exc:
         raise UsageError(str(exc)) from None
-    if args.no_progress:
-        import dataclasses
+    import dataclasses
 
+    if args.no_progress:
         cfg = dataclasses.replace(cfg, progress_bar=False)
+    if args.twin:
+        from sitl_bridge.twin import load_twin
+
+        load_twin(args.twin)  # a bad twin is one line before training starts
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, twin=str(Path(args.twin).resolve())))
     out = Path(args.out) if args.out else policies_dir() / f"{cfg.algo}-adrc-s{cfg.seed}"
     card = train(cfg, out)
     print(format_table(card["evaluation"]))
@@ -146,6 +152,7 @@ def register(sub) -> None:
                    help="SB3 algorithm: ddpg or td3 (default from the config: ddpg)")  # fmt: skip
     t.add_argument("--out", default=None, help="policy folder (default policies/<algo>-adrc-s<seed>)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    options.add_twin(t)
     t.set_defaults(func=cmd_train)
 
     c = sub.add_parser("card", help="fly a policy card's campaign claim again (policy vs the best constant ADRC)")

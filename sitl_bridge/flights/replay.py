@@ -115,6 +115,8 @@ class ReplayReport:
     log_attitude_rate_hz: float
     notes: list[str]
     airframe: str = ""
+    on_twin: list = field(default_factory=list)
+    twin_path: str = ""
 
     def to_dict(self) -> dict:
         """Every number of the report (JSON)."""
@@ -139,6 +141,7 @@ class ReplayReport:
                 }
                 for c in self.controllers
             },
+            "on_twin": {"twin": self.twin_path, "rows": [vars(r) for r in self.on_twin]},
             "notes": self.notes,
         }
 
@@ -225,11 +228,16 @@ def compare(result: RunResult, flight: FlightLog, window: Window) -> ControllerR
 
 
 def airframe_text(scenario, overrides: tuple[str, ...]) -> str:
-    """Which airframe the simulated controllers fly: the paper's, or a twin (``*.twin.json``
-    beside an override written by ``identify``) and how well it reproduces its log."""
+    """Which airframe the simulated controllers fly: the twin the scenario flies (``--twin``),
+    the paper's, or a twin (``*.twin.json`` beside an override written by ``identify``) and
+    how well it reproduces its log."""
     import json
 
     from sitl_bridge.core.params import NOMINAL
+    from sitl_bridge.twin import airframe_text as scenario_airframe
+
+    if scenario.twin is not None:
+        return scenario_airframe(scenario)
 
     k = scenario.payload.inertia_scale
     tau = scenario.sim.rotor_time_constant_s
@@ -242,7 +250,7 @@ def airframe_text(scenario, overrides: tuple[str, ...]) -> str:
                 t = json.loads(twin.read_text())
             except (OSError, ValueError):
                 continue
-            from sitl_bridge.flights.twin import twin_summary
+            from sitl_bridge.twin import twin_summary
 
             how = twin_summary(t) or "no axis identified"
             return (f"the twin of `{t.get('log', '?')}` ({t.get('vehicle', {}).get('frame') or 'frame unknown'}) from "
@@ -262,6 +270,7 @@ def replay(
     policy: str | None = None,
     collective: str = "hold",
     overrides: tuple[str, ...] = (),
+    twin: str | None = None,
 ) -> ReplayReport:
     """Fly the window's setpoints with each controller and compare (see the module docstring).
 
@@ -281,6 +290,11 @@ def replay(
     collective : {"hold", "logged"}
         Our altitude hold, or the log's collective open loop (see
         :func:`~sitl_bridge.flights.export.write_scenario`).
+    twin : str, optional
+        A twin file (``identify``'s NAME.twin.json): the vehicle's own controller and our ADRC
+        fly its axis model from the window's setpoints
+        (:func:`~sitl_bridge.flights.twin.compare_on_twin`); a twin in our units is also the
+        airframe of the JSBSim flights (:mod:`sitl_bridge.twin`).
 
     Raises
     ------
@@ -291,6 +305,19 @@ def replay(
     out_dir = Path(out_dir)
     control = window.segment.control if window.segment is not None else "attitude"
     notes: list[str] = []
+    twin_doc, flyable = None, None
+    on_twin: list = []
+    if twin is not None:
+        from sitl_bridge.flights.twin import compare_on_twin
+        from sitl_bridge.twin import TwinError, read_twin_document, twin_from_dict
+
+        twin_doc = read_twin_document(twin)
+        try:
+            flyable = twin_from_dict(twin_doc, str(twin))
+        except TwinError as exc:
+            notes.append(f"the JSBSim flights fly the paper's airframe, not the twin: {exc}")
+        on_twin, twin_notes = compare_on_twin(flight, twin_doc, (window.start_s, window.end_s))
+        notes += [f"on the twin: {n}" for n in twin_notes]
     if control == "rate" or flight.attitude_euler() is None:
         recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="rate")
         why = flight.why_missing("attitude_q") or "rate-controlled segment"
@@ -298,13 +325,17 @@ def replay(
                      "setpoint (the recorded vehicle's own rate tracking); our controllers fly attitude setpoints, "
                      "so none is flown")  # fmt: skip
         return ReplayReport(flight.path, flight.format, window, recorded, [], "", transport, math.nan,
-                            math.nan, notes, "none flown (rate-controlled window)")  # fmt: skip
+                            math.nan, notes, "none flown (rate-controlled window)", on_twin, str(twin or ""))  # fmt: skip
     recorded = recorded_tracking(flight, window=(window.start_s, window.end_s), kind="attitude")
     scenario_dir = out_dir / "scenario"
     if scenario_dir.is_symlink():  # a planted link would send the scenario files elsewhere
         raise FlightLogError(f"{scenario_dir}: a symbolic link where the replay's scenario folder goes: refused")
     scenario_path = write_scenario(flight, window, scenario_dir / "replay.toml", collective=collective)
     scenario = load_scenario(scenario_path, overrides)
+    if flyable is not None:
+        from sitl_bridge.twin import apply_twin
+
+        scenario = apply_twin(scenario, flyable)
     runs: list[ControllerReplay] = []
     for i, name in enumerate(controllers):
         controller = resolve_controller(scenario, name, policy)
@@ -324,7 +355,7 @@ def replay(
         notes.append("collective: the log's, open loop, scaled to our hover")
     return ReplayReport(flight.path, flight.format, window, recorded, runs, str(scenario_path), transport,
                         1.0 / scenario.sim.control_dt_s, flight.attitude_euler().rate_hz, notes,
-                        airframe_text(scenario, tuple(overrides)))  # fmt: skip
+                        airframe_text(scenario, tuple(overrides)), on_twin, str(twin or ""))  # fmt: skip
 
 
 def _fmt_lag(lag_s: float, res_s: float) -> str:
@@ -391,9 +422,34 @@ def format_report(rep: ReplayReport) -> str:
             lines.append(f"| {c.controller} | {c.quat_error_rms_deg:.3f} | {c.quat_error_max_deg:.3f} | "
                          f"{'yes: ' + c.reason if c.diverged else 'no'} | {c.realtime_factor:.1f} |")  # fmt: skip
         lines += ["", "ITAE/ITSE/IAE: SI integrals of the simulated tracking error (rad, s) over the window."]
+    if rep.on_twin:
+        lines += ["", *_twin_section(rep)]
     if rep.notes:
         lines += ["", "## Notes", "", *[f"- {n}" for n in rep.notes]]
     return "\n".join(lines) + "\n"
+
+
+def _twin_section(rep: ReplayReport) -> list[str]:
+    """The ``--twin`` comparison: the log, the vehicle's own controller and ours on the twin."""
+    w = rep.window
+    lines = [
+        f"## On the twin `{rep.twin_path}`: the logged vehicle, its own controller and ours (axis model)",
+        "",
+        f"Each axis's identified model (d(omega)/dt = b u_lag(t - delay) + d, motor lag tau) flown from the log's own "
+        f"setpoints over {w.start_s:.2f}..{w.end_s:.2f} s, one axis at a time. The vehicle's own controller on the twin "
+        "against the log validates the twin (it should give back the logged flight); our ADRC on the same twin answers "
+        "how it would have flown this vehicle. Tracking in deg (deg/s for rate setpoints); against the log at the "
+        "logged stamps.",
+        "",
+        "| axis | flown | tracking RMS | sim-log angle RMS deg | sim-log rate RMS rad/s | rate corr | controller |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for r in rep.on_twin:
+        unit = " deg/s" if r.rate_mode else ""
+        flag = " (noise)" if r.noise_level else ""
+        lines.append(f"| {r.axis} | {r.flown} | {r.tracking_rms:.3f}{unit} | {r.vs_log_angle_rms_deg:.3f} | "
+                     f"{r.vs_log_rate_rms_rad_s:.4f} | {r.rate_corr:.3f}{flag} | {r.controller} |")  # fmt: skip
+    return lines
 
 
 def plot_overlays(rep: ReplayReport, flight: FlightLog, out_dir: Path) -> list[Path]:

@@ -129,7 +129,8 @@ def _logged_rows(flight: FlightLog, axis: str, window: tuple[float, float], rate
     return (aw.t_s, aw.values[:, i].astype(float)) if aw is not None else None, (rw.t_s, rw.values[:, i].astype(float))
 
 
-def logged_on_twin_row(flight: FlightLog, axis: str, window: tuple[float, float], rate_mode: bool) -> TwinFlight:
+def logged_on_twin_row(flight: FlightLog, axis: str, window: tuple[float, float], rate_mode: bool,
+                       who: str = "") -> TwinFlight:  # fmt: skip
     """The log's own tracking of ``axis`` in ``window`` (the reference row)."""
     i = AXES.index(axis)
     if rate_mode:
@@ -141,7 +142,7 @@ def logged_on_twin_row(flight: FlightLog, axis: str, window: tuple[float, float]
         att = flight.attitude_euler().window(*window)
         ok = sp is not None and len(att) > 0
         e = np.degrees(wrap_pi_array(sp.at(att.t_s)[:, i] - att.values[:, i])) if ok else np.array([math.nan])
-    return TwinFlight(axis, "logged vehicle", f"{flight.firmware} (the log)", float(np.sqrt(np.mean(e**2))),
+    return TwinFlight(axis, "logged vehicle", f"the log ({who or flight.firmware})", float(np.sqrt(np.mean(e**2))),
                       rate_mode=rate_mode)  # fmt: skip
 
 
@@ -229,7 +230,7 @@ def compare_on_twin(flight: FlightLog, twin: dict, window: tuple[float, float]) 
             continue
         fw = cl.vehicle_controller(flight, axis)
         rate_mode = fw is not None and fw.gains is not None and fw.gains.angle_p == 0.0
-        rows.append(logged_on_twin_row(flight, axis, window, rate_mode))
+        rows.append(logged_on_twin_row(flight, axis, window, rate_mode, f"{fw.firmware} controller" if fw else ""))
         if fw is None:
             notes.append(f"{axis}: the {flight.firmware} controller is not known (no gains in the log): not flown on the twin")
         else:

@@ -103,6 +103,9 @@ class EnvConfig:
         episode is a run of that campaign's distribution (payload, gusts on all axes, wind,
         commands on roll or pitch), drawn by the environment's generator; the step/sweep/
         payload/gust fields below are then unused.
+    twin : str
+        A twin file (``identify``'s NAME.twin.json, :mod:`sitl_bridge.twin`): every episode
+        flies that vehicle, its drawn payloads on top ("": the base scenario's airframe).
     other_gains : (float, float)
         (b, w_c) of the roll/pitch axis the agent does not drive in an episode (axis = -1);
         () keeps the scenario's gains.
@@ -138,6 +141,7 @@ class EnvConfig:
     observation: str = "command_error"
     reward: str = "paper"
     campaign: str = ""
+    twin: str = ""
     other_gains: tuple[float, ...] = ()
     randomize: bool = True
     sweep_probability: float = 0.35
@@ -215,6 +219,10 @@ class QuadAttitudeEnv(gym.Env):
         self.base = scenario if scenario is not None else load_scenario(self.config.base_scenario)
         self.render_mode = render_mode
         c = self.config
+        if c.twin:
+            from sitl_bridge.twin import apply_twin, load_twin
+
+            self.base = apply_twin(self.base, load_twin(c.twin))
         n_obs = OBSERVATION_SIZES[c.observation]
         high = np.array(_OBS_HIGH[:n_obs], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
@@ -239,6 +247,10 @@ class QuadAttitudeEnv(gym.Env):
             if not path.is_file() and (scenarios_dir() / path).is_file():  # "campaigns/training.toml"
                 path = scenarios_dir() / path
             spec = load_campaign(path)
+            if c.twin:
+                from sitl_bridge.evaluation.campaign_spec import with_twin
+
+                spec = with_twin(spec, c.twin)
             self._campaign = (spec, base_tables(spec))
         self._sat0 = 0
         self._held_steps = 0

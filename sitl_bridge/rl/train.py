@@ -32,6 +32,7 @@ from sitl_bridge.loop import run_inprocess
 from sitl_bridge.policy import ACTOR_FILE, CARD_JSON, CARD_MD, ActorNetwork, PolicyScheduler
 from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
 from sitl_bridge.rl.train_config import PAPER_SCENARIOS, TrainConfig
+from sitl_bridge.twin import airframe_text
 
 log = logging.getLogger(__name__)
 
@@ -56,25 +57,35 @@ def _row(sc_name: str, label: str, res, axis: str = "pitch") -> dict:
     }
 
 
-_BASELINE_CACHE: dict[str, list[dict]] = {}
+_BASELINE_CACHE: dict[tuple[str, str], list[dict]] = {}
 
 
-def baseline_rows(sc_name: str) -> list[dict]:
+def _scenario(sc_name: str, twin: str = ""):  # noqa: ANN202 - Scenario
+    """The scenario, flying ``twin`` when one is given (:mod:`sitl_bridge.twin`)."""
+    sc = load_scenario(sc_name)
+    if not twin:
+        return sc
+    from sitl_bridge.twin import apply_twin, load_twin
+
+    return apply_twin(sc, load_twin(twin))
+
+
+def baseline_rows(sc_name: str, twin: str = "") -> list[dict]:
     """Fixed-gain ADRC (w_c = 22.2, b = 12..15 on roll and pitch) on one scenario (cached)."""
-    if sc_name not in _BASELINE_CACHE:
-        sc = load_scenario(sc_name)
+    if (sc_name, twin) not in _BASELINE_CACHE:
+        sc = _scenario(sc_name, twin)
         rows = []
         for b in BASELINE_B:
             ctrl = make_controller(sc, "adrc")
             ctrl.set_gains(0, b, PAPER_WC_RAD_S)
             ctrl.set_gains(1, b, PAPER_WC_RAD_S)
             rows.append(_row(sc.name, f"adrc b={b:g} wc={PAPER_WC_RAD_S:g}", run_inprocess(sc, ctrl)))
-        _BASELINE_CACHE[sc_name] = rows
-    return _BASELINE_CACHE[sc_name]
+        _BASELINE_CACHE[(sc_name, twin)] = rows
+    return _BASELINE_CACHE[(sc_name, twin)]
 
 
-def evaluate(actor: ActorNetwork, scenarios=PAPER_SCENARIOS, label: str = "ddpg-adrc") -> dict:
-    """Policy against the best fixed ADRC per metric on each scenario.
+def evaluate(actor: ActorNetwork, scenarios=PAPER_SCENARIOS, label: str = "ddpg-adrc", twin: str = "") -> dict:
+    """Policy against the best fixed ADRC per metric on each scenario (on ``twin`` when given).
 
     Returns
     -------
@@ -90,8 +101,8 @@ def evaluate(actor: ActorNetwork, scenarios=PAPER_SCENARIOS, label: str = "ddpg-
     beats = True
     fallbacks = 0
     for name in scenarios:
-        sc = load_scenario(name)
-        base = baseline_rows(name)
+        sc = _scenario(name, twin)
+        base = baseline_rows(name, twin)
         c = sc.controller
         sched = PolicyScheduler(actor, ((c.b, c.wc), (c.b, c.wc), (c.b_yaw, c.wc_yaw)), sc.sim.control_dt_s)
         res = run_inprocess(sc, make_controller(sc, "ddpg-adrc", sched))
@@ -218,7 +229,7 @@ def _make_callback(cfg: TrainConfig, run_dir: Path, dt_s: float, state: dict):
 
         def run_eval(self) -> None:
             actor = export_actor(self.model, self.model.get_vec_normalize_env(), cfg.env, dt_s)
-            ev = evaluate(actor, cfg.eval_scenarios)
+            ev = evaluate(actor, cfg.eval_scenarios, twin=cfg.env.twin)
             for name, cmp in ev["comparison"].items():
                 for m in METRICS:
                     self.logger.record(f"eval/{name}/{m}_improvement_pct", cmp[m]["improvement_pct"])
@@ -279,7 +290,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, name: str | None = None) -> dic
     wall_s = time.perf_counter() - wall0
 
     last_actor = export_actor(model, venv, cfg.env, dt_s)
-    last_eval = evaluate(last_actor, cfg.eval_scenarios)
+    last_eval = evaluate(last_actor, cfg.eval_scenarios, twin=cfg.env.twin)
     state["history"].append({"timesteps": cfg.timesteps, "score": last_eval["score"], "beats_all": last_eval["beats_all"]})
     actor, ev, chosen_step = last_actor, last_eval, cfg.timesteps
     if cfg.select == "best" and state["best_actor"] is not None and state["best_score"] < last_eval["score"]:
@@ -313,6 +324,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, name: str | None = None) -> dic
         "evaluation": {"rows": ev["rows"], "comparison": ev["comparison"], "score": ev["score"], "beats_all": ev["beats_all"]},
         "eval_history": state["history"],
         "torch": torch.__version__,
+        "airframe": airframe_text(_scenario(cfg.env.base_scenario, cfg.env.twin)),
     }
     write_text(out / CARD_JSON, json.dumps(card, indent=2) + "\n")
     write_text(out / CARD_MD, card_markdown(card, ev))
@@ -335,6 +347,7 @@ def card_markdown(card: dict, ev: dict) -> str:
         f"- timesteps: {card['timesteps']} agent steps ({card['control_steps']} control steps at action repeat "
         f"{e['action_repeat']}); selected actor: {card['selection']} at {card['selected_timesteps']} steps",
         f"- wall time: {card['wall_time_s']:.1f} s ({card['train_steps_per_s']:.0f} agent steps/s)",
+        f"- airframe (trained and evaluated on): {card.get('airframe', 'the paper quadrotor (Table 1)')}",
         f"- network: {list(c['net_arch'])} ReLU, tanh output; noise {c['noise']} sigma {c['noise_sigma']}; "
         f"lr {c['learning_rate']}, batch {c['batch_size']}, gamma {c['gamma']}, tau {c['tau']}",
         f"- observation: {e['observation']} of {card['actor']['trained_axis']}, VecNormalize (clip {c['clip_obs']})",

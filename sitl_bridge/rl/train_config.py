@@ -145,18 +145,20 @@ def train_config_from_dict(data: dict, src: str = "<memory>") -> TrainConfig:
 
 
 def _paths_relative_to(cfg: TrainConfig, path: Path) -> TrainConfig:
-    """``[env] campaign`` of the file at ``path``, relative to that file's folder (as an absolute path).
+    """``[env] campaign`` and ``twin`` of the file at ``path``, relative to that file's folder (as absolute paths).
 
     A value that names no file there keeps its old lookup (the working directory, then the
     shipped ``scenarios/``), so older configs that wrote paths from the checkout root still load.
     """
-    campaign = cfg.env.campaign
-    if not campaign or Path(campaign).is_absolute():
-        return cfg
-    beside = (path.parent / campaign).resolve()
-    if not beside.is_file():
-        return cfg
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, campaign=str(beside)))
+    env = cfg.env
+    for key in ("campaign", "twin"):
+        value = getattr(env, key)
+        if not value or Path(value).is_absolute():
+            continue
+        beside = (path.parent / value).resolve()
+        if beside.is_file():
+            env = dataclasses.replace(env, **{key: str(beside)})
+    return cfg if env is cfg.env else dataclasses.replace(cfg, env=env)
 
 
 def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:

@@ -1,0 +1,157 @@
+"""The twin of a logged vehicle as the airframe flown (``sitl_bridge/twin.py``): ``--twin`` and the
+``twin`` key of scenario, campaign and training files.
+
+A twin with b = l / (k J) is the paper's quadrotor with k times its inertia: flown in JSBSim it
+must give exactly the flight of the scenario with ``[payload] inertia_scale = k`` (and the
+controller must not be told), its rotor lag and delay must reach the plant, a scenario's payload
+multiplies it, and a twin that is not in our units is one line, never a silent paper airframe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl_bridge.builders import fdm_config, make_controller, with_duration
+from sitl_bridge.cli import main
+from sitl_bridge.config import ScenarioError, load_scenario
+from sitl_bridge.core.params import NOMINAL
+from sitl_bridge.loop import run_inprocess
+from sitl_bridge.paths import scenarios_dir
+from sitl_bridge.twin import TwinError, airframe_text, apply_twin, load_twin
+
+
+def write_twin(path: Path, k_j: float = 1.5, tau_s: float | None = None, delay_s: float = 0.0,
+               mass_kg: float | None = None, unit: str = "N") -> Path:  # fmt: skip
+    """A twin file as ``identify`` writes it, of a vehicle with ``k_j`` times Table 1's inertia."""
+    b = NOMINAL.b_pitch / k_j
+    doc = {
+        "log": "own-flight.tlog",
+        "vehicle": {"firmware": "PX4 unknown", "frame": "sitl-bridge quad X, 4 motors", "mass_kg": mass_kg},
+        "axes": {
+            "roll": {"identifiable": False, "reason": "not identifiable: excitation too small on roll"},
+            "pitch": {"identifiable": True, "b": b, "b_unit": unit, "b_ci95": [0.97 * b, 1.03 * b], "tau_s": tau_s,
+                      "delay_s": delay_s, "disturbance": 0.0, "method": "closed-loop", "k_out": 1.0,
+                      "validation": {"window_s": [0.0, 5.0], "held_out": False,
+                                     "closed_loop": {"rate_corr": 0.98, "rate_rms_diff_rad_s": 0.04, "noise_level": False}}},
+        },
+        "in_our_units": unit == "N",
+    }  # fmt: skip
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_the_twin_is_the_vehicle_not_the_controller(tmp_path) -> None:
+    twin = load_twin(write_twin(tmp_path / "v.twin.json", k_j=1.5, tau_s=0.0125, delay_s=0.002, mass_kg=1.4 * 1.2))
+    base = load_scenario("paper-step")
+    sc = apply_twin(base, twin)
+    cfg = fdm_config(sc)
+    assert cfg.inertia_scale == pytest.approx(1.5) and cfg.mass_scale == pytest.approx(1.2)
+    assert cfg.rotor_time_constant_s == 0.0125 and sc.realism.delay_steps == 2  # 2 ms at 1 kHz
+    assert sc.controller == base.controller  # b stays the scenario's 12
+    text = airframe_text(sc)
+    assert text.startswith("the twin of `own-flight.tlog`") and "inertia x1.5" in text and "mass 1.680 kg" in text
+    assert airframe_text(base).startswith("the paper's 1.4 kg quadrotor")
+
+
+def test_flying_the_twin_is_flying_its_inertia(tmp_path) -> None:
+    """JSBSim: a twin of b = l/(1.5 J) flies bit for bit like [payload] inertia_scale = 1.5,
+    and not like the paper's airframe."""
+    base = with_duration(load_scenario("paper-step"), 1.0)
+    twin = load_twin(write_twin(tmp_path / "v.twin.json", k_j=1.5))
+    on_twin = run_inprocess(apply_twin(base, twin), make_controller(base, "adrc"))
+    heavy = dataclasses.replace(base, payload=dataclasses.replace(base.payload, inertia_scale=1.5))
+    as_payload = run_inprocess(heavy, make_controller(heavy, "adrc"))
+    paper = run_inprocess(base, make_controller(base, "adrc"))
+    assert np.array_equal(on_twin.trace["pitch_rad"], as_payload.trace["pitch_rad"])
+    assert np.max(np.abs(on_twin.trace["pitch_rad"] - paper.trace["pitch_rad"])) > np.radians(0.2)
+
+
+def test_a_payload_rides_on_the_twin(tmp_path) -> None:
+    twin = load_twin(write_twin(tmp_path / "v.twin.json", k_j=1.5, mass_kg=1.4))
+    base = load_scenario("paper-step")
+    sc = apply_twin(dataclasses.replace(base, payload=dataclasses.replace(base.payload, inertia_scale=2.0)), twin)
+    assert fdm_config(sc).inertia_scale == pytest.approx(3.0)
+    with pytest.raises(TwinError, match="outside the model's ranges"):
+        apply_twin(dataclasses.replace(base, payload=dataclasses.replace(base.payload, inertia_scale=4.0)), twin)
+
+
+def test_a_twin_not_in_our_units_is_refused_in_one_line(tmp_path) -> None:
+    path = write_twin(tmp_path / "px4.twin.json", unit="unit arm x output")
+    with pytest.raises(TwinError) as exc:
+        load_twin(path)
+    msg = str(exc.value)
+    assert "not (rad/s^2)/N" in msg and "axis model" in msg and "\n" not in msg
+    (tmp_path / "junk.twin.json").write_text("[1, 2]")
+    with pytest.raises(TwinError, match="not a twin file"):
+        load_twin(tmp_path / "junk.twin.json")
+    with pytest.raises(TwinError, match="not found"):
+        load_twin(tmp_path / "none.twin.json")
+
+
+def test_a_scenario_names_its_twin_relative_to_itself(tmp_path) -> None:
+    (tmp_path / "twins").mkdir()
+    write_twin(tmp_path / "twins" / "v.twin.json", k_j=2.0)
+    text = (scenarios_dir() / "paper-step.toml").read_text()
+    (tmp_path / "sc").mkdir()
+    (tmp_path / "sc" / "step-on-twin.toml").write_text('twin = "../twins/v.twin.json"\n' + text)
+    sc = load_scenario(tmp_path / "sc" / "step-on-twin.toml")
+    assert sc.twin is not None and fdm_config(sc).inertia_scale == pytest.approx(2.0)
+    write_twin(tmp_path / "twins" / "v.twin.json", unit="unit arm x output")
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(tmp_path / "sc" / "step-on-twin.toml")
+    assert "step-on-twin.toml" in str(exc.value) and "twin" in str(exc.value)
+
+
+def test_a_campaign_flies_its_twin_and_says_so(tmp_path, capsys) -> None:
+    from sitl_bridge.evaluation.campaign import flight_task, load_campaign
+    from sitl_bridge.evaluation.campaign_spec import sample_run
+
+    write_twin(tmp_path / "v.twin.json", k_j=1.5)
+    body = ('name = "tiny"\nruns = 1\nseed = 3\nduration_s = 1.0\ncontrollers = ["adrc-b12"]\n'
+            '[payload]\ninertia_scale = 1.2\n')  # fmt: skip
+    (tmp_path / "plain.toml").write_text(body)
+    (tmp_path / "tiny.toml").write_text('twin = "v.twin.json"\n' + body)
+    plain, spec = load_campaign(tmp_path / "plain.toml"), load_campaign(tmp_path / "tiny.toml")
+    assert spec.twin == str((tmp_path / "v.twin.json").resolve()) and spec.fingerprint != plain.fingerprint
+    choice = spec.choices()["adrc-b12"]
+    from sitl_bridge.evaluation.campaign import base_tables
+
+    task = flight_task(spec, sample_run(spec, 0), choice, base_tables(spec))
+    assert fdm_config(task.scenario).inertia_scale == pytest.approx(1.8)  # the drawn 1.2 on the twin's 1.5
+    out = tmp_path / "out"
+    assert main(["campaign", str(tmp_path / "plain.toml"), "--twin", str(tmp_path / "v.twin.json"), "--out", str(out),
+                 "--no-figures", "--no-progress"]) == 0  # fmt: skip
+    summary = (out / "summary.md").read_text()
+    assert "Airframe: the twin of `own-flight.tlog`" in summary
+    assert json.loads((out / "stats.json").read_text())["airframe"].startswith("the twin of")
+
+
+def test_evaluate_and_train_refuse_a_bad_twin_before_flying(tmp_path, capsys) -> None:
+    bad = write_twin(tmp_path / "px4.twin.json", unit="unit arm x output")
+    for argv in (["evaluate", "--suite", "quick", "--twin", str(bad), "--out", str(tmp_path / "e")],
+                 ["train", "--twin", str(bad), "--timesteps", "10", "--out", str(tmp_path / "p")]):  # fmt: skip
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert "not (rad/s^2)/N" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "p").exists()
+
+
+def test_the_training_environment_flies_the_twin(tmp_path) -> None:
+    from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
+    from sitl_bridge.rl.train_config import load_train_config
+
+    write_twin(tmp_path / "v.twin.json", k_j=1.5)
+    (tmp_path / "train.toml").write_text('[env]\ntwin = "v.twin.json"\n')
+    cfg = load_train_config(tmp_path / "train.toml")
+    assert cfg.env.twin == str((tmp_path / "v.twin.json").resolve())
+    env = QuadAttitudeEnv(dataclasses.replace(EnvConfig(), twin=cfg.env.twin, randomize=False))
+    try:
+        env.reset(seed=0)
+        assert env.base.twin is not None and fdm_config(env.base).inertia_scale == pytest.approx(1.5)
+    finally:
+        env.close()
