@@ -127,3 +127,13 @@ def test_identify_writes_a_validated_twin_that_replay_flies_and_names(own_tlog_d
     assert "Simulated airframe: the twin of" in format_report(on_twin)
     paper = replay(flight, window, ["adrc"], tmp_path / "paper")
     assert paper.airframe.startswith("the paper's 1.4 kg quadrotor") and "not the logged vehicle" in paper.airframe
+    # --twin: the JSBSim flight flies the twin (inertia from b, identified mass and lag), and the
+    # vehicle's own controller (our ADRC, b 12) on the twin's axis model gives the log back
+    rep = replay(flight, window, ["adrc"], tmp_path / "on-twin", twin=str(twin_path(out)))
+    assert rep.airframe.startswith("the twin of") and rep.controllers[0].result is not None
+    logged, own, ours = (r for r in rep.on_twin if r.axis == "pitch")
+    assert (logged.flown, own.flown, ours.flown) == ("logged vehicle", "sitl-bridge controller on the twin",
+                                                     "our ADRC on the twin")  # fmt: skip
+    assert own.vs_log_angle_rms_deg < 0.3 and own.rate_corr > 0.95  # of a 10 deg step
+    assert own.tracking_rms == pytest.approx(logged.tracking_rms, rel=0.05)
+    assert "## On the twin" in format_report(rep) and rep.controllers[0].axes["pitch"].vs_log_rms_deg < 0.3
