@@ -21,8 +21,9 @@ is one axis at a time (d(omega)/dt = b u_lag(t - delay) + d), no coupling, no mi
 beyond the firmware's output limit.
 
 A twin in our units (our own flights, b per N) also flies the whole JSBSim model
-(:mod:`sitl_bridge.twin`, ``--twin`` on run, evaluate, campaign, train and replay); a
-foreign airframe's b is per normalised output and flies on the axis model only.
+(:mod:`sitl_bridge.twin`: a scenario's ``twin`` key for run and up, ``--twin`` on evaluate,
+campaign, train and replay); a foreign airframe's b is per normalised output and flies on
+the axis model only.
 """
 
 from __future__ import annotations
