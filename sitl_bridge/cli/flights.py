@@ -107,11 +107,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     window = _window(flight, args)
     names = args.controller or (["ddpg-adrc"] if default_policy_dir().is_dir() else []) + ["adrc", "pid"]
     out = _writable_dir(Path(args.out) if args.out else Path("runs") / f"replay-{Path(args.log).stem}")
+    twin, why_none = _twin_for_replay(args, out)
     try:
         rep = replay(flight, window, names, out, transport=args.transport, policy=args.policy, collective=args.collective,
-                     overrides=options.overrides(args), twin=args.twin)
+                     overrides=options.overrides(args), twin=twin)
     except FlightLogError as exc:
         raise UsageError(str(exc)) from None
+    if why_none:
+        rep.notes.append(f"--twin auto: no twin of this log, so the paper's airframe flies ({why_none})")
     text = format_report(rep)
     write_text(out / "report.md", text)
     write_text(out / "results.json", json.dumps(json_safe(rep.to_dict()), indent=2) + "\n")
@@ -124,6 +127,25 @@ def cmd_replay(args: argparse.Namespace) -> int:
     print(text)
     print(f"wrote {out}/report.md, report.html, results.json" + (", replay-{roll,pitch,yaw}.png" if rep.controllers else ""))
     return 1 if any(c.diverged for c in rep.controllers) else 0
+
+
+def _twin_for_replay(args: argparse.Namespace, out: Path) -> tuple[str | None, str]:
+    """The twin file ``replay`` flies (``--twin FILE``, or ``auto``: identify the log now, into
+    ``out/identify.json`` and its ``identify.twin.json``), and why there is none."""
+    if args.twin != "auto":
+        return args.twin, ""
+    from sitl_bridge.flights.commands import identify_log, twin_path
+
+    why = ""
+    try:
+        identify_log(args.log, AXES, out / "identify.json", flight_index=args.flight)
+    except FlightLogError as exc:
+        why = str(exc)
+    path = twin_path(out / "identify.json")
+    if path.is_file():
+        log.info("replay: flying the twin %s", path)
+        return str(path), ""
+    return None, why or "no axis identified"
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -195,8 +217,9 @@ def register(subparsers) -> None:
                    help="inprocess (default) or mavlink: through the SITL processes in lockstep, the same numbers")  # fmt: skip
     options.add_override(p)
     p.add_argument("--twin", default=None, metavar="FILE",
-                   help="a twin of the logged vehicle (identify's NAME.twin.json): its own controller and ours fly "
-                        "the twin from the log's setpoints (and the JSBSim flights fly it when it is in our units)")  # fmt: skip
+                   help="a twin of the logged vehicle (identify's NAME.twin.json), or 'auto' (identify the log first): "
+                        "its own controller and ours fly the twin from the log's setpoints (and the JSBSim flights "
+                        "fly it when it is in our units)")  # fmt: skip
     options.add_out(p, "runs/replay-<log>")
     p.set_defaults(func=cmd_replay)
 

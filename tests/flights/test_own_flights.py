@@ -137,3 +137,25 @@ def test_identify_writes_a_validated_twin_that_replay_flies_and_names(own_tlog_d
     assert own.vs_log_angle_rms_deg < 0.3 and own.rate_corr > 0.95  # of a 10 deg step
     assert own.tracking_rms == pytest.approx(logged.tracking_rms, rel=0.05)
     assert "## On the twin" in format_report(rep) and rep.controllers[0].axes["pitch"].vs_log_rms_deg < 0.3
+
+
+def test_replay_twin_auto_identifies_the_log_and_flies_its_twin(own_tlog_default_rates, tmp_path, capsys) -> None:
+    from sitl_bridge.cli import main
+
+    out = tmp_path / "auto"
+    assert main(["replay", str(own_tlog_default_rates), "--controller", "adrc", "--twin", "auto", "--out", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "Simulated airframe: the twin of `flight.tlog`" in text and "## On the twin" in text
+    assert (out / "identify.twin.json").is_file()
+
+
+def test_replay_twin_auto_on_a_log_without_a_twin_says_why(tmp_path) -> None:
+    import argparse
+
+    from conftest import ARDU_TLOG, log_path
+
+    from sitl_bridge.cli.flights import _twin_for_replay
+
+    args = argparse.Namespace(log=str(log_path(ARDU_TLOG)), flight=1, twin="auto")
+    twin, why = _twin_for_replay(args, tmp_path)
+    assert twin is None and "not identifiable" in why and "did not fly" in why
