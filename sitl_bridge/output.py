@@ -100,14 +100,67 @@ def write_trace_csv(result: RunResult, path: Path, every: int = 1) -> None:
     block of rows at a time (Python floats of one block only: a long flight's trace is not
     held twice). With ``every`` > 1 the rows of steps 0, every, 2 every, ... are written.
     """
-    cols = [result.trace[c][::every] for c in TRACE_COLUMNS]
-    n = len(cols[0]) if cols else 0
+    writer = TraceCsvWriter(path, every)
+    n = len(result.trace["t_s"]) if "t_s" in result.trace else 0
+    for i in range(0, n, _CSV_CHUNK_ROWS):
+        writer.add(np.column_stack([result.trace[c][i : i + _CSV_CHUNK_ROWS] for c in TRACE_COLUMNS]))
+    writer.close()
 
-    with atomic_writer(path, newline="") as f:
-        f.write(",".join(TRACE_COLUMNS) + "\r\n")
-        for i in range(0, n, _CSV_CHUNK_ROWS):
-            block = np.column_stack([c[i : i + _CSV_CHUNK_ROWS] for c in cols]).astype(float).tolist()
-            f.write("".join(",".join(map(repr, row)) + "\r\n" for row in block))
+
+class TraceCsvWriter:
+    """``trace.csv`` (:func:`write_trace_csv`'s format) from rows given a chunk at a time.
+
+    The file appears (atomically) at :meth:`close`; the first write error (a full disk)
+    abandons it (its temporary removed, an existing ``path`` left as it was) and is raised
+    by :meth:`close`, so that the chunks' other consumers still see every chunk.
+
+    Parameters
+    ----------
+    path : Path
+    every : int
+        Keep the rows 0, every, 2 every, ... of all rows given.
+    """
+
+    def __init__(self, path: Path, every: int = 1) -> None:
+        self.path = Path(path)
+        self.every = max(1, int(every))
+        self.error: OSError | None = None
+        self._seen = 0
+        self._closed = False
+        self._cm = atomic_writer(self.path, newline="")
+        self._f = self._cm.__enter__()
+        self._write(",".join(TRACE_COLUMNS) + "\r\n")
+
+    def _write(self, text: str) -> None:
+        if self.error is not None:
+            return
+        try:
+            self._f.write(text)
+        except OSError as exc:
+            try:
+                self._cm.__exit__(type(exc), exc, exc.__traceback__)
+            except OSError as named:  # the same error, naming the file
+                exc = named
+            self.error = exc
+
+    def add(self, rows: np.ndarray) -> None:
+        """Append the kept ones of the next ``rows`` (layout ``TRACE_COLUMNS``)."""
+        first = (-self._seen) % self.every
+        self._seen += len(rows)
+        for i in range(first, len(rows), _CSV_CHUNK_ROWS * self.every):
+            block = np.asarray(rows[i : i + _CSV_CHUNK_ROWS * self.every : self.every], dtype=float).tolist()
+            self._write("".join(",".join(map(repr, row)) + "\r\n" for row in block))
+
+    def close(self) -> None:
+        """Put the file in place, or raise the write error that abandoned it."""
+        if self.error is None and not self._closed:
+            self._closed = True
+            try:
+                self._cm.__exit__(None, None, None)
+            except OSError as exc:
+                self.error = exc
+        if self.error is not None:
+            raise self.error
 
 
 class LiveTrace:
@@ -248,17 +301,106 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = PLOT_MAX_POINTS) ->
     consecutive samples and keeps each run's smallest and largest value, in time order (the
     min/max envelope: every peak stays), so the plot of a long flight costs what a short one's
     does. NaN samples are taken as they come (a run with one keeps it: the gap stays).
+    :class:`Envelope` gives the same line from samples given a chunk at a time.
     """
-    n = len(t)
-    if n <= max_points:
+    if len(t) <= max_points:
         return t, y
-    per = -(-n // (max_points // 2))
-    m = n // per
-    body = np.asarray(y[: m * per]).reshape(m, per)
-    base = np.arange(m) * per
-    lo, hi = base + np.argmin(body, axis=1), base + np.argmax(body, axis=1)
-    idx = np.sort(np.concatenate([lo, hi, np.arange(m * per, n)]))
-    return t[idx], y[idx]
+    env = Envelope(len(t), max_points)
+    env.add(np.asarray(t), np.asarray(y))
+    return env.line()
+
+
+class Envelope:
+    """:func:`envelope` of a line of ``n`` samples given a chunk at a time (memory: the line drawn).
+
+    Parameters
+    ----------
+    n : int
+        Samples the whole line will have (fixes the runs, as for the whole line).
+    max_points : int
+    """
+
+    def __init__(self, n: int, max_points: int = PLOT_MAX_POINTS) -> None:
+        self.n = int(n)
+        self.per = 1 if self.n <= max_points else -(-self.n // (max_points // 2))
+        self.runs = self.n if self.per == 1 else self.n // self.per  # whole runs; the rest kept as it is
+        self._seen = 0
+        self._carry_t = np.zeros(0)
+        self._carry_y = np.zeros(0)
+        self._t: list[np.ndarray] = []
+        self._y: list[np.ndarray] = []
+        #: Whether any sample given was finite.
+        self.any_finite = False
+
+    def add(self, t: np.ndarray, y: np.ndarray) -> None:
+        """The next samples of the line."""
+        self.any_finite = self.any_finite or bool(np.isfinite(y).any())
+        if self.per == 1:
+            self._t.append(np.array(t, dtype=float))
+            self._y.append(np.array(y, dtype=float))
+            return
+        body_end = self.runs * self.per  # samples [0, body_end) are in runs
+        start = self._seen - len(self._carry_t)
+        tt = np.concatenate([self._carry_t, t]) if len(self._carry_t) else np.asarray(t, dtype=float)
+        yy = np.concatenate([self._carry_y, y]) if len(self._carry_y) else np.asarray(y, dtype=float)
+        self._seen += len(t)
+        in_body = max(0, min(len(tt), body_end - start))
+        whole = in_body // self.per
+        if whole:
+            body = yy[: whole * self.per].reshape(whole, self.per)
+            base = np.arange(whole) * self.per
+            lo, hi = base + np.argmin(body, axis=1), base + np.argmax(body, axis=1)
+            idx = np.column_stack([np.minimum(lo, hi), np.maximum(lo, hi)]).ravel()
+            self._t.append(tt[idx])
+            self._y.append(yy[idx])
+        used = whole * self.per
+        if start + used >= body_end:  # past the runs: kept as it is
+            self._t.append(tt[used:].copy())
+            self._y.append(yy[used:].copy())
+            self._carry_t, self._carry_y = np.zeros(0), np.zeros(0)
+        else:
+            self._carry_t, self._carry_y = tt[used:].copy(), yy[used:].copy()
+
+    def line(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t, y) of the line to draw."""
+        parts_t = self._t + ([self._carry_t] if len(self._carry_t) else [])
+        parts_y = self._y + ([self._carry_y] if len(self._carry_y) else [])
+        if not parts_t:
+            return np.zeros(0), np.zeros(0)
+        return np.concatenate(parts_t), np.concatenate(parts_y)
+
+
+def plot_columns(commanded_axes: tuple[int, ...]) -> list[str]:
+    """The trace columns :func:`plot_response` draws."""
+    out = []
+    for i in commanded_axes or (1,):
+        a = AXES[i]
+        out += [f"{a}_cmd_rad", f"{a}_rad", f"wc_{a}", f"b_{a}"]
+    return out
+
+
+class PlotLines:
+    """The thinned lines of :func:`plot_response` for a flight given a chunk of rows at a time.
+
+    Call with every chunk of rows (layout ``TRACE_COLUMNS``, in order); the result's
+    ``plot_lines``. Memory: the points drawn, whatever the flight's length.
+    """
+
+    def __init__(self, n_rows: int, commanded_axes: tuple[int, ...]) -> None:
+        self.lines = {c: Envelope(n_rows) for c in plot_columns(commanded_axes)}
+
+    def __call__(self, rows: np.ndarray) -> None:
+        t = rows[:, 0]
+        for c, env in self.lines.items():
+            env.add(t, rows[:, TRACE_COLUMNS.index(c)])
+
+    def line(self, column: str) -> tuple[np.ndarray, np.ndarray]:
+        """(t, y) of a column's line."""
+        return self.lines[column].line()
+
+    def any_finite(self, column: str) -> bool:
+        """Whether a column had any finite sample."""
+        return self.lines[column].any_finite
 
 
 def _b_unit(axis: str) -> str:
@@ -269,22 +411,37 @@ def _b_unit(axis: str) -> str:
 def plot_response(result: RunResult, path: Path) -> None:
     """Command and response per commanded axis (paper Fig. 6a) and the gains (Fig. 6b).
 
-    Lines of long flights are thinned to their min/max :func:`envelope`.
+    Lines of long flights are thinned to their min/max :func:`envelope` (or come thinned
+    already: a result's ``plot_lines``, :class:`PlotLines`).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tr = result.trace
+    lines = result.plot_lines
+    if lines is None:
+        tr = result.trace
+
+        def line(c: str) -> tuple[np.ndarray, np.ndarray]:
+            return envelope(tr["t_s"], tr[c])
+
+        def any_finite(c: str) -> bool:
+            return bool(np.isfinite(tr[c]).any())
+    else:
+        line, any_finite = lines.line, lines.any_finite
+
+    def degrees(c: str) -> tuple[np.ndarray, np.ndarray]:
+        t, y = line(c)
+        return t, np.degrees(y)
+
     axes_idx = result.commanded_axes or (1,)
     n = len(axes_idx)
     fig, ax = plt.subplots(n + 1, 1, figsize=(8, 2.6 * (n + 1)), sharex=True, squeeze=False)
-    t = tr["t_s"]
     for row, i in enumerate(axes_idx):
         a = AXES[i]
-        ax[row, 0].plot(*envelope(t, np.degrees(tr[f"{a}_cmd_rad"])), "k--", lw=1.0, label="command")
-        ax[row, 0].plot(*envelope(t, np.degrees(tr[f"{a}_rad"])), lw=1.4, label=result.controller)
+        ax[row, 0].plot(*degrees(f"{a}_cmd_rad"), "k--", lw=1.0, label="command")
+        ax[row, 0].plot(*degrees(f"{a}_rad"), lw=1.4, label=result.controller)
         ax[row, 0].set_ylabel(f"{a} (deg)")
         ax[row, 0].grid(alpha=0.3)
         ax[row, 0].legend(loc="best", fontsize=8)
@@ -293,9 +450,9 @@ def plot_response(result: RunResult, path: Path) -> None:
     shown = False
     for i in axes_idx:
         a = AXES[i]
-        if np.isfinite(tr[f"wc_{a}"]).any():
-            g.plot(*envelope(t, tr[f"wc_{a}"]), lw=1.2, label=f"w_c {a} (rad/s)")
-            gr.plot(*envelope(t, tr[f"b_{a}"]), lw=1.2, ls=":", label=f"b {a} ({_b_unit(a)})")
+        if any_finite(f"wc_{a}"):
+            g.plot(*line(f"wc_{a}"), lw=1.2, label=f"w_c {a} (rad/s)")
+            gr.plot(*line(f"b_{a}"), lw=1.2, ls=":", label=f"b {a} ({_b_unit(a)})")
             shown = True
     if shown:
         g.set_ylabel("w_c (rad/s)")

@@ -22,18 +22,8 @@ from typing import Any
 import numpy as np
 
 from sitl_bridge.config import Scenario
-from sitl_bridge.core.metrics import (
-    TERMINATION_PENALTY,
-    TrackingMetrics,
-    band_power,
-    control_rate_rms,
-    paper_metrics,
-    rewards,
-    settled_from_s,
-    sustained_oscillation,
-    time_at_limit,
-    tracking_metrics,
-)
+from sitl_bridge.core.figures import OSCILLATION_MAX_WINDOW_S, FlightFigures
+from sitl_bridge.core.metrics import TERMINATION_PENALTY, TrackingMetrics
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
 from sitl_bridge.row_files import RowLog, fill_control, iter_rows, merge_records, read_rows
@@ -50,7 +40,7 @@ from sitl_bridge.trace_schema import (
 __all__ = [
     "COLUMN_INDEX", "CONTROL_COLUMNS", "CONTROL_INDEX", "CONTROL_READ_COLUMNS", "RAW_ROW", "SIM_COLUMNS", "STREAM_FLUSH_S",
     "TRACE_COLUMNS", "Recorder", "RowLog", "RunResult", "columns", "fill_control", "iter_rows", "load_record",
-    "merge_records", "read_rows", "result_from_trace", "trace_difference",
+    "merge_records", "new_figures", "read_rows", "result_from_trace", "trace_difference", "trace_figures",
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -274,12 +264,34 @@ def trace_difference(
     return worst
 
 
+def trace_figures(trace: dict[str, np.ndarray], figures: FlightFigures) -> FlightFigures:
+    """Feed the steps of ``trace`` (column name -> array, a whole trace or a chunk of one) to ``figures``."""
+    cmd = np.stack([trace[f"{a}_cmd_rad"] for a in AXES], axis=1)
+    e = np.stack([trace[f"{a}_cmd_rad"] - trace[f"{a}_rad"] for a in AXES], axis=1)
+    e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    u = np.stack([trace["u_roll"], trace["u_pitch"], trace["u_yaw"]], axis=1)
+    motors = np.stack([trace[f"motor{i}_cmd_rad_s"] for i in range(1, 5)], axis=1)
+    figures.add(trace["t_s"], e, cmd, u, motors)
+    return figures
+
+
+def new_figures(
+    n_steps: int, dt_s: float, commanded_axes: tuple[int, ...], max_window_s: float = OSCILLATION_MAX_WINDOW_S
+) -> FlightFigures:
+    """An empty :class:`~sitl_bridge.core.figures.FlightFigures` for a run of ``n_steps`` (the nominal rotor limit)."""
+    return FlightFigures(n_steps, dt_s, commanded_axes, NOMINAL.rotor_max_rad_s, max_window_s)
+
+
 @dataclass
 class RunResult:
     """Everything a run produced: the trace and the figures derived from it.
 
     ``metrics`` are SI integrals per commanded axis; ``paper_metrics`` the paper's convention
-    plus ``reward`` (eqs. 9-11, -1000 if the run diverged).
+    plus ``reward`` (eqs. 9-11, -1000 if the run diverged). Every figure comes from one
+    :class:`~sitl_bridge.core.figures.FlightFigures`: computed from ``trace`` when first asked
+    for, or given as ``figures`` by a run summarised a chunk at a time (a long ``up`` flight,
+    whose ``trace`` is then empty unless it was asked to keep it; ``plot_lines`` are then its
+    plot's thinned lines, see :class:`sitl_bridge.output.PlotLines`).
     """
 
     scenario: str
@@ -293,11 +305,21 @@ class RunResult:
     commanded_axes: tuple[int, ...] = ()
     transport: str = "inprocess"
     extra: dict = field(default_factory=dict)
+    figures: FlightFigures | None = None
+    plot_lines: Any = None
+    _cache: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def realtime_factor(self) -> float:
         """Simulated seconds per wall-clock second."""
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    @property
+    def steps(self) -> int:
+        """Control steps flown."""
+        if self.figures is not None:
+            return self.figures.n
+        return int(len(self.trace["t_s"]))
 
     def errors_rad(self) -> np.ndarray:
         """Tracking error against the raw command, shape (n, 3), yaw wrapped."""
@@ -306,15 +328,23 @@ class RunResult:
         e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
         return e
 
+    def flight_figures(self) -> FlightFigures:
+        """The run's figures: ``figures`` if given, else from the whole trace (computed once per trace)."""
+        if self.figures is not None:
+            return self.figures
+        t = self.trace["t_s"]
+        key = (id(self.trace), id(t), len(t), self.dt_s, self.commanded_axes)
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, trace_figures(self.trace, new_figures(len(t), self.dt_s, self.commanded_axes)))
+        return self._cache[1]
+
     def metrics(self) -> dict[str, TrackingMetrics]:
         """SI ITAE/ITSE/IAE per commanded axis."""
-        e = self.errors_rad()
-        return {AXES[i]: tracking_metrics(self.trace["t_s"], e[:, i], self.dt_s) for i in self.commanded_axes}
+        return {AXES[i]: m for i, m in self.flight_figures().metrics().items()}
 
     def paper_metrics(self) -> dict[str, TrackingMetrics]:
         """The paper-convention figures per commanded axis."""
-        e = self.errors_rad()
-        return {AXES[i]: paper_metrics(self.trace["t_s"], e[:, i], self.dt_s) for i in self.commanded_axes}
+        return {AXES[i]: m for i, m in self.flight_figures().paper_metrics().items()}
 
     def effort(self) -> dict:
         """Control effort and smoothness (what tracking figures alone do not show).
@@ -324,35 +354,22 @@ class RunResult:
         ((rad/s)^2); ``time_at_motor_limit``: fraction of steps with any rotor command at 0 or
         at the top speed.
         """
-        tr = self.trace
-        u = np.stack([tr["u_roll"], tr["u_pitch"], tr["u_yaw"]], axis=1)
-        motors = np.stack([tr[f"motor{i}_cmd_rad_s"] for i in range(1, 5)], axis=1)
-        n = len(tr["t_s"])
-        if n < 16 or not np.all(np.isfinite(u)):
-            return {"du_dt_rms": {a: math.nan for a in AXES}, "motor_power_above_10hz": math.nan, "time_at_motor_limit": math.nan}
-        rate = control_rate_rms(u, self.dt_s)
-        _, any_at = time_at_limit(motors, 0.0, NOMINAL.rotor_max_rad_s, tolerance=1e-6)
-        return {
-            "du_dt_rms": {a: float(rate[i]) for i, a in enumerate(AXES)},
-            "motor_power_above_10hz": float(band_power(motors, self.dt_s).sum()),
-            "time_at_motor_limit": any_at,
-        }
+        return self.flight_figures().effort(AXES)
 
     def oscillation(self) -> dict:
         """Per commanded axis: a sustained oscillation after the settling time (``core.metrics``),
-        amplitude in degrees; ``detected`` False where the window is too short to tell."""
-        tr, e = self.trace, self.errors_rad()
+        amplitude in degrees; ``detected`` False where the window is too short to tell. The
+        window is the settled stretch's last ``core.figures.OSCILLATION_MAX_WINDOW_S`` at most."""
+        fig = self.flight_figures()
         out = {}
         for i in self.commanded_axes:
-            a = AXES[i]
-            start = settled_from_s(tr["t_s"], tr[f"{a}_cmd_rad"])
-            o = sustained_oscillation(tr["t_s"], e[:, i], start)
-            out[a] = {"detected": o.detected, "amplitude_deg": math.degrees(o.amplitude), "frequency_hz": o.frequency_hz}
+            o = fig.oscillation(i)
+            out[AXES[i]] = {"detected": o.detected, "amplitude_deg": math.degrees(o.amplitude), "frequency_hz": o.frequency_hz}
         return out
 
     def reward(self) -> float:
         """Total reward of eqs. 9-11 over the run, at 1 kHz-equivalent weighting."""
-        r = float(rewards(self.errors_rad()).sum()) * (self.dt_s * 1000.0)
+        r = self.flight_figures().reward_sum() * (self.dt_s * 1000.0)
         return r + (TERMINATION_PENALTY if self.diverged else 0.0)
 
     def summary(self) -> dict:
@@ -369,7 +386,7 @@ class RunResult:
             "diverged": self.diverged,
             "reason": self.reason,
             "control_rate_hz": round(1.0 / self.dt_s),
-            "steps": int(len(self.trace["t_s"])),
+            "steps": self.steps,
             "metrics": {k: v.as_dict() for k, v in self.metrics().items()},
             "paper_metrics": pm,
             "effort": self.effort(),

@@ -17,7 +17,7 @@ from typing import BinaryIO
 import numpy as np
 
 from sitl_bridge.fileio import open_exclusive_replacing
-from sitl_bridge.trace_schema import CONTROL_INDEX, TRACE_COLUMNS
+from sitl_bridge.trace_schema import CONTROL_INDEX, CONTROL_READ_COLUMNS, TRACE_COLUMNS
 
 log = logging.getLogger(__name__)
 
@@ -204,3 +204,83 @@ def fill_control(rows: np.ndarray, control_t_s: np.ndarray, control_values: np.n
     for j, c in enumerate(CONTROL_INDEX.tolist()):  # a column at a time: no (n, 16) temporary
         rows[at, c] = control_values[src, j]
     return found
+
+
+def count_rows(path: str | Path) -> int:
+    """Whole rows in a :class:`RowLog` file (0 for a missing or headerless file)."""
+    try:
+        with open(Path(path), "rb") as f:
+            return open_rows(f, 0)[1]
+    except OSError:
+        return 0
+
+
+class MergedRows:
+    """The simulator's rows joined with the controllers', a chunk of steps at a time.
+
+    Iterating yields the merged rows (what :func:`merge_records` gives, in order, shape
+    (<= chunk_rows, len(TRACE_COLUMNS))), reading each file a chunk at a time: memory is a few
+    chunks whatever the flight's length. The controllers' files are read ahead up to the step
+    of the simulator's chunk; a controller row that comes after its step's chunk was merged
+    (out of order by more than a chunk, which neither a lockstep nor a loopback link produces)
+    is counted in :attr:`late` and not merged. Later files win for a step in several, and the
+    last row of a step in one file (as :func:`fill_control`).
+
+    Parameters
+    ----------
+    sim_path : path
+        The simulator's row file (its steps in increasing order).
+    controller_paths : sequence of path
+        The autopilots' row files, oldest incarnation first (missing files are skipped).
+    dt_s : float
+        Control step, s.
+    chunk_rows : int
+        Rows per chunk.
+    """
+
+    def __init__(self, sim_path: str | Path, controller_paths: list[Path], dt_s: float, chunk_rows: int = 16384) -> None:
+        self.sim_path = Path(sim_path)
+        self.controller_paths = [Path(p) for p in controller_paths]
+        self.dt_s = dt_s
+        self.chunk_rows = int(chunk_rows)
+        #: Whole simulator rows in the file (the number of rows the iteration yields).
+        self.n_rows = count_rows(self.sim_path)
+        #: Simulator rows that got no controller row (after the iteration).
+        self.missing = 0
+        #: Controller rows that came too late to be merged (after the iteration).
+        self.late = 0
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        self.missing = self.late = 0
+        dt = self.dt_s
+        sources = [iter_rows(p, CONTROL_READ_COLUMNS, chunk_rows=self.chunk_rows) for p in self.controller_paths]
+        pending = [np.zeros((0, len(CONTROL_READ_COLUMNS))) for _ in sources]
+        pending_k = [np.zeros(0, dtype=np.int64) for _ in sources]
+        done = [False] * len(sources)
+        first_k: int | None = None
+        all_cols = np.arange(len(TRACE_COLUMNS))
+        for rows in iter_rows(self.sim_path, all_cols, chunk_rows=self.chunk_rows):
+            k_sim = np.rint(rows[:, 0] / dt).astype(np.int64)
+            k_lo, k_hi = int(k_sim.min()), int(k_sim.max())
+            if first_k is None:
+                first_k = k_lo
+            found = np.zeros(len(rows), dtype=bool)
+            for j, src in enumerate(sources):
+                # read ahead until this file's last row read is past the chunk
+                while not done[j] and (not len(pending_k[j]) or pending_k[j][-1] <= k_hi):
+                    part = next(src, None)
+                    if part is None:
+                        done[j] = True
+                        break
+                    k = np.rint(part[:, 0] / dt).astype(np.int64)
+                    self.late += int(((k < k_lo) & (k >= first_k)).sum())  # steps of chunks already merged
+                    pending[j] = np.concatenate([pending[j], part]) if len(pending[j]) else part
+                    pending_k[j] = np.concatenate([pending_k[j], k]) if len(pending_k[j]) else k
+                now = pending_k[j] <= k_hi
+                if now.any():
+                    use = pending[j][now]
+                    found |= fill_control(rows, use[:, 0], use[:, 1:], dt)
+                    keep = ~now
+                    pending[j], pending_k[j] = pending[j][keep], pending_k[j][keep]
+            self.missing += int(len(rows) - found.sum())
+            yield rows

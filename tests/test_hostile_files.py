@@ -163,7 +163,8 @@ def test_live_trace_on_a_full_disk_stops_cleanly(tmp_path) -> None:
 def test_up_on_a_full_disk_stops_cleanly_keeping_what_was_written(tmp_path) -> None:
     """`up --out` on a 2 MB tmpfs: each writer reports the full disk once (the tlog logged it
     four times a second), the live trace.csv and flight.tlog stay, summary.json is written
-    (the hidden row files are removed first), and the command ends in one line, exit 2 --
+    (the hidden row files are removed first; the plot and report.html too where they fit), and
+    the command ends in one line, exit 2 --
     unless the end of the flight, with the row files' space freed, could write the whole
     trace.csv again: then nothing was lost and it is exit 0 (which of the two depends on how
     far the live trace got, so the test takes both, each with what it must leave)."""
@@ -174,7 +175,9 @@ def test_up_on_a_full_disk_stops_cleanly_keeping_what_was_written(tmp_path) -> N
         assert "Traceback" not in proc.stderr
         assert "simulator died" not in proc.stderr  # it finished; only its report could not be written
         assert proc.stderr.count("tlog") <= 2 and proc.stderr.count("trace stopped") == 1
-        assert sorted(p.name for p in out.iterdir()) == ["flight.tlog", "summary.json", "trace.csv"]
+        names = {p.name for p in out.iterdir()}  # the plot and report too when they fitted (the row files' space is free)
+        assert {"flight.tlog", "summary.json", "trace.csv"} <= names <= {"flight.tlog", "summary.json", "trace.csv",
+                                                                          "response.png", "report.html"}, names  # fmt: skip
         lines = (out / "trace.csv").read_text().splitlines()
         assert lines[0] == ",".join(TRACE_COLUMNS) and len(lines) > 100
         assert '"scenario": "paper-step"' in (out / "summary.json").read_text()

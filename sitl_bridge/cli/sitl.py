@@ -214,7 +214,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     written = [n for n in ("flight.tlog", "summary.json", "trace.csv", "response.png", "report.html") if (out / n).is_file()]
     how = f"{result.reason}, " if result.reason and not result.diverged else ""
     print(
-        f"up: {how}{len(result.trace['t_s'])} steps ({result.sim_time_s:.1f} s), achieved real-time factor {rtf:.2f}; "
+        f"up: {how}{result.steps} steps ({result.sim_time_s:.1f} s), achieved real-time factor {rtf:.2f}; "
         f"wrote {out}/{', '.join(written)}" + (f"; {'; '.join(faults)}" if faults else "")
     )
     return 1 if result.diverged else 0

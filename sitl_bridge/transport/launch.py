@@ -35,7 +35,20 @@ from typing import Any
 import numpy as np
 
 from sitl_bridge.config import Scenario
-from sitl_bridge.results import CONTROL_READ_COLUMNS, RunResult, columns, fill_control, iter_rows, read_rows, result_from_trace
+from sitl_bridge.core.figures import OSCILLATION_MAX_WINDOW_S
+from sitl_bridge.results import (
+    CONTROL_READ_COLUMNS,
+    TRACE_COLUMNS,
+    RunResult,
+    columns,
+    fill_control,
+    iter_rows,
+    new_figures,
+    read_rows,
+    result_from_trace,
+    trace_figures,
+)
+from sitl_bridge.row_files import MergedRows
 from sitl_bridge.transport.reports import ControllerReport, SimReport
 from sitl_bridge.transport.stop import StopRequest, install_stop_handlers, watch_parent
 
@@ -220,11 +233,28 @@ def _exit_text(code: int | None) -> str:
 def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: float = 0.25) -> RunResult | None:
     """Start the plan's processes, wait for the simulator to end, stop the rest, merge.
 
-    SIGINT and SIGTERM of this process stop every child cleanly; the result is still merged
-    from what was flown. A child that dies never makes this raise: a dead autopilot is
+    :func:`fly_processes`, then :func:`merge_flight` (the whole trace in memory: a flight of
+    known length). Returns None when the simulator left no rows.
+    """
+    flown = fly_processes(plan, on_tick, tick_s)
+    return None if flown is None else merge_flight(plan, *flown)
+
+
+def fly_processes(
+    plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: float = 0.25
+) -> tuple[int, list[str]] | None:
+    """Start the plan's processes, wait for the simulator to end, stop the rest.
+
+    SIGINT and SIGTERM of this process stop every child cleanly; the rows flown stay in the
+    plan's record files. A child that dies never makes this raise: a dead autopilot is
     restarted when the plan says so, a dead simulator ends the flight. ``on_tick`` is called
     every ``tick_s`` of wall time while the flight goes (e.g. to write the trace as it goes).
-    Returns None when the simulator left no rows.
+
+    Returns
+    -------
+    (incarnations, notes) or None
+        How many autopilot processes flew and the process faults seen (the arguments of
+        :func:`merge_flight` and :func:`summarize_flight`); None when the simulator left no rows.
     """
     for f in plan.record_files():
         f.unlink(missing_ok=True)
@@ -298,7 +328,7 @@ def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: flo
         code = sim_process.exitcode if sim_process is not None else None
         log.error("the simulator left no record (%s)", _exit_text(code))
         return None
-    return merge_flight(plan, incarnation + 1, notes)
+    return incarnation + 1, notes
 
 
 def _read_report(path: Path, cls: type) -> Any:
@@ -311,42 +341,30 @@ def _read_report(path: Path, cls: type) -> Any:
         return None
 
 
-def merge_flight(plan: FlightPlan, incarnations: int = 1, notes: list[str] | None = None) -> RunResult:
-    """Join the simulator's and the autopilots' rows step by step into a RunResult.
-
-    Rows of later autopilot incarnations win for a step recorded twice. A process that left
-    no report (killed) still contributes its rows; the summary says what happened in
-    ``process_faults``.
-    """
-    scenario = plan.scenario
-    sim_rows = read_rows(plan.sim_rows)
+def _reports(plan: FlightPlan, incarnations: int, notes: list[str] | None, n_rows: int) -> tuple[Any, Any, list, list[str]]:
+    """The processes' reports: (simulator's, last autopilot's, every autopilot's, process faults)."""
     sim_report = _read_report(plan.sim_report, SimReport)
     faults = list(notes or [])
     if sim_report is None:
         died = any(n.startswith("simulator died") for n in faults)
         # a simulator that ended by itself but could not write its report (a full disk) did
         # not die: its rows say how far it flew
-        sim_report = SimReport(steps=len(sim_rows), reason="simulator died" if died else "", diverged=died,
-                               sim_s=len(sim_rows) * scenario.sim.control_dt_s)  # fmt: skip
+        sim_report = SimReport(steps=n_rows, reason="simulator died" if died else "", diverged=died,
+                               sim_s=n_rows * plan.scenario.sim.control_dt_s)  # fmt: skip
         if not died:
             faults.append("simulator left no report (it ended by itself; the report could not be written)")
-    # The controllers' rows, only the columns the merge takes, a chunk at a time, into the
-    # simulator's rows in place (a long flight's rows are never held twice); later
-    # incarnations' rows win for a step recorded twice.
-    dt_s = scenario.sim.control_dt_s
-    found = np.zeros(len(sim_rows), dtype=bool)
-    for i in range(incarnations):
-        for part in iter_rows(plan.controller_rows(i), CONTROL_READ_COLUMNS):
-            found |= fill_control(sim_rows, part[:, 0], part[:, 1:], dt_s)
-    missing = int(len(sim_rows) - found.sum())
     controller_report = ControllerReport()
     reports = [r for r in (_read_report(plan.controller_report(i), ControllerReport) for i in range(incarnations)) if r]
     if reports:
         controller_report = reports[-1]
-    rows = sim_rows
+    return sim_report, controller_report, reports, faults
+
+
+def _flight_extra(sim_report: Any, controller_report: Any, reports: list, faults: list[str], missing: int) -> dict:
+    """The summary's record of the processes: lockstep figures, links, drops, faults."""
     ctrl_summary = controller_report.to_dict()
     ctrl_summary.pop("statustexts")
-    extra = {
+    return {
         "lockstep": {
             "resends": sim_report.resends,
             "stale_answers": sim_report.stale_answers,
@@ -366,13 +384,99 @@ def merge_flight(plan: FlightPlan, incarnations: int = 1, notes: list[str] | Non
         },
         "process_faults": faults,
     }
+
+
+def merge_flight(plan: FlightPlan, incarnations: int = 1, notes: list[str] | None = None) -> RunResult:
+    """Join the simulator's and the autopilots' rows step by step into a RunResult (the whole trace).
+
+    Rows of later autopilot incarnations win for a step recorded twice. A process that left
+    no report (killed) still contributes its rows; the summary says what happened in
+    ``process_faults``. For a flight of any length, :func:`summarize_flight`.
+    """
+    scenario = plan.scenario
+    sim_rows = read_rows(plan.sim_rows)
+    sim_report, controller_report, reports, faults = _reports(plan, incarnations, notes, len(sim_rows))
+    # The controllers' rows, only the columns the merge takes, a chunk at a time, into the
+    # simulator's rows in place (a long flight's rows are never held twice); later
+    # incarnations' rows win for a step recorded twice.
+    dt_s = scenario.sim.control_dt_s
+    found = np.zeros(len(sim_rows), dtype=bool)
+    for i in range(incarnations):
+        for part in iter_rows(plan.controller_rows(i), CONTROL_READ_COLUMNS):
+            found |= fill_control(sim_rows, part[:, 0], part[:, 1:], dt_s)
+    missing = int(len(sim_rows) - found.sum())
     return result_from_trace(
         scenario,
         controller_report.controller or scenario.controller.name,
-        columns(rows),
+        columns(sim_rows),
+        sim_report.wall_s,
+        sim_report.reason,
+        plan.transport,
+        _flight_extra(sim_report, controller_report, reports, faults, missing),
+        sim_report.diverged,
+    )
+
+
+def summarize_flight(
+    plan: FlightPlan,
+    incarnations: int = 1,
+    notes: list[str] | None = None,
+    consumers: tuple[Callable[[np.ndarray], None], ...] = (),
+    keep_trace: bool = False,
+    chunk_rows: int = 4096,
+    max_window_s: float = OSCILLATION_MAX_WINDOW_S,
+) -> RunResult:
+    """The flight's RunResult from its row files a chunk at a time: memory independent of its length.
+
+    The same summary as ``merge_flight(...).summary()`` to float rounding (the figures are
+    sums and counts, :class:`~sitl_bridge.core.figures.FlightFigures`; the rows are joined by
+    :class:`~sitl_bridge.row_files.MergedRows`). The result's ``trace`` is empty unless
+    ``keep_trace`` (then it is the merged trace, as :func:`merge_flight`'s).
+
+    Parameters
+    ----------
+    plan : FlightPlan
+    incarnations : int
+    notes : list of str, optional
+        As for :func:`merge_flight`.
+    consumers : tuple of callable
+        Each is called with every merged chunk (rows of layout ``TRACE_COLUMNS``, in step
+        order), e.g. the plot's thinned lines or a ``trace.csv`` written again.
+    keep_trace : bool
+        Also return the whole merged trace (a flight of known, short length: tests).
+    chunk_rows : int
+        Rows read at a time (4096: about 12 MB at the peak for any length, measured with
+        tracemalloc; 16384: about 40 MB).
+    max_window_s : float
+        Oscillation window cap, s (:data:`~sitl_bridge.core.figures.OSCILLATION_MAX_WINDOW_S`).
+    """
+    scenario = plan.scenario
+    dt_s = scenario.sim.control_dt_s
+    merged = MergedRows(plan.sim_rows, [plan.controller_rows(i) for i in range(incarnations)], dt_s, chunk_rows)
+    sim_report, controller_report, reports, faults = _reports(plan, incarnations, notes, merged.n_rows)
+    figures = new_figures(merged.n_rows, dt_s, scenario.commanded_axes, max_window_s)
+    kept: list[np.ndarray] = []
+    for rows in merged:
+        trace_figures(columns(rows), figures)
+        for consume in consumers:
+            consume(rows)
+        if keep_trace:
+            kept.append(rows)
+    if merged.late:
+        log.warning("%d autopilot rows came after their step was merged: left out of the summary", merged.late)
+        faults.append(f"{merged.late} autopilot rows out of order, not merged")
+    extra = _flight_extra(sim_report, controller_report, reports, faults, merged.missing)
+    all_rows = np.concatenate(kept) if kept else np.zeros((0, len(TRACE_COLUMNS)))
+    result = result_from_trace(
+        scenario,
+        controller_report.controller or scenario.controller.name,
+        columns(all_rows),
         sim_report.wall_s,
         sim_report.reason,
         plan.transport,
         extra,
         sim_report.diverged,
     )
+    result.figures = figures
+    result.sim_time_s = figures.n * dt_s
+    return result

@@ -25,12 +25,13 @@ from pathlib import Path
 from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario
 from sitl_bridge.errors import UsageError
-from sitl_bridge.output import LiveTrace, write_run
+from sitl_bridge.output import LiveTrace, PlotLines, TraceCsvWriter, write_run
 from sitl_bridge.results import RunResult
+from sitl_bridge.row_files import count_rows
 from sitl_bridge.transport.addresses import free_udp_port, parse_url
 from sitl_bridge.transport.autopilot import IN_AIR_ALT_M
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, ControllerOptions
-from sitl_bridge.transport.launch import MAX_RESTARTS, FlightPlan, fly
+from sitl_bridge.transport.launch import MAX_RESTARTS, FlightPlan, fly, fly_processes, summarize_flight
 from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, SimOptions
 
@@ -131,7 +132,7 @@ def run_lockstep(
         raise RuntimeError("simulator process failed; see its log above")
     log.info(
         "lockstep run: %d steps, %s resends, real-time factor %.1f",
-        len(result.trace["t_s"]),
+        result.steps,
         result.extra["lockstep"]["resends"],
         result.realtime_factor,
     )
@@ -157,6 +158,7 @@ def up(
     params: tuple[tuple[str, float], ...] = (),
     trace_every: int = 1,
     sysid: int = 1,
+    keep_trace: bool = False,
 ) -> RunResult | None:
     """Start simulator, autopilot and (optionally) the pilot as separate processes; fly; write files.
 
@@ -169,7 +171,9 @@ def up(
     lockstep); a dead simulator ends the flight with what it recorded. ``trace_every``:
     ``trace.csv`` holds every ``trace_every``-th control step (the summary uses them all).
     Without the pilot the summary has no reward (no scenario command was flown). ``sysid`` is the
-    autopilot's MAVLink system id (``--instance``, ``SYSID_THISMAV``).
+    autopilot's MAVLink system id (``--instance``, ``SYSID_THISMAV``). The summary is computed from
+    the processes' row files a chunk at a time (memory independent of the flight's length):
+    the result's ``trace`` is empty unless ``keep_trace`` (then the whole merged trace).
     """
     refuse_realism(scenario)
     out_dir = Path(out_dir)
@@ -219,18 +223,34 @@ def up(
         live = LiveTrace(out_dir / "trace.csv", plan.sim_rows, lambda: ctrl_files, plan.scenario.sim.control_dt_s,
                          every=trace_every)  # fmt: skip
     try:
-        result = fly(plan, on_tick=live.update if live is not None else None)
+        flown = fly_processes(plan, on_tick=live.update if live is not None else None)
     finally:
         if live is not None:
             live.close()
+    result = None
+    trace_csv = None
+    if flown is not None:
+        # The summary, the plot's lines and (when the live writer stopped short, e.g. on a
+        # full disk) trace.csv again, from the row files a chunk at a time: an hour's flight
+        # is summarised in the memory of a minute's.
+        consumers: list = []
+        n_rows = count_rows(plan.sim_rows)
+        if write_files:
+            consumers.append(PlotLines(n_rows, plan.scenario.commanded_axes))
+            if live.steps_done != n_rows:  # trace.csv is complete when the live writer saw every step
+                trace_csv = TraceCsvWriter(out_dir / "trace.csv", trace_every)
+                consumers.append(trace_csv.add)
+        result = summarize_flight(plan, *flown, consumers=tuple(consumers), keep_trace=keep_trace)
+        if write_files:
+            result.plot_lines = consumers[0]
     if result is not None and not pilot:
         result.extra["setpoints"] = "gcs"
-    # the row files are merged into ``result`` now: removed first, so that on a full disk
-    # their space goes to summary.json (the live trace.csv stays if the new one cannot be written)
+    # the row files are summarised now: removed first, so that on a full disk their space
+    # goes to summary.json (the live trace.csv stays if the new one could not be written)
     for f in plan.record_files():
         f.unlink(missing_ok=True)
     if result is not None and write_files:
-        # trace.csv is complete when the live writer saw every step: it is not written again
-        complete = live is not None and live.steps_done == len(result.trace["t_s"])
-        write_run(result, out_dir, trace=not complete, every=trace_every)
+        write_run(result, out_dir, trace=False, every=trace_every)
+        if trace_csv is not None:
+            trace_csv.close()  # raises the write error (after the other files are written)
     return result

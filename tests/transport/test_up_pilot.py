@@ -22,7 +22,8 @@ def test_up_with_pilot_flies_the_profile(tmp_path) -> None:
     out.mkdir()
     stale = out / ".controller-rows-2.bin"  # left by an earlier flight killed after two restarts
     stale.write_bytes(b"SITLROWS" + bytes(100))
-    res = up(sc, out, gcs_url="", pilot=True, sim_url=f"udpin:127.0.0.1:{free_udp_port()}", controller_name="adrc")
+    res = up(sc, out, gcs_url="", pilot=True, sim_url=f"udpin:127.0.0.1:{free_udp_port()}", controller_name="adrc",
+             keep_trace=True)
     assert not stale.exists() and not list(out.glob(".*"))  # no hidden record files are left
     assert res is not None and not res.diverged
     summary = json.loads((out / "summary.json").read_text())
