@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from sitl_bridge.config import load_scenario
+from sitl_bridge.output import json_safe
 from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.sitl import up
 
@@ -28,6 +29,14 @@ def test_up_with_pilot_flies_the_profile(tmp_path) -> None:
     assert res is not None and not res.diverged
     summary = json.loads((out / "summary.json").read_text())
     assert summary["transport"] == "mavlink-up" and summary["steps"] == 3000
+    # the summary streamed from the row files is the one of the whole merged trace (the way before issue 22)
+    whole = dataclasses.replace(res, figures=None, plot_lines=None).summary()
+    for group in ("metrics", "paper_metrics", "effort"):
+        for k, v in whole[group].items():
+            want = v if isinstance(v, dict) else {"": v}
+            got = summary[group][k] if isinstance(v, dict) else {"": summary[group][k]}
+            assert got == pytest.approx(want, rel=1e-9), (group, k)
+    assert summary["oscillation"] == json_safe(whole["oscillation"]) and whole["steps"] == 3000
     tr = res.trace
     late = tr["t_s"] > 2.7
     assert np.all(np.abs(np.degrees(tr["pitch_rad"][late]) - 8.0) < 0.5)  # second step (8 deg at 2 s) followed
