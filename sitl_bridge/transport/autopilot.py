@@ -1074,7 +1074,10 @@ class Autopilot:
         return wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self.mode.custom_mode, status)
 
     def dropped_count(self) -> int:
-        """Everything received and thrown away: every link's drops, rejected setpoints, commands, parameters."""
+        """Everything received and thrown away: every link's drops (the kernel's at our sockets too),
+        rejected setpoints, commands, parameters."""
+        for link in self.gcs_links:
+            link.count_kernel_drops()
         return (
             sum(link.stats.dropped for link in self.gcs_links) + self.setpoints_rejected + self.extra_dropped
             + self.commands_rejected + self.params.rejected + self.handler_errors + self.mission.rejected

@@ -34,7 +34,7 @@ from sitl_bridge.core.types import VehicleState
 from sitl_bridge.stages import ControllerStage
 from sitl_bridge.transport import codec, hil_frames, wire
 from sitl_bridge.transport.autopilot import Autopilot
-from sitl_bridge.transport.link import Link, LinkStats
+from sitl_bridge.transport.link import GCS_SOCKET_BUFFER_BYTES, Link, LinkStats
 from sitl_bridge.transport.reports import ControllerReport
 from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_PORT, END_TEXT, save_report
@@ -131,7 +131,8 @@ class AutopilotProcess:
         try:
             for url in opts.gcs_urls:
                 self.gcs_links.append(Link(url, opts.sysid, 1, tlog=self.tlog, require_v2=True,
-                                           signing_key=opts.signing_key, allow_remote=opts.allow_remote))  # fmt: skip
+                                           signing_key=opts.signing_key, allow_remote=opts.allow_remote,
+                                           socket_buffer_bytes=GCS_SOCKET_BUFFER_BYTES))  # fmt: skip
             self.sim_link = Link(opts.sim_url, opts.sysid, 1, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed, fast_hil=True,
                                  allow_remote=opts.allow_remote)  # fmt: skip
         except Exception:
@@ -250,10 +251,15 @@ class AutopilotProcess:
         return next_hello
 
     def _serve_gcs(self, link: Link) -> None:
-        for m in link.poll(0.0):
-            self.gcs_heard = True
-            if m.get_type() != "HEARTBEAT":
-                self.autopilot.handle_gcs(link, m)
+        # the replies to one read's requests go out together, several to a datagram (Link.hold_sends)
+        link.hold_sends()
+        try:
+            for m in link.poll(0.0):
+                self.gcs_heard = True
+                if m.get_type() != "HEARTBEAT":
+                    self.autopilot.handle_gcs(link, m)
+        finally:
+            link.flush_sends()
 
     def run(self, stop: StopRequest | None = None) -> ControllerReport:
         """Serve both links until ``stop`` is set (or the simulator's end, with ``exit_with_sim``).
@@ -322,6 +328,8 @@ class AutopilotProcess:
         ap = self.autopilot
         rep = self.report
         rep.sim_link = LinkStats(**asdict(self.sim_link.stats))
+        for link in self.gcs_links:
+            link.count_kernel_drops()
         rep.gcs_links = [LinkStats(**asdict(link.stats)) for link in self.gcs_links]
         rep.failsafes = ap.failsafe_count
         rep.setpoints_received = ap.setpoints_received

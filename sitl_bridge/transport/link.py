@@ -79,6 +79,19 @@ MAX_UDP_CLIENTS = 16
 #: A client heard from (good frames) no longer than this ago is dropped, s (GCSs send a
 #: HEARTBEAT every second).
 CLIENT_EXPIRY_S = 10.0
+#: Receive and send buffers a ground-station link asks for (``socket_buffer_bytes``), bytes.
+#: The kernel's default (net.core.rmem_default, 208 KiB here) holds about 400 small datagrams:
+#: a ground station's burst of 2000 PARAM_REQUEST_READ lost 500-1100 of them in our socket
+#: while the autopilot flew 1 kHz lockstep (measured, /proc/net/udp drops). The kernel caps the
+#: request at net.core.rmem_max / wmem_max (4 MiB here); what it gave is logged.
+GCS_SOCKET_BUFFER_BYTES = 4 << 20
+#: Frames of held replies (:meth:`Link.hold_sends`) packed into one datagram at most, and its
+#: size at most, bytes (under a 1500-byte MTU: no IP fragments on a real network).
+HELD_FRAMES_PER_DATAGRAM = 20
+HELD_DATAGRAM_BYTES = 1400
+#: ``getsockopt(SOL_SOCKET, SO_MEMINFO)`` (Linux): the socket's memory counters, index 8 its drops.
+_SO_MEMINFO = 55
+_SK_MEMINFO_DROPS = 8
 
 
 @dataclass
@@ -110,6 +123,13 @@ class LinkStats:
     refused : int
         Sends or receives the peer refused (nobody listening): not received data, so not
         counted in :attr:`dropped`.
+    kernel_dropped : int
+        Datagrams that reached our socket and were thrown away by the kernel before we read
+        them (its receive buffer was full: Linux's SO_MEMINFO drops; 0 where unknown),
+        updated by :meth:`Link.count_kernel_drops`.
+    tx_dropped : int
+        Datagrams we could not send because our socket's send buffer was full (EAGAIN): a
+        reply lost on our side, counted apart from :attr:`refused`.
     """
 
     rx_messages: int = 0
@@ -125,13 +145,15 @@ class LinkStats:
     foreign: int = 0
     clients_refused: int = 0
     refused: int = 0
+    kernel_dropped: int = 0
+    tx_dropped: int = 0
 
     @property
     def dropped(self) -> int:
-        """All received data thrown away."""
+        """All received data thrown away (by us or, before we read it, by the kernel)."""
         return (
             self.bad_data + self.unknown_id + self.wrong_target + self.errors + self.mavlink1 + self.unsigned
-            + self.bad_signature + self.replayed + self.foreign
+            + self.bad_signature + self.replayed + self.foreign + self.kernel_dropped
         )  # fmt: skip
 
 
@@ -173,6 +195,9 @@ class Link:
     repair_after_s : float
         With ``pair``: when the peer has been silent this long (wall time, s), a good message
         from another address makes that address the peer (a restarted partner).
+    socket_buffer_bytes : int
+        UDP only: ask the kernel for receive and send buffers this large (0: its defaults);
+        ground-station links ask for :data:`GCS_SOCKET_BUFFER_BYTES`.
 
     Raises
     ------
@@ -197,6 +222,7 @@ class Link:
         pair: bool = False,
         allow_remote: bool = False,
         repair_after_s: float = float("inf"),
+        socket_buffer_bytes: int = 0,
     ) -> None:
         scheme, host, port = parse_url(url)
         if not is_loopback(host):
@@ -219,6 +245,8 @@ class Link:
             raise LinkError(f"{url}: cannot open: {exc.strerror or exc}") from None
         self._datagrams = isinstance(self.conn, _UdpConn)
         self._sock: socket.socket | None = self.conn.port if self._datagrams else None
+        if self._sock is not None and socket_buffer_bytes > 0:
+            _grow_buffers(self._sock, socket_buffer_bytes, self.url)
         self._connected = self.scheme == "udpout"
         #: The receive timeout set on the socket (SO_RCVTIMEO) for :meth:`recv_hil`, s (0: none).
         self._rcvtimeo = 0.0
@@ -255,6 +283,7 @@ class Link:
         self.fast_hil = fast_hil and not self.signed
         self.last_rx_wall = 0.0
         self._closed = False
+        self._held: list[bytes] | None = None
 
     # ------------------------------------------------------------ I/O
 
@@ -295,7 +324,37 @@ class Link:
         if self._tlog is not None:
             for b in bufs:
                 self._tlog.write(b)
+        if self._held is not None:
+            self._held.extend(bufs)
+            return
         self.send_packed(bufs[0] if len(bufs) == 1 else b"".join(bufs), len(bufs))
+
+    def hold_sends(self) -> None:
+        """Keep what :meth:`send` and :meth:`send_many` send until :meth:`flush_sends`.
+
+        The autopilot holds its replies to the requests of one read of a ground-station link
+        and sends them together: a burst of 2000 PARAM_REQUEST_READ is answered in about 100
+        datagrams instead of 2000, which a ground station's default receive buffer (about 400
+        datagrams) holds while it is still sending.
+        """
+        if self._held is None:
+            self._held = []
+
+    def flush_sends(self) -> None:
+        """Send what was held, in order, up to :data:`HELD_FRAMES_PER_DATAGRAM` frames (and
+        :data:`HELD_DATAGRAM_BYTES`) a datagram; stop holding."""
+        held, self._held = self._held, None
+        if not held:
+            return
+        part: list[bytes] = []
+        size = 0
+        for b in held:
+            if part and (len(part) >= HELD_FRAMES_PER_DATAGRAM or size + len(b) > HELD_DATAGRAM_BYTES):
+                self.send_packed(b"".join(part), len(part))
+                part, size = [], 0
+            part.append(b)
+            size += len(b)
+        self.send_packed(b"".join(part), len(part))
 
     def next_seq(self, n: int = 1) -> int:
         """Reserve ``n`` sequence numbers for frames packed elsewhere; returns the first."""
@@ -330,11 +389,32 @@ class Link:
                     self._expire_clients()
                 for addr in tuple(self.conn.clients):
                     sock.sendto(buf, _DONTWAIT, addr)
-        except (BlockingIOError, ConnectionRefusedError):
+        except BlockingIOError:  # our send buffer is full: this datagram is lost here
+            self.stats.tx_dropped += 1
+            if self.stats.tx_dropped == 1:
+                log.warning("link %s: send buffer full, a datagram dropped (counted in tx_dropped)", self.url)
+        except ConnectionRefusedError:
             self.stats.refused += 1
         except Exception as exc:  # noqa: BLE001
             self.stats.errors += 1
             log.debug("send failed on %s: %s", self.url, exc)
+
+    def count_kernel_drops(self) -> int:
+        """Update and return :attr:`LinkStats.kernel_dropped` (the kernel's drops at our UDP socket; Linux)."""
+        sock = self._sock
+        if sock is None or self._closed:
+            return self.stats.kernel_dropped
+        try:
+            info = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * (_SK_MEMINFO_DROPS + 1))
+            drops = struct.unpack_from(f"{_SK_MEMINFO_DROPS + 1}I", info)[_SK_MEMINFO_DROPS]
+        except (OSError, struct.error):
+            return self.stats.kernel_dropped
+        if drops > self.stats.kernel_dropped:
+            if self.stats.kernel_dropped == 0:
+                log.warning("link %s: receive buffer full, the kernel dropped datagrams (counted in kernel_dropped)",
+                            self.url)  # fmt: skip
+            self.stats.kernel_dropped = drops
+        return self.stats.kernel_dropped
 
     def wait(self, timeout_s: float) -> bool:
         """Wait until data is readable or ``timeout_s`` passes; True if readable."""
@@ -618,6 +698,18 @@ class Link:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _grow_buffers(sock: socket.socket, size: int, url: str) -> None:
+    """Ask for receive and send buffers of ``size`` bytes (capped by the kernel); log what was given."""
+    for opt, name in ((socket.SO_RCVBUF, "receive"), (socket.SO_SNDBUF, "send")):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            got = sock.getsockopt(socket.SOL_SOCKET, opt)  # Linux reports twice the usable size
+        except OSError as exc:
+            log.debug("link %s: %s buffer of %d bytes refused: %s", url, name, size, exc)
+            continue
+        log.debug("link %s: %s buffer %d bytes (asked %d)", url, name, got, size)
 
 
 class _UdpConn:
