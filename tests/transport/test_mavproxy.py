@@ -4,9 +4,11 @@ MAVProxy reads its commands from a pipe (its ordinary console), as a user types 
 Only the parameter download is timed (the issue's 3 s); the other waits are generous, since
 MAVProxy's console lags by many seconds on a loaded machine. Its ``mode NAME`` command
 cannot set a PX4 mode with MAVProxy 1.8.75 / pymavlink 2.4.50: it
-hands pymavlink's ``set_mode_px4`` the already looked-up (base, main, sub) tuple and fails
-with "required argument is not a float" before anything is sent. ``long DO_SET_MODE 1 MAIN SUB``
-is the MAVProxy way that works (what ``mode`` would send).
+hands pymavlink's ``set_mode_px4`` the already looked-up (base, main, sub) tuple
+(MAVProxy/modules/mavproxy_mode.py:40-41) and fails with "required argument is not a float"
+before anything is sent (checked here with the real MAVProxy, and where in
+test_px4_mode_encoding.py). ``long DO_SET_MODE 1 MAIN SUB`` is the MAVProxy way that works
+(what ``mode`` would send).
 """
 
 from __future__ import annotations
@@ -97,7 +99,10 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
             if parm.is_file():
                 saved = dict(ln.split()[:2] for ln in parm.read_text().splitlines() if len(ln.split()) >= 2)
         assert set(saved) == {s.name for s in default_specs()} and float(saved["ADRC_P_WC"]) == pytest.approx(22.2, rel=1e-6)
-        mp.do("long DO_SET_MODE 1 3 0")  # POSCTL
+        # MAVProxy 1.8.75's own bug (test_px4_mode_encoding.py): `mode NAME` fails before sending
+        mp.do("mode POSCTL")
+        mp.wait_for("required argument is not a float", 30)
+        mp.do("long DO_SET_MODE 1 3 0")  # POSCTL: what `mode POSCTL` would send
         mp.wait_for("Mode POSCTL", 30)
         mp.do("long DO_SET_MODE 1 4 3")  # AUTO LOITER
         mp.wait_for("Mode LOITER", 30)
