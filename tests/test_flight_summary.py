@@ -166,3 +166,28 @@ def test_trace_csv_in_chunks_is_the_trace_csv_of_the_whole(tmp_path) -> None:
         w.close()
         assert (tmp_path / "chunks.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
         assert (tmp_path / "whole.csv").read_text().count("\n") == 1 + n // every
+
+
+def test_a_controller_row_later_than_its_chunk_is_counted_not_lost_silently(tmp_path) -> None:
+    """Rows come in step order from a lockstep or loopback link; one out of order by more than a
+    chunk cannot be merged once its chunk is summarised: it is counted (and said in the faults)."""
+    plan = _plan(tmp_path, 3.0)
+    dt = plan.scenario.sim.control_dt_s
+    sim = np.full((3000, N_COL), np.nan)
+    sim[:, 0] = np.arange(3000) * dt
+    sim[:, COLUMN_INDEX["pitch_rad"]] = 0.0
+    ctrl = np.full((3000, N_COL), np.nan)
+    ctrl[:, 0] = sim[:, 0]
+    ctrl[:, CONTROL_INDEX] = 0.5
+    order = np.arange(3000)
+    order = np.concatenate([order[:100], order[101:2500], [100], order[2500:]])  # step 100 arrives 2400 rows late
+    for path, rows in ((plan.sim_rows, sim), (plan.controller_rows(0), ctrl[order])):
+        f = RowLog(path)
+        f.append(rows)
+        f.close()
+    new = summarize_flight(plan, 1, keep_trace=True, chunk_rows=512)
+    assert new.extra["missing_controller_rows"] == 1
+    assert "1 autopilot rows out of order, not merged" in new.extra["process_faults"]
+    assert np.isnan(new.trace["pitch_cmd_rad"][100]) and np.all(new.trace["pitch_cmd_rad"][101:] == 0.5)
+    old = merge_flight(plan, 1)  # the whole-trace merge takes it wherever it is
+    assert old.extra["missing_controller_rows"] == 0
