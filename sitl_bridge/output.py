@@ -128,7 +128,12 @@ class TraceCsvWriter:
         self._seen = 0
         self._closed = False
         self._cm = atomic_writer(self.path, newline="")
-        self._f = self._cm.__enter__()
+        try:
+            self._f = self._cm.__enter__()
+        except OSError as exc:  # no temporary could be made (a full disk, a folder at ``path``)
+            self.error = exc
+            self._closed = True
+            return
         self._write(",".join(TRACE_COLUMNS) + "\r\n")
 
     def _write(self, text: str) -> None:

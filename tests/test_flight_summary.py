@@ -191,3 +191,12 @@ def test_a_controller_row_later_than_its_chunk_is_counted_not_lost_silently(tmp_
     assert np.isnan(new.trace["pitch_cmd_rad"][100]) and np.all(new.trace["pitch_cmd_rad"][101:] == 0.5)
     old = merge_flight(plan, 1)  # the whole-trace merge takes it wherever it is
     assert old.extra["missing_controller_rows"] == 0
+
+
+def test_trace_csv_writer_that_cannot_start_raises_at_close_only(tmp_path) -> None:
+    (tmp_path / "trace.csv").mkdir()  # a folder where the file goes
+    w = TraceCsvWriter(tmp_path / "trace.csv")
+    w.add(np.zeros((10, N_COL)))  # the other consumers of the chunks go on
+    with pytest.raises(IsADirectoryError):
+        w.close()
+    assert [p.name for p in tmp_path.iterdir()] == ["trace.csv"]  # no temporary left
