@@ -40,7 +40,7 @@ from sitl_bridge.trace_schema import (
 __all__ = [
     "COLUMN_INDEX", "CONTROL_COLUMNS", "CONTROL_INDEX", "CONTROL_READ_COLUMNS", "RAW_ROW", "SIM_COLUMNS", "STREAM_FLUSH_S",
     "TRACE_COLUMNS", "Recorder", "RowLog", "RunResult", "columns", "fill_control", "iter_rows", "load_record",
-    "merge_records", "new_figures", "read_rows", "result_from_trace", "trace_difference", "trace_figures",
+    "merge_records", "new_figures", "read_rows", "result_from_trace", "trace_difference", "trace_figures", "tracking_errors",
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -264,11 +264,17 @@ def trace_difference(
     return worst
 
 
+def tracking_errors(trace: dict[str, np.ndarray]) -> np.ndarray:
+    """Command minus attitude per axis of a trace (or a chunk of one), rad, shape (n, 3), yaw wrapped."""
+    e = np.stack([trace[f"{a}_cmd_rad"] - trace[f"{a}_rad"] for a in AXES], axis=1)
+    e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    return e
+
+
 def trace_figures(trace: dict[str, np.ndarray], figures: FlightFigures) -> FlightFigures:
     """Feed the steps of ``trace`` (column name -> array, a whole trace or a chunk of one) to ``figures``."""
     cmd = np.stack([trace[f"{a}_cmd_rad"] for a in AXES], axis=1)
-    e = np.stack([trace[f"{a}_cmd_rad"] - trace[f"{a}_rad"] for a in AXES], axis=1)
-    e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    e = tracking_errors(trace)
     u = np.stack([trace["u_roll"], trace["u_pitch"], trace["u_yaw"]], axis=1)
     motors = np.stack([trace[f"motor{i}_cmd_rad_s"] for i in range(1, 5)], axis=1)
     figures.add(trace["t_s"], e, cmd, u, motors)
@@ -322,11 +328,8 @@ class RunResult:
         return int(len(self.trace["t_s"]))
 
     def errors_rad(self) -> np.ndarray:
-        """Tracking error against the raw command, shape (n, 3), yaw wrapped."""
-        tr = self.trace
-        e = np.stack([tr[f"{a}_cmd_rad"] - tr[f"{a}_rad"] for a in AXES], axis=1)
-        e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
-        return e
+        """Tracking error against the raw command, shape (n, 3), yaw wrapped (:func:`tracking_errors`)."""
+        return tracking_errors(self.trace)
 
     def flight_figures(self) -> FlightFigures:
         """The run's figures: ``figures`` if given, else from the whole trace (computed once per trace)."""
