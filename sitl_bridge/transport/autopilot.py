@@ -20,6 +20,24 @@ Setpoint sources
     holds position (LOITER) and says so (STATUSTEXT, MAV_STATE_CRITICAL until a mode change
     or new setpoints).
 
+The view
+--------
+What the controller flies on is :func:`~sitl_bridge.observation.make_observe`'s view, as in
+the in-process loop: of the ideal vehicle the decoded HIL_STATE_QUATERNION; with the
+scenario's IMU the gyro rates of the decoded HIL_SENSOR (float32 as sent), with its
+estimator the attitude and rates the estimator makes from HIL_SENSOR's samples (a sample
+counts as new when ``fields_updated`` has the IMU bits). The estimate is also what the
+outer loops and the ground stations (ATTITUDE, ATTITUDE_QUATERNION) see; the simulator's
+trace keeps the truth. The controller starts (``reset``) at the decoded true state, as the
+in-process loop's does, and the estimator at the first state (boot alignment), anew after a
+simulator restart.
+
+The battery
+-----------
+With the scenario's battery the simulator sends BATTERY_STATUS on its link
+(:mod:`~sitl_bridge.transport.telemetry`); :meth:`Autopilot.on_battery` keeps the reading,
+which goes to the ground stations as BATTERY_STATUS (at ``SR_EXT_HZ``) and in SYS_STATUS.
+
 Outer loops
 -----------
 Every mode but OFFBOARD-attitude and STABILIZED runs :class:`~sitl_bridge.core.position.PositionController`
@@ -34,16 +52,17 @@ import logging
 import math
 import struct
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge import __version__
-from sitl_bridge.core.frames import wrap_pi
+from sitl_bridge.core.frames import euler_to_quat, wrap_pi
 from sitl_bridge.core.params import QuadrotorParams
 from sitl_bridge.core.position import PositionController, PositionLimits
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
+from sitl_bridge.observation import View, make_observe
 from sitl_bridge.results import Recorder
 from sitl_bridge.sim.sensors import HOME
 from sitl_bridge.stages import ControllerStage, step_index
@@ -97,6 +116,7 @@ MSG_EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 MSG_GPS_RAW_INT = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
 MSG_HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 MSG_MISSION_CURRENT = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
+MSG_BATTERY_STATUS = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
 
 #: Sim-time streams and the parameter that sets their rate.
 STREAM_PARAMS = {
@@ -111,6 +131,7 @@ STREAM_PARAMS = {
     MSG_NAMED_VALUE_FLOAT: "SR_GAINS_HZ",
     MSG_HOME_POSITION: "SR_EXT_HZ",
     MSG_MISSION_CURRENT: "SR_EXT_HZ",
+    MSG_BATTERY_STATUS: "SR_EXT_HZ",
 }
 _AXIS_PARAMS = {
     "ADRC_R_B": (0, 0),
@@ -299,6 +320,15 @@ class Autopilot:
         self.handler_errors = 0
         #: The simulator's states stopped arriving (telemetry lost; SYS_STATUS health bits off).
         self.sim_lost = False
+        # The view (the scenario's IMU and estimator) and the battery.
+        realism = stage.scenario.realism
+        self._realism = realism if realism.imu is not None else None
+        self._observe: Callable[[VehicleState], View] | None = None
+        self._imu_samples = 0  # new IMU samples received since the controller started
+        self._imu_sample: tuple[float, ...] | None = None  # the latest (gyro rad/s, specific force m/s^2)
+        #: The simulator's last battery reading (BATTERY_STATUS on the simulator link), or None.
+        self.battery: telemetry.BatteryReading | None = None
+        self.battery_rejected = 0
         # Navigation state (outer loops).
         self.home_ne = (0.0, 0.0)
         self._target_pos = (math.nan, math.nan, math.nan)
@@ -327,22 +357,33 @@ class Autopilot:
 
     # ------------------------------------------------------------ control
 
-    def on_state(self, time_usec: int, observed: VehicleState) -> ControlOutput:
+    def on_state(
+        self, time_usec: int, observed: VehicleState, imu: tuple[int, tuple[float, ...]] | None = None
+    ) -> ControlOutput:
         """One control step for a new simulator state; returns the controller output.
 
-        The scenario's setpoint is the one :meth:`ControllerStage.control` picks itself (that of
-        :meth:`ControllerStage.setpoint`); ``codec.us_to_s`` is written out: this runs every step.
+        ``observed`` is the decoded state; ``imu`` HIL_SENSOR's ``(fields_updated, (gyro p, q, r
+        rad/s, specific force x, y, z m/s^2))`` (:func:`~sitl_bridge.transport.hil_frames.imu_of_state_datagram`),
+        read only with the scenario's IMU: the controller then flies on the view (module
+        docstring). The scenario's setpoint is the one :meth:`ControllerStage.control` picks
+        itself (that of :meth:`ControllerStage.setpoint`); ``codec.us_to_s`` is written out:
+        this runs every step.
         """
         stage = self.stage
         if not self.initialised:
-            stage.reset(observed)
+            stage.reset(observed)  # the decoded truth, as the in-process loop's reset
             self.initialised = True
+            if self._realism is not None:  # the estimator anew (boot alignment at this state)
+                self._imu_samples, self._imu_sample = 0, None
+                self._observe = make_observe(self._realism, self._sensor, stage.scenario.sim.control_rate_hz)
             self._hold_yaw_rad = observed.yaw_rad
             self.home_ne = (observed.north_m, observed.east_m)
             self.setpoint_in_use = AttitudeSetpoint(0.0, 0.0, observed.yaw_rad, None)
             self._enter_hold(observed)
             self.statustext(mavlink.MAV_SEVERITY_INFO, f"autopilot: controller {stage.controller.name} started")
             self.statustext(mavlink.MAV_SEVERITY_INFO, frame_text(stage.controller.params))
+        if self._observe is not None:
+            observed = self._view_state(observed, imu)
         self.t_us = time_usec
         self.observed = observed
         k = step_index(time_usec * 1e-6, stage.dt_s)
@@ -359,6 +400,32 @@ class Autopilot:
         if self.gcs_links:
             self._send_streams(time_usec, observed, out)
         return out
+
+    def _sensor(self) -> tuple[int, tuple[float, ...] | None]:
+        """``sensor()`` of :func:`~sitl_bridge.observation.make_observe`: the decoded HIL_SENSOR's sample."""
+        return self._imu_samples, self._imu_sample
+
+    def _view_state(self, observed: VehicleState, imu: tuple[int, tuple[float, ...]] | None) -> VehicleState:
+        """``observed`` with the view's attitude (quaternion too) and rates, after taking in HIL_SENSOR's sample."""
+        if imu is not None:
+            if imu[0] & codec.HIL_SENSOR_UPDATED_IMU:
+                self._imu_samples += 1
+            self._imu_sample = imu[1]
+        if self._imu_sample is None:  # no sample yet (a sender without the IMU): the decoded state
+            return observed
+        roll, pitch, yaw, p, q, r, vd, alt = self._observe(observed)
+        qw, qx, qy, qz = euler_to_quat(roll, pitch, yaw)
+        return observed._replace(qw=qw, qx=qx, qy=qy, qz=qz, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+                                 p_rad_s=p, q_rad_s=q, r_rad_s=r, vd_m_s=vd, alt_m=alt)  # fmt: skip
+
+    def on_battery(self, msg: Any) -> None:
+        """A BATTERY_STATUS from the simulator: the pack's reading (unusable ones counted and dropped)."""
+        reading = telemetry.battery_from_message(msg)
+        if reading is None:
+            self.battery_rejected += 1
+            self.extra_dropped += 1
+            return
+        self.battery = reading
 
     def _choose_setpoint(self, k: int, s: VehicleState) -> AttitudeSetpoint:
         """The setpoint of a step with setpoints from the ground stations (mode, failsafe, outer loops).
@@ -1048,6 +1115,8 @@ class Autopilot:
             return [self.heartbeat()]
         if msgid == MSG_SYS_STATUS:
             return [self.sys_status()]
+        if msgid == MSG_BATTERY_STATUS and self.battery is None:
+            return None  # no battery in this simulation
         if msgid in STREAM_PARAMS and self.observed is not None and self.last_output is not None:
             return self._stream_messages(msgid, self.t_us, self.observed, self.last_output)
         return None
@@ -1081,7 +1150,8 @@ class Autopilot:
         )  # fmt: skip
 
     def sys_status(self) -> Any:
-        """SYS_STATUS with the drop count in errors_comm and drop_rate_comm (c%)."""
+        """SYS_STATUS with the drop count in errors_comm and drop_rate_comm (c%), and the simulator's battery
+        reading (voltage, current, remaining) when there is one."""
         received = sum(link.stats.rx_messages for link in self.gcs_links)
         sensors = (
             mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -1106,7 +1176,8 @@ class Autopilot:
                 | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
             )
         # No geofence here: not present, and no error either (health 1), else MAVProxy says "fence breach".
-        return wire.sys_status(sensors, self.dropped_count(), received, health=health | mavlink.MAV_SYS_STATUS_GEOFENCE)
+        st = wire.sys_status(sensors, self.dropped_count(), received, health=health | mavlink.MAV_SYS_STATUS_GEOFENCE)
+        return telemetry.sys_status_battery(st, self.battery)
 
     def autopilot_version(self) -> Any:
         """AUTOPILOT_VERSION (capabilities: MAVLink 2, C-cast param encoding, attitude and position targets, missions)."""
@@ -1167,6 +1238,8 @@ class Autopilot:
             return [telemetry.home_position(self.home_ne[0], self.home_ne[1], t_us)]
         if msgid == MSG_MISSION_CURRENT:
             return [self.mission.current_message()]
+        if msgid == MSG_BATTERY_STATUS:
+            return [telemetry.battery_status(self.battery)] if self.battery is not None else []
         if msgid == MSG_SERVO_OUTPUT_RAW:
             return [wire.encode_servo_output(out.motor_rad_s, t_us)]
         if msgid == MSG_EXTENDED_SYS_STATE:

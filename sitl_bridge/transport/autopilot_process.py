@@ -151,6 +151,8 @@ class AutopilotProcess:
         self.ended = False
         self.gcs_heard = False
         self.last_state_wall = 0.0
+        #: The scenario has an IMU: the autopilot reads HIL_SENSOR's gyro and accelerometer sample.
+        self.imu_on = scenario.realism.imu is not None
         self._hello = wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE)
 
     def on_sim_message(self, msg: Any) -> None:
@@ -169,6 +171,8 @@ class AutopilotProcess:
             slot[0 if mtype == "HIL_STATE_QUATERNION" else 1] = msg
             if slot[0] is not None and slot[1] is not None:
                 self._on_state_pair(msg.time_usec, slot[0], slot[1])
+        elif mtype == "BATTERY_STATUS":
+            self.autopilot.on_battery(msg)
         elif mtype == "STATUSTEXT" and END_TEXT in str(msg.text):
             if self.opts.exit_with_sim:
                 self.ended = True
@@ -178,10 +182,11 @@ class AutopilotProcess:
 
     def _on_state_pair(self, t_us: int, state_msg: Any, sensor_msg: Any) -> None:
         observed = codec.decode_state(state_msg, sensor_msg) if codec.state_is_valid(state_msg) else None
-        self._on_state(t_us, observed)
+        self._on_state(t_us, observed, hil_frames.imu_of_sensor_message(sensor_msg) if self.imu_on else None)
 
-    def _on_state(self, t_us: int, observed: VehicleState | None) -> None:
-        """A complete state at ``t_us``, decoded (None: not valid, counted and dropped)."""
+    def _on_state(self, t_us: int, observed: VehicleState | None, imu: tuple | None = None) -> None:
+        """A complete state at ``t_us``, decoded (None: not valid, counted and dropped); ``imu`` the
+        HIL_SENSOR sample (:meth:`Autopilot.on_state`) with the scenario's IMU, else None."""
         if self.pending:
             for old in [t for t in self.pending if t <= t_us]:
                 del self.pending[old]
@@ -209,7 +214,7 @@ class AutopilotProcess:
             self.report.invalid_states += 1
             ap.extra_dropped += 1
             return
-        out = ap.on_state(t_us, observed)
+        out = ap.on_state(t_us, observed, imu)
         link = self.sim_link
         answer = hil_frames.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1)
         self.cached_answer = answer
@@ -222,14 +227,23 @@ class AutopilotProcess:
         """``(time_usec, observed)`` of a state datagram on the lean path (never raises).
 
         What :func:`~sitl_bridge.transport.hil_frames.decode_state_datagram` returns (``observed``
-        None: the state is not valid).
+        None: the state is not valid); with the scenario's IMU :meth:`decode_state` adds the
+        HIL_SENSOR sample as a third item.
         """
         try:
-            self._on_state(values[0], values[1])
+            self._on_state(values[0], values[1], values[2] if len(values) > 2 else None)
         except Exception as exc:  # noqa: BLE001 - no datagram may take the autopilot down
             self.autopilot.handler_errors += 1
             if self.autopilot.handler_errors <= 3:
                 log.warning("autopilot: a state from the simulator dropped: %s", exc)
+
+    def decode_state(self, data: bytes) -> tuple | None:
+        """The lean decoding of a state datagram: ``(time_usec, observed)``, plus HIL_SENSOR's
+        ``(fields_updated, sample)`` with the scenario's IMU; None for anything else."""
+        values = hil_frames.decode_state_datagram(data)
+        if values is None or not self.imu_on:
+            return values
+        return values[0], values[1], hil_frames.imu_of_state_datagram(data)
 
     def _housekeeping(self, now: float, next_hello: float) -> float:
         """Telemetry-lost check, tlog flush, hello, wall-clock timers; returns the next hello time."""
@@ -271,7 +285,8 @@ class AutopilotProcess:
         gcs_list = list(gcs_socks)
         all_socks = [sim_link.conn.port, *gcs_socks]
         next_hello = 0.0
-        recv_hil, decode_state = sim_link.recv_hil, hil_frames.decode_state_datagram
+        recv_hil = sim_link.recv_hil
+        decode_state = self.decode_state if self.imu_on else hil_frames.decode_state_datagram
         on_state_values = self.on_state_values
         flying_wait_s = FLYING_WAIT_S if gcs_socks else IDLE_WAIT_S
         while not stop.requested and not self.ended:

@@ -7,7 +7,11 @@ Simulator -> autopilot (PX4 simulator interface):
   home of :mod:`sitl_bridge.sim.sensors`); altitude AMSL in mm; NED velocity in cm/s;
   accelerations in mG.
 * ``HIL_SENSOR``: SI float32 -- specific force m/s^2, rates rad/s, magnetic field gauss,
-  pressure hPa (ISA), pressure altitude m.
+  pressure hPa (ISA), pressure altitude m. Of the ideal vehicle the specific force and rates
+  are the true ones; with the scenario's IMU (``[realism.imu]``) they are the IMU's sample
+  (gyro ``xgyro..zgyro``, accelerometer ``xacc..zacc``, noise and bias included), and
+  ``fields_updated`` says whether it is a new sample (:data:`HIL_SENSOR_FIELDS_ALL`) or the
+  last one again (:data:`HIL_SENSOR_FIELDS_IMU_HELD`, an IMU slower than the control rate).
 
 Autopilot -> simulator: ``HIL_ACTUATOR_CONTROLS``, ``controls[0..3]`` = rotor speed command /
 the rotor speed limit of the nominal parameters, clamped to 0..1; ``flags`` bit 0 (value 1)
@@ -57,6 +61,11 @@ MODE_FLAG_STABILIZE_ENABLED = 16
 MODE_FLAG_SAFETY_ARMED = 128
 #: HIL_SENSOR fields_updated: accel, gyro, mag, abs/diff pressure, pressure alt, temperature.
 HIL_SENSOR_FIELDS_ALL = 0x1FFF
+#: HIL_SENSOR fields_updated bits of the IMU: x, y, z acceleration and x, y, z gyro.
+HIL_SENSOR_UPDATED_IMU = 0x3F
+#: fields_updated of a HIL_SENSOR whose gyro and accelerometer fields hold the last IMU sample
+#: again (the scenario's IMU samples slower than the control rate: nothing new to fuse).
+HIL_SENSOR_FIELDS_IMU_HELD = HIL_SENSOR_FIELDS_ALL & ~HIL_SENSOR_UPDATED_IMU
 #: SET_ATTITUDE_TARGET type_mask bits.
 ATT_IGNORE_ROLL_RATE = 1
 ATT_IGNORE_PITCH_RATE = 2

@@ -173,6 +173,8 @@ _CRC_UNPACK = _CRC.unpack_from
 _MAG_NED = MAG_NED_GAUSS
 _G = G_M_S2
 _SENSOR_FIELDS = codec.HIL_SENSOR_FIELDS_ALL
+_SENSOR_FIELDS_IMU_HELD = codec.HIL_SENSOR_FIELDS_IMU_HELD
+_IMU_BITS = codec.HIL_SENSOR_UPDATED_IMU
 _hypot = math.hypot
 _clamp = codec.clamp_int
 _rotor_to_control = codec.rotor_to_control
@@ -186,6 +188,7 @@ _CRC_PACK = _CRC.pack
 # HIL_STATE_QUATERNION when zacc's high byte is not 0.
 assert _MODE_DISARMED & 0xFF and _MODE_ARMED & 0xFF
 assert _SENSOR_FIELDS >> 8 and not _SENSOR_FIELDS >> 16
+assert _SENSOR_FIELDS_IMU_HELD >> 8 and not _SENSOR_FIELDS_IMU_HELD >> 16
 _HEADER_FMT = _HEADER.format
 _ACT_FRAME_PACK = struct.Struct(_HEADER_FMT + HIL_ACTUATOR_CONTROLS.unpacker.format[1:]).pack
 _HSQ_FRAME_PACK = struct.Struct(_HEADER_FMT + HIL_STATE_QUATERNION.unpacker.format[1:]).pack
@@ -288,6 +291,40 @@ def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleS
     return t_us, _state_from_values(t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz, ax, ay, az, home)
 
 
+def imu_of_state_datagram(data: bytes) -> tuple[int, tuple[float, float, float, float, float, float]]:
+    """``(fields_updated, sample)`` of HIL_SENSOR in a datagram :func:`decode_state_datagram` accepted.
+
+    ``sample`` is (gyro ``xgyro``, ``ygyro``, ``zgyro`` rad/s, ``xacc``, ``yacc``, ``zacc``
+    m/s^2) as float32 values, the order of :attr:`~sitl_bridge.sim.vehicle.Vehicle.sensor`;
+    ``fields_updated`` tells a new IMU sample (:data:`~sitl_bridge.transport.codec.HIL_SENSOR_UPDATED_IMU`
+    bits set) from the last one sent again. Call it only on a datagram the state decoder
+    accepted (the frames and CRCs are not checked again); a payload cut of its trailing
+    zeros is zero-filled.
+    """
+    e1 = 12 + data[1]
+    p2 = data[e1 + 1]
+    start = e1 + 10
+    if p2 >= _SENSOR_IMU_SIZE:
+        _t, ax, ay, az, gx, gy, gz, _mx, _my, _mz, _pa, _pd, _alt, _temp, fields = _SENSOR_IMU_UNPACK(data, start)
+    else:
+        _t, ax, ay, az, gx, gy, gz, _mx, _my, _mz, _pa, _pd, _alt, _temp, fields = _SENSOR_IMU_UNPACK(
+            data[start : start + p2] + bytes(_SENSOR_IMU_SIZE - p2)
+        )
+    return fields, (gx, gy, gz, ax, ay, az)
+
+
+def imu_of_sensor_message(hil_sensor: Any) -> tuple[int, tuple[float, float, float, float, float, float]]:
+    """:func:`imu_of_state_datagram` of a HIL_SENSOR message (pymavlink's or a :class:`WireMessage`)."""
+    m = hil_sensor
+    return int(m.fields_updated), (m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc)
+
+
+#: HIL_SENSOR from time_usec to fields_updated (``id`` apart): what the IMU decoder reads.
+_SENSOR_IMU = struct.Struct(HIL_SENSOR.unpacker.format[:-1])
+assert HIL_SENSOR.unpacker.format.endswith("IB")
+_SENSOR_IMU_UNPACK, _SENSOR_IMU_SIZE = _SENSOR_IMU.unpack_from, _SENSOR_IMU.size
+
+
 def decode_actuators_datagram(data: bytes) -> tuple[int, tuple[float, float, float, float]] | None:
     """``(time_usec, motor_rad_s)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
 
@@ -321,7 +358,15 @@ _state_valid, _state_from_values, _actuator_rotors = codec.quaternion_rates_vali
 # ---------------------------------------------------------------- packing
 
 
-def pack_state(state: VehicleState, seq: int, src_system: int, src_component: int, home: Home = HOME) -> bytes:
+def pack_state(
+    state: VehicleState,
+    seq: int,
+    src_system: int,
+    src_component: int,
+    home: Home = HOME,
+    imu: tuple[float, ...] | None = None,
+    imu_new: bool = True,
+) -> bytes:
     """VehicleState -> the bytes of HIL_STATE_QUATERNION + HIL_SENSOR (two frames, seq, seq+1).
 
     Byte for byte what pymavlink packs from :func:`encode_state` (tested), without building
@@ -330,6 +375,13 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
     the same order, written out (no field tuples), and the float32 rounding done by the
     payload's own ``struct`` (packing a double as ``f`` rounds it exactly as the codec's round
     trip does).
+
+    ``imu``: the scenario's IMU sample (gyro p, q, r rad/s, specific force x, y, z m/s^2,
+    FRD; :attr:`~sitl_bridge.sim.vehicle.Vehicle.sensor`) goes into HIL_SENSOR's gyro and
+    accelerometer fields in place of the true rates and specific force (HIL_STATE_QUATERNION
+    keeps the truth), with ``fields_updated`` :data:`~sitl_bridge.transport.codec.HIL_SENSOR_FIELDS_ALL`
+    when ``imu_new`` and :data:`~sitl_bridge.transport.codec.HIL_SENSOR_FIELDS_IMU_HELD`
+    when the sample is the last one again. None (the ideal vehicle): the truth, all fields new.
     """
     t_s, north_m, east_m, vn, ve, vd, w, x, y, z, p, q, r, ax, ay, az, alt_m = _PACK_FIELDS(state)
     alt_amsl_m = home.alt_m + alt_m
@@ -374,10 +426,17 @@ def pack_state(state: VehicleState, seq: int, src_system: int, src_component: in
         hsq = _HSQ_PACK(t_us, w, x, y, z, p, q, r, lat_e7, lon_e7, alt_mm, cvn, cve, cvd, ias, ias, gx, gy, gz)
         hsq = hsq.rstrip(b"\0") or b"\0"
         f1 = _HEADER.pack(_MAGIC_V2, len(hsq), 0, 0, seq1, src_system, src_component, _ID_HSQ, 0) + hsq
-    f2 = _SENSOR_FRAME_PACK(
-        _MAGIC_V2, _SENSOR_PLEN, 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
-        t_us, ax, ay, az, p, q, r, mx, my, mz, pres, 0.0, alt_amsl_m, temp, _SENSOR_FIELDS,
-    )  # fmt: skip
+    if imu is None:
+        f2 = _SENSOR_FRAME_PACK(
+            _MAGIC_V2, _SENSOR_PLEN, 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
+            t_us, ax, ay, az, p, q, r, mx, my, mz, pres, 0.0, alt_amsl_m, temp, _SENSOR_FIELDS,
+        )  # fmt: skip
+    else:
+        f2 = _SENSOR_FRAME_PACK(
+            _MAGIC_V2, _SENSOR_PLEN, 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
+            t_us, imu[3], imu[4], imu[5], imu[0], imu[1], imu[2], mx, my, mz, pres, 0.0, alt_amsl_m, temp,
+            _SENSOR_FIELDS if imu_new else _SENSOR_FIELDS_IMU_HELD,
+        )  # fmt: skip
     return f1 + _CRC_PACK(_mcrf4xx(f1[1:] + _EXTRA_HSQ, 0xFFFF)) + f2 + _CRC_PACK(_mcrf4xx(f2[1:] + _EXTRA_SENSOR, 0xFFFF))
 
 

@@ -5,6 +5,14 @@ HIL_STATE_QUATERNION + HIL_SENSOR (one datagram, ``time_usec`` = sim time) and a
 HIL_ACTUATOR_CONTROLS answer for that ``time_usec`` with the
 :class:`~sitl_bridge.loop.SimulatorStage` of the in-process loop.
 
+A scenario's ``[realism]`` is the simulator's: its plant step
+(:func:`~sitl_bridge.sim.vehicle.plant_step`) applies the delay, events and actuators; with
+the IMU, HIL_SENSOR carries the IMU's sample (noise and bias drawn here, in the in-process
+loop's order) and says in ``fields_updated`` whether it is new
+(:func:`~sitl_bridge.transport.hil_frames.pack_state`); with the battery, a BATTERY_STATUS
+datagram goes out before the state every 1 / :data:`~sitl_bridge.transport.telemetry.SIM_BATTERY_RATE_HZ`
+s of sim time (:func:`~sitl_bridge.transport.telemetry.battery_status`).
+
 Lockstep: the simulator does not step until the answer for the current ``time_usec`` has
 arrived; it re-sends the state after ``resend_timeout_s`` (the autopilot recognises the
 duplicate by its time stamp and answers from its cache); it waits for an autopilot to say
@@ -49,8 +57,9 @@ from sitl_bridge.config import Scenario
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.fileio import write_text
 from sitl_bridge.results import Recorder
+from sitl_bridge.sim.actuators import Battery
 from sitl_bridge.stages import SimulatorStage
-from sitl_bridge.transport import hil_frames, wire
+from sitl_bridge.transport import hil_frames, telemetry, wire
 from sitl_bridge.transport.link import Link, LinkStats
 from sitl_bridge.transport.reports import SimReport
 from sitl_bridge.transport.sim_exchange import (
@@ -242,13 +251,25 @@ def _fly(
     pack_state = hil_frames.pack_state
     record_sim, torque, diverged = recorder.record_sim, stage.torque, stage.diverged
     plant = stage.plant  # the plant's one step (sim.vehicle.plant_step): the torque, then the FDM
+    vehicle = stage.vehicle
+    imu_on = vehicle is not None and vehicle.imu is not None
+    samples_sent = 0  # IMU samples sent so far (a new one: fields_updated says so)
+    battery = vehicle.actuators.battery if vehicle is not None and vehicle.actuators is not None else None
+    battery_every = max(1, scenario.sim.control_rate_hz // telemetry.SIM_BATTERY_RATE_HZ)
     for k in steps:
         if stop.requested:
             report.reason = "stopped by signal"
             break
         t_s = state.t_s
         t_us = round(t_s * 1e6)  # codec.s_to_us
-        packed = pack_state(state, link.next_seq(2), sysid, compid)
+        if battery is not None and k % battery_every == 0:
+            link.send(telemetry.battery_status(battery_reading(battery)))
+        if imu_on:
+            n = vehicle.samples
+            packed = pack_state(state, link.next_seq(2), sysid, compid, imu=vehicle.sensor, imu_new=n != samples_sent)
+            samples_sent = n
+        else:
+            packed = pack_state(state, link.next_seq(2), sysid, compid)
         link.send_packed(packed, 2)
         if lockstep:
             answer = receive_lockstep(link, packed, t_us, t_s, opts, report, watch, stop)
@@ -269,6 +290,14 @@ def _fly(
         state = plant(k, k * dt_s, motors)
         if pacer is not None:
             pacer.wait(k)
+
+
+def battery_reading(battery: Battery) -> telemetry.BatteryReading:
+    """What a power module measures of the simulated pack: its last step's voltage and current,
+    the charge used since the start and the state of charge left."""
+    cfg = battery.config
+    return telemetry.BatteryReading(battery.voltage_v, battery.current_a,
+                                    max(0.0, cfg.initial_soc - battery.soc) * cfg.capacity_ah, battery.soc)  # fmt: skip
 
 
 def _open_recorder(rows_path: str | None, spill: bool) -> Recorder:

@@ -24,7 +24,6 @@ from pathlib import Path
 
 from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario
-from sitl_bridge.errors import UsageError
 from sitl_bridge.output import LiveTrace, write_run
 from sitl_bridge.results import RunResult
 from sitl_bridge.transport.addresses import free_udp_port, parse_url
@@ -35,15 +34,6 @@ from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, SimOptions
 
 log = logging.getLogger(__name__)
-
-
-def refuse_realism(scenario: Scenario) -> None:
-    """The MAVLink processes do not carry a scenario's ``[realism]`` models yet: refuse, one line."""
-    if scenario.realism.active:
-        raise UsageError(
-            f"{scenario.name}: its [realism] ({scenario.realism.describe()}) is flown in-process only "
-            "(sitl-bridge run without --transport mavlink); the MAVLink processes do not carry it yet"
-        )
 
 
 def run_lockstep(
@@ -101,7 +91,6 @@ def run_lockstep(
     RuntimeError
         The simulator process failed before it wrote its record.
     """
-    refuse_realism(scenario)
     port = sim_port or free_udp_port()
     sim_opts = dataclasses.replace(sim_options or SimOptions(), url=f"udpin:127.0.0.1:{port}",
                                    tx_loss=tx_loss or (sim_options.tx_loss if sim_options else 0.0))  # fmt: skip
@@ -171,7 +160,6 @@ def up(
     Without the pilot the summary has no reward (no scenario command was flown). ``sysid`` is the
     autopilot's MAVLink system id (``--instance``, ``SYSID_THISMAV``).
     """
-    refuse_realism(scenario)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if unbounded is None:
