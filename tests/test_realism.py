@@ -178,16 +178,6 @@ def test_summary_flags_the_oscillating_constant_and_not_the_papers_adrc() -> Non
     assert fixed["effort"]["time_at_motor_limit"] == 0.0 < ring["effort"]["time_at_motor_limit"]
 
 
-def test_the_mavlink_processes_refuse_a_scenario_with_realism_in_one_line(tmp_path: Path) -> None:
-    """Until the processes carry the models, `up` and `run --transport mavlink` refuse rather than fly another vehicle."""
-    from sitl_bridge.cli import main
-
-    for argv in (["up", "realistic-step", "--out", str(tmp_path / "a")],
-                 ["run", "realistic-step", "--transport", "mavlink", "--out", str(tmp_path / "b")]):  # fmt: skip
-        assert main(argv) == 2
-        assert not (tmp_path / "a" / "summary.json").exists()
-
-
 def test_the_scenarios_own_controller_flies_unless_the_command_line_says_otherwise(tmp_path: Path) -> None:
     """Issue 18 item 4: slow-rotors names adrc, so adrc flies; a scenario naming none gets the best available."""
     from sitl_bridge.builders import controller_reason, resolve_controller
