@@ -17,7 +17,12 @@ Then:
    ``hil_frames.decode_actuators_datagram``) through :class:`~sitl_bridge.transport.link.Link` on
    one CPU, no physics, no controller;
 5. full lockstep: ``run_lockstep`` of a scenario at 1 kHz with the default controller
-   (``ddpg-adrc`` with the shipped policy), what ``sitl-bridge run --transport mavlink`` flies.
+   (``ddpg-adrc`` with the shipped policy), what ``sitl-bridge run --transport mavlink`` flies;
+6. realism over the processes (issue 17): ``run_lockstep`` of ``--realistic`` (default
+   ``realistic-step``: the ``realistic`` preset, IMU sample in HIL_SENSOR, estimator in the
+   autopilot, delay, actuators, battery and its BATTERY_STATUS) against ``paper-step`` without
+   it, both with ``--realistic-controller`` (default ``adrc``, the scenario's own), in the same
+   rounds: the per-step cost of the models through the processes.
 
 Other programs (training, evaluation) may load the CPUs: every figure is the best of
 ``--repeats`` interleaved rounds, and the lockstep's ratio to the floor is taken within each
@@ -26,7 +31,7 @@ record to disk as the run goes (rows to a RowLog every 0.25 s, tlog flushed ever
 against recording in memory only.
 
 Usage: ``python benchmarks/bench_mavlink.py [--steps N] [--repeats R] [--scenario NAME]
-[--controller NAME] [--flush-only] [--no-recording]``.
+[--controller NAME] [--flush-only] [--no-recording] [--realistic NAME | --no-realism]``.
 """
 
 from __future__ import annotations
@@ -237,6 +242,9 @@ def main() -> None:
     ap.add_argument("--controller", default=None, help="default: the best available (ddpg-adrc with the shipped policy)")
     ap.add_argument("--flush-only", action="store_true", help="only the recording/flush cost")
     ap.add_argument("--no-recording", action="store_true", help="skip the recording/flush cost")
+    ap.add_argument("--realistic", default="realistic-step", help="the realistic scenario measured against paper-step")
+    ap.add_argument("--realistic-controller", default="adrc", help="controller of both runs of that comparison")
+    ap.add_argument("--no-realism", action="store_true", help="skip the realism comparison")
     args = ap.parse_args()
     n = args.steps
     if not args.no_recording:
@@ -247,7 +255,8 @@ def main() -> None:
               f"({100 * (rec['streamed'] - rec['memory']) / 1000:+.3f} % of a 1 kHz step)")  # fmt: skip
     if args.flush_only:
         return
-    figs: dict[str, list[float]] = {k: [] for k in ("pp1", "ppj", "ppx", "tl", "fl")}
+    figs: dict[str, list[float]] = {k: [] for k in ("pp1", "ppj", "ppx", "tl", "fl", "fi", "fr")}
+    rc = args.realistic_controller
     ratios: list[float] = []
     for _ in range(args.repeats):
         figs["pp1"].append(ping_pong(n, "one-cpu"))
@@ -256,6 +265,9 @@ def main() -> None:
         figs["tl"].append(transport_lockstep(n))
         figs["fl"].append(full_lockstep(args.scenario, args.controller, n))
         ratios.append(figs["ppj"][-1] / figs["fl"][-1])
+        if not args.no_realism:
+            figs["fi"].append(full_lockstep("paper-step", rc, n))
+            figs["fr"].append(full_lockstep(args.realistic, rc, n))
     print(f"best of {args.repeats} interleaved rounds, {n} steps each; CPUs {_cpus()}")
     print(_row("floor: ping-pong, 1 CPU", figs["pp1"]))
     print(_row("floor: ping-pong + JSBSim run(), 1 CPU", figs["ppj"]))
@@ -265,6 +277,13 @@ def main() -> None:
     print(_row(f"full lockstep ({args.scenario}, {args.controller or 'default'})", figs["fl"],
                f"  = {ratio:.2f} of the floor (best/best; per round, median {statistics.median(ratios):.2f})"))  # fmt: skip
     print("target (issue 12): full lockstep >= 15x real time (<= 66.7 us a step)")
+    if not args.no_realism:
+        per_round = [r / i - 1.0 for i, r in zip(figs["fi"], figs["fr"])]
+        print(_row(f"full lockstep (paper-step, {rc})", figs["fi"]))
+        print(_row(f"full lockstep ({args.realistic}, {rc})", figs["fr"],
+                   f"  = {100 * (min(figs['fr']) / min(figs['fi']) - 1):+.0f} % a step (best/best; per round, median "
+                   f"{100 * statistics.median(per_round):+.0f} %)"))  # fmt: skip
+        print("target (issue 17, for run): the realistic preset at most +25 % a step")
 
 
 if __name__ == "__main__":

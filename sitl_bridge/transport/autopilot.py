@@ -357,9 +357,7 @@ class Autopilot:
 
     # ------------------------------------------------------------ control
 
-    def on_state(
-        self, time_usec: int, observed: VehicleState, imu: tuple[int, tuple[float, ...]] | None = None
-    ) -> ControlOutput:
+    def on_state(self, time_usec: int, observed: VehicleState, imu: tuple[int, tuple[float, ...]] | None = None) -> ControlOutput:
         """One control step for a new simulator state; returns the controller output.
 
         ``observed`` is the decoded state; ``imu`` HIL_SENSOR's ``(fields_updated, (gyro p, q, r
