@@ -26,11 +26,11 @@ from sitl_bridge.builders import make_controller
 from sitl_bridge.config import Scenario
 from sitl_bridge.core.controller import AttitudeController, control_output
 from sitl_bridge.core.types import VehicleState
-from sitl_bridge.observation import View, make_observe
 from sitl_bridge.results import Recorder, RunResult, result_from_trace
 from sitl_bridge.sim.fdm import QuadrotorFDM
 from sitl_bridge.stages import ScenarioTables, SimulatorStage, diverged_reason
 from sitl_bridge.transport.codec import controller_view, quantize_motors, quantize_state
+from sitl_bridge.transport.observation import View, make_observe
 
 
 class ScenarioLoop:

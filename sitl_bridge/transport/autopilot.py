@@ -22,7 +22,7 @@ Setpoint sources
 
 The view
 --------
-What the controller flies on is :func:`~sitl_bridge.observation.make_observe`'s view, as in
+What the controller flies on is :func:`~sitl_bridge.transport.observation.make_observe`'s view, as in
 the in-process loop: of the ideal vehicle the decoded HIL_STATE_QUATERNION; with the
 scenario's IMU the gyro rates of the decoded HIL_SENSOR (float32 as sent), with its
 estimator the attitude and rates the estimator makes from HIL_SENSOR's samples (a sample
@@ -62,7 +62,6 @@ from sitl_bridge.core.frames import euler_to_quat, wrap_pi
 from sitl_bridge.core.params import QuadrotorParams
 from sitl_bridge.core.position import PositionController, PositionLimits
 from sitl_bridge.core.types import AXES, AttitudeSetpoint, ControlOutput, VehicleState
-from sitl_bridge.observation import View, make_observe
 from sitl_bridge.results import Recorder
 from sitl_bridge.sim.sensors import HOME
 from sitl_bridge.stages import ControllerStage, step_index
@@ -78,6 +77,7 @@ from sitl_bridge.transport.mission import (
     MissionProtocol,
 )
 from sitl_bridge.transport.modes import Mode
+from sitl_bridge.transport.observation import View, make_observe
 from sitl_bridge.transport.params import CONTROLLER_IDS, ParamTable
 
 log = logging.getLogger(__name__)
@@ -400,7 +400,7 @@ class Autopilot:
         return out
 
     def _sensor(self) -> tuple[int, tuple[float, ...] | None]:
-        """``sensor()`` of :func:`~sitl_bridge.observation.make_observe`: the decoded HIL_SENSOR's sample."""
+        """``sensor()`` of :func:`~sitl_bridge.transport.observation.make_observe`: the decoded HIL_SENSOR's sample."""
         return self._imu_samples, self._imu_sample
 
     def _view_state(self, observed: VehicleState, imu: tuple[int, tuple[float, ...]] | None) -> VehicleState:

@@ -7,6 +7,12 @@ carries it (float32); with the attitude estimator on, the attitude and the rates
 estimator's (:class:`~sitl_bridge.core.estimator.AttitudeEstimator`, updated on every new IMU
 sample, started at the initial attitude as a boot alignment would). Velocity and height stay
 the state's (GPS and barometer errors are not modelled).
+
+One view for both places that fly a controller: the in-process loop
+(:class:`~sitl_bridge.loop.ScenarioLoop`, ``sensor`` reading the simulated IMU) and the
+autopilot process (:class:`~sitl_bridge.transport.autopilot.Autopilot`, ``sensor`` reading the
+decoded HIL_SENSOR); it lives in ``transport`` because the autopilot uses it and its first step
+is the codec's rounding.
 """
 
 from __future__ import annotations
