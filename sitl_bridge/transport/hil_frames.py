@@ -174,7 +174,6 @@ _MAG_NED = MAG_NED_GAUSS
 _G = G_M_S2
 _SENSOR_FIELDS = codec.HIL_SENSOR_FIELDS_ALL
 _SENSOR_FIELDS_IMU_HELD = codec.HIL_SENSOR_FIELDS_IMU_HELD
-_IMU_BITS = codec.HIL_SENSOR_UPDATED_IMU
 _hypot = math.hypot
 _clamp = codec.clamp_int
 _rotor_to_control = codec.rotor_to_control

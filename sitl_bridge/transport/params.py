@@ -84,7 +84,7 @@ def default_specs() -> tuple[ParamSpec, ...]:
         ParamSpec("SR_GAINS_HZ", 10, INT32, 0, 1000, "NAMED_VALUE_FLOAT b/wc/z3 rate, Hz"),
         ParamSpec("SR_STATUS_HZ", 1, INT32, 0, 100, "SYS_STATUS rate, Hz"),
         ParamSpec("SYSID_THISMAV", 1, INT32, 1, 254, "MAVLink system id (read at start)"),
-        ParamSpec("SR_EXT_HZ", 1, INT32, 0, 100, "HOME_POSITION, MISSION_CURRENT rate, Hz"),
+        ParamSpec("SR_EXT_HZ", 1, INT32, 0, 100, "HOME_POSITION, MISSION_CURRENT, BATTERY_STATUS rate, Hz"),
         ParamSpec("COM_RC_LOSS_T", 0.5, REAL32, 0.05, 60.0, "MANUAL_CONTROL loss timeout (sim time), s"),
         *position_specs(),
     )
