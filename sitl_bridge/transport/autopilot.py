@@ -118,6 +118,14 @@ MSG_HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 MSG_MISSION_CURRENT = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
 MSG_BATTERY_STATUS = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
 
+#: Where the view's fields (quaternion, Euler angles, body rates) sit in a VehicleState.
+_VIEW_AT = VehicleState._fields.index("qw")
+_VIEW_END = _VIEW_AT + 10
+assert VehicleState._fields[_VIEW_AT:_VIEW_END] == (
+    "qw", "qx", "qy", "qz", "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s",
+)  # fmt: skip
+_new_tuple = tuple.__new__
+
 #: Sim-time streams and the parameter that sets their rate.
 STREAM_PARAMS = {
     MSG_ATTITUDE: "SR_ATT_HZ",
@@ -411,10 +419,10 @@ class Autopilot:
             self._imu_sample = imu[1]
         if self._imu_sample is None:  # no sample yet (a sender without the IMU): the decoded state
             return observed
-        roll, pitch, yaw, p, q, r, vd, alt = self._observe(observed)
-        qw, qx, qy, qz = euler_to_quat(roll, pitch, yaw)
-        return observed._replace(qw=qw, qx=qx, qy=qy, qz=qz, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-                                 p_rad_s=p, q_rad_s=q, r_rad_s=r, vd_m_s=vd, alt_m=alt)  # fmt: skip
+        roll, pitch, yaw, p, q, r, _vd, _alt = self._observe(observed)  # vd, alt: the decoded ones
+        # observed._replace of the ten fields, written as one tuple (a third of the cost; this runs every step)
+        return _new_tuple(VehicleState, observed[:_VIEW_AT] + euler_to_quat(roll, pitch, yaw)
+                          + (roll, pitch, yaw, p, q, r) + observed[_VIEW_END:])  # fmt: skip
 
     def on_battery(self, msg: Any) -> None:
         """A BATTERY_STATUS from the simulator: the pack's reading (unusable ones counted and dropped)."""

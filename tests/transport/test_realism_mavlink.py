@@ -139,6 +139,41 @@ def test_the_autopilot_reports_the_simulators_battery_and_counts_a_bad_one() -> 
     assert ap.dropped_count() == before + 1 and ap.sys_status().voltage_battery == 15900  # the last good one stays
 
 
+# ---------------------------------------------------------------- both sides without sockets
+
+
+@pytest.mark.parametrize("name", ["realistic-gust", "estimator-on-a-250-hz-imu"])
+def test_the_two_sides_over_the_wire_bytes_fly_the_in_process_flight(name: str) -> None:
+    """The simulator's packing and the autopilot's decoding and view, chained in one process
+    (the bytes a lockstep step carries, no sockets): the same states and rotor commands as the loop."""
+    from sitl_bridge.stages import SimulatorStage
+    from sitl_bridge.transport.sim_process import battery_reading
+
+    sc = dataclasses.replace(_scenario(name), duration_s=0.4)
+    ref = run_inprocess(sc, make_controller(sc, "adrc")).trace
+    stage = SimulatorStage(sc)
+    state = stage.reset()
+    ap = Autopilot(ControllerStage(sc, make_controller(sc, "adrc")))
+    v = stage.vehicle
+    battery = v.actuators.battery if v.actuators is not None else None
+    mav, parser = mavlink.MAVLink(None, 1, 51), mavlink.MAVLink(None)
+    sent = 0
+    for k in range(sc.n_control_steps):
+        assert state.pitch_rad == ref["pitch_rad"][k] and state.t_s == ref["t_s"][k]
+        if battery is not None and k % 100 == 0:
+            ap.on_battery(parser.parse_buffer(telemetry.battery_status(battery_reading(battery)).pack(mav))[0])
+        data = hil_frames.pack_state(state, k, 1, 51, imu=v.sensor, imu_new=v.samples != sent)
+        sent = v.samples
+        t_us, observed = hil_frames.decode_state_datagram(data)
+        out = ap.on_state(t_us, observed, hil_frames.imu_of_state_datagram(data))
+        _, motors = hil_frames.decode_actuators_datagram(hil_frames.pack_actuators(t_us, out.motor_rad_s, True, k, 1, 1))
+        assert motors == tuple(ref[f"motor{i}_cmd_rad_s"][k] for i in range(1, 5)), k
+        state = stage.plant(k, k * sc.sim.control_dt_s, motors)
+    if battery is not None:  # and the autopilot knows the pack: hover draw from a full 4S
+        assert 15.0 < ap.battery.voltage_v < 16.8 and ap.battery.current_a > 5.0
+    stage.close()
+
+
 # ---------------------------------------------------------------- lockstep equals in-process
 
 
