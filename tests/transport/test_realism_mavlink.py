@@ -260,9 +260,9 @@ def test_run_transport_mavlink_flies_realistic_step(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_up_with_the_realistic_battery_reports_it_to_a_pymavlink_ground_station(tmp_path: Path) -> None:
-    # The preset's delay, IMU, actuators and battery, hovering in LOITER. Not its estimator: on the
-    # estimate with these actuators the LOITER hover of this controller oscillates and climbs
-    # (a finding of its own, reported with this change), which is not what this test is about.
+    # The preset's delay, IMU, actuators and battery, hovering in LOITER. Not its estimator: with the
+    # estimator and these actuators the paper's fixed ADRC oscillates (README, Realism: realistic-step
+    # 3.4 deg at 7.3 Hz), and in LOITER the saturating rotors climb the vehicle: no hover to weigh.
     preset = (ROOT / "scenarios" / "presets" / "realistic.toml").read_text()
     sc_file = tmp_path / "battery-hover.toml"
     sc_file.write_text('name = "battery-hover"\nduration_s = 60.0\nseed = 0\n[sim]\ninitial_altitude_m = 10.0\n'
