@@ -28,9 +28,8 @@ from sitl_bridge.core.metrics import (
     band_power,
     control_rate_rms,
     paper_metrics,
+    quiet_oscillation,
     rewards,
-    settled_from_s,
-    sustained_oscillation,
     time_at_limit,
     tracking_metrics,
 )
@@ -293,6 +292,7 @@ class RunResult:
     commanded_axes: tuple[int, ...] = ()
     transport: str = "inprocess"
     extra: dict = field(default_factory=dict)
+    breaks_s: tuple[tuple[float, float], ...] = ()
 
     @property
     def realtime_factor(self) -> float:
@@ -339,15 +339,17 @@ class RunResult:
         }
 
     def oscillation(self) -> dict:
-        """Per commanded axis: a sustained oscillation after the settling time (``core.metrics``),
-        amplitude in degrees; ``detected`` False where the window is too short to tell."""
+        """Per commanded axis: a sustained oscillation in the quiet windows (``core.metrics.quiet_oscillation``:
+        settled after each command change, before and after each disturbance or realism event in
+        ``breaks_s``), amplitude in degrees, and the window it was judged on (s); ``detected``
+        False where no window is long enough to tell."""
         tr, e = self.trace, self.errors_rad()
         out = {}
         for i in self.commanded_axes:
             a = AXES[i]
-            start = settled_from_s(tr["t_s"], tr[f"{a}_cmd_rad"])
-            o = sustained_oscillation(tr["t_s"], e[:, i], start)
-            out[a] = {"detected": o.detected, "amplitude_deg": math.degrees(o.amplitude), "frequency_hz": o.frequency_hz}
+            o = quiet_oscillation(tr["t_s"], e[:, i], tr[f"{a}_cmd_rad"], self.breaks_s)
+            out[a] = {"detected": o.detected, "amplitude_deg": math.degrees(o.amplitude), "frequency_hz": o.frequency_hz,
+                      "window_s": [o.start_s, o.end_s]}  # fmt: skip
         return out
 
     def reward(self) -> float:
@@ -413,4 +415,14 @@ def result_from_trace(
         commanded_axes=scenario.commanded_axes,
         transport=transport,
         extra=dict(extra or {}),
+        breaks_s=outside_changes_s(scenario),
     )
+
+
+def outside_changes_s(scenario: Scenario) -> tuple[tuple[float, float], ...]:
+    """When something outside the controller acts on the flight, s: each ``[[disturbance]]``
+    window (start, end) and each realism event at t as (t, t). The oscillation measure judges
+    only the quiet windows between them (:meth:`RunResult.oscillation`)."""
+    out = [(float(d.start_s), float(d.end_s)) for d in scenario.disturbances]
+    out += [(float(ev.t_s), float(ev.t_s)) for ev in scenario.realism.events]
+    return tuple(sorted(out))

@@ -160,6 +160,19 @@ def test_realistic_scenarios_load_and_fly() -> None:
         assert "realism" not in res.reason
 
 
+def test_realistic_gust_fixed_adrc_is_flagged_before_the_rotor_loss() -> None:
+    """realistic-gust: the paper's fixed ADRC oscillates (3.3 deg at 7.3 Hz, as on realistic-step)
+    in the quiet window between the second step's settling (3 s) and the rotor loss (3.5 s); the
+    settled-from-the-last-step window alone (3-5 s, half of it the loss and its recovery) missed it."""
+    sc = load_scenario(ROOT / "scenarios" / "realistic-gust.toml")
+    res = run_inprocess(sc, make_controller(sc, "adrc"))
+    assert res.breaks_s == ((1.0, 1.5), (3.5, 3.5))
+    o = res.summary()["oscillation"]["pitch"]
+    assert o["detected"], o
+    assert o["amplitude_deg"] > 2.0 and 6.0 < o["frequency_hz"] < 9.0  # measured: 3.28 deg, 7.3 Hz
+    assert o["window_s"][0] == pytest.approx(3.0, abs=2e-3) and o["window_s"][1] == pytest.approx(3.5, abs=2e-3)
+
+
 def test_summary_flags_the_oscillating_constant_and_not_the_papers_adrc() -> None:
     """slow-rotors: b 18, w_c 45 rings for the whole flight (issue 17's table), b 12, w_c 22.2 settles."""
     import dataclasses

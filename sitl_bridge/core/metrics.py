@@ -16,6 +16,7 @@ is within 0.5 deg, else +3 if every axis is within 1 deg; -1000 on early termina
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -251,10 +252,12 @@ def sustained_oscillation(
     min_decay_ratio: float = OSCILLATION_MIN_DECAY_RATIO,
     min_peak_share: float = OSCILLATION_MIN_PEAK_SHARE,
     min_window_s: float = OSCILLATION_MIN_WINDOW_S,
+    end_s: float | None = None,
 ) -> Oscillation:
     """Amplitude and frequency of what remains of a response after it should have settled.
 
-    Detection rule: take the samples with ``t >= start_s`` (e.g. :func:`settled_from_s`),
+    Detection rule: take the samples with ``start_s <= t < end_s`` (e.g. from
+    :func:`settled_from_s`, or one window of :func:`quiet_windows`),
     remove their least-squares straight line (an offset or a slow drift is not an
     oscillation), split them into two halves. The oscillation is *sustained* when all three
     hold:
@@ -279,7 +282,10 @@ def sustained_oscillation(
     min_amplitude, min_decay_ratio, min_peak_share : float
         Thresholds of the rule (above).
     min_window_s : float
-        Shortest window analysed, s; a shorter one gives ``detected=False`` and NaN figures.
+        Shortest window analysed, s (its samples times the step); a shorter one gives
+        ``detected=False`` and NaN figures.
+    end_s : float, optional
+        End of the window (exclusive), s; default: the end of the signal.
 
     Returns
     -------
@@ -289,13 +295,16 @@ def sustained_oscillation(
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(x, dtype=float)
     m = t >= start_s
+    if end_s is not None:
+        m &= t < end_s
     n = int(m.sum())
-    end = float(t[-1]) if len(t) else float("nan")
     nan = float("nan")
-    if n < 8 or (t[m][-1] - t[m][0]) < min_window_s or not np.all(np.isfinite(v[m])):
+    end = float(t[m][-1]) if n else (float(t[-1]) if len(t) else nan)
+    dt = float(np.median(np.diff(t[m]))) if n >= 2 else nan
+    # the window's length is its samples times the step (n samples cover n dt seconds)
+    if n < 8 or n * dt < min_window_s * (1.0 - 1e-9) or not np.all(np.isfinite(v[m])):
         return Oscillation(False, nan, nan, nan, nan, float(start_s), end)
     tw, w = t[m], v[m]
-    dt = float(np.median(np.diff(tw)))
     coef = np.polyfit(tw - tw[0], w, 1)
     r = w - np.polyval(coef, tw - tw[0])
     half = n // 2
@@ -315,3 +324,80 @@ def sustained_oscillation(
     share = float(spec[(f >= 0.8 * f0) & (f <= 1.2 * f0)].sum() / total)
     detected = amplitude >= min_amplitude and decay >= min_decay_ratio and share >= min_peak_share
     return Oscillation(bool(detected), amplitude, f0, decay, share, float(tw[0]), end)
+
+
+def quiet_windows(
+    t_s: np.ndarray,
+    command: np.ndarray,
+    breaks: Sequence[tuple[float, float]] = (),
+    settling_time_s: float = SETTLING_TIME_S,
+) -> list[tuple[float, float]]:
+    """The windows in which a response should have settled and nothing from outside acts on it.
+
+    A sustained oscillation is the controller's own only where neither the command nor the
+    world changes: a window opens ``settling_time_s`` after the start of the flight, after each
+    change of the command and after the end of each break (a disturbance window, or an event
+    such as a rotor loss or a gust front, given as ``(t, t)``), and closes at the next change of
+    the command or the start of the next break. The response to the disturbance itself (and
+    the time it needs to settle after it) is never judged.
+
+    Parameters
+    ----------
+    t_s : numpy.ndarray, shape (n,)
+        Time per step, s.
+    command : numpy.ndarray, shape (n,)
+        Command per step (a sweep changes every step: no window).
+    breaks : sequence of (start_s, end_s)
+        Intervals of outside action, s (``end_s == start_s`` for an instant event).
+    settling_time_s : float
+        Time allowed to settle after each change, s.
+
+    Returns
+    -------
+    list of (start_s, end_s)
+        Windows in time order; ``end_s`` exclusive (the next change, or one step after the
+        last sample).
+    """
+    t = np.asarray(t_s, dtype=float)
+    c = np.asarray(command, dtype=float)
+    if len(t) == 0:
+        return []
+    changes = t[np.nonzero(np.diff(c) != 0.0)[0] + 1]
+    starts = [float(t[0]), *map(float, changes), *(float(b[1]) for b in breaks)]
+    stops = [*map(float, changes), *(float(b[0]) for b in breaks)]
+    step = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    last = float(t[-1]) + step
+    out = []
+    for s0 in sorted(set(starts)):
+        w0 = s0 + settling_time_s
+        # the window ends at the first change or break start after its opening instant
+        w1 = min([x for x in stops if x > s0] + [last])
+        inside = any(b0 <= s0 < b1 for b0, b1 in breaks)  # opened during a longer break
+        if w1 > w0 and not inside:
+            out.append((w0, w1))
+    return out
+
+
+def quiet_oscillation(
+    t_s: np.ndarray,
+    x: np.ndarray,
+    command: np.ndarray,
+    breaks: Sequence[tuple[float, float]] = (),
+    settling_time_s: float = SETTLING_TIME_S,
+) -> Oscillation:
+    """:func:`sustained_oscillation` in every window of :func:`quiet_windows`; the verdict of all.
+
+    Returns the figures of the detected window of largest amplitude; if none is detected,
+    those of the longest window long enough to judge (NaN figures if there is none).
+    """
+    wins = quiet_windows(t_s, command, breaks, settling_time_s)
+    results = [sustained_oscillation(t_s, x, w0, end_s=w1) for w0, w1 in wins]
+    hits = [o for o in results if o.detected]
+    if hits:
+        return max(hits, key=lambda o: o.amplitude)
+    judged = [o for o in results if math.isfinite(o.amplitude)]
+    if judged:
+        return max(judged, key=lambda o: o.end_s - o.start_s)
+    nan = float("nan")
+    end = float(np.asarray(t_s)[-1]) if len(t_s) else nan
+    return Oscillation(False, nan, nan, nan, nan, wins[-1][0] if wins else end, end)

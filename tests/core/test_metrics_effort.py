@@ -16,6 +16,8 @@ import pytest
 from sitl_bridge.core.metrics import (
     band_power,
     control_rate_rms,
+    quiet_oscillation,
+    quiet_windows,
     settled_from_s,
     sustained_oscillation,
     time_at_limit,
@@ -90,6 +92,41 @@ def test_too_short_a_window_is_not_judged():
     t = np.arange(5000) * DT
     o = sustained_oscillation(t, np.sin(60 * t), 4.7)
     assert not o.detected and math.isnan(o.amplitude)
+
+
+def test_quiet_windows_open_after_each_change_and_close_at_the_next_break():
+    t = np.arange(5000) * DT
+    cmd = np.where(t < 2.0, 0.17, 0.14)  # realistic-gust: steps at 0 and 2 s
+    wins = quiet_windows(t, cmd, [(1.0, 1.5), (3.5, 3.5)], 1.0)  # a gust 1-1.5 s, a rotor loss at 3.5 s
+    assert wins == [pytest.approx((3.0, 3.5)), pytest.approx((4.5, 5.0))]
+    # no break: settled 1 s after the start and after the step
+    assert quiet_windows(t, cmd, (), 1.0) == [pytest.approx((1.0, 2.0)), pytest.approx((3.0, 5.0))]
+    # a command change inside a disturbance window opens nothing before the window ends
+    assert quiet_windows(t, cmd, [(1.8, 2.4)], 0.5) == [pytest.approx((0.5, 1.8)), pytest.approx((2.9, 5.0))]
+    # a sweep changes every step: nothing is ever settled
+    assert quiet_windows(t, np.sin(t), (), 1.0) == []
+
+
+def test_an_oscillation_before_an_event_is_flagged_and_the_response_to_it_is_not():
+    t = np.arange(5000) * DT
+    cmd = np.where(t < 2.0, 0.17, 0.14)
+    tone = np.where((t >= 2.5) & (t < 3.5), math.radians(3.0) * np.sin(2 * math.pi * 7.3 * t), 0.0)
+    # what the settled-from-the-last-step window (3..5 s) sees: half of it tone, then silence
+    assert not sustained_oscillation(t, tone, settled_from_s(t, cmd)).detected
+    o = quiet_oscillation(t, tone, cmd, [(3.5, 3.5)])
+    assert o.detected and o.frequency_hz == pytest.approx(7.3, abs=0.2)
+    assert (o.start_s, o.end_s) == (pytest.approx(3.0), pytest.approx(3.499))
+    # a disturbance's own ringing (an event at 3.5 s, ringing up to 4.2 s) is never judged
+    ring = np.where((t >= 3.5) & (t < 4.2), math.radians(3.0) * np.sin(2 * math.pi * 7.3 * t), 0.0)
+    o = quiet_oscillation(t, ring, cmd, [(3.5, 3.5)], 1.0)
+    assert not o.detected and o.amplitude == 0.0  # every window judged is quiet (the longest: 1-2 s)
+
+
+def test_half_a_second_of_samples_is_long_enough_to_judge():
+    t = np.arange(5000) * DT
+    x = math.radians(1.0) * np.sin(2 * math.pi * 7.3 * t)
+    assert sustained_oscillation(t, x, 3.0, end_s=3.5).detected  # 500 samples: 0.5 s
+    assert math.isnan(sustained_oscillation(t, x, 3.0, end_s=3.499).amplitude)  # 499
 
 
 # ---------------------------------------------------------------- slow-rotors through the CLI
