@@ -134,6 +134,47 @@ def cmd_best_constant(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_headroom(args: argparse.Namespace) -> int:
+    """Headroom of gain scheduling on a validation campaign: best single constant, per condition, oracle."""
+    from sitl_bridge.evaluation.campaign import load_campaign
+    from sitl_bridge.evaluation.executors import make_executor
+    from sitl_bridge.evaluation.headroom import fly_grid, headroom, headroom_markdown
+    from sitl_bridge.evaluation.search import GridSpec
+    from sitl_bridge.output import check_writable, json_safe
+    from sitl_bridge.paths import scenarios_dir
+
+    path = Path(args.campaign)
+    if not path.is_file() and (scenarios_dir() / path).is_file():
+        path = scenarios_dir() / path
+    spec = load_campaign(path)
+    runs = spec.runs if args.runs is None else args.runs
+    if not 1 <= runs <= spec.runs:
+        raise UsageError(f"--runs must be in 1..{spec.runs} (the campaign's runs), got {runs}")
+    n_b, n_wc = args.grid
+    if not (1 <= n_b <= 50 and 1 <= n_wc <= 50):
+        raise UsageError(f"--grid must be two counts in 1..50, got {n_b} {n_wc}")
+    for flag, (lo, hi) in (("--b-bounds", args.b_bounds), ("--wc-bounds", args.wc_bounds)):
+        if not (0.0 < lo <= hi < 1e4):
+            raise UsageError(f"{flag} must satisfy 0 < low <= high, got {lo:g} {hi:g}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    check_writable(out)
+    grid = GridSpec(tuple(args.b_bounds), tuple(args.wc_bounds), n_b, n_wc, not args.no_refine)
+    executor = make_executor("local", args.jobs)
+    try:
+        done = fly_grid(spec, grid, runs, executor, out / "grid-rows.jsonl",
+                        lambda d, t: log.info("headroom: %d/%d flights", d, t) if d % 50 == 0 or d == t else None)  # fmt: skip
+    finally:
+        executor.close()
+    h = headroom(spec, done, runs)
+    (out / "headroom.json").write_text(json.dumps(json_safe(h), indent=2) + "\n", encoding="utf-8")
+    md = headroom_markdown(h)
+    (out / "headroom.md").write_text(md, encoding="utf-8")
+    print(md, end="")
+    print(f"wrote {out / 'headroom.json'}, {out / 'headroom.md'}")
+    return 0
+
+
 def register(sub) -> None:
     """Register ``train``, ``card`` and ``best-constant`` on the top-level subparsers."""
     t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
@@ -170,3 +211,14 @@ def register(sub) -> None:
     b.add_argument("--top", type=int, default=10, help="points printed")
     b.add_argument("--out", default=None, help="write every point as JSON here")
     b.set_defaults(func=cmd_best_constant)
+
+    h = sub.add_parser("headroom", help="what gain scheduling could earn: best constant overall, per condition, per run (oracle)")
+    h.add_argument("campaign", help="campaign file (a validation campaign, never the test one)")
+    h.add_argument("--runs", type=int, default=None, help="first runs flown per point (default: all)")
+    h.add_argument("--grid", type=int, nargs=2, metavar=("N_B", "N_WC"), default=(4, 4), help="coarse grid (default 4 4)")
+    h.add_argument("--no-refine", action="store_true", help="no 3 x 3 refinement around the best coarse point")
+    h.add_argument("--b-bounds", type=float, nargs=2, default=(10.0, 22.0), help="b range, (rad/s^2)/N")
+    h.add_argument("--wc-bounds", type=float, nargs=2, default=(8.0, 32.0), help="w_c range, rad/s")
+    h.add_argument("--jobs", type=int, default=1, help="worker processes")
+    h.add_argument("--out", required=True, help="folder: grid-rows.jsonl (resumable), headroom.json, headroom.md")
+    h.set_defaults(func=cmd_headroom)

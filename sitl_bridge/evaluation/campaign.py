@@ -10,7 +10,9 @@ file flown alone builds the very Scenario the campaign flew and gives the same m
 
 Metrics of a run (runs.csv): paper convention (sums over 1 kHz samples, rad) summed over
 the three axes (every axis is commanded: the profile on one, a 0 deg hold on the others);
-SI integrals likewise; reward eqs. 9-11; ``diverged``.
+SI integrals likewise; reward eqs. 9-11; ``diverged``; effort and smoothness (``du_dt_rms``:
+RMS du/dt of roll and pitch together, N/s; ``time_at_motor_limit``) and a sustained
+oscillation on any axis (``oscillation``, its ``oscillation_deg`` and ``oscillation_hz``).
 
 Resume: finished rows are appended to ``DIR/rows.jsonl`` as they come; a new start with the
 same campaign (the file's content apart from ``runs``) skips them. ``DIR/runs.csv`` is
@@ -208,7 +210,8 @@ def csv_params(params: dict) -> dict:
     }
 
 
-RESULT_COLUMNS = ("controller", "itae", "itse", "iae", "itae_si", "itse_si", "iae_si", "reward", "diverged", "steps", "reason")
+RESULT_COLUMNS = ("controller", "itae", "itse", "iae", "itae_si", "itse_si", "iae_si", "reward", "diverged", "steps", "reason",
+                  "du_dt_rms", "time_at_motor_limit", "oscillation", "oscillation_deg", "oscillation_hz")  # fmt: skip
 PARAM_COLUMNS = tuple(csv_params(sample_run(campaign_from_dict({"name": "x", "runs": 1, "controllers": ["pid"]}), 0)))
 CSV_COLUMNS = PARAM_COLUMNS + RESULT_COLUMNS
 
@@ -223,6 +226,11 @@ def _row(params: dict, o: FlightOutcome) -> dict:
         diverged=o.diverged,
         steps=o.steps,
         reason=o.reason,
+        du_dt_rms=o.effort.get("du_dt_rms", math.nan),
+        time_at_motor_limit=o.effort.get("time_at_motor_limit", math.nan),
+        oscillation=bool(o.oscillation.get("detected", False)),
+        oscillation_deg=o.oscillation.get("amplitude_deg", math.nan),
+        oscillation_hz=o.oscillation.get("frequency_hz", math.nan),
     )
     return row
 
@@ -360,7 +368,7 @@ def write_runs_csv(rows: list[dict], path: Path) -> None:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for r in rows:
-            w.writerow([_cell(r[c]) for c in CSV_COLUMNS])
+            w.writerow([_cell(r.get(c, "")) for c in CSV_COLUMNS])  # rows resumed from before a column existed: blank
 
 
 # --------------------------------------------------------------------------- export

@@ -85,7 +85,7 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
             f" {_g(m['itse'].get('p50'))} | {_g(m['iae'].get('p50'))} | {_g(m['iae'].get('p95'))} |"
             f" {_g(m['reward'].get('p50'), '{:.0f}')} | {_g(m['reward'].get('p5'), '{:.0f}')} |"
         )
-    lines += ["", *_yaw_apart(result), ""]
+    lines += ["", *_effort_table(result), "", *_yaw_apart(result), ""]
     lines += [
         f"Paired differences against **{spec.reference}** (controller - reference over the runs where neither "
         f"diverged: the **mean** with its {pct} % percentile-bootstrap interval, {spec.bootstrap} resamples, and the "
@@ -119,6 +119,26 @@ def write_campaign_report(result: CampaignResult, plots: bool = True) -> dict:
 
     write_html_report(out / "report.html", f"Campaign {spec.name}", text)
     return st
+
+
+def _effort_table(result: CampaignResult) -> list[str]:
+    """Per controller: sustained oscillations, median RMS du/dt and time at a motor limit (runs not diverged)."""
+    lines = [
+        "Effort and oscillation (runs that did not diverge): runs with a sustained oscillation on any axis (in the "
+        "quiet windows between command changes, disturbances and events), the median of the RMS du/dt of roll and "
+        "pitch together (N/s) and of the time with a rotor command at a limit:",
+        "",
+        "| controller | oscillating runs | RMS du/dt p50 (N/s) | at a motor limit p50 |",
+        "|---|---|---|---|",
+    ]
+    for c in result.spec.controllers:
+        ok = [r for r in result.rows if r["controller"] == c and not r["diverged"]]
+        rate = [float(r["du_dt_rms"]) for r in ok if r.get("du_dt_rms", "") != ""]
+        lim = [float(r["time_at_motor_limit"]) for r in ok if r.get("time_at_motor_limit", "") != ""]
+        osc = sum(1 for r in ok if r.get("oscillation") is True)
+        med = _g(float(np.median(rate))) if rate else "-"
+        lines.append(f"| {c} | {osc} of {len(ok)} | {med} | {_g(100 * float(np.median(lim)), '{:.1f} %') if lim else '-'} |")
+    return lines
 
 
 def _is_yaw_gust(row: dict) -> bool:

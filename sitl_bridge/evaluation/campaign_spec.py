@@ -15,6 +15,9 @@ differences, and distributions::
     [adrc_best]            # gains of "adrc-best" (from `sitl-bridge evaluate`)
     b = 15.0
     wc = 45.0
+    [adrc_rbest]           # gains of "adrc-rbest" (the realistic world's, `sitl-bridge headroom`)
+    b = 14.0
+    wc = 16.0
     [payload]              # k_m, k_J, CG offset (each component, m, FRD)
     mass_scale = { uniform = [0.7, 1.6] }
     inertia_scale = { uniform = [0.7, 1.6] }
@@ -64,7 +67,7 @@ import numpy as np
 
 from sitl_bridge.config import ScenarioError, resolve_scenario_path
 from sitl_bridge.errors import UsageError
-from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, parse_controller
+from sitl_bridge.evaluation.controllers import BEST_KEY, RBEST_KEY, ControllerChoice, parse_controller
 from sitl_bridge.schema import SchemaError, Table, check_shape, is_number, read_toml, short
 
 AXES = ("roll", "pitch", "yaw")
@@ -188,6 +191,8 @@ class CampaignSpec:
         ``{section.key: Dist}`` in the sampling order.
     fingerprint : str
         SHA-256 of the file's content without ``runs`` (resume checks it).
+    rbest : (b, w_c in rad/s) or None
+        Gains of ``adrc-rbest``.
     """
 
     name: str
@@ -205,10 +210,11 @@ class CampaignSpec:
     bootstrap: int
     dists: dict = field(repr=False)
     fingerprint: str = ""
+    rbest: tuple[float, float] | None = None
 
     def choices(self) -> dict[str, ControllerChoice]:
         """Controller key -> choice."""
-        return {k: parse_controller(k, self.best) for k in self.controllers}
+        return {k: parse_controller(k, self.best, self.rbest) for k in self.controllers}
 
 
 #: (section, key, default, numeric range or None, options) in sampling order.
@@ -246,7 +252,7 @@ _PARAMS: tuple[tuple[str, str, Any, tuple[float, float] | None, tuple], ...] = (
     ("realism", "wind_front_m_s", 5.0, (0.0, 40.0), ()),
 )
 _TOP = ("name", "description", "runs", "seed", "base", "duration_s", "controllers", "reference", "policy",
-        "confidence", "bootstrap", "adrc_best", "payload", "gust", "wind", "command", "realism")  # fmt: skip
+        "confidence", "bootstrap", "adrc_best", "adrc_rbest", "payload", "gust", "wind", "command", "realism")  # fmt: skip
 
 
 def load_campaign(path: str | Path) -> CampaignSpec:
@@ -282,16 +288,20 @@ def campaign_from_dict(data: dict, src: str = "<memory>") -> CampaignSpec:
     if not all(isinstance(c, str) for c in ctrls) or len(set(ctrls)) != len(ctrls):
         raise top.err("controllers", "must be distinct strings")
     reference = top.get("reference", str, ctrls[0], lambda v: v in ctrls, "must be one of controllers")
-    best = None
+    best = rbest = None
     if "adrc_best" in data:
         bs = top.table("adrc_best", ("b", "wc"))
         best = (bs.get("b", float, check=lambda v: 0.1 <= v <= 1000, msg="must be in 0.1..1000"),
                 bs.get("wc", float, check=lambda v: 0.5 <= v <= 200, msg="must be in 0.5..200 rad/s"))  # fmt: skip
+    if "adrc_rbest" in data:
+        bs = top.table("adrc_rbest", ("b", "wc"))
+        rbest = (bs.get("b", float, check=lambda v: 0.1 <= v <= 1000, msg="must be in 0.1..1000"),
+                 bs.get("wc", float, check=lambda v: 0.5 <= v <= 200, msg="must be in 0.5..200 rad/s"))  # fmt: skip
     for c in ctrls:
         try:
-            parse_controller(c, best)
+            parse_controller(c, best, rbest)
         except UsageError as exc:
-            hint = " (give [adrc_best] b and wc)" if c == BEST_KEY else ""
+            hint = {BEST_KEY: " (give [adrc_best] b and wc)", RBEST_KEY: " (give [adrc_rbest] b and wc)"}.get(c, "")
             raise top.err("controllers", f"{exc}{hint}") from None
     sections = {s: top.table(s, tuple(k for sec, k, *_ in _PARAMS if sec == s))
                 for s in ("payload", "gust", "wind", "command", "realism")}  # fmt: skip
@@ -317,6 +327,7 @@ def campaign_from_dict(data: dict, src: str = "<memory>") -> CampaignSpec:
         bootstrap=top.get("bootstrap", int, 2000, lambda v: 100 <= v <= 100_000, "must be in 100..100000"),
         dists=dists,
         fingerprint=fp,
+        rbest=rbest,
     )
 
 

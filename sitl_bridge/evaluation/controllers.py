@@ -6,6 +6,8 @@ report:
 * ``adrc-b<B>`` -- fixed-gain ADRC, b = B (rad/s^2)/N, w_c = 22.2 rad/s (the paper's);
 * ``adrc-b<B>-wc<W>`` -- fixed-gain ADRC with w_c = W rad/s;
 * ``adrc-best`` -- fixed-gain ADRC with the gains found by :mod:`.search` (given explicitly);
+* ``adrc-rbest`` -- fixed-gain ADRC with the realistic world's best constant (tuned on the
+  realistic validation campaign, :mod:`.headroom`; given explicitly);
 * ``mpc-b<B>`` -- the linear MPC on y'' = b u with b = B;
 * ``pid`` -- the cascaded PID baseline;
 * ``ddpg-adrc`` -- ADRC with gains from the DDPG policy (the scenario's or a given policy).
@@ -25,6 +27,8 @@ from sitl_bridge.core.controller import PAPER_WC_RAD_S
 from sitl_bridge.errors import UsageError
 
 BEST_KEY = "adrc-best"
+#: The best constant of the realistic world (issue 18), tuned on the realistic validation campaign.
+RBEST_KEY = "adrc-rbest"
 _ADRC = re.compile(r"^adrc-b(\d+(?:\.\d+)?)(?:-wc(\d+(?:\.\d+)?))?$")
 _MPC = re.compile(r"^mpc-b(\d+(?:\.\d+)?)$")
 #: Range of b and w_c a key may ask for (the scenario schema's).
@@ -92,7 +96,9 @@ def adrc_key(b: float, wc_rad_s: float = PAPER_WC_RAD_S) -> str:
     return f"adrc-b{kb}" if wc_rad_s == PAPER_WC_RAD_S else f"adrc-b{kb}-wc{wc_rad_s:g}"
 
 
-def parse_controller(key: str, best: tuple[float, float] | None = None) -> ControllerChoice:
+def parse_controller(
+    key: str, best: tuple[float, float] | None = None, rbest: tuple[float, float] | None = None
+) -> ControllerChoice:
     """The choice a key stands for.
 
     Parameters
@@ -101,6 +107,8 @@ def parse_controller(key: str, best: tuple[float, float] | None = None) -> Contr
         See the module docstring.
     best : (b, w_c in rad/s), optional
         Gains of ``adrc-best``; required when ``key`` is ``adrc-best``.
+    rbest : (b, w_c in rad/s), optional
+        Gains of ``adrc-rbest``; required when ``key`` is ``adrc-rbest``.
 
     Raises
     ------
@@ -115,6 +123,10 @@ def parse_controller(key: str, best: tuple[float, float] | None = None) -> Contr
         if best is None:
             raise UsageError("controller 'adrc-best' needs its gains (b, wc) or a search")
         return ControllerChoice(key, "adrc", float(best[0]), float(best[1]))
+    if key == RBEST_KEY:
+        if rbest is None:
+            raise UsageError("controller 'adrc-rbest' needs its gains (b, wc)")
+        return ControllerChoice(key, "adrc", float(rbest[0]), float(rbest[1]))
     m = _ADRC.match(key)
     if m:
         b = _number(m.group(1), "b", key, B_RANGE)
@@ -123,4 +135,6 @@ def parse_controller(key: str, best: tuple[float, float] | None = None) -> Contr
     m = _MPC.match(key)
     if m:
         return ControllerChoice(key, "mpc", _number(m.group(1), "b", key, B_RANGE), None)
-    raise UsageError(f"unknown controller key {key!r} (use adrc-b<B>, adrc-b<B>-wc<W>, adrc-best, mpc-b<B>, pid or ddpg-adrc)")
+    raise UsageError(
+        f"unknown controller key {key!r} (use adrc-b<B>, adrc-b<B>-wc<W>, adrc-best, adrc-rbest, mpc-b<B>, pid or ddpg-adrc)"
+    )

@@ -10,6 +10,7 @@ same whichever process flies it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,6 +74,14 @@ class FlightOutcome:
         Wall time of the flight, s (not part of any result: it varies).
     trace : dict or None
         :data:`PLOT_COLUMNS` arrays when the task asked for them.
+    effort : dict
+        ``du_dt_rms``: RMS of du/dt of roll and pitch together, sqrt(roll^2 + pitch^2), N/s
+        (:meth:`~sitl_bridge.results.RunResult.effort`); ``time_at_motor_limit``: fraction of
+        steps with a rotor command at a limit.
+    oscillation : dict
+        ``detected``: a sustained oscillation on any commanded axis
+        (:meth:`~sitl_bridge.results.RunResult.oscillation`); ``amplitude_deg`` and
+        ``frequency_hz`` of the largest detected one (0 and NaN when none).
     """
 
     task_id: str
@@ -87,6 +96,8 @@ class FlightOutcome:
     steps: int
     wall_s: float
     trace: dict | None = field(default=None, repr=False)
+    effort: dict = field(default_factory=dict)
+    oscillation: dict = field(default_factory=dict)
 
     def figures(self) -> dict:
         """The paper-convention figures of results.json: itae, itse, iae, reward, diverged."""
@@ -116,4 +127,20 @@ def fly(task: FlightTask) -> FlightOutcome:
         steps=int(len(res.trace["t_s"])),
         wall_s=float(res.wall_time_s),
         trace=trace,
+        effort=_effort(res),
+        oscillation=_oscillation(res),
     )
+
+
+def _effort(res) -> dict:
+    e = res.effort()
+    rate = e["du_dt_rms"]
+    return {"du_dt_rms": math.hypot(rate["roll"], rate["pitch"]), "time_at_motor_limit": e["time_at_motor_limit"]}
+
+
+def _oscillation(res) -> dict:
+    hits = [o for o in res.oscillation().values() if o["detected"]]
+    if not hits:
+        return {"detected": False, "amplitude_deg": 0.0, "frequency_hz": math.nan}
+    top = max(hits, key=lambda o: o["amplitude_deg"])
+    return {"detected": True, "amplitude_deg": top["amplitude_deg"], "frequency_hz": top["frequency_hz"]}
