@@ -3,19 +3,26 @@
 Every command that flies something -- ``run``, ``up``, the autopilot process, training,
 evaluation, replay -- builds its controller and its FDM configuration here, so a choice
 means the same everywhere. ``resolve_controller`` is the one place that knows "the best
-available controller" (the shipped DDPG policy when it is there).
+available controller" for a scenario that names none: the shipped DDPG policy if its card
+records that it passed the shipping gates (``card.json["gates"]``, written by
+``sitl-bridge gates --write-card``; issue 18), else the best constant ADRC the card names.
+A card without a gate verdict keeps the shipped policy (the behaviour before the gates).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import logging
 
 from sitl_bridge.config import CONTROLLERS, Scenario
 from sitl_bridge.core.controller import AdrcGains, AttitudeController, ControllerSpec, GainScheduler
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.errors import UsageError
-from sitl_bridge.policy import PolicyError, default_policy_dir, load_scheduler
+from sitl_bridge.policy import CARD_JSON, PolicyError, default_policy_dir, load_scheduler
 from sitl_bridge.sim.fdm import FDMConfig
+
+log = logging.getLogger(__name__)
 
 
 def fdm_config(scenario: Scenario) -> FDMConfig:
@@ -80,15 +87,53 @@ def controller_reason(scenario: Scenario, name: str | None, policy: str | None) 
     return _choice(scenario, policy)[1]
 
 
+def gate_verdict() -> dict | None:
+    """The shipped policy's gate verdict (``card.json["gates"]``), or None (no policy, no verdict, unreadable)."""
+    p = default_policy_dir() / CARD_JSON
+    if not p.is_file():
+        return None
+    try:
+        gates = json.loads(p.read_text(encoding="utf-8")).get("gates")
+    except (OSError, ValueError, AttributeError) as exc:
+        log.warning("%s: unreadable (%s): no gate verdict", p, exc)
+        return None
+    if not isinstance(gates, dict) or gates.get("verdict") not in ("pass", "fail"):
+        return None
+    if gates["verdict"] == "fail":
+        best = gates.get("best_available") or {}
+        if not all(isinstance(best.get(k), (int, float)) and best[k] > 0 for k in ("b", "wc")):
+            log.warning("%s: the gates failed but name no best constant: no gate verdict", p)
+            return None
+    return gates
+
+
+def best_available(scenario: Scenario) -> Scenario | None:
+    """The scenario with the best constant ADRC in its [controller], when the shipped policy failed its gates (else None)."""
+    gates = gate_verdict()
+    if scenario.controller.named or gates is None or gates["verdict"] != "fail":
+        return None
+    best = gates["best_available"]
+    cfg = dataclasses.replace(scenario.controller, name="adrc", b=float(best["b"]), wc=float(best["wc"]))
+    return dataclasses.replace(scenario, controller=cfg)
+
+
 def _choice(scenario: Scenario, policy: str | None) -> tuple[str, str]:
     # a given policy, then the scenario's own [controller] name, then the best available
     if policy is not None:
         return "ddpg-adrc", "--policy given"
     if scenario.controller.named:
         return scenario.controller.name, "the scenario's [controller] (--controller picks another)"
-    if default_policy_dir().is_dir():
-        return "ddpg-adrc", "the scenario names no controller: the shipped policy"
-    return scenario.controller.name, "the scenario names no controller and no policy is shipped"
+    if not default_policy_dir().is_dir():
+        return scenario.controller.name, "the scenario names no controller and no policy is shipped"
+    gates = gate_verdict()
+    if gates is None:
+        return "ddpg-adrc", "the scenario names no controller: the shipped policy (its card records no gate verdict)"
+    if gates["verdict"] == "pass":
+        return "ddpg-adrc", "the scenario names no controller: the shipped policy, which passed the shipping gates"
+    best = gates["best_available"]
+    failed = ", ".join(k for k, g in (gates.get("gates") or {}).items() if not g.get("passed"))
+    return "adrc", (f"the scenario names no controller: the best constant ADRC (b {best['b']:g}, w_c {best['wc']:g} rad/s), "
+                    f"because the shipped policy failed its shipping gates ({failed or 'see card.json'})")  # fmt: skip
 
 
 def resolve_controller(scenario: Scenario, name: str | None, policy: str | None) -> AttitudeController:
@@ -103,6 +148,9 @@ def resolve_controller(scenario: Scenario, name: str | None, policy: str | None)
         raise UsageError(f"unknown controller {name!r} (choose from {', '.join(CONTROLLERS)})")
     if name is None:
         name = best_controller_name(scenario, policy)
+        gated = best_available(scenario) if policy is None else None
+        if gated is not None:
+            return make_controller(gated, "adrc")
     if name == "ddpg-adrc":
         try:
             scheduler = load_scheduler(policy or scenario.controller.policy, scenario)

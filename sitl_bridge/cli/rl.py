@@ -175,6 +175,78 @@ def cmd_headroom(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sample_rows(rows: list[dict], keys, runs: int) -> dict[str, list[dict]]:
+    """The first ``runs`` runs' figures per controller key (what the gates test flies again)."""
+    out: dict[str, list[dict]] = {}
+    for k in keys:
+        mine = sorted((r for r in rows if r["controller"] == k and int(r["run"]) < runs), key=lambda r: int(r["run"]))
+        out[k] = [{m: r[m] for m in ("run", "itae", "itse", "diverged", "oscillation", "du_dt_rms")} for r in mine]
+    return out
+
+
+def cmd_gates(args: argparse.Namespace) -> int:
+    """The shipping gates of a policy: the test campaign's rows plus every shipped scenario, pass/fail per gate."""
+    from sitl_bridge.evaluation.campaign import ROWS_FILE, STATE_FILE, load_campaign
+    from sitl_bridge.evaluation.controllers import RBEST_KEY
+    from sitl_bridge.evaluation.gates import campaign_gates, fly_scenarios, format_verdict, gate_verdict
+    from sitl_bridge.output import json_safe
+    from sitl_bridge.paths import scenarios_dir
+    from sitl_bridge.policy import CARD_JSON, load_policy
+
+    pdir, _actor, card = load_policy(args.policy)
+    path = Path(args.campaign)
+    if not path.is_file() and (scenarios_dir() / path).is_file():
+        path = scenarios_dir() / path
+    spec = load_campaign(path)
+    if spec.rbest is None or RBEST_KEY not in spec.controllers:
+        raise UsageError(f"{path}: the gates compare with the best constant: the campaign needs {RBEST_KEY} and [adrc_rbest]")
+    folder = Path(args.dir) if args.dir else Path("runs") / f"campaign-{spec.name}"
+    try:
+        state = json.loads((folder / STATE_FILE).read_text(encoding="utf-8"))
+        lines = (folder / ROWS_FILE).read_text(encoding="utf-8").splitlines()
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{folder}: not a flown campaign folder ({exc}); fly it: sitl-bridge campaign {path} --out {folder}") \
+            from None
+    if state.get("fingerprint") != spec.fingerprint:
+        raise UsageError(f"{folder} holds another campaign than {path} (different content): fly it again")
+    rows = []
+    for line in lines:
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            log.warning("%s: ignoring a broken line", folder / ROWS_FILE)
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
+    camp = campaign_gates(rows, confidence=spec.confidence, n_boot=spec.bootstrap, seed=spec.seed)
+    if camp["runs"] < spec.runs:
+        raise UsageError(f"{folder}: {camp['runs']} of {spec.runs} runs flown for every controller: finish the campaign first")
+    scen = fly_scenarios(pdir, jobs=args.jobs)
+    verdict = gate_verdict(camp, scen)
+    for line in format_verdict(verdict, camp):
+        print(line)
+    b, wc = spec.rbest
+    doc = {
+        "campaign": args.campaign,
+        "runs": camp["runs"],
+        "best_constant": {"key": RBEST_KEY, "b": b, "wc": wc,
+                          "source": "sitl-bridge headroom on scenarios/campaigns/realistic-validation.toml"},
+        "verdict": "pass" if verdict["passed"] else "fail",
+        "best_available": ({"name": "ddpg-adrc"} if verdict["passed"] else {"name": "adrc", "b": b, "wc": wc}),
+        "gates": verdict["gates"],
+        "campaign_figures": camp,
+        "scenarios": scen,
+        "sample": {"runs": args.sample, "rows": _sample_rows(rows, camp["keys"].values(), args.sample)},
+    }  # fmt: skip
+    if args.out:
+        Path(args.out).write_text(json.dumps(json_safe(doc), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.out}")
+    if args.write_card:
+        card["gates"] = json_safe(doc)
+        (pdir / CARD_JSON).write_text(json.dumps(card, indent=2) + "\n", encoding="utf-8")
+        print(f"wrote the verdict to {pdir / CARD_JSON}")
+    return 0
+
+
 def register(sub) -> None:
     """Register ``train``, ``card`` and ``best-constant`` on the top-level subparsers."""
     t = sub.add_parser("train", help="train a DDPG/TD3 gain policy for the ADRC (writes policies/NAME)")
@@ -222,3 +294,13 @@ def register(sub) -> None:
     h.add_argument("--jobs", type=int, default=1, help="worker processes")
     h.add_argument("--out", required=True, help="folder: grid-rows.jsonl (resumable), headroom.json, headroom.md")
     h.set_defaults(func=cmd_headroom)
+
+    g = sub.add_parser("gates", help="a policy's shipping gates: the test campaign's rows and every shipped scenario")
+    g.add_argument("--campaign", default="campaigns/realistic.toml", help="the test campaign file (default: the realistic one)")
+    g.add_argument("--dir", default=None, help="its flown folder (default runs/campaign-<name>)")
+    g.add_argument("--policy", default=None, help="policy folder or name (default: the shipped policies/ddpg-adrc)")
+    g.add_argument("--jobs", type=int, default=1, help="worker processes for the scenario flights")
+    g.add_argument("--sample", type=int, default=3, help="first campaign runs kept on the card for the re-fly test")
+    g.add_argument("--out", default=None, help="write the verdict and its figures as JSON here")
+    g.add_argument("--write-card", action="store_true", help="write the verdict into the policy's card.json (gates)")
+    g.set_defaults(func=cmd_gates)
