@@ -203,7 +203,7 @@ def test_the_mavlink_processes_refuse_a_scenario_with_realism_in_one_line(tmp_pa
 
 def test_the_scenarios_own_controller_flies_unless_the_command_line_says_otherwise(tmp_path: Path) -> None:
     """Issue 18 item 4: slow-rotors names adrc, so adrc flies; a scenario naming none gets the best available."""
-    from sitl_bridge.builders import controller_reason, resolve_controller
+    from sitl_bridge.builders import controller_reason, gate_verdict, resolve_controller
 
     sc = load_scenario(ROOT / "scenarios" / "slow-rotors.toml")
     assert sc.controller.named
@@ -212,4 +212,6 @@ def test_the_scenarios_own_controller_flies_unless_the_command_line_says_otherwi
     assert resolve_controller(sc, "pid", None).name == "pid" and controller_reason(sc, "pid", None) == "--controller"
     unnamed = scenario_from_dict({k: v for k, v in BASE.items() if k != "controller"}, "t.toml")
     assert not unnamed.controller.named
-    assert resolve_controller(unnamed, None, None).name == "ddpg-adrc"  # the shipped policy
+    verdict = gate_verdict()  # the best available: the shipped policy unless its card says it failed the gates
+    expect = "adrc" if verdict is not None and verdict["verdict"] == "fail" else "ddpg-adrc"
+    assert resolve_controller(unnamed, None, None).name == expect

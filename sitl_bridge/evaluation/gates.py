@@ -37,7 +37,8 @@ from sitl_bridge.evaluation.flight import FlightTask, fly
 from sitl_bridge.paths import scenarios_dir
 
 __all__ = [
-    "EFFORT_RATIO", "GATES", "MARGIN", "campaign_gates", "fly_scenarios", "format_verdict", "gate_verdict", "shipped_scenarios",
+    "EFFORT_RATIO", "GATES", "MARGIN", "campaign_gates", "comparison_markdown", "fly_scenarios", "format_verdict", "gate_verdict",
+    "shipped_scenarios",
 ]  # fmt: skip
 
 #: Tracking margin of gates 3 and 5 (5 %).
@@ -202,3 +203,33 @@ def format_verdict(v: dict, camp: dict) -> list[str]:
     ]
     return lines
 
+
+
+def comparison_markdown(
+    rows: Sequence[dict], controllers: Sequence[str], reference: str, n_boot: int = 2000, seed: int = 0
+) -> str:
+    """Per controller of a campaign: divergences, oscillating runs, median ITAE/ITSE with the paired
+    median change against ``reference`` (95 % bootstrap CI, runs where neither diverged) and the
+    median RMS du/dt, as a markdown table (the card's and the README's)."""
+    ref = _by_run(rows, reference)
+    lines = [
+        f"| controller | diverged | oscillating | median ITAE | ITAE vs {reference} | median ITSE | ITSE vs {reference} "
+        "| RMS du/dt p50 (N/s) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in controllers:
+        mine = _by_run(rows, c)
+        runs = sorted(set(mine) & set(ref))
+        ok = [mine[k] for k in runs if not _truth(mine[k]["diverged"])]
+        both = [k for k in runs if not _truth(mine[k]["diverged"]) and not _truth(ref[k]["diverged"])]
+        cells = [c, str(len(runs) - len(ok)), str(sum(_truth(r.get("oscillation")) for r in ok))]
+        for m in ("itae", "itse"):
+            cells.append(f"{np.median([float(r[m]) for r in ok]):.4g}" if ok else "-")
+            if c == reference or not both:
+                cells.append("-")
+            else:
+                ch = median_change([float(mine[k][m]) for k in both], [float(ref[k][m]) for k in both], 0.95, n_boot, seed)
+                cells.append(f"{100 * ch['change']:+.1f} % [{100 * ch['ci_low']:+.1f}, {100 * ch['ci_high']:+.1f}]")
+        cells.append(f"{np.median([float(r['du_dt_rms']) for r in ok]):.4g}" if ok else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
