@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from sitl_bridge.builders import controller_reason, resolve_controller
+from sitl_bridge.builders import best_available, controller_reason, resolve_controller
 from sitl_bridge.cli import options
 from sitl_bridge.config import load_scenario
 from sitl_bridge.loop import run_inprocess
@@ -16,6 +16,8 @@ from sitl_bridge.output import check_writable, default_out_dir, metrics_table, t
 def cmd_run(args: argparse.Namespace) -> int:
     """Fly a scenario and write summary.json, trace.csv and response.png."""
     scenario = load_scenario(args.scenario, options.overrides(args))
+    if args.controller is None and args.policy is None:  # the best available constant's gains, for both transports
+        scenario = best_available(scenario) or scenario
     controller = resolve_controller(scenario, args.controller, args.policy)  # bad input fails here, before any run
     out = Path(args.out) if args.out else default_out_dir(scenario, controller.name)
     check_writable(out)  # before the run: a run's results are never lost to a bad --out
