@@ -151,3 +151,21 @@ def test_a_failed_verdict_without_a_constant_or_a_broken_card_keeps_the_policy(t
     assert ctrl.name == "adrc" and ctrl.spec.adrc.b_pitch == 17.0 and ctrl.spec.adrc.wc_roll_rad_s == 7.5
     assert math.isclose(ctrl.spec.adrc.b_yaw, hover.controller.b_yaw)  # yaw keeps the scenario's gains
     assert "failed its shipping gates (effort)" in builders.controller_reason(hover, None, None)
+
+
+@needs_card
+def test_run_says_which_controller_flew_and_why(tmp_path, capsys):
+    from sitl_bridge.cli import main
+
+    g = _gates()
+    assert main(["run", "hover", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    if g["verdict"] == "pass":
+        assert "controller ddpg-adrc: " in out and summary["controller"] == "ddpg-adrc"
+        return
+    assert "controller adrc: the scenario names no controller: the best constant ADRC" in out and "failed" in out
+    rows = (tmp_path / "trace.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    last = dict(zip(head, rows[-1].split(",")))
+    assert float(last["b_pitch"]) == g["best_available"]["b"] and float(last["wc_roll"]) == g["best_available"]["wc"]
