@@ -91,13 +91,10 @@ def cmd_card(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_best_constant(args: argparse.Namespace) -> int:
-    """Grid search of the best constant ADRC (b, w_c) on the first runs of a (validation) campaign."""
+def _grid_search_args(args: argparse.Namespace):
+    """The campaign, runs and grid of ``best-constant`` and ``headroom`` (one-line errors)."""
     from sitl_bridge.evaluation.campaign import load_campaign
-    from sitl_bridge.evaluation.campaign_search import search_on_campaign
-    from sitl_bridge.evaluation.executors import make_executor
     from sitl_bridge.evaluation.search import GridSpec
-    from sitl_bridge.output import check_writable, json_safe
     from sitl_bridge.paths import scenarios_dir
 
     path = Path(args.campaign)
@@ -113,11 +110,20 @@ def cmd_best_constant(args: argparse.Namespace) -> int:
     for flag, (lo, hi) in (("--b-bounds", args.b_bounds), ("--wc-bounds", args.wc_bounds)):
         if not (0.0 < lo <= hi < 1e4):
             raise UsageError(f"{flag} must satisfy 0 < low <= high, got {lo:g} {hi:g}")
+    return spec, runs, GridSpec(tuple(args.b_bounds), tuple(args.wc_bounds), n_b, n_wc, not args.no_refine)
+
+
+def cmd_best_constant(args: argparse.Namespace) -> int:
+    """Grid search of the best constant ADRC (b, w_c) on the first runs of a (validation) campaign."""
+    from sitl_bridge.evaluation.campaign_search import search_on_campaign
+    from sitl_bridge.evaluation.executors import make_executor
+    from sitl_bridge.output import check_writable, json_safe
+
+    spec, runs, grid = _grid_search_args(args)
     if args.out and Path(args.out).is_dir():
         raise UsageError(f"--out {args.out}: is a folder (give a file name, e.g. search.json)")
     if args.out:
         check_writable(Path(args.out).parent)
-    grid = GridSpec(tuple(args.b_bounds), tuple(args.wc_bounds), n_b, n_wc, not args.no_refine)
     executor = make_executor("local", args.jobs)
     try:
         res = search_on_campaign(spec, grid, runs, executor)
@@ -136,30 +142,12 @@ def cmd_best_constant(args: argparse.Namespace) -> int:
 
 def cmd_headroom(args: argparse.Namespace) -> int:
     """Headroom of gain scheduling on a validation campaign: best single constant, per condition, oracle."""
-    from sitl_bridge.evaluation.campaign import load_campaign
     from sitl_bridge.evaluation.executors import make_executor
     from sitl_bridge.evaluation.headroom import fly_grid, headroom, headroom_markdown
-    from sitl_bridge.evaluation.search import GridSpec
     from sitl_bridge.output import check_writable, json_safe
-    from sitl_bridge.paths import scenarios_dir
 
-    path = Path(args.campaign)
-    if not path.is_file() and (scenarios_dir() / path).is_file():
-        path = scenarios_dir() / path
-    spec = load_campaign(path)
-    runs = spec.runs if args.runs is None else args.runs
-    if not 1 <= runs <= spec.runs:
-        raise UsageError(f"--runs must be in 1..{spec.runs} (the campaign's runs), got {runs}")
-    n_b, n_wc = args.grid
-    if not (1 <= n_b <= 50 and 1 <= n_wc <= 50):
-        raise UsageError(f"--grid must be two counts in 1..50, got {n_b} {n_wc}")
-    for flag, (lo, hi) in (("--b-bounds", args.b_bounds), ("--wc-bounds", args.wc_bounds)):
-        if not (0.0 < lo <= hi < 1e4):
-            raise UsageError(f"{flag} must satisfy 0 < low <= high, got {lo:g} {hi:g}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    check_writable(out)
-    grid = GridSpec(tuple(args.b_bounds), tuple(args.wc_bounds), n_b, n_wc, not args.no_refine)
+    spec, runs, grid = _grid_search_args(args)
+    out = check_writable(Path(args.out))
     executor = make_executor("local", args.jobs)
     try:
         done = fly_grid(spec, grid, runs, executor, out / "grid-rows.jsonl",
