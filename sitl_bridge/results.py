@@ -313,6 +313,7 @@ class RunResult:
     extra: dict = field(default_factory=dict)
     figures: FlightFigures | None = None
     plot_lines: Any = None
+    breaks_s: tuple[tuple[float, float], ...] = ()
     _cache: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
@@ -360,14 +361,18 @@ class RunResult:
         return self.flight_figures().effort(AXES)
 
     def oscillation(self) -> dict:
-        """Per commanded axis: a sustained oscillation after the settling time (``core.metrics``),
-        amplitude in degrees; ``detected`` False where the window is too short to tell. The
-        window is the settled stretch's last ``core.figures.OSCILLATION_MAX_WINDOW_S`` at most."""
+        """Per commanded axis: a sustained oscillation in the quiet windows (``core.metrics.quiet_oscillation``:
+        settled after each command change, before and after each disturbance or realism event in
+        ``breaks_s``), amplitude in degrees, and the window it was judged on (s); ``detected``
+        False where no window is long enough to tell. Judged over the flight's last
+        ``core.figures.OSCILLATION_MAX_WINDOW_S`` at most (bounded memory for long flights)."""
         fig = self.flight_figures()
         out = {}
         for i in self.commanded_axes:
-            o = fig.oscillation(i)
-            out[AXES[i]] = {"detected": o.detected, "amplitude_deg": math.degrees(o.amplitude), "frequency_hz": o.frequency_hz}
+            a = AXES[i]
+            o = fig.oscillation(i, self.breaks_s)
+            out[a] = {"detected": o.detected, "amplitude_deg": math.degrees(o.amplitude), "frequency_hz": o.frequency_hz,
+                      "window_s": [o.start_s, o.end_s]}  # fmt: skip
         return out
 
     def reward(self) -> float:
@@ -433,4 +438,14 @@ def result_from_trace(
         commanded_axes=scenario.commanded_axes,
         transport=transport,
         extra=dict(extra or {}),
+        breaks_s=outside_changes_s(scenario),
     )
+
+
+def outside_changes_s(scenario: Scenario) -> tuple[tuple[float, float], ...]:
+    """When something outside the controller acts on the flight, s: each ``[[disturbance]]``
+    window (start, end) and each realism event at t as (t, t). The oscillation measure judges
+    only the quiet windows between them (:meth:`RunResult.oscillation`)."""
+    out = [(float(d.start_s), float(d.end_s)) for d in scenario.disturbances]
+    out += [(float(ev.t_s), float(ev.t_s)) for ev in scenario.realism.events]
+    return tuple(sorted(out))

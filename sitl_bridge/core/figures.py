@@ -24,8 +24,8 @@ from sitl_bridge.core.metrics import (
     SETTLING_TIME_S,
     Oscillation,
     TrackingMetrics,
+    quiet_oscillation,
     rewards,
-    sustained_oscillation,
 )
 
 #: Longest stretch after settling that :meth:`FlightFigures.oscillation` looks at, s: the last
@@ -183,7 +183,7 @@ class FlightFigures:
                 self._change_t[i] = float(t[changes[-1] + 1 - offset])
         self._last_cmd = c[-1:].copy()
         # the oscillation window's candidates: the last rows only
-        self._tail.append((t.copy(), np.array(errors_rad, dtype=float)))  # copies: a chunk's rows are not kept alive
+        self._tail.append((t.copy(), np.array(errors_rad, dtype=float), c.copy()))  # copies: a chunk's rows are not kept alive
         self._tail_n += m
         while len(self._tail) > 1 and self._tail_n - len(self._tail[0][0]) >= self._tail_rows:
             self._tail_n -= len(self._tail.pop(0)[0])
@@ -230,15 +230,28 @@ class FlightFigures:
         t0 = self._change_t[axis]
         return float((self._t0 if math.isnan(t0) else t0) + SETTLING_TIME_S)
 
-    def oscillation(self, axis: int) -> Oscillation:
-        """Sustained oscillation of an axis after settling, over at most the window cap's last steps."""
+    def oscillation(self, axis: int, breaks_s: Sequence[tuple[float, float]] = ()) -> Oscillation:
+        """Sustained oscillation of an axis in its quiet windows (``core.metrics.quiet_oscillation``:
+        settled after each command change, outside each break of ``breaks_s``), over at most the
+        window cap's last steps.
+
+        A flight no longer than the cap is judged whole, exactly as ``quiet_oscillation`` of its
+        trace. Of a longer one the last :data:`OSCILLATION_MAX_WINDOW_S` are judged, with a window
+        opening no earlier than the settling time after the last command change before them.
+        """
         if not self._tail:
-            return sustained_oscillation(np.zeros(0), np.zeros(0), self.settled_from_s(axis))
+            return quiet_oscillation(np.zeros(0), np.zeros(0), np.zeros(0), breaks_s)
         if len(self._tail) == 1:
-            t, e = self._tail[0]
+            t, e, c = self._tail[0]
         else:
             t = np.concatenate([p[0] for p in self._tail])
             e = np.concatenate([p[1] for p in self._tail])
+            c = np.concatenate([p[2] for p in self._tail])
+        breaks = tuple(breaks_s)
         if len(t) > self._tail_rows:
-            t, e = t[-self._tail_rows :], e[-self._tail_rows :]
-        return sustained_oscillation(t, e[:, axis], self.settled_from_s(axis))
+            t, e, c = t[-self._tail_rows :], e[-self._tail_rows :], c[-self._tail_rows :]
+            # the tail starts mid-flight: a change just before it still needs its settling time
+            settled = self.settled_from_s(axis) - SETTLING_TIME_S
+            if settled < float(t[0]):
+                breaks = breaks + ((settled, settled),)
+        return quiet_oscillation(t, e[:, axis], c[:, axis], breaks)
