@@ -250,8 +250,8 @@ class FlightFigures:
         breaks = tuple(breaks_s)
         if len(t) > self._tail_rows:
             t, e, c = t[-self._tail_rows :], e[-self._tail_rows :], c[-self._tail_rows :]
-            # the tail starts mid-flight: a change just before it still needs its settling time
-            settled = self.settled_from_s(axis) - SETTLING_TIME_S
-            if settled < float(t[0]):
-                breaks = breaks + ((settled, settled),)
+            # the tail starts mid-flight: its first window opens when the last change before it
+            # has settled, not a settling time after the tail's first row (an instant break there)
+            x = max(float(t[0]), self.settled_from_s(axis)) - SETTLING_TIME_S
+            breaks = breaks + ((x, x),)
         return quiet_oscillation(t, e[:, axis], c[:, axis], breaks)

@@ -17,9 +17,9 @@ from sitl_bridge.core.metrics import (
     band_power,
     control_rate_rms,
     paper_metrics,
+    quiet_oscillation,
     rewards,
     settled_from_s,
-    sustained_oscillation,
     time_at_limit,
     tracking_metrics,
 )
@@ -57,10 +57,7 @@ def _old_summary(tr: dict[str, np.ndarray], axes: tuple[int, ...]) -> dict:
     t, e, u, motors = tr["t"], tr["e"], tr["u"], tr["motors"]
     rate = control_rate_rms(u, DT)
     _, any_at = time_at_limit(motors, 0.0, TOP, tolerance=1e-6)
-    osc = {}
-    for i in axes:
-        start = settled_from_s(t, tr["cmd"][:, i])
-        osc[i] = sustained_oscillation(t, e[:, i], start)
+    osc = {i: quiet_oscillation(t, e[:, i], tr["cmd"][:, i]) for i in axes}  # the whole trace's quiet windows
     return {
         "metrics": {i: tracking_metrics(t, e[:, i], DT) for i in axes},
         "paper": {i: paper_metrics(t, e[:, i], DT) for i in axes},
@@ -132,10 +129,16 @@ def test_effort_is_nan_for_a_short_or_nonfinite_control() -> None:
 def test_the_oscillation_window_is_capped_and_an_empty_trace_has_no_figures() -> None:
     tr = _trace(np.random.default_rng(4), 6000)
     capped = _new_summary(tr, (0,), 1000, max_window_s=1.5)["osc"][0]
-    # the cap: the last 1.5 s of the settled window (from 4.5 s), not the whole of it (from 1.0 s)
-    want = sustained_oscillation(tr["t"][-1500:], tr["e"][-1500:, 0], settled_from_s(tr["t"], tr["cmd"][:, 0]))
+    # the cap: the last 1.5 s (from 4.5 s), its quiet windows opening no earlier than the
+    # settling time after the last command change before it (1.0 s), not the whole flight's
+    settled = settled_from_s(tr["t"], tr["cmd"][:, 0])
+    assert settled == pytest.approx(1.0)
+    x = 4.5 - 1.0  # the instant break that opens the tail's first window at 4.5 s
+    want = quiet_oscillation(tr["t"][-1500:], tr["e"][-1500:, 0], tr["cmd"][-1500:, 0], ((x, x),))
     assert np.array_equal(np.array(capped), np.array(want), equal_nan=True)
-    assert capped.start_s == pytest.approx(4.5) and capped.detected
+    assert capped.start_s >= 4.5 - 1e-9 and capped.detected
+    whole = quiet_oscillation(tr["t"], tr["e"][:, 0], tr["cmd"][:, 0])
+    assert whole.start_s < 4.5  # without the cap an earlier window is judged
     empty = FlightFigures(0, DT, (1,), TOP)
     assert not empty.oscillation(1).detected and empty.metrics()[1].itae == 0.0
     assert math.isnan(empty.effort(("roll", "pitch", "yaw"))["motor_power_above_10hz"])
