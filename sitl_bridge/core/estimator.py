@@ -116,6 +116,17 @@ class Estimate(NamedTuple):
     r_rad_s: float
 
 
+#: ``Estimate(...)`` without the Python-level ``__new__`` of a NamedTuple (once per update).
+_new_tuple = tuple.__new__
+_sqrt, _isfinite, _atan2 = math.sqrt, math.isfinite, math.atan2
+
+
+def _clip(v: float, lim: float) -> float:
+    """``min(lim, max(-lim, v))``: the same comparisons, without two builtin calls."""
+    v = v if v > -lim else -lim
+    return v if v < lim else lim
+
+
 def _rotate_to_ned(q: tuple[float, float, float, float], v: tuple[float, float, float]) -> tuple[float, float, float]:
     """R(q) v: a body-frame vector in NED."""
     w, x, y, z = q
@@ -233,6 +244,12 @@ class AttitudeEstimator:
         #: Updates refused because an input was not finite (the estimate was kept).
         self.rejected = 0
         self._last: Estimate | None = None
+        # Derived from the (frozen) gains once: update() runs once per IMU sample.
+        c = self.config
+        self._use_mag_gain = c.w_mag_rad_s > 0.0
+        self._learn_bias = c.w_gyro_bias > 0.0
+        lo, hi = ACCEL_GATE[0] * G_M_S2, ACCEL_GATE[1] * G_M_S2
+        self._gate2 = (lo * lo, hi * hi)
 
     @property
     def q(self) -> tuple[float, float, float, float] | None:
@@ -273,22 +290,22 @@ class AttitudeEstimator:
         total = gx + gy + gz + ax + ay + az + dt_s
         if mag is not None:
             total += mag[0] + mag[1] + mag[2]
-        if not math.isfinite(total) or not dt_s > 0.0:
+        if not _isfinite(total) or not dt_s > 0.0:
             self.rejected += 1
             return self._last
-        use_mag = mag is not None and c.w_mag_rad_s > 0.0
-        if self._q is None:
+        use_mag = mag is not None and self._use_mag_gain
+        q = self._q
+        if q is None:
             try:
-                self._q = attitude_from_accel_mag(accel_m_s2, mag if use_mag else None, c.mag_declination_rad)
+                q = self._q = attitude_from_accel_mag(accel_m_s2, mag if use_mag else None, c.mag_declination_rad)
             except ValueError:
                 self.rejected += 1
                 return self._last
-        q = self._q
-        spin = math.sqrt(gx * gx + gy * gy + gz * gz)
+        spin = _sqrt(gx * gx + gy * gy + gz * gz)
         cx = cy = cz = 0.0
         if use_mag:
             mn, me, _ = _rotate_to_ned(q, (float(mag[0]), float(mag[1]), float(mag[2])))
-            err = wrap_pi(math.atan2(me, mn) - c.mag_declination_rad)
+            err = wrap_pi(_atan2(me, mn) - c.mag_declination_rad)
             gain = min(spin / MAG_SPIN_RATE_RAD_S, MAG_SPIN_GAIN_MAX) if spin > MAG_SPIN_RATE_RAD_S else 1.0
             bx, by, bz = _rotate_to_body(q, (0.0, 0.0, -err))
             k = c.w_mag_rad_s * gain
@@ -298,21 +315,22 @@ class AttitudeEstimator:
         ky = 2.0 * (y * z + w * x)
         kz = w * w - x * x - y * y + z * z
         if accel_ned_m_s2 is not None:
-            bx_, by_, bz_ = _rotate_to_body(q, (float(accel_ned_m_s2[0]), float(accel_ned_m_s2[1]), float(accel_ned_m_s2[2])))
+            bx_, by_, bz_ = _rotate_to_body(q, accel_ned_m_s2)
             ax, ay, az = ax - bx_, ay - by_, az - bz_
         a2 = ax * ax + ay * ay + az * az
-        lo, hi = ACCEL_GATE[0] * G_M_S2, ACCEL_GATE[1] * G_M_S2
-        if (accel_ned_m_s2 is not None and a2 > 0.0) or lo * lo < a2 < hi * hi:
-            inv = c.w_acc_rad_s / math.sqrt(a2)
+        lo2, hi2 = self._gate2
+        if (accel_ned_m_s2 is not None and a2 > 0.0) or lo2 < a2 < hi2:
+            inv = c.w_acc_rad_s / _sqrt(a2)
             cx += (ky * az - kz * ay) * inv
             cy += (kz * ax - kx * az) * inv
             cz += (kx * ay - ky * ax) * inv
         b = self.gyro_bias_rad_s
-        if spin < BIAS_LEARN_RATE_RAD_S and c.w_gyro_bias > 0.0:
+        if spin < BIAS_LEARN_RATE_RAD_S and self._learn_bias:
             gb = c.w_gyro_bias * dt_s
             lim = c.bias_max_rad_s
-            for i, corr in enumerate((cx, cy, cz)):
-                b[i] = min(lim, max(-lim, b[i] - corr * gb))
+            b[0] = _clip(b[0] - cx * gb, lim)
+            b[1] = _clip(b[1] - cy * gb, lim)
+            b[2] = _clip(b[2] - cz * gb, lim)
         p, qr, r = gx - b[0], gy - b[1], gz - b[2]
         ox, oy, oz = p + cx, qr + cy, r + cz
         h = 0.5 * dt_s
@@ -322,12 +340,12 @@ class AttitudeEstimator:
             y + h * (w * oy - x * oz + z * ox),
             z + h * (w * oz + x * oy - y * ox),
         )
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        if not (n > 0.0 and math.isfinite(n)):  # cannot happen with finite inputs; PX4 keeps the last
+        n = _sqrt(w * w + x * x + y * y + z * z)
+        if not (n > 0.0 and _isfinite(n)):  # cannot happen with finite inputs; PX4 keeps the last
             self.rejected += 1
             return self._last
-        q = (w / n, x / n, y / n, z / n)
-        self._q = q
-        roll, pitch, yaw = quat_to_euler(*q)
-        self._last = Estimate(q[0], q[1], q[2], q[3], roll, pitch, yaw, p, qr, r)
-        return self._last
+        w, x, y, z = w / n, x / n, y / n, z / n
+        self._q = (w, x, y, z)
+        roll, pitch, yaw = quat_to_euler(w, x, y, z)
+        self._last = last = _new_tuple(Estimate, (w, x, y, z, roll, pitch, yaw, p, qr, r))
+        return last

@@ -36,6 +36,7 @@ Deterministic: no randomness. Plain floats over four rotors (cheaper than numpy 
 from __future__ import annotations
 
 import math
+from bisect import bisect_left as _bisect_left
 from dataclasses import dataclass
 
 from sitl_bridge.core.params import NOMINAL
@@ -50,6 +51,8 @@ N_ROTORS = 4
 #: plateau is the "nominal" cell voltage; below 10 % the voltage falls steeply).
 LIPO_SOC = (0.0, 0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 1.00)
 LIPO_OCV_V = (3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 3.97, 4.10, 4.20)
+
+_sqrt = math.sqrt
 
 
 def thrust_fraction(throttle: float, factor: float) -> float:
@@ -87,7 +90,10 @@ def throttle_for_thrust(thrust: float, factor: float) -> float:
         ``x`` with ``(1 - a) x + a x^2 = thrust``: ``(-(1 - a) + sqrt((1 - a)^2 + 4 a T)) / (2 a)``,
         written in the form that stays exact as ``a -> 0``.
     """
-    t = min(1.0, max(0.0, thrust))
+    t = thrust if thrust > 0.0 else 0.0  # min(1, max(0, thrust)), NaN -> 0
+    t = t if t < 1.0 else 1.0
+    if factor == 0.0:  # linear: the root below is 2 t / (1 + sqrt(1)) = t exactly
+        return t
     lin = 1.0 - factor
     # 2T / (lin + sqrt(lin^2 + 4 a T)) is the same root without the cancellation at small a.
     den = lin + math.sqrt(lin * lin + 4.0 * factor * t)
@@ -96,13 +102,14 @@ def throttle_for_thrust(thrust: float, factor: float) -> float:
 
 def lipo_ocv_cell_v(soc: float) -> float:
     """Open-circuit voltage of one LiPo cell at a state of charge (0..1, clipped), V (linear in :data:`LIPO_OCV_V`)."""
-    s = min(1.0, max(0.0, soc))
-    for i in range(1, len(LIPO_SOC)):
-        if s <= LIPO_SOC[i]:
-            s0, s1 = LIPO_SOC[i - 1], LIPO_SOC[i]
-            v0, v1 = LIPO_OCV_V[i - 1], LIPO_OCV_V[i]
-            return v0 + (v1 - v0) * (s - s0) / (s1 - s0)
-    return LIPO_OCV_V[-1]
+    s = soc if soc > 0.0 else 0.0  # min(1, max(0, soc)), NaN -> 0
+    s = s if s < 1.0 else 1.0
+    i = _bisect_left(LIPO_SOC, s, 1)  # the first i >= 1 with s <= LIPO_SOC[i]
+    if i == len(LIPO_SOC):
+        return LIPO_OCV_V[-1]
+    s0, s1 = LIPO_SOC[i - 1], LIPO_SOC[i]
+    v0, v1 = LIPO_OCV_V[i - 1], LIPO_OCV_V[i]
+    return v0 + (v1 - v0) * (s - s0) / (s1 - s0)
 
 
 @dataclass(frozen=True)
@@ -164,6 +171,8 @@ class Battery:
         self.voltage_v = config.cells * lipo_ocv_cell_v(self.soc)
         #: Current of the last step, A.
         self.current_a = 0.0
+        self._four_r = 4.0 * config.internal_resistance_ohm
+        self._charge_as = 3600.0 * config.capacity_ah  # capacity, A s
 
     @property
     def open_circuit_v(self) -> float:
@@ -187,13 +196,13 @@ class Battery:
             near E); past the pack's maximum power ``E^2 / 4R`` it stays at ``E / 2``.
         """
         e = self.open_circuit_v
-        r = self.config.internal_resistance_ohm
-        disc = e * e - 4.0 * r * power_w
-        v = 0.5 * (e + math.sqrt(disc)) if disc > 0.0 else 0.5 * e
+        disc = e * e - self._four_r * power_w
+        v = 0.5 * (e + _sqrt(disc)) if disc > 0.0 else 0.5 * e
         i = power_w / v if v > 0.0 else 0.0
         self.voltage_v = v
         self.current_a = i
-        self.soc = max(0.0, self.soc - i * dt_s / (3600.0 * self.config.capacity_ah))
+        soc = self.soc - i * dt_s / self._charge_as
+        self.soc = soc if soc > 0.0 else 0.0  # max(0, soc)
         return v
 
 
@@ -288,6 +297,11 @@ class Actuators:
         self._max_step = config.slew_limit_rad_s2 * dt_s
         self._n_steps = ESC_STEPS[config.esc_protocol]
         self._cm = cm_nm_per_rad2_s2
+        self._factor = config.thrust_curve_factor
+        self._linear = 1.0 - config.thrust_curve_factor
+        self._idle = config.idle_throttle
+        self._span = 1.0 - config.idle_throttle
+        self._efficiency = battery.motor_efficiency if battery is not None else 1.0
         #: The pack, or None.
         self.battery = Battery(battery) if battery is not None else None
         self._v_ref = battery.full_voltage_v if battery is not None else 1.0
@@ -315,13 +329,30 @@ class Actuators:
         Returns
         -------
         float
-            Throttle ``x`` in [idle, 1], rounded to the protocol's steps.
+            Throttle ``x`` in [idle, 1], rounded to the protocol's steps (:meth:`throttles`).
         """
-        c = self.config
-        u = (1.0 if command > 1.0 else command) if command > 0.0 else 0.0  # NaN -> 0
-        x = c.idle_throttle + (1.0 - c.idle_throttle) * u
-        n = self._n_steps
-        return round(x * n) / n if n else x
+        return self.throttles((command,))[0]
+
+    def throttles(self, commands) -> list[float]:
+        """ESC throttle of each command: ``idle + (1 - idle) u``, rounded to the protocol's steps.
+
+        Parameters
+        ----------
+        commands : sequence of float
+            Normalised commands, clipped to [0, 1] (NaN is 0).
+
+        Returns
+        -------
+        list of float
+            Throttle ``x`` per command, in [idle, 1].
+        """
+        idle, span, n = self._idle, self._span, self._n_steps
+        out = []
+        for u in commands:
+            u = (1.0 if u > 1.0 else u) if u > 0.0 else 0.0  # NaN -> 0
+            x = idle + span * u
+            out.append(round(x * n) / n if n else x)
+        return out
 
     def command_for_speed(self, speed_rad_s: float) -> float:
         """The mixer's inverse: normalised command for a wanted steady rotor speed at the reference voltage.
@@ -334,12 +365,31 @@ class Actuators:
         Returns
         -------
         float
-            Command in [0, 1] (0 below idle, 1 above the top speed).
+            Command in [0, 1] (0 below idle, 1 above the top speed; :meth:`commands_for_speeds`).
         """
-        c = self.config
-        t = (speed_rad_s / c.max_speed_rad_s) ** 2 if speed_rad_s > 0.0 else 0.0
-        x = throttle_for_thrust(t, c.thrust_curve_factor)
-        return min(1.0, max(0.0, (x - c.idle_throttle) / (1.0 - c.idle_throttle)))
+        return self.commands_for_speeds((speed_rad_s,))[0]
+
+    def commands_for_speeds(self, speeds_rad_s) -> list[float]:
+        """The mixer's inverse per rotor: ``u = (x - idle) / (1 - idle)`` with ``x`` the throttle of
+        the thrust fraction ``(w / w_max)^2`` (:func:`throttle_for_thrust`), clipped to [0, 1].
+
+        Parameters
+        ----------
+        speeds_rad_s : sequence of float
+            Wanted steady rotor speeds at the reference voltage, rad/s.
+
+        Returns
+        -------
+        list of float
+            Normalised command per speed, in [0, 1].
+        """
+        w_max, factor, idle, span = self.config.max_speed_rad_s, self._factor, self._idle, self._span
+        out = []
+        for w in speeds_rad_s:
+            u = (throttle_for_thrust((w / w_max) ** 2 if w > 0.0 else 0.0, factor) - idle) / span
+            u = u if u > 0.0 else 0.0  # max(0, u), NaN -> 0
+            out.append(u if u < 1.0 else 1.0)
+        return out
 
     def step(self, commands) -> list[float]:
         """Advance one step with normalised commands and return the rotor speeds, rad/s.
@@ -354,39 +404,10 @@ class Actuators:
         list of 4 float
             Rotor speeds at the end of the step, rad/s (the same list object every call).
         """
-        c = self.config
-        w_top = self.max_speed_now_rad_s
-        a = c.thrust_curve_factor
-        b = 1.0 - a
-        idle = c.idle_throttle
-        span = 1.0 - idle
-        n = self._n_steps
-        a_up, a_down = self._a_up, self._a_down
-        w = self.rotor_rad_s
-        lim = self._max_step
-        for i in range(N_ROTORS):
-            # :meth:`throttle`, written out (this loop runs every physics step)
-            u = commands[i]
-            u = (1.0 if u > 1.0 else u) if u > 0.0 else 0.0  # NaN -> 0
-            x = idle + span * u
-            if n:
-                x = round(x * n) / n
-            ss = w_top * math.sqrt(b * x + a * x * x)
-            wi = w[i]
-            nxt = ss + (wi - ss) * (a_up if ss > wi else a_down)
-            d = nxt - wi
-            if d > lim:
-                nxt = wi + lim
-            elif d < -lim:
-                nxt = wi - lim
-            w[i] = nxt
-        if self.battery is not None:
-            mech = self._cm * (w[0] ** 3 + w[1] ** 3 + w[2] ** 3 + w[3] ** 3)
-            self.battery.step(mech / self.battery.config.motor_efficiency, self.dt_s)
-        return w
+        return self._spin(self.throttles(commands))
 
     def step_speed(self, speeds_rad_s) -> list[float]:
-        """Advance one step with rotor-speed commands (rad/s) through :meth:`command_for_speed`.
+        """Advance one step with rotor-speed commands (rad/s) through :meth:`commands_for_speeds`.
 
         Parameters
         ----------
@@ -396,6 +417,33 @@ class Actuators:
         Returns
         -------
         list of 4 float
-            Rotor speeds at the end of the step, rad/s.
+            Rotor speeds at the end of the step, rad/s (the same list object every call).
         """
-        return self.step([self.command_for_speed(s) for s in speeds_rad_s])
+        return self._spin(self.throttles(self.commands_for_speeds(speeds_rad_s)))
+
+    def _spin(self, throttles: list[float]) -> list[float]:
+        """Steps 3 to 6 of the module docstring for ESC throttles ``throttles``: the rotor speeds, rad/s."""
+        bat = self.battery
+        w_top = self.config.max_speed_rad_s if bat is None else self.config.max_speed_rad_s * bat.voltage_v / self._v_ref
+        a = self._factor
+        b = self._linear
+        a_up, a_down = self._a_up, self._a_down
+        w = self.rotor_rad_s
+        lim = self._max_step
+        slew = lim != math.inf
+        for i in range(N_ROTORS):
+            x = throttles[i]
+            ss = w_top * _sqrt(b * x + a * x * x)  # thrust_fraction(x, a), thrust ~ w^2
+            wi = w[i]
+            nxt = ss + (wi - ss) * (a_up if ss > wi else a_down)
+            if slew:
+                d = nxt - wi
+                if d > lim:
+                    nxt = wi + lim
+                elif d < -lim:
+                    nxt = wi - lim
+            w[i] = nxt
+        if bat is not None:
+            mech = self._cm * (w[0] ** 3 + w[1] ** 3 + w[2] ** 3 + w[3] ** 3)
+            bat.step(mech / self._efficiency, self.dt_s)
+        return w
