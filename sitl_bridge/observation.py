@@ -18,7 +18,7 @@ from sitl_bridge.core.estimator import AttitudeEstimator
 from sitl_bridge.core.frames import euler_to_quat
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.sim.realism import RealismConfig
-from sitl_bridge.transport.codec import controller_view, quantize_state
+from sitl_bridge.transport.codec import alt_to_mm, cm_s_to_m_s, controller_view, m_s_to_cm_s, mm_to_alt, quantize_state
 
 View = tuple[float, float, float, float, float, float, float, float]
 _F32X6 = struct.Struct("<6f")
@@ -59,10 +59,10 @@ def make_observe(
     calls = 0
     v_fix: tuple[float, float, float] | None = None  # the last velocity fix, m/s (NED)
     accel_ned = (0.0, 0.0, 0.0)  # its derivative over the last fix interval, m/s^2
+    vd_i, alt_i = VehicleState._fields.index("vd_m_s"), VehicleState._fields.index("alt_m")
 
     def observe_estimated(state: VehicleState) -> View:
         nonlocal estimator, seen, last, calls, v_fix, accel_ned
-        roll, pitch, yaw, p, q, r, vd, alt = controller_view(state)
         if calls % gps_every == 0:  # a new velocity fix: the acceleration over the last interval
             s = quantize_state(state)
             v = (s.vn_m_s, s.ve_m_s, s.vd_m_s)
@@ -72,15 +72,18 @@ def make_observe(
         calls += 1
         n, sample = sensor()
         if estimator is None:  # boot alignment: the initial attitude as the codec delivers it
+            roll, pitch, yaw = controller_view(state)[:3]
             estimator = AttitudeEstimator(cfg, initial_q=euler_to_quat(roll, pitch, yaw))
         if n != seen:
             g = unpack(pack(*sample))
             out = estimator.update(g[:3], g[3:], dt_s, None, accel_ned)
             seen = n
             if out is not None:
-                last = (out.roll_rad, out.pitch_rad, out.yaw_rad, out.p_rad_s, out.q_rad_s, out.r_rad_s)
+                last = out[4:]  # roll, pitch, yaw, p, q, r
         if last is None:
-            return roll, pitch, yaw, p, q, r, vd, alt
-        return last[0], last[1], last[2], last[3], last[4], last[5], vd, alt
+            return controller_view(state)
+        # the down velocity and the height as the codec delivers them (controller_view's, without
+        # the attitude the estimate replaces)
+        return (*last, cm_s_to_m_s(m_s_to_cm_s(state[vd_i])), mm_to_alt(alt_to_mm(state[alt_i])))
 
     return observe_estimated

@@ -230,8 +230,8 @@ class ImuModel:
     Notes
     -----
     Physics step 0 is a sample; then every ``physics_rate_hz / sample_rate_hz`` steps.
-    Between samples :meth:`step` returns the held sample (the same arrays: copy them if they
-    are kept).
+    Between samples :meth:`step` returns the held sample. The samples are tuples of plain
+    floats: per sample the model adds six numbers to the truth, cheaper in Python than in numpy.
     """
 
     def __init__(self, config: ImuConfig, physics_rate_hz: int, rng: np.random.Generator) -> None:
@@ -261,12 +261,14 @@ class ImuModel:
             self._a1 = config.gyro_vibration_1x_per_rad2_s2 + config.accel_vibration_1x_per_rad2_s2
             self._a2 = config.gyro_vibration_2x_per_rad2_s2 + config.accel_vibration_2x_per_rad2_s2
         self._bias = np.zeros(6)  # Gauss-Markov state b_{k-1}, starts at 0 as in the plugins
-        self._block = np.empty((0, 6))
         self._bias_block = np.empty((0, 6))
+        self._rows: list[list[float]] = []  # the block's noise per sample, plain floats
         self._row = 0
         self._step = 0
-        self._gyro = np.zeros(3)
-        self._accel = np.zeros(3)
+        #: IMU samples taken so far (a new one every ``physics_rate_hz / sample_rate_hz`` steps).
+        self.samples = 0
+        self._gyro: Vector3 = _ZERO3
+        self._accel: Vector3 = _ZERO3
 
     @property
     def bias(self) -> np.ndarray:
@@ -287,10 +289,11 @@ class ImuModel:
             bias[:, j], _ = lfilter([1.0], [1.0, -self._phi[j]], drive[:, j], zi=[self._phi[j] * self._bias[j]])
         self._bias = bias[-1].copy()
         self._bias_block = bias
-        self._block = bias + white + self.turn_on_bias
+        # Plain floats per sample: adding six of them to the truth is cheaper than numpy on 3-vectors.
+        self._rows = (bias + white + self.turn_on_bias).tolist()
         self._row = 0
 
-    def _vibration_now(self, rotor_rad_s) -> np.ndarray:
+    def _vibration_now(self, rotor_rad_s) -> tuple[float, ...]:
         c1 = s1 = c2 = s2 = 0.0
         for w, ph in zip(rotor_rad_s, self._phase):
             w2 = w * w
@@ -300,18 +303,16 @@ class ImuModel:
             c2 += w2 * (c * c - s * s)  # cos 2 phi
             s2 += w2 * 2.0 * s * c  # sin 2 phi
         a1, a2 = self._a1, self._a2
-        return np.array(
-            (
-                a1[0] * c1 + a2[0] * c2,
-                a1[1] * s1 + a2[1] * s2,
-                a1[2] * s1 + a2[2] * s2,
-                a1[3] * c1 + a2[3] * c2,
-                a1[4] * s1 + a2[4] * s2,
-                a1[5] * s1 + a2[5] * s2,
-            )
+        return (
+            a1[0] * c1 + a2[0] * c2,
+            a1[1] * s1 + a2[1] * s2,
+            a1[2] * s1 + a2[2] * s2,
+            a1[3] * c1 + a2[3] * c2,
+            a1[4] * s1 + a2[4] * s2,
+            a1[5] * s1 + a2[5] * s2,
         )
 
-    def step(self, gyro_rad_s, accel_m_s2, rotor_rad_s=None) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, gyro_rad_s, accel_m_s2, rotor_rad_s=None) -> tuple[Vector3, Vector3]:
         """Advance one physics step and return what the IMU reports now.
 
         Parameters
@@ -325,9 +326,9 @@ class ImuModel:
 
         Returns
         -------
-        gyro : numpy.ndarray, shape (3,)
+        gyro : tuple of 3 float
             Measured body rates, rad/s.
-        accel : numpy.ndarray, shape (3,)
+        accel : tuple of 3 float
             Measured specific force, m/s^2.
         """
         k = self._step
@@ -345,12 +346,17 @@ class ImuModel:
                 return self._gyro, self._accel
         elif k % self._hold:
             return self._gyro, self._accel
-        if self._row >= self._block.shape[0]:
+        row = self._row
+        if row >= len(self._rows):
             self._next_block()
-        noise = self._block[self._row]
-        self._row += 1
+            row = 0
+        self._row = row + 1
+        self.samples += 1
+        n = self._rows[row]
         if self._vibration:
-            noise = noise + vib
-        self._gyro = np.add(gyro_rad_s, noise[:3])
-        self._accel = np.add(accel_m_s2, noise[3:])
-        return self._gyro, self._accel
+            n = [n[j] + vib[j] for j in range(6)]
+        g0, g1, g2 = gyro_rad_s
+        a0, a1, a2 = accel_m_s2
+        self._gyro = gyro = (g0 + n[0], g1 + n[1], g2 + n[2])
+        self._accel = accel = (a0 + n[3], a1 + n[4], a2 + n[5])
+        return gyro, accel

@@ -35,6 +35,11 @@ from sitl_bridge.sim.imu import ImuModel
 from sitl_bridge.sim.realism import RealismConfig
 
 ZERO_TORQUE = (0.0, 0.0, 0.0)
+# Where the IMU's inputs sit in a VehicleState: one slice each instead of a field at a time.
+_FIELDS = VehicleState._fields
+_RATES = slice(_FIELDS.index("p_rad_s"), _FIELDS.index("r_rad_s") + 1)
+_SPECIFIC_FORCE = slice(_FIELDS.index("ax_m_s2"), _FIELDS.index("az_m_s2") + 1)
+_ROTORS = slice(_FIELDS.index("motor1_rad_s"), _FIELDS.index("motor4_rad_s") + 1)
 
 
 class Vehicle:
@@ -85,23 +90,17 @@ class Vehicle:
         self.actuators = Actuators(r.actuators, dt_phys, r.battery, initial_rad_s=w0) if r.actuators is not None else None
         self.imu = ImuModel(r.imu, self.control_rate_hz, rng) if r.imu is not None else None
         self.samples = 0
-        self._calls = 0
         self.sensor = None
         if self.imu is not None:
             self._sample(state0)
 
     def _sample(self, s: VehicleState) -> None:
         imu = self.imu
-        hold = self.control_rate_hz // imu.config.sample_rate_hz
-        # ImuModel's first call is a sample, then every `hold` calls
-        gyro, acc = imu.step((s.p_rad_s, s.q_rad_s, s.r_rad_s), (s.ax_m_s2, s.ay_m_s2, s.az_m_s2),
-                             (s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s))  # fmt: skip
-        if self._calls % hold == 0:
-            self.samples += 1
-        self._calls += 1
+        # ImuModel's first call is a sample, then every control_rate_hz / sample_rate_hz calls
+        gyro, acc = imu.step(s[_RATES], s[_SPECIFIC_FORCE], s[_ROTORS])
+        self.samples = imu.samples
         b = self._bias_step
-        self.sensor = (float(gyro[0]) + b[0], float(gyro[1]) + b[1], float(gyro[2]) + b[2],
-                       float(acc[0]), float(acc[1]), float(acc[2]))  # fmt: skip
+        self.sensor = (gyro[0] + b[0], gyro[1] + b[1], gyro[2] + b[2], *acc)
 
     def _apply_events(self, t_s: float) -> None:
         events = self._events
