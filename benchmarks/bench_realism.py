@@ -1,0 +1,105 @@
+"""Benchmark: what the realism models cost a step of ``run`` (issue 17), against bare JSBSim.
+
+One scenario, ``realistic-step`` (the ``realistic`` preset: IMU at 1 kHz, PX4 estimator, 3-step
+delay, iris rotors with a DShot ESC, battery), flown by ``ScenarioLoop.fly`` with the trace
+recorded (what ``sitl-bridge run`` does), in variants measured in the same run, interleaved,
+best of several repeats (the machine is shared and noisy):
+
+* ``realism off``: the same scenario with its ``[realism]`` table removed (the ideal vehicle);
+* each model alone (IMU, IMU + estimator, actuators + battery, delay) and the whole preset.
+
+Each is printed in us a step, as a ratio to bare JSBSim ``run()`` of the same run, and as the
+extra cost over ``realism off``. Issue 17 asks the whole preset for at most +25 %.
+
+Wall time on a shared machine moves; instruction counts do not. ``--fly CASE --steps N`` flies
+N steps of one case once and exits, for ``valgrind --tool=callgrind --dump-instr=no``; the
+per-step count is the difference of two runs (e.g. 500 and 2500 steps) over the difference
+of steps, which takes out the start-up (imports, JSBSim load)::
+
+    python benchmarks/bench_realism.py [--steps N] [--repeats R]
+    valgrind --tool=callgrind --dump-instr=no python benchmarks/bench_realism.py --fly preset --steps 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from collections.abc import Callable
+
+from baselines import bare_jsbsim
+
+from sitl_bridge.builders import resolve_controller
+from sitl_bridge.config import Scenario, load_scenario
+from sitl_bridge.loop import ScenarioLoop
+from sitl_bridge.results import Recorder
+from sitl_bridge.sim.realism import RealismConfig
+
+SCENARIO = "realistic-step"
+
+
+def variants() -> dict[str, Scenario]:
+    """The scenario with its realism off, each model alone, and the whole preset."""
+    sc = load_scenario(SCENARIO)
+    r = sc.realism
+
+    def with_(**models) -> Scenario:  # noqa: ANN003 - RealismConfig fields
+        return dataclasses.replace(sc, realism=RealismConfig(seed=r.seed, **models))
+
+    return {
+        "off": with_(),
+        "imu": with_(imu=r.imu),
+        "imu+estimator": with_(imu=r.imu, estimator=r.estimator),
+        "actuators+battery": with_(actuators=r.actuators, battery=r.battery),
+        "delay": with_(delay_steps=r.delay_steps),
+        "preset": sc,
+    }
+
+
+def fly(sc: Scenario, n: int) -> float:
+    """Seconds for n control steps of ``ScenarioLoop.fly`` with the trace (``run``'s loop), repeated as needed."""
+    lp = ScenarioLoop(sc, resolve_controller(sc, "adrc", None))
+    done, total = 0, 0.0
+    while done < n:
+        lp.reset()
+        rec = Recorder()
+        m = min(n - done, lp.n_steps)
+        t0 = time.perf_counter()
+        reason = lp.fly(m, rec)
+        total += time.perf_counter() - t0
+        if reason:
+            raise RuntimeError(f"{sc.name} stopped: {reason}")
+        done += m
+    lp.close()
+    return total
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=10000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--fly", choices=list(variants()), help="fly --steps of this case once and exit (for callgrind)")
+    a = ap.parse_args()
+    cases = variants()
+    if a.fly:
+        fly(cases[a.fly], a.steps)
+        return
+    n = a.steps
+    timed: dict[str, Callable[[], float]] = {"bare JSBSim run()": lambda: bare_jsbsim(n)}
+    timed.update({k: (lambda sc=sc: fly(sc, n)) for k, sc in cases.items()})
+    best = {k: float("inf") for k in timed}
+    for _ in range(a.repeats):  # interleaved so load changes hit every case alike
+        for k, f in timed.items():
+            best[k] = min(best[k], f() / n)
+    base, off = best["bare JSBSim run()"], best["off"]
+    print(f"{SCENARIO}, {n} steps at 1 kHz with the trace, best of {a.repeats} interleaved repeats")
+    print(f"{'case':<22} {'us/step':>8} {'x realtime':>11} {'vs bare':>8} {'over off':>9}")
+    for k, t in best.items():
+        extra = f"{(t / off - 1.0) * 100.0:+8.1f}%" if k != "bare JSBSim run()" else ""
+        print(f"{k:<22} {t * 1e6:>8.2f} {1e-3 / t:>11.1f} {base / t:>8.3f} {extra:>9}")
+    extra = (best["preset"] / off - 1.0) * 100.0
+    print(f"issue 17: the realistic preset costs {extra:+.1f} % a step over realism off (target <= +25 %)")
+
+
+if __name__ == "__main__":
+    main()
