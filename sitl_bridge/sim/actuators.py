@@ -53,6 +53,8 @@ LIPO_SOC = (0.0, 0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 1.0
 LIPO_OCV_V = (3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 3.97, 4.10, 4.20)
 
 _sqrt = math.sqrt
+#: 1.5 * 2^52: ``(y + M) - M`` is ``round(y)`` (half to even) for ``|y| < 2^51``.
+_ROUND_MAGIC = 1.5 * 2.0**52
 
 
 def thrust_fraction(throttle: float, factor: float) -> float:
@@ -346,12 +348,14 @@ class Actuators:
         list of float
             Throttle ``x`` per command, in [idle, 1].
         """
-        idle, span, n = self._idle, self._span, self._n_steps
+        idle, span, n = self._idle, self._span, float(self._n_steps)
         out = []
         for u in commands:
             u = (1.0 if u > 1.0 else u) if u > 0.0 else 0.0  # NaN -> 0
             x = idle + span * u
-            out.append(round(x * n) / n if n else x)
+            # round(x n) / n: 0 <= x n <= 1999, where adding and taking away 1.5 2^52 rounds half
+            # to even as round() does, and the integral float divides as the int would
+            out.append(((x * n + _ROUND_MAGIC) - _ROUND_MAGIC) / n if n else x)
         return out
 
     def command_for_speed(self, speed_rad_s: float) -> float:
