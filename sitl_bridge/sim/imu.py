@@ -270,6 +270,11 @@ class ImuModel:
         self._gyro: Vector3 = _ZERO3
         self._accel: Vector3 = _ZERO3
 
+    @staticmethod
+    def preload() -> None:
+        """Import what the noise blocks need (``scipy.signal``, 0.7 s) now, at set-up, not in the first flight."""
+        import scipy.signal  # noqa: F401
+
     @property
     def bias(self) -> np.ndarray:
         """Bias of the last sample, turn-on plus Gauss-Markov: gyro (rad/s) then accelerometer (m/s^2), shape (6,)."""

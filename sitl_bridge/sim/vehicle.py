@@ -76,6 +76,8 @@ class Vehicle:
         self.samples = 0
         self.imu: ImuModel | None = None
         self.actuators: Actuators | None = None
+        if realism.imu is not None:
+            ImuModel.preload()  # its import at set-up, not inside the first flight's time
 
     def reset(self, state0: VehicleState) -> None:
         """Start a flight at ``state0`` (the FDM's reset state): models anew, the noise re-seeded."""
