@@ -12,12 +12,14 @@ Each is printed in us a step, as a ratio to bare JSBSim ``run()`` of the same ru
 extra cost over ``realism off``. Issue 17 asks the whole preset for at most +25 %.
 
 Wall time on a shared machine moves; instruction counts do not. ``--fly CASE --steps N`` flies
-N steps of one case once and exits, for ``valgrind --tool=callgrind --dump-instr=no``; the
-per-step count is the difference of two runs (e.g. 500 and 2500 steps) over the difference
-of steps, which takes out the start-up (imports, JSBSim load)::
+100 steps of one case, then N steps inside one call of the builtin ``sum`` (and exits), so
+that callgrind can count the flight alone: ``--toggle-collect=builtin_sum`` collects only
+inside it, and the summary over N is the cost of a step, start-up (imports, JSBSim load)
+excluded. Set PYTHONHASHSEED for counts that repeat to the instruction::
 
     python benchmarks/bench_realism.py [--steps N] [--repeats R]
-    valgrind --tool=callgrind --dump-instr=no python benchmarks/bench_realism.py --fly preset --steps 500
+    PYTHONHASHSEED=0 valgrind --tool=callgrind --dump-instr=no --toggle-collect=builtin_sum \
+        python benchmarks/bench_realism.py --fly preset --steps 2000
 """
 
 from __future__ import annotations
@@ -74,15 +76,25 @@ def fly(sc: Scenario, n: int) -> float:
     return total
 
 
+def fly_for_callgrind(sc: Scenario, n: int) -> None:
+    """100 steps of ``sc``, then n steps inside one ``sum`` call (callgrind's ``--toggle-collect=builtin_sum``)."""
+    lp = ScenarioLoop(sc, resolve_controller(sc, "adrc", None))
+    lp.reset()
+    rec = Recorder()
+    lp.fly(100, rec)
+    sum(map(lambda _: len(lp.fly(n, rec)), [0]))
+    lp.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=10000)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--fly", choices=list(variants()), help="fly --steps of this case once and exit (for callgrind)")
+    ap.add_argument("--fly", choices=list(variants()), help="fly 100 + --steps of this case once and exit (for callgrind)")
     a = ap.parse_args()
     cases = variants()
     if a.fly:
-        fly(cases[a.fly], a.steps)
+        fly_for_callgrind(cases[a.fly], a.steps)
         return
     n = a.steps
     timed: dict[str, Callable[[], float]] = {"bare JSBSim run()": lambda: bare_jsbsim(n)}
