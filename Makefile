@@ -25,6 +25,7 @@ bench: $(STAMP)
 	-$(BIN)/python benchmarks/bench_mavlink.py
 	-$(BIN)/python benchmarks/bench_rl.py
 	-$(BIN)/python benchmarks/bench_pacing.py
+	-$(BIN)/python benchmarks/bench_realism.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check sitl_bridge tests benchmarks
