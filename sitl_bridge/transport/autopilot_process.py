@@ -16,6 +16,9 @@ late, reordered datagram of a lossy link, dropped as stale. When no state has co
 new simulator starts; the first state of a simulator that comes back ends it.
 
 The ground-station links accept MAVLink 2 only, signed with ``signing_key`` when it is set.
+The simulator link is signed with ``sim_key`` when it is set (the processes ``up`` and
+``run --transport mavlink`` start always share one made for the flight): a state not signed
+with it is counted and dropped, never flown, never taken for a simulator restart.
 """
 
 from __future__ import annotations
@@ -88,6 +91,9 @@ class ControllerOptions:
         Accept non-loopback addresses.
     sim_timeout_s : float
         Telemetry counts as lost after this long without a simulator state (wall), s.
+    sim_key : SigningKey or None
+        Sign and check every frame of the simulator link (MAVLink 2 signing); None:
+        unauthenticated.
     """
 
     sim_url: str = DEFAULT_SIM_CONNECT
@@ -108,6 +114,7 @@ class ControllerOptions:
     allow_remote: bool = False
     sim_timeout_s: float = 0.5
     params: tuple[tuple[str, float], ...] = ()
+    sim_key: SigningKey | None = None
 
 
 class AutopilotProcess:
@@ -132,8 +139,11 @@ class AutopilotProcess:
             for url in opts.gcs_urls:
                 self.gcs_links.append(Link(url, opts.sysid, 1, tlog=self.tlog, require_v2=True,
                                            signing_key=opts.signing_key, allow_remote=opts.allow_remote))  # fmt: skip
+            if opts.sim_key is None:
+                log.warning("autopilot: the simulator link %s is not authenticated (no simulator key): any local process "
+                            "that holds its port can feed it states", opts.sim_url)  # fmt: skip
             self.sim_link = Link(opts.sim_url, opts.sysid, 1, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed, fast_hil=True,
-                                 allow_remote=opts.allow_remote)  # fmt: skip
+                                 allow_remote=opts.allow_remote, signing_key=opts.sim_key)  # fmt: skip
         except Exception:
             for link in self.gcs_links:
                 link.close()

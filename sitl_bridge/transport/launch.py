@@ -17,13 +17,19 @@
 * A dead autopilot (``restart_controller``) is started again, up to :data:`MAX_RESTARTS`
   times; a dead simulator ends the flight, and the result is merged from what it left.
   Neither makes :func:`fly` raise.
+* The simulator link is authenticated (:func:`with_flight_key`): :func:`fly` makes a secret
+  for the flight (32 bytes of :mod:`secrets`) and gives it to the simulator and every
+  autopilot it starts inside their options, which ``spawn`` pickles through the pipe to the
+  child (never on a command line or in the environment, where ``ps`` and ``/proc`` show it).
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import dataclasses
 import os
+import secrets
 import signal
 import sys
 import time
@@ -37,6 +43,7 @@ import numpy as np
 from sitl_bridge.config import Scenario
 from sitl_bridge.results import CONTROL_READ_COLUMNS, RunResult, columns, fill_control, iter_rows, read_rows, result_from_trace
 from sitl_bridge.transport.reports import ControllerReport, SimReport
+from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.stop import StopRequest, install_stop_handlers, watch_parent
 
 log = logging.getLogger(__name__)
@@ -124,6 +131,9 @@ class FlightPlan:
         ``(front_port, back_port, up, down, seed)``: run a
         :class:`~sitl_bridge.transport.faults.LossyProxy` between autopilot (which must send
         to ``front_port``) and simulator (listening on ``back_port``).
+    authenticate : bool
+        Sign the simulator link with a secret made for the flight (:func:`with_flight_key`);
+        False only to measure what that costs (``benchmarks/bench_mavlink.py``).
     """
 
     scenario: Scenario
@@ -137,6 +147,7 @@ class FlightPlan:
     spill: bool = False
     restart_controller: bool = False
     proxy: tuple | None = None
+    authenticate: bool = True
 
     @property
     def sim_rows(self) -> Path:
@@ -163,6 +174,19 @@ class FlightPlan:
             files += [self.controller_rows(i), self.controller_report(i),
                       self.controller_report(i).with_name(self.controller_report(i).name + ".tmp")]  # fmt: skip
         return files
+
+
+def with_flight_key(plan: FlightPlan) -> FlightPlan:
+    """``plan`` with one new secret as the simulator key of its simulator and autopilot.
+
+    A key already set in either's options (a caller's own) is kept; ``plan.authenticate``
+    False leaves the link unauthenticated.
+    """
+    if not plan.authenticate or plan.sim_options.sim_key is not None or plan.controller_options.sim_key is not None:
+        return plan
+    key = SigningKey(secrets.token_bytes(32))
+    return dataclasses.replace(plan, sim_options=dataclasses.replace(plan.sim_options, sim_key=key),
+                               controller_options=dataclasses.replace(plan.controller_options, sim_key=key))  # fmt: skip
 
 
 def _child_stop() -> StopRequest:
@@ -224,8 +248,10 @@ def fly(plan: FlightPlan, on_tick: Callable[[], None] | None = None, tick_s: flo
     from what was flown. A child that dies never makes this raise: a dead autopilot is
     restarted when the plan says so, a dead simulator ends the flight. ``on_tick`` is called
     every ``tick_s`` of wall time while the flight goes (e.g. to write the trace as it goes).
-    Returns None when the simulator left no rows.
+    Returns None when the simulator left no rows. The simulator link is signed with a key
+    made here for the flight (:func:`with_flight_key`).
     """
+    plan = with_flight_key(plan)
     for f in plan.record_files():
         f.unlink(missing_ok=True)
     level = logging.getLogger().getEffectiveLevel()

@@ -45,6 +45,16 @@ file beside it (:class:`~sitl_bridge.transport.signing.StreamState`): a frame ca
 earlier flight with the same key is refused as a replay in the next one (the new-stream
 rule alone accepts frames up to a minute old), and a ground station whose signing clock is
 behind ours is not locked out.
+
+On a ``fast_hil`` link (the simulator link) a key signs the hand-packed lockstep frames too
+(:meth:`Link.send_packed`, :class:`~sitl_bridge.transport.signing.FrameSigner`) and the
+lean receive (:meth:`Link.recv_hil`) checks their signatures before it decodes them: with a
+key, a paired ``udpin`` link pairs only with a validly signed HEARTBEAT, so a datagram from
+a process without the key is dropped and counted, never paired, never flown.
+
+A ``udpin`` socket is bound without SO_REUSEADDR or SO_REUSEPORT: no other socket can bind
+its port while it is open (with SO_REUSEADDR on both, Linux lets a second one share it and
+take the datagrams).
 """
 
 from __future__ import annotations
@@ -65,7 +75,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_bridge.transport import hil_frames, wire
 from sitl_bridge.transport.addresses import DEFAULT_HOST, LinkError, check_udp_port_free, is_loopback, parse_url
-from sitl_bridge.transport.signing import SigningKey, StreamState
+from sitl_bridge.transport.signing import FrameSigner, SigningKey, StreamState
 from sitl_bridge.transport.tlog_writer import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -163,7 +173,9 @@ class Link:
     require_v2 : bool
         Drop MAVLink 1 frames (counted in ``mavlink1``).
     signing_key : SigningKey, optional
-        Sign every frame sent; accept only validly signed frames with fresh timestamps.
+        Sign every frame sent; accept only validly signed frames with fresh timestamps
+        (with ``fast_hil`` the frames given to :meth:`send_packed` and read by
+        :meth:`recv_hil` too).
     pair : bool
         ``udpin`` only: talk to the first address that sends a good HEARTBEAT (the hello of
         an autopilot), drop (and count in ``foreign``) datagrams from any other until
@@ -233,8 +245,12 @@ class Link:
         self._client_seen: dict[tuple[str, int], float] = {}
         self._next_expiry = 0.0
         self._streams: StreamState | None = None
+        #: Signs the hand-packed frames and checks the lean path's (a keyed fast-HIL link), else None.
+        self._frame_signer: FrameSigner | None = None
         if signing_key is not None:
             wire.install_signing(self.mav, signing_key.secret)
+            if fast_hil:
+                self._frame_signer = FrameSigner(self.mav)
             if signing_key.state_path is not None:
                 self._streams = StreamState(signing_key.state_path)
                 self._streams.load_into(self.mav.signing.stream_timestamps)
@@ -295,7 +311,7 @@ class Link:
         if self._tlog is not None:
             for b in bufs:
                 self._tlog.write(b)
-        self.send_packed(bufs[0] if len(bufs) == 1 else b"".join(bufs), len(bufs))
+        self._send_datagram(bufs[0] if len(bufs) == 1 else b"".join(bufs), len(bufs))
 
     def next_seq(self, n: int = 1) -> int:
         """Reserve ``n`` sequence numbers for frames packed elsewhere; returns the first."""
@@ -304,7 +320,17 @@ class Link:
         return seq
 
     def send_packed(self, buf: bytes, n_messages: int = 1) -> None:
-        """Send already packed frames as one datagram (loss injection applies; not logged)."""
+        """Send unsigned frames packed elsewhere as one datagram (loss injection applies; not logged).
+
+        On a keyed ``fast_hil`` link they are signed first, each time (a re-sent state gets
+        new timestamps: the same bytes again would be a replay).
+        """
+        signer = self._frame_signer
+        if signer is not None:
+            buf = signer.sign(buf)
+        self._send_datagram(buf, n_messages)
+
+    def _send_datagram(self, buf: bytes, n_messages: int) -> None:
         self.stats.tx_messages += n_messages
         if self.tx_loss > 0.0 and self._loss_rng.random() < self.tx_loss:
             self.tx_injected_losses += 1
@@ -397,7 +423,9 @@ class Link:
         other datagram goes through the same checks as in :meth:`poll` (pairing, CRC,
         targets, counting what is dropped); its good messages are appended to
         :attr:`backlog` for the caller, and None is returned, as on a timeout. With ``spin_s``
-        the link busy-polls that long before it blocks, as :meth:`poll` does.
+        the link busy-polls that long before it blocks, as :meth:`poll` does. On a keyed link
+        ``decode`` sees only frames whose signatures and timestamps were checked (and
+        stripped); the rest goes the general way, where pymavlink checks and counts them.
         """
         sock = self._sock
         if timeout_s <= 0.0:
@@ -429,7 +457,14 @@ class Link:
             log.debug("recv failed on %s: %s", self.url, exc)
             return None
         if (addr is None or not self.pair or addr == self.peer) and self._tlog is None:
-            value = decode(data)
+            signer = self._frame_signer
+            if signer is None:
+                value = decode(data)
+            else:
+                checked = signer.check(data)
+                value = None if checked is None else decode(checked[0])
+                if value is not None:
+                    signer.commit(checked[1])
             if value is not None:
                 self.stats.rx_messages += n_messages
                 self.last_rx_wall = time.monotonic()
@@ -623,8 +658,9 @@ class Link:
 class _UdpConn:
     """A UDP socket owned by the link (what it used of pymavlink's ``mavutil`` UDP connection).
 
-    ``udpin`` binds ``host:port`` (SO_REUSEADDR, as pymavlink; :func:`check_udp_port_free`
-    refuses a port in use first) and learns its clients from what it receives; ``udpout``
+    ``udpin`` binds ``host:port`` without SO_REUSEADDR (pymavlink sets it, and Linux then lets
+    another socket with it bind the same port mid-flight and take its datagrams; nothing
+    else is needed for UDP: it has no TIME_WAIT) and learns its clients from what it receives; ``udpout``
     binds its local end to loopback (to 0.0.0.0 for a remote peer) and *connects* to the
     peer, so the kernel drops datagrams from anyone else. The socket is blocking: reads and
     writes that must not wait pass MSG_DONTWAIT; :meth:`Link.recv_hil` blocks with a
@@ -637,7 +673,6 @@ class _UdpConn:
         self.udp_server = scheme == "udpin"
         try:
             if scheme == "udpin":
-                self.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 self.port.bind((host, port))
             else:
                 self.port.bind((DEFAULT_HOST if is_loopback(host) else "0.0.0.0", 0))

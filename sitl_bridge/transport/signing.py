@@ -9,19 +9,29 @@ given a key uses it. A key read from a file names a state file beside it
 at most every :data:`STATE_SAVE_S` and when it closes, so a frame captured in one flight is
 a replay in the next. Not protected: frames accepted in the last :data:`STATE_SAVE_S` before
 a ``kill -9`` of the process, and keys given without a file.
+
+:class:`FrameSigner` puts MAVLink 2 signatures on frames packed by hand and checks them (the
+simulator link's fast path, :mod:`~sitl_bridge.transport.hil_frames`), sharing the
+timestamps of the link's pymavlink signing, so both kinds of frame are one stream.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import hmac
 import json
 import logging
 import os
+import struct
 import time
 from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_bridge.fileio import FileRefusedError, atomic_writer, read_regular
+from sitl_bridge.transport import wire
 from sitl_bridge.transport.addresses import LinkError
 
 log = logging.getLogger(__name__)
@@ -179,3 +189,142 @@ class StreamState:
         if not self._warned:
             self._warned = True
             log.warning("signing streams: %s (replays across flights are not refused)", text)
+
+
+# ---------------------------------------------------------------- signatures on hand-packed frames
+
+_MAGIC_V2 = 0xFD
+#: MAVLink 2 incompatibility flag of a signed frame.
+_IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+#: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
+SIGNATURE_LEN = 13
+
+
+def _flag_crc_deltas() -> tuple[int, ...]:
+    """Per payload length: what setting the signed flag (header byte 2) does to a frame's CRC.
+
+    The CRC (X.25, CRC-16/MCRF4XX) is affine in the bits it covers, so two frames of the same
+    length that differ in one bit differ in their CRC by a constant: the CRC of that bit
+    alone against zeros. A frame's CRC covers bytes 1..9 of its header, the payload and the
+    message's CRC extra: ``10 + plen`` bytes, the flag byte the second of them.
+    """
+
+    def crc(data: bytes) -> int:
+        return int(mavlink.x25crc(data).crc)
+
+    return tuple(crc(b"\0" + bytes((_IFLAG_SIGNED,)) + bytes(8 + plen)) ^ crc(bytes(10 + plen)) for plen in range(256))
+
+
+_CRC_DELTA = _flag_crc_deltas()
+#: The first three bytes of a frame of each payload length: magic, length, incompat flags (signed; unsigned).
+_HEAD_SIGNED = tuple(bytes((_MAGIC_V2, plen, _IFLAG_SIGNED)) for plen in range(256))
+_HEAD_UNSIGNED = tuple(bytes((_MAGIC_V2, plen, 0)) for plen in range(256))
+#: CRC, link id and the 48-bit timestamp (low 32 bits, high 16): what follows a signed frame's payload.
+_TAIL_PACK = struct.Struct("<HBIH").pack
+_CRC_PACK = struct.Struct("<H").pack
+_U16_UNPACK = struct.Struct("<H").unpack_from
+_U64_UNPACK = struct.Struct("<Q").unpack_from
+_TS_MASK = (1 << 48) - 1
+_sha256 = hashlib.sha256
+_compare = hmac.compare_digest
+_time = time.time
+_EPOCH_S = wire.SIGNING_EPOCH_S
+_NEW_STREAM_UNITS = int(wire.SIGNING_NEW_STREAM_WINDOW_S * 1e5)
+
+
+class FrameSigner:
+    """MAVLink 2 signing of frames packed elsewhere, and the check of received ones.
+
+    :meth:`sign` turns unsigned MAVLink 2 frames (one datagram of them, as
+    :func:`~sitl_bridge.transport.hil_frames.pack_state` and
+    :func:`~sitl_bridge.transport.hil_frames.pack_actuators` give) into signed ones: the
+    signed flag set, the CRC corrected for it (:func:`_flag_crc_deltas`: no second pass over
+    the frame), and the 13-byte signature block (link id, timestamp, the first 6 bytes of
+    SHA-256 over key, frame and block) appended: byte for byte what pymavlink sends (tested).
+    The timestamp is the link's, raised to the wall clock, one more per frame.
+    :meth:`check` does the reverse for a received datagram of signed frames: every signature
+    (constant-time compare) and a timestamp newer than the last of its (link id, system,
+    component) stream (a new stream: at most
+    :data:`~sitl_bridge.transport.wire.SIGNING_NEW_STREAM_WINDOW_S` old), and gives the
+    unsigned frames for the one-call decoders with the timestamps to :meth:`commit` once the
+    datagram is used (a datagram the caller hands to pymavlink instead is checked there
+    again, not refused as a replay of itself).
+
+    The outgoing timestamp and the streams are the link's pymavlink signing state
+    (``mav.signing``, set up by :func:`~sitl_bridge.transport.wire.install_signing`), so the
+    frames pymavlink packs on the same link (HEARTBEAT, STATUSTEXT) and these are one stream.
+
+    Parameters
+    ----------
+    mav : pymavlink ``MAVLink``
+        The link's codec, with signing installed.
+    """
+
+    __slots__ = ("_signing", "_secret", "_link_id")
+
+    def __init__(self, mav: Any) -> None:
+        self._signing = mav.signing
+        self._secret: bytes = bytes(mav.signing.secret_key)
+        self._link_id: int = int(mav.signing.link_id)
+
+    def sign(self, buf: bytes) -> bytes:
+        """The signed form of ``buf`` (whole unsigned MAVLink 2 frames), one timestamp per frame."""
+        signing = self._signing
+        secret, link_id = self._secret, self._link_id
+        ts = signing.timestamp
+        now = int((_time() - _EPOCH_S) * 1e5)
+        if now > ts:
+            ts = now
+        n = len(buf)
+        plen = buf[1]
+        end = 12 + plen
+        signed = _HEAD_SIGNED[plen] + buf[3 : end - 2] + _TAIL_PACK(_U16_UNPACK(buf, end - 2)[0] ^ _CRC_DELTA[plen],
+                                                                     link_id, ts & 0xFFFFFFFF, ts >> 32)  # fmt: skip
+        out = signed + _sha256(secret + signed).digest()[:6]
+        while end < n:  # more frames (a state: HIL_STATE_QUATERNION + HIL_SENSOR)
+            ts += 1
+            i = end
+            plen = buf[i + 1]
+            end = i + 12 + plen
+            signed = _HEAD_SIGNED[plen] + buf[i + 3 : end - 2] + _TAIL_PACK(
+                _U16_UNPACK(buf, end - 2)[0] ^ _CRC_DELTA[plen], link_id, ts & 0xFFFFFFFF, ts >> 32)  # fmt: skip
+            out += signed + _sha256(secret + signed).digest()[:6]
+        signing.timestamp = ts + 1
+        return out
+
+    def check(self, data: bytes) -> tuple[bytes, list[tuple[tuple[int, int, int], int]]] | None:
+        """``(unsigned frames, timestamps to commit)`` of a datagram of validly signed fresh frames, else None."""
+        streams = self._signing.stream_timestamps
+        secret = self._secret
+        plain = b""
+        seen: list[tuple[tuple[int, int, int], int]] = []
+        i, n = 0, len(data)
+        while i < n:
+            if n - i < 12 + SIGNATURE_LEN or data[i] != _MAGIC_V2 or data[i + 2] != _IFLAG_SIGNED:
+                return None
+            plen = data[i + 1]
+            end = i + 12 + plen
+            stop = end + SIGNATURE_LEN
+            if stop > n or not _compare(_sha256(secret + data[i : end + 7]).digest()[:6], data[end + 7 : stop]):
+                return None
+            ts = _U64_UNPACK(data, end + 1)[0] & _TS_MASK
+            stream = (data[end], data[i + 5], data[i + 6])
+            last = seen[-1][1] if seen and seen[-1][0] == stream else streams.get(stream)
+            if last is None:
+                now = max(self._signing.timestamp, int((_time() - _EPOCH_S) * 1e5))
+                if ts + _NEW_STREAM_UNITS < now:
+                    return None
+            elif ts <= last:
+                return None
+            seen.append((stream, ts))
+            plain += _HEAD_UNSIGNED[plen] + data[i + 3 : end - 2] + _CRC_PACK(_U16_UNPACK(data, end - 2)[0] ^ _CRC_DELTA[plen])
+            i = stop
+        if not seen:
+            return None
+        return plain, seen
+
+    def commit(self, seen: list[tuple[tuple[int, int, int], int]]) -> None:
+        """Record the timestamps :meth:`check` gave: the frames were used (a later copy is a replay)."""
+        streams = self._signing.stream_timestamps
+        for stream, ts in seen:
+            streams[stream] = ts

@@ -13,9 +13,14 @@ message. With ``realtime`` a sleep-debt pacer holds it to ``speed`` x wall clock
 lockstep a late answer means the last command is held.
 
 The simulator talks only to the autopilot it paired with (the first address that sent it a
-good message); datagrams from any other address are dropped and counted
+good HEARTBEAT); datagrams from any other address are dropped and counted
 (``LinkStats.foreign``), except that once the autopilot has been silent for
-``controller_timeout_s`` a new one (a restarted autopilot) may take its place.
+``controller_timeout_s`` a new one (a restarted autopilot) may take its place. With
+``sim_key`` (always when ``up`` or ``run --transport mavlink`` start the processes: a secret
+made for the flight) every HIL frame both ways is MAVLink 2 signed with it, and only a
+signed HEARTBEAT pairs: a process without the key can neither pair nor fly the vehicle, its
+datagrams are counted (``LinkStats.unsigned``, ``bad_signature``, ``replayed``, ``foreign``)
+and dropped. Without a key the link is open to any local process (a warning says so).
 
 A dead autopilot
 ----------------
@@ -53,6 +58,7 @@ from sitl_bridge.stages import SimulatorStage
 from sitl_bridge.transport import hil_frames, wire
 from sitl_bridge.transport.link import Link, LinkStats
 from sitl_bridge.transport.reports import SimReport
+from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.sim_exchange import (
     AutopilotWatch,
     LockstepStallError,
@@ -108,6 +114,9 @@ class SimOptions:
         the last setpoint).
     allow_remote : bool
         Listen on a non-loopback address.
+    sim_key : SigningKey or None
+        Sign and check every frame of the simulator link (MAVLink 2 signing) with this
+        key; None: unauthenticated (any local process may pair).
     """
 
     url: str = DEFAULT_SIM_LISTEN
@@ -125,6 +134,7 @@ class SimOptions:
     failsafe_hover_s: float = 2.0
     unbounded: bool = False
     allow_remote: bool = False
+    sim_key: SigningKey | None = None
 
 
 def save_report(path: str | Path, report: object) -> None:
@@ -167,9 +177,12 @@ def serve_sim(
     stop = StopRequest() if stop is None else stop
     scenario = with_duration(scenario, opts.duration_s)
     stage = SimulatorStage(scenario)
+    if opts.sim_key is None:
+        log.warning("sim: the simulator link %s is not authenticated (no simulator key): any local process can pair "
+                    "with it and fly the vehicle", opts.url)  # fmt: skip
     link = Link(opts.url, source_system=1, source_component=SIM_COMPID, tx_loss=opts.tx_loss, loss_seed=opts.loss_seed,
                 spin_s=opts.spin_s, fast_hil=True, pair=True, allow_remote=opts.allow_remote,
-                repair_after_s=opts.controller_timeout_s)  # fmt: skip
+                repair_after_s=opts.controller_timeout_s, signing_key=opts.sim_key)  # fmt: skip
     recorder = _open_recorder(rows_path, spill)
     report = SimReport()
     wall0: float | None = None
