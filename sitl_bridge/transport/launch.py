@@ -27,14 +27,13 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import dataclasses
 import os
 import secrets
 import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -185,8 +184,8 @@ def with_flight_key(plan: FlightPlan) -> FlightPlan:
     if not plan.authenticate or plan.sim_options.sim_key is not None or plan.controller_options.sim_key is not None:
         return plan
     key = SigningKey(secrets.token_bytes(32))
-    return dataclasses.replace(plan, sim_options=dataclasses.replace(plan.sim_options, sim_key=key),
-                               controller_options=dataclasses.replace(plan.controller_options, sim_key=key))  # fmt: skip
+    return replace(plan, sim_options=replace(plan.sim_options, sim_key=key),
+                   controller_options=replace(plan.controller_options, sim_key=key))  # fmt: skip
 
 
 def _child_stop() -> StopRequest:
