@@ -60,6 +60,7 @@ def run_lockstep(
     faults: tuple | None = None,
     signing_key: SigningKey | None = None,
     sim_port: int | None = None,
+    authenticate: bool = True,
 ) -> RunResult:
     """Fly ``scenario`` through a simulator process and an autopilot process in lockstep over UDP.
 
@@ -89,6 +90,9 @@ def run_lockstep(
         Sign the ground-station links.
     sim_port : int, optional
         The simulator's UDP port (default: a free one).
+    authenticate : bool
+        Sign the simulator link with a secret made for the flight (the default); False
+        only to measure its cost (:class:`~sitl_bridge.transport.launch.FlightPlan`).
 
     Returns
     -------
@@ -125,7 +129,7 @@ def run_lockstep(
     with tempfile.TemporaryDirectory(prefix="sitl-lockstep-") as tmp:
         plan = FlightPlan(with_duration(scenario, sim_opts.duration_s), sim_opts, ctrl_opts, record_dir=Path(tmp),
                           sim_first=sim_first or proxy is not None, pin_cpu=pin_cpu, transport="mavlink-lockstep",
-                          proxy=proxy)  # fmt: skip
+                          proxy=proxy, authenticate=authenticate)  # fmt: skip
         result = fly(plan)
     if result is None:
         raise RuntimeError("simulator process failed; see its log above")

@@ -1,0 +1,283 @@
+"""The simulator link is authenticated and exclusive (issue 21 item 1): the attacks themselves.
+
+Real processes (simulator and autopilot started by ``run_lockstep``), real UDP sockets on
+127.0.0.1, and an attacker that is another local process's socket: it floods the simulator
+port with HEARTBEATs while the flight starts (the race), tries to bind the simulator port
+beside it (the co-bind), and injects fake states and actuator commands into both HIL ports.
+With the per-flight key the flight is bit for bit the in-process one; without it the same
+attacker wins the pairing (what was reported), so the test can fail.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import os
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_bridge.builders import make_controller
+from sitl_bridge.config import load_scenario
+from sitl_bridge.core.types import VehicleState
+from sitl_bridge.loop import run_inprocess
+from sitl_bridge.results import trace_difference
+from sitl_bridge.transport import hil_frames, wire
+from sitl_bridge.transport.addresses import free_udp_port
+from sitl_bridge.transport.link import Link
+from sitl_bridge.transport.signing import FrameSigner, SigningKey
+from sitl_bridge.transport.sitl import run_lockstep
+
+KEY = bytes(range(32))
+STATE = VehicleState(0.25, 1.0, 2.0, -10.0, 0.1, 0.2, 0.3, 0.99, 0.1, 0.05, 0.02, 0.5, -0.4, 0.3, 0.01, 0.02, 0.03,
+                     0.1, -0.2, -9.8, 528.0, 528.0, 528.0, 528.0, 10.0)  # fmt: skip
+
+
+def _signed_mav(secret: bytes, sysid: int, compid: int) -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None, sysid, compid)
+    wire.install_signing(mav, secret)
+    return mav
+
+
+# ---------------------------------------------------------------- the frames
+
+
+def test_signed_hand_packed_frames_are_pymavlinks_signed_frames() -> None:
+    tx = _signed_mav(KEY, 1, 51)
+    signer = FrameSigner(tx)
+    plain = hil_frames.pack_state(STATE, 7, 1, 51)
+    signed = signer.sign(plain)
+    assert len(signed) == len(plain) + 2 * 13
+    ts = int.from_bytes(signed[12 + signed[1] + 1 : 12 + signed[1] + 7], "little")
+    ref = mavlink.MAVLink(None, 1, 51)
+    ref.signing.secret_key, ref.signing.sign_outgoing, ref.signing.link_id, ref.signing.timestamp = KEY, True, 0, ts
+    hsq, sensor = wire.encode_state(STATE)
+    ref.seq = 7
+    first = hsq.pack(ref)
+    ref.seq = 8
+    assert signed == first + sensor.pack(ref)  # byte for byte, both timestamps (ts, ts + 1)
+    assert tx.signing.timestamp == ts + 2
+    act = hil_frames.pack_actuators(250_000, (510.0, 520.0, 530.0, 540.0), True, 9, 1, 1)
+    signed_act = FrameSigner(_signed_mav(KEY, 1, 1)).sign(act)
+    rx = _signed_mav(KEY, 1, 1)
+    assert [m.get_type() for m in rx.parse_buffer(signed)] == ["HIL_STATE_QUATERNION", "HIL_SENSOR"]
+    assert [m.get_type() for m in rx.parse_buffer(signed_act)] == ["HIL_ACTUATOR_CONTROLS"]
+
+
+def test_the_check_gives_the_unsigned_frames_once_and_refuses_everything_else() -> None:
+    signer = FrameSigner(_signed_mav(KEY, 1, 51))
+    plain = hil_frames.pack_state(STATE, 7, 1, 51)
+    signed = signer.sign(plain)
+    rx = FrameSigner(_signed_mav(KEY, 1, 1))
+    checked = rx.check(signed)
+    assert checked is not None and checked[0] == plain
+    assert hil_frames.decode_state_datagram(checked[0]) == hil_frames.decode_state_datagram(plain)
+    assert rx.check(signed) is not None  # not used yet: checking commits nothing
+    rx.commit(checked[1])
+    assert rx.check(signed) is None  # used: the same bytes again are a replay
+    assert rx.check(signer.sign(plain)) is not None  # a re-sent state is signed anew
+    wrong = FrameSigner(_signed_mav(b"\x01" * 32, 1, 51)).sign(plain)
+    flipped = bytearray(signer.sign(plain))
+    flipped[20] ^= 1
+    old = mavlink.MAVLink(None, 1, 52)  # a stream never seen, with a timestamp a minute old
+    old.signing.secret_key, old.signing.sign_outgoing = KEY, True
+    old.signing.timestamp = wire.signing_timestamp_now() - int(61 * 1e5)
+    stale = b"".join(m.pack(old) for m in wire.encode_state(STATE))
+    old.signing.timestamp = wire.signing_timestamp_now() - int(59 * 1e5)
+    recent = b"".join(m.pack(old) for m in wire.encode_state(STATE))
+    for bad in (plain, wrong, bytes(flipped), stale, signer.sign(plain)[:-1], b"", b"\xfd" * 40):
+        assert rx.check(bad) is None
+    assert rx.check(recent) is not None
+
+
+@pytest.mark.parametrize("plen", [1, 30, 63, 64, 100, 255])
+def test_the_crc_correction_for_the_signed_flag_is_the_crc_of_the_flagged_frame(plen: int) -> None:
+    body = bytes((0xFD, plen, 0, 0, 3, 1, 51, 0x73, 0, 0)) + os.urandom(plen)
+
+    def crc(frame: bytes) -> int:
+        c = mavlink.x25crc(frame[1:])
+        c.accumulate(bytes((40,)))
+        return int(c.crc)
+
+    flagged = body[:2] + b"\x01" + body[3:]
+    frame = body + crc(body).to_bytes(2, "little")
+    signed = FrameSigner(_signed_mav(KEY, 1, 51)).sign(frame)
+    assert signed[: 10 + plen] == flagged and int.from_bytes(signed[10 + plen : 12 + plen], "little") == crc(flagged)
+
+
+# ---------------------------------------------------------------- the sockets
+
+
+def test_a_listening_port_cannot_be_bound_beside_it() -> None:
+    with Link("udpin:127.0.0.1:0", 1, 51, pair=True, fast_hil=True) as sim:
+        port = sim.local_address()[1]
+        for host in ("127.0.0.1", "0.0.0.0"):
+            for opt in (socket.SO_REUSEADDR, socket.SO_REUSEPORT):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.setsockopt(socket.SOL_SOCKET, opt, 1)
+                with pytest.raises(OSError) as exc:
+                    s.bind((host, port))
+                assert exc.value.errno == errno.EADDRINUSE
+                s.close()
+
+
+def test_a_keyed_link_pairs_only_with_a_signed_hello_and_counts_the_rest() -> None:
+    key = SigningKey(KEY)
+    port = free_udp_port()
+    hb = wire.heartbeat(2, 8, 0, 0, 4)
+    with Link(f"udpin:127.0.0.1:{port}", 1, 51, pair=True, fast_hil=True, signing_key=key) as sim, \
+            Link(f"udpout:127.0.0.1:{port}", 1, 1, fast_hil=True, signing_key=key) as ap:  # fmt: skip
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stranger.bind(("127.0.0.1", 0))
+        stranger.sendto(hb.pack(mavlink.MAVLink(None, 1, 1)), ("127.0.0.1", port))  # unsigned
+        stranger.sendto(hb.pack(_signed_mav(b"\x02" * 32, 1, 1)), ("127.0.0.1", port))  # wrong key
+        act = hil_frames.pack_actuators(0, (500.0,) * 4, True, 0, 1, 1)
+        stranger.sendto(act, ("127.0.0.1", port))
+        time.sleep(0.05)
+        assert sim.poll(0.1) == [] and sim.peer is None
+        assert sim.stats.unsigned >= 2 and sim.stats.bad_signature == 1
+        ap.send(hb)
+        assert [m.get_type() for m in sim.poll(1.0)] == ["HEARTBEAT"] and sim.peer == ap.local_address()
+        sim.send_packed(hil_frames.pack_state(STATE, sim.next_seq(2), 1, 51), 2)
+        got = ap.recv_hil(1.0, hil_frames.decode_state_datagram, 2)
+        assert got is not None and got[0] == 250_000
+        ap.send_packed(hil_frames.pack_actuators(got[0], (500.0,) * 4, True, ap.next_seq(), 1, 1))
+        assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) == (250_000, (500.0,) * 4)
+        stranger.close()
+
+
+# ---------------------------------------------------------------- the attacks, on real processes
+
+
+def _autopilot_ports(sim_port: int) -> list[int]:
+    """The local ports of sockets connected to 127.0.0.1:``sim_port`` (any user can read /proc/net/udp)."""
+    want = f"0100007F:{sim_port:04X}"
+    out = []
+    with open("/proc/net/udp") as fh:
+        for line in fh.readlines()[1:]:
+            fields = line.split()
+            if fields[2] == want:
+                out.append(int(fields[1].split(":")[1], 16))
+    return out
+
+
+class Attacker(threading.Thread):
+    """A local process's socket attacking the simulator link of a flight on ``sim_port``.
+
+    From before the simulator binds until stopped: HEARTBEATs to the simulator port (every
+    0.5 ms), an answer with a full-roll HIL_ACTUATOR_CONTROLS to every state it receives,
+    fake states (time going back: a "restart") to every autopilot port it finds, attempts
+    to bind the simulator port beside it.
+    """
+
+    def __init__(self, sim_port: int) -> None:
+        super().__init__(daemon=True)
+        self.sim_port = sim_port
+        self.stop = threading.Event()
+        self.states_received = 0
+        self.sent = 0
+        self.cobind_refused = 0
+        self.cobind_won = 0
+        self.injected_states = 0
+
+    def run(self) -> None:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.setblocking(False)
+        mav = mavlink.MAVLink(None, 1, 1)
+        wrong = _signed_mav(b"\x03" * 32, 1, 1)
+        hb = wire.heartbeat(2, 8, 0, 0, 4)
+        fake = hil_frames.pack_state(STATE._replace(t_s=0.0, qw=0.866, qx=0.5, qy=0.0, qz=0.0), 0, 1, 51)
+        next_cobind = 0.0
+        while not self.stop.is_set():
+            for frame in (hb.pack(mav), hb.pack(wrong)):
+                try:
+                    s.sendto(frame, ("127.0.0.1", self.sim_port))
+                    self.sent += 1
+                except OSError:
+                    pass
+            try:
+                while True:
+                    data = s.recv(65535)
+                    got = hil_frames.decode_state_datagram(data)
+                    if got is not None:
+                        self.states_received += 1
+                        s.sendto(hil_frames.pack_actuators(got[0], (0.0, 800.0, 0.0, 800.0), True, 0, 1, 1),
+                                 ("127.0.0.1", self.sim_port))  # fmt: skip
+            except OSError:
+                pass
+            now = time.monotonic()
+            if now >= next_cobind:
+                next_cobind = now + 0.05
+                self._cobind()
+                for port in _autopilot_ports(self.sim_port):
+                    try:
+                        s.sendto(fake, ("127.0.0.1", port))
+                        self.injected_states += 1
+                    except OSError:
+                        pass
+            time.sleep(0.0005)
+        s.close()
+
+    def _cobind(self) -> None:
+        for opt in (socket.SO_REUSEADDR, socket.SO_REUSEPORT):
+            c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            c.setsockopt(socket.SOL_SOCKET, opt, 1)
+            try:
+                c.bind(("127.0.0.1", self.sim_port))
+            except OSError:
+                self.cobind_refused += 1
+            else:
+                self.cobind_won += 1  # the port was free (the simulator not up yet, or gone)
+            finally:
+                c.close()
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return dataclasses.replace(load_scenario("paper-step"), duration_s=2.0)
+
+
+@pytest.fixture(scope="module")
+def reference(scenario):
+    return run_inprocess(scenario, make_controller(scenario, "adrc"))
+
+
+@pytest.mark.slow
+def test_an_attacker_racing_and_injecting_changes_nothing_of_an_authenticated_flight(scenario, reference) -> None:
+    port = free_udp_port()
+    attacker = Attacker(port)
+    attacker.start()
+    time.sleep(0.1)
+    try:
+        res = run_lockstep(scenario, "adrc", sim_port=port, sim_first=True)
+    finally:
+        attacker.stop.set()
+        attacker.join(5)
+    assert attacker.sent > 1000 and attacker.cobind_refused > 0 and attacker.injected_states > 0
+    assert attacker.states_received == 0  # never paired: it saw no state
+    assert len(res.trace["t_s"]) == scenario.n_control_steps
+    assert trace_difference(res.trace, reference.trace) == 0.0  # the flight is the in-process one, bit for bit
+    link = res.extra["sim_link"]
+    assert link["unsigned"] + link["bad_signature"] + link["foreign"] > 100
+    ctrl = res.extra["controller_report"]
+    assert ctrl["restarts"] == 0 and ctrl["stale_states"] == 0 and res.extra["missing_controller_rows"] == 0
+
+
+@pytest.mark.slow
+def test_without_the_key_the_same_attacker_wins_the_pairing(scenario, reference) -> None:
+    """What was reported (the attack reproduced on an unauthenticated link): the test above can fail."""
+    port = free_udp_port()
+    attacker = Attacker(port)
+    attacker.start()
+    time.sleep(0.1)
+    try:
+        res = run_lockstep(scenario, "adrc", sim_port=port, sim_first=True, authenticate=False)
+    finally:
+        attacker.stop.set()
+        attacker.join(5)
+    assert attacker.states_received > 0  # it paired and flew states
+    assert len(res.trace["t_s"]) != len(reference.trace["t_s"]) or trace_difference(res.trace, reference.trace) > 0.0
