@@ -3,12 +3,18 @@
 Every flag is checked before any process or socket starts: addresses and ports at parse
 time, then the output folder (writable), the signing key (readable, one line) and the ports
 (free). Each problem is one line and exit status 2.
+
+``sim`` and ``controller`` started by hand share the simulator link's key through a file
+(``--sim-key-file``, as ``--signing-key``: 64 hex digits or a passphrase, best mode 0600);
+without it their link is unauthenticated and each says so (a warning). ``up`` needs none:
+it makes a secret for each flight and hands it to its processes.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 from pathlib import Path
 
@@ -56,6 +62,25 @@ def _check_listen(url: str, flag: str) -> None:
             raise UsageError(f"{flag} {url}: {exc}") from None
 
 
+def _sim_key(args: argparse.Namespace):  # noqa: ANN201 - SigningKey, imported lazily (pymavlink)
+    """The key of ``--sim-key-file`` (None without it); a bad file is a UsageError, one readable by others a warning."""
+    path = getattr(args, "sim_key_file", None)
+    if path is None:
+        return None
+    from sitl_bridge.transport.signing import SigningKey
+
+    try:
+        key = SigningKey.from_file(path, "--sim-key-file")
+    except LinkError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        if os.stat(path).st_mode & 0o077:
+            log.warning("--sim-key-file %s can be read by other users: chmod 600 it", path)
+    except OSError:
+        pass
+    return key
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     """The simulator process (ends with the scenario)."""
     realtime, speed = options.pace(args)
@@ -73,14 +98,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
         tx_loss=args.loss,
         startup_timeout_s=3600.0,
         allow_remote=args.allow_remote,
+        sim_key=_sim_key(args),
     )
     stop = install_stop_handlers()
     try:
         rep = serve_sim(scenario, opts, stop=stop)
     except LinkError as exc:
         raise UsageError(str(exc)) from None
-    print(f"sim: {rep.steps} steps, real-time factor {rep.realtime_factor:.1f}, resends {rep.resends}"
-          + (f", {rep.reason}" if rep.reason else ""))  # fmt: skip
+    print(f"sim: {rep.steps} steps, real-time factor {rep.realtime_factor:.1f}, resends {rep.resends}, "
+          f"{rep.link.dropped} datagrams dropped" + (f", {rep.reason}" if rep.reason else ""))  # fmt: skip
     return 1 if rep.error else 0
 
 
@@ -111,6 +137,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         allow_remote=args.allow_remote,
         params=_params(args),
         sysid=_sysid(args),
+        sim_key=_sim_key(args),
     )
     stop = install_stop_handlers()
     try:
@@ -118,7 +145,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     except LinkError as exc:
         raise UsageError(str(exc)) from None
     print(f"controller: {rep.answers} steps answered, {rep.duplicates} duplicates, {rep.failsafes} failsafes, "
-          f"{rep.gcs_dropped} ground-station messages dropped")  # fmt: skip
+          f"{rep.gcs_dropped} ground-station messages dropped, {rep.sim_link.dropped} simulator-link datagrams dropped, "
+          f"{rep.restarts} simulator restarts")  # fmt: skip
     return 0
 
 
@@ -220,6 +248,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     return 1 if result.diverged else 0
 
 
+def _add_sim_key(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sim-key-file", metavar="FILE", default=None,
+                        help="key of the simulator link, shared by sim and controller: 64 hex digits or a passphrase, "
+                             "one line (every HIL frame signed; without it any local process can pair)")  # fmt: skip
+
+
 def register(subparsers) -> None:
     """Add ``sim``, ``controller`` and ``up`` to the top-level subparsers."""
     p = subparsers.add_parser("sim", help=f"simulator process: JSBSim behind MAVLink HIL (UDP {DEFAULT_SIM_PORT})")
@@ -233,6 +267,7 @@ def register(subparsers) -> None:
                    help="end the run after this many s without answer")  # fmt: skip
     options.add_duration(p)
     options.add_exposure(p, signing=False)
+    _add_sim_key(p)
     p.add_argument("--loss", type=options.probability, default=0.0, help=argparse.SUPPRESS)
     options.add_override(p)
     p.set_defaults(func=cmd_sim)
@@ -250,6 +285,7 @@ def register(subparsers) -> None:
     p.add_argument("--tlog", default=None, help="telemetry log of the GCS links (default none)")
     p.add_argument("--disarmed", action="store_true", help="start disarmed")
     options.add_exposure(p)
+    _add_sim_key(p)
     p.add_argument("--loss", type=options.probability, default=0.0, help=argparse.SUPPRESS)
     options.add_override(p)
     p.set_defaults(func=cmd_controller)

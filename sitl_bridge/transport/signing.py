@@ -68,8 +68,10 @@ class SigningKey:
         return cls(hashlib.sha256(passphrase.encode("utf-8")).digest())
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str]) -> SigningKey:
+    def from_file(cls, path: str | os.PathLike[str], flag: str = "--signing-key") -> SigningKey:
         """Read a key file: 64 hexadecimal digits (the key itself) or a passphrase (one line).
+
+        ``flag`` names the option in the error messages.
 
         Raises
         ------
@@ -81,15 +83,15 @@ class SigningKey:
         try:
             raw = p.read_bytes()
         except OSError as exc:
-            raise LinkError(f"--signing-key {p}: cannot read: {exc.strerror or exc}") from None
+            raise LinkError(f"{flag} {p}: cannot read: {exc.strerror or exc}") from None
         if len(raw) > 4096:
-            raise LinkError(f"--signing-key {p}: too long for a key file (at most 4096 bytes)")
+            raise LinkError(f"{flag} {p}: too long for a key file (at most 4096 bytes)")
         try:
             text = raw.decode("utf-8").strip()
         except UnicodeDecodeError:
-            raise LinkError(f"--signing-key {p}: not a text file (64 hex digits or a passphrase)") from None
+            raise LinkError(f"{flag} {p}: not a text file (64 hex digits or a passphrase)") from None
         if not text or "\n" in text:
-            raise LinkError(f"--signing-key {p}: expected one line (64 hex digits or a passphrase)")
+            raise LinkError(f"{flag} {p}: expected one line (64 hex digits or a passphrase)")
         state = str(p) + STATE_SUFFIX
         if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
             return cls(bytes.fromhex(text), state)

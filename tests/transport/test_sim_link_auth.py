@@ -13,9 +13,13 @@ from __future__ import annotations
 import dataclasses
 import errno
 import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -281,3 +285,73 @@ def test_without_the_key_the_same_attacker_wins_the_pairing(scenario, reference)
         attacker.join(5)
     assert attacker.states_received > 0  # it paired and flew states
     assert len(res.trace["t_s"]) != len(reference.trace["t_s"]) or trace_difference(res.trace, reference.trace) > 0.0
+
+
+# ---------------------------------------------------------------- processes started by hand
+
+ROOT = Path(__file__).resolve().parents[2]
+CLI = [sys.executable, "-m", "sitl_bridge"]
+
+
+def test_a_bad_sim_key_file_is_one_line_and_exit_2(tmp_path, capsys) -> None:
+    from sitl_bridge.cli import main
+
+    empty = tmp_path / "empty.key"
+    empty.write_text("")
+    for bad in (str(tmp_path / "missing.key"), str(empty), str(tmp_path)):
+        assert main(["sim", "paper-step", "--url", "udpin:127.0.0.1:0", "--sim-key-file", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "--sim-key-file" in err and "Traceback" not in err, err
+
+
+@pytest.mark.slow
+def test_hand_started_processes_share_the_key_by_file_and_a_squatter_on_the_sim_port_flies_nothing(tmp_path) -> None:
+    """A process holding the simulator port before the simulator starts gets the autopilot's hellos
+    and feeds it fake states (time going back, a 'restart'): none is answered or flown; the real
+    simulator started with the same key file then flies every step, with no restart."""
+    key = tmp_path / "sim.key"
+    key.write_text(os.urandom(32).hex() + "\n")
+    key.chmod(0o600)
+    port = free_udp_port()
+    squatter = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    squatter.bind(("127.0.0.1", port))
+    squatter.settimeout(0.2)
+    ctrl = subprocess.Popen([*CLI, "controller", "--scenario", "paper-step", "--sim", f"udpout:127.0.0.1:{port}",
+                             "--setpoints", "scenario", "--gcs", "udpin:127.0.0.1:0", "--controller", "adrc",
+                             "--sim-key-file", str(key)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)  # fmt: skip
+    sim = None
+    try:
+        reader = mavlink.MAVLink(None, 255, 1)  # no key: reads signed frames without checking them
+        wrong = _signed_mav(b"\x04" * 32, 1, 51)
+        hellos = answers = fakes = 0
+        deadline = time.monotonic() + 60
+        while hellos < 20 and time.monotonic() < deadline:
+            try:
+                data, addr = squatter.recvfrom(65535)
+            except TimeoutError:
+                continue
+            types = [m.get_type() for m in reader.parse_buffer(data) or []]
+            hellos += types.count("HEARTBEAT")
+            answers += types.count("HIL_ACTUATOR_CONTROLS")
+            t_s = 2.0 - 0.05 * hellos  # time going back on every state
+            fake = hil_frames.pack_state(STATE._replace(t_s=t_s, qw=0.866, qx=0.5, qy=0.0, qz=0.0), 0, 1, 51)
+            squatter.sendto(fake, addr)
+            squatter.sendto(b"".join(m.pack(wrong) for m in wire.encode_state(STATE._replace(t_s=t_s))), addr)
+            fakes += 2
+        assert hellos >= 20, "the autopilot never said hello"
+        squatter.close()
+        sim = subprocess.run([*CLI, "sim", "paper-step", "--url", f"udpin:127.0.0.1:{port}", "--duration", "1",
+                              "--sim-key-file", str(key)], cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+        ctrl.send_signal(signal.SIGINT)
+        text = ctrl.communicate(timeout=30)[0]
+    finally:
+        if ctrl.poll() is None:
+            ctrl.kill()
+            ctrl.wait(5)
+    assert answers == 0  # no fake state was answered
+    assert sim.returncode == 0 and "sim: 1000 steps" in sim.stdout, sim.stdout + sim.stderr
+    assert "not authenticated" not in sim.stdout + sim.stderr + text
+    assert "controller: 1000 steps answered" in text and "0 simulator restarts" in text, text
+    dropped = int(text.split(" simulator-link datagrams dropped")[0].rsplit(" ", 1)[1])
+    assert dropped >= fakes * 0.9, (dropped, fakes, text)  # counted (the last few may still be in flight)
