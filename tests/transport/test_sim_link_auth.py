@@ -355,3 +355,72 @@ def test_hand_started_processes_share_the_key_by_file_and_a_squatter_on_the_sim_
     assert "controller: 1000 steps answered" in text and "0 simulator restarts" in text, text
     dropped = int(text.split(" simulator-link datagrams dropped")[0].rsplit(" ", 1)[1])
     assert dropped >= fakes * 0.9, (dropped, fakes, text)  # counted (the last few may still be in flight)
+
+
+def _children_of(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    if int(fh.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(entry))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def test_each_flight_gets_its_own_key_and_a_callers_key_is_kept() -> None:
+    from sitl_bridge.transport.autopilot_process import ControllerOptions
+    from sitl_bridge.transport.launch import FlightPlan, with_flight_key
+    from sitl_bridge.transport.sim_process import SimOptions
+
+    sc = load_scenario("paper-step")
+    plan = FlightPlan(sc, SimOptions(), ControllerOptions())
+    a, b = with_flight_key(plan), with_flight_key(plan)
+    assert a.sim_options.sim_key is a.controller_options.sim_key and a.sim_options.sim_key is not None
+    assert a.sim_options.sim_key != b.sim_options.sim_key
+    assert with_flight_key(a) is a
+    assert with_flight_key(dataclasses.replace(plan, authenticate=False)).sim_options.sim_key is None
+    assert "<secret>" in repr(a.sim_options) and a.sim_options.sim_key.secret.hex() not in repr(a)
+
+
+@pytest.mark.slow
+def test_the_flight_key_reaches_the_children_through_the_spawn_pipe_only(tmp_path, scenario) -> None:
+    from sitl_bridge.transport.autopilot_process import ControllerOptions
+    from sitl_bridge.transport.launch import FlightPlan, fly
+    from sitl_bridge.transport.sim_process import SimOptions
+
+    secret = os.urandom(32)
+    key = SigningKey(secret)
+    port = free_udp_port()
+    plan = FlightPlan(scenario, SimOptions(url=f"udpin:127.0.0.1:{port}", sim_key=key),
+                      ControllerOptions(sim_url=f"udpout:127.0.0.1:{port}", gcs_urls=(), setpoints="scenario",
+                                        controller_name="adrc", exit_with_sim=True, sim_key=key),
+                      record_dir=tmp_path)  # fmt: skip
+    seen: dict[int, bytes] = {}
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            for pid in _children_of(os.getpid()):
+                try:
+                    with open(f"/proc/{pid}/cmdline", "rb") as c, open(f"/proc/{pid}/environ", "rb") as e:
+                        seen[pid] = c.read() + b"\0" + e.read()
+                except OSError:
+                    pass
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    try:
+        res = fly(plan)
+    finally:
+        done.set()
+        watcher.join(5)
+    assert res is not None and len(res.trace["t_s"]) == scenario.n_control_steps
+    assert res.extra["sim_link"]["unsigned"] == 0 and res.extra["controller_report"]["sim_link"]["unsigned"] == 0
+    assert len(seen) >= 2  # the simulator and the autopilot
+    for text in seen.values():
+        for form in (secret, secret.hex().encode(), secret.hex().upper().encode()):
+            assert form not in text
