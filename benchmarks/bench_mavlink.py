@@ -19,6 +19,10 @@ Then:
 5. full lockstep: ``run_lockstep`` of a scenario at 1 kHz with the default controller
    (``ddpg-adrc`` with the shipped policy), what ``sitl-bridge run --transport mavlink`` flies.
 
+4 and 5 run twice in each round: with the simulator link authenticated (MAVLink 2 signing
+of every HIL frame, as ``run`` and ``up`` fly) and without (``authenticate=False``): the
+difference is what the authentication costs a step.
+
 Other programs (training, evaluation) may load the CPUs: every figure is the best of
 ``--repeats`` interleaved rounds, and the lockstep's ratio to the floor is taken within each
 round too (its median is printed beside the ratio of the bests). Also the cost per step of streaming the
@@ -113,10 +117,11 @@ def ping_pong(n: int, mode: str) -> float:
     return dt / n * 1e6
 
 
-def _autopilot_echo(port: int, n: int) -> None:
+def _autopilot_echo(port: int, n: int, key: bytes | None) -> None:
     from sitl_bridge.transport import hil_frames, wire
+    from sitl_bridge.transport.signing import SigningKey
 
-    link = Link(f"udpout:127.0.0.1:{port}", 1, 1)
+    link = Link(f"udpout:127.0.0.1:{port}", 1, 1, fast_hil=True, signing_key=SigningKey(key) if key else None)
     link.send(wire.heartbeat(2, 8, 0, 0, 4))  # hello
     answered = 0
     while answered < n:
@@ -130,18 +135,20 @@ def _autopilot_echo(port: int, n: int) -> None:
     link.close()
 
 
-def transport_lockstep(n: int) -> float:
-    """us per step of the MAVLink HIL exchange alone (codec + framing + UDP, no physics), one CPU."""
+def transport_lockstep(n: int, signed: bool = False) -> float:
+    """us per step of the MAVLink HIL exchange alone (codec + framing + UDP, no physics), one CPU; ``signed``: authenticated."""
     from sitl_bridge.core.types import VehicleState
     from sitl_bridge.transport import codec, hil_frames
+    from sitl_bridge.transport.signing import SigningKey
 
     saved = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {_cpus()[0]})
     try:
         port = free_udp_port()
-        link = Link(f"udpin:127.0.0.1:{port}", 1, 51, pair=True)
+        key = os.urandom(32) if signed else None
+        link = Link(f"udpin:127.0.0.1:{port}", 1, 51, pair=True, fast_hil=True, signing_key=SigningKey(key) if key else None)
         ctx = mp.get_context("spawn")
-        p = ctx.Process(target=_autopilot_echo, args=(port, n))
+        p = ctx.Process(target=_autopilot_echo, args=(port, n, key))
         p.start()
         while link.peer is None:
             link.poll(0.1)
@@ -165,7 +172,7 @@ def transport_lockstep(n: int) -> float:
     return dt / n * 1e6
 
 
-def full_lockstep(scenario: str, controller: str | None, n: int) -> float:
+def full_lockstep(scenario: str, controller: str | None, n: int, authenticate: bool = True) -> float:
     """us per step of ``run_lockstep`` over ``n`` control steps (its two processes pinned to one CPU)."""
     import dataclasses
 
@@ -174,7 +181,7 @@ def full_lockstep(scenario: str, controller: str | None, n: int) -> float:
 
     sc = load_scenario(scenario)
     sc = dataclasses.replace(sc, duration_s=n / sc.sim.control_rate_hz)
-    res = run_lockstep(sc, controller)
+    res = run_lockstep(sc, controller, authenticate=authenticate)
     steps = len(res.trace["t_s"])
     return res.wall_time_s / steps * 1e6
 
@@ -247,23 +254,32 @@ def main() -> None:
               f"({100 * (rec['streamed'] - rec['memory']) / 1000:+.3f} % of a 1 kHz step)")  # fmt: skip
     if args.flush_only:
         return
-    figs: dict[str, list[float]] = {k: [] for k in ("pp1", "ppj", "ppx", "tl", "fl")}
+    figs: dict[str, list[float]] = {k: [] for k in ("pp1", "ppj", "ppx", "tl", "tl0", "fl", "fl0")}
     ratios: list[float] = []
     for _ in range(args.repeats):
         figs["pp1"].append(ping_pong(n, "one-cpu"))
         figs["ppj"].append(ping_pong(n, "one-cpu+jsbsim"))
         figs["ppx"].append(ping_pong(min(n, 2000), "cross-cpu"))
-        figs["tl"].append(transport_lockstep(n))
+        figs["tl0"].append(transport_lockstep(n, signed=False))
+        figs["tl"].append(transport_lockstep(n, signed=True))
+        figs["fl0"].append(full_lockstep(args.scenario, args.controller, n, authenticate=False))
         figs["fl"].append(full_lockstep(args.scenario, args.controller, n))
         ratios.append(figs["ppj"][-1] / figs["fl"][-1])
     print(f"best of {args.repeats} interleaved rounds, {n} steps each; CPUs {_cpus()}")
     print(_row("floor: ping-pong, 1 CPU", figs["pp1"]))
     print(_row("floor: ping-pong + JSBSim run(), 1 CPU", figs["ppj"]))
     print(_row("ping-pong across 2 CPUs", figs["ppx"]))
+    print(_row("transport lockstep, unauthenticated", figs["tl0"]))
     print(_row("transport lockstep (HIL, no physics)", figs["tl"]))
+    print(_row("full lockstep, unauthenticated", figs["fl0"]))
     ratio = min(figs["ppj"]) / min(figs["fl"])
     print(_row(f"full lockstep ({args.scenario}, {args.controller or 'default'})", figs["fl"],
                f"  = {ratio:.2f} of the floor (best/best; per round, median {statistics.median(ratios):.2f})"))  # fmt: skip
+    for label, a, b in (("transport", "tl", "tl0"), ("full lockstep", "fl", "fl0")):
+        per_round = [x - y for x, y in zip(figs[a], figs[b])]
+        cost, pct = min(figs[a]) - min(figs[b]), 100 * (min(figs[a]) / min(figs[b]) - 1)
+        print(f"authentication, {label:<24} {cost:+7.1f} us a step best/best ({pct:+.1f} %); "
+              f"per round, median {statistics.median(per_round):+.1f} us")  # fmt: skip
     print("target (issue 12): full lockstep >= 15x real time (<= 66.7 us a step)")
 
 
