@@ -17,12 +17,16 @@ Owns the telemetry-specific knowledge:
   nav_roll / nav_pitch (deg) and nav_bearing (deg, int16: 1 deg resolution, the target yaw);
 - height from GLOBAL_POSITION_INT.relative_alt (mm above home) or VFR_HUD.alt, and the
   throttle output from VFR_HUD.throttle (%): with armed state and servo outputs they tell
-  in-air when there is no EXTENDED_SYS_STATE (ArduCopter sends none).
+  in-air when there is no EXTENDED_SYS_STATE (ArduCopter sends none);
+- STATUSTEXT: the firmware banner (name, version: "unknown" when it has none) and our own
+  frame text are read from them; a frame text that does not parse (no rotor limit) is
+  counted and ignored (``missing``: "STATUSTEXT"), never the end of the import.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import re
 from collections import Counter
 from pathlib import Path
@@ -156,6 +160,37 @@ def _read_all(mlog) -> list:
     return msgs
 
 
+#: A STATUSTEXT naming the firmware (its banner).
+_BANNER = re.compile(r"(APM:|Ardu)(Copter|Plane|Rover|Sub)|PX4")
+
+
+def _text(value: object) -> str:
+    """A STATUSTEXT's text as str (bytes decoded with replacement)."""
+    return value.decode("utf-8", errors="replace") if isinstance(value, (bytes, bytearray)) else str(value)
+
+
+def _banner_version(text: str) -> str:
+    """The version of a firmware banner (``ArduCopter V3.3.3 (...)`` -> ``V3.3.3 (...)``), "unknown" if it has none.
+
+    Only the words count: a banner of one word with spaces around it (``"PX4 "``) has no
+    version (it used to end the import with an IndexError).
+    """
+    parts = text.split(maxsplit=1)
+    return parts[1] if len(parts) == 2 else "unknown"
+
+
+def _own_rotor_max(text: str) -> float | None:
+    """The rotor limit of our own frame text (``... w800``), rad/s; None when it has none or it is not a positive number."""
+    head, sep, tail = text.rpartition(" w")
+    if not sep:
+        return None
+    try:
+        w = float(tail)
+    except ValueError:
+        return None
+    return w if math.isfinite(w) and w > 0.0 else None
+
+
 def _convert(msgs: list, path: str) -> FlightLog:
     hbs = [m for m in msgs if m.get_type() == "HEARTBEAT" and m.type != MAV_TYPE_GCS and m.autopilot != MAV_AUTOPILOT_INVALID]
     if not hbs:
@@ -196,12 +231,13 @@ def _convert(msgs: list, path: str) -> FlightLog:
             pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
             params.setdefault(pid.rstrip("\x00"), float(m.param_value))
     messages = []
-    banner = ""
+    banner, version = "", "unknown"
     for m in mine:
         if m.get_type() == "STATUSTEXT":
-            messages.append((float(t[idx_of[id(m)]]), str(m.text)))
-            if not banner and re.search(r"(APM:|Ardu)(Copter|Plane|Rover|Sub)|PX4", str(m.text)):
-                banner = str(m.text)
+            text = _text(m.text)
+            messages.append((float(t[idx_of[id(m)]]), text))
+            if not banner and _BANNER.search(text):
+                banner, version = text, _banner_version(text)
 
     hb0 = hbs[-1]
     autopilot = int(hb0.autopilot)
@@ -213,7 +249,6 @@ def _convert(msgs: list, path: str) -> FlightLog:
     )
     if banner.startswith(("APM:Copter", "ArduCopter")):
         firmware = "ArduCopter"
-    version = banner.split(maxsplit=1)[1] if banner and " " in banner else "unknown"
 
     # heartbeat: armed, mode
     hsel, ht = pick("HEARTBEAT")
@@ -334,7 +369,17 @@ def _convert(msgs: list, path: str) -> FlightLog:
 
     # frame and motors
     frame = None
-    own = next((text for _, text in messages if text.startswith(FRAME_TEXT_PREFIX)), None)
+    own, w_max = None, 800.0
+    not_understood = 0
+    for _, text in messages:
+        if text.startswith(FRAME_TEXT_PREFIX):
+            w = _own_rotor_max(text)
+            if w is None:
+                not_understood += 1  # our frame text, cut or garbled: counted, ignored
+            elif own is None:
+                own, w_max = text, w
+    if not_understood:
+        missing.append(("STATUSTEXT", f"{not_understood} frame STATUSTEXT not understood, ignored"))
     if own is not None:
         frame = sitl_bridge_frame(f"STATUSTEXT '{own}'")
     elif mav_type == 2:
@@ -362,7 +407,6 @@ def _convert(msgs: list, path: str) -> FlightLog:
         pwm = np.array([[getattr(m, f"servo{i + 1}_raw") for i in range(n_mot)] for m, _ in so_p0], dtype=float)
         norm = np.clip((pwm - lo) / (hi - lo), 0.0, 1.0)
         if frame is not None and frame.own_mixer:  # sitl-bridge: PWM linear in rotor speed
-            w_max = float(own.rsplit(" w", 1)[1]) if own and " w" in own else 800.0
             what = f"SERVO_OUTPUT_RAW.servo1..{n_mot}_raw PWM 1000..2000 = 0..{w_max:g} rad/s"
             series[S_MOTORS] = make_series(S_MOTORS, np.array([tt for _, tt in so_p0]), norm * w_max, "rad/s", what, cols)
         else:
