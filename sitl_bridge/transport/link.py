@@ -165,8 +165,9 @@ class Link:
     loss_seed : int
         Seed of the loss injection.
     fast_hil : bool
-        Parse datagrams that hold only lockstep HIL frames with :mod:`~sitl_bridge.transport.wire`
-        (the simulator link); anything else still goes through pymavlink.
+        Parse datagrams that hold only lockstep HIL frames with :mod:`~sitl_bridge.transport.hil_frames`
+        (the simulator link; with ``signing_key`` their signatures checked first); anything
+        else still goes through pymavlink.
     spin_s : float
         Before blocking in :meth:`poll`, busy-poll this long, s (keeps a lockstep partner's
         wake-up latency low: a blocked process on an idle vCPU can take ~100 us to wake).
@@ -268,7 +269,7 @@ class Link:
         self._loss_rng = random.Random(loss_seed)
         self.tx_injected_losses = 0
         self.spin_s = spin_s
-        self.fast_hil = fast_hil and not self.signed
+        self.fast_hil = fast_hil
         self.last_rx_wall = 0.0
         self._closed = False
 
@@ -464,7 +465,7 @@ class Link:
                 checked = signer.check(data)
                 value = None if checked is None else decode(checked[0])
                 if value is not None:
-                    signer.commit(checked[1])
+                    signer.commit(checked[1], checked[2])
             if value is not None:
                 self.stats.rx_messages += n_messages
                 self.last_rx_wall = time.monotonic()
@@ -574,7 +575,14 @@ class Link:
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
             mav.have_prefix_error = False
         if self.fast_hil:
-            fast = hil_frames.parse_datagram(data)
+            signer = self._frame_signer
+            if signer is None:
+                fast = hil_frames.parse_datagram(data)
+            else:  # signed: the signatures checked first, as on the lean path
+                checked = signer.check(data)
+                fast = None if checked is None else hil_frames.parse_datagram(checked[0])
+                if fast is not None:
+                    signer.commit(checked[1], checked[2])
             if fast is not None:  # only valid lockstep frames: no pymavlink needed
                 stats.rx_messages += len(fast)
                 if self._tlog is not None:

@@ -294,14 +294,32 @@ class FrameSigner:
         signing.timestamp = ts + 1
         return out
 
-    def check(self, data: bytes) -> tuple[bytes, list[tuple[tuple[int, int, int], int]]] | None:
-        """``(unsigned frames, timestamps to commit)`` of a datagram of validly signed fresh frames, else None."""
-        streams = self._signing.stream_timestamps
+    def check(self, data: bytes) -> tuple[bytes, tuple[int, int, int], int] | None:
+        """``(unsigned frames, stream, timestamp)`` of a datagram of validly signed fresh frames of one stream, else None.
+
+        ``stream`` is (link id, system, component), ``timestamp`` the last frame's: what
+        :meth:`commit` records. A datagram mixing streams is left to pymavlink (None).
+        """
+        n = len(data)
+        if n < 12 + SIGNATURE_LEN or data[0] != _MAGIC_V2 or data[2] != _IFLAG_SIGNED:
+            return None
+        plen = data[1]
+        end = 12 + plen
+        stop = end + SIGNATURE_LEN
         secret = self._secret
-        plain = b""
-        seen: list[tuple[tuple[int, int, int], int]] = []
-        i, n = 0, len(data)
-        while i < n:
+        if stop > n or not _compare(_sha256(secret + data[: end + 7]).digest()[:6], data[end + 7 : stop]):
+            return None
+        ts = _U64_UNPACK(data, end + 1)[0] & _TS_MASK
+        stream = (data[end], data[5], data[6])
+        last = self._signing.stream_timestamps.get(stream)
+        if last is None:
+            if ts + _NEW_STREAM_UNITS < max(self._signing.timestamp, int((_time() - _EPOCH_S) * 1e5)):
+                return None
+        elif ts <= last:
+            return None
+        plain = _HEAD_UNSIGNED[plen] + data[3 : end - 2] + _CRC_PACK(_U16_UNPACK(data, end - 2)[0] ^ _CRC_DELTA[plen])
+        while stop < n:  # more frames (a state: HIL_STATE_QUATERNION + HIL_SENSOR), the same stream, later
+            i = stop
             if n - i < 12 + SIGNATURE_LEN or data[i] != _MAGIC_V2 or data[i + 2] != _IFLAG_SIGNED:
                 return None
             plen = data[i + 1]
@@ -309,24 +327,13 @@ class FrameSigner:
             stop = end + SIGNATURE_LEN
             if stop > n or not _compare(_sha256(secret + data[i : end + 7]).digest()[:6], data[end + 7 : stop]):
                 return None
+            last = ts
             ts = _U64_UNPACK(data, end + 1)[0] & _TS_MASK
-            stream = (data[end], data[i + 5], data[i + 6])
-            last = seen[-1][1] if seen and seen[-1][0] == stream else streams.get(stream)
-            if last is None:
-                now = max(self._signing.timestamp, int((_time() - _EPOCH_S) * 1e5))
-                if ts + _NEW_STREAM_UNITS < now:
-                    return None
-            elif ts <= last:
+            if ts <= last or data[end] != stream[0] or data[i + 5] != stream[1] or data[i + 6] != stream[2]:
                 return None
-            seen.append((stream, ts))
             plain += _HEAD_UNSIGNED[plen] + data[i + 3 : end - 2] + _CRC_PACK(_U16_UNPACK(data, end - 2)[0] ^ _CRC_DELTA[plen])
-            i = stop
-        if not seen:
-            return None
-        return plain, seen
+        return plain, stream, ts
 
-    def commit(self, seen: list[tuple[tuple[int, int, int], int]]) -> None:
-        """Record the timestamps :meth:`check` gave: the frames were used (a later copy is a replay)."""
-        streams = self._signing.stream_timestamps
-        for stream, ts in seen:
-            streams[stream] = ts
+    def commit(self, stream: tuple[int, int, int], ts: int) -> None:
+        """Record the timestamp :meth:`check` gave: the frames were used (a later copy is a replay)."""
+        self._signing.stream_timestamps[stream] = ts

@@ -80,7 +80,7 @@ def test_the_check_gives_the_unsigned_frames_once_and_refuses_everything_else() 
     assert checked is not None and checked[0] == plain
     assert hil_frames.decode_state_datagram(checked[0]) == hil_frames.decode_state_datagram(plain)
     assert rx.check(signed) is not None  # not used yet: checking commits nothing
-    rx.commit(checked[1])
+    rx.commit(*checked[1:])
     assert rx.check(signed) is None  # used: the same bytes again are a replay
     assert rx.check(signer.sign(plain)) is not None  # a re-sent state is signed anew
     wrong = FrameSigner(_signed_mav(b"\x01" * 32, 1, 51)).sign(plain)
