@@ -174,11 +174,21 @@ def test_up_on_a_full_disk_stops_cleanly_keeping_what_was_written(tmp_path) -> N
         assert "Traceback" not in proc.stderr
         assert "simulator died" not in proc.stderr  # it finished; only its report could not be written
         assert proc.stderr.count("tlog") <= 2 and proc.stderr.count("trace stopped") == 1
-        assert sorted(p.name for p in out.iterdir()) == ["flight.tlog", "summary.json", "trace.csv"]
+        names = sorted(p.name for p in out.iterdir())
         lines = (out / "trace.csv").read_text().splitlines()
         assert lines[0] == ",".join(TRACE_COLUMNS) and len(lines) > 100
         assert '"scenario": "paper-step"' in (out / "summary.json").read_text()
+        last = proc.stderr.strip().splitlines()[-1]
+        if proc.returncode == 2 and "could not write its record" in last:
+            # a third ending: the simulator's rows were cut by the full disk, and the shorter trace
+            # then fit (with its plot and report): what was kept is written, the loss said, exit 2
+            assert last == (f"sitl-bridge: error: {out / 'trace.csv'}: the simulator could not write its record "
+                            f"(disk full?): {len(lines) - 1} steps kept, later ones lost")  # fmt: skip
+            assert {"flight.tlog", "summary.json", "trace.csv"} <= set(names) <= {
+                "flight.tlog", "summary.json", "trace.csv", "response.png", "report.html"}  # fmt: skip
+            return
+        assert names == ["flight.tlog", "summary.json", "trace.csv"]
         if proc.returncode == 2:
-            assert proc.stderr.strip().splitlines()[-1] == f"sitl-bridge: error: {out / 'trace.csv'}: No space left on device"
+            assert last == f"sitl-bridge: error: {out / 'trace.csv'}: No space left on device"
         else:
             assert len(lines) == 1 + 5000  # the whole flight, every step

@@ -25,6 +25,7 @@ from sitl_bridge.errors import UsageError
 from sitl_bridge.output import check_writable, default_out_dir, trace_every
 from sitl_bridge.transport.addresses import LinkError, check_udp_port_free, is_loopback, parse_url
 from sitl_bridge.transport.autopilot_process import DEFAULT_GCS, DEFAULT_SIM_CONNECT, ControllerOptions, serve_controller
+from sitl_bridge.transport.launch import RECORD_NOT_WRITTEN
 from sitl_bridge.transport.sim_process import DEFAULT_SIM_LISTEN, DEFAULT_SIM_PORT, SimOptions, serve_sim
 from sitl_bridge.transport.sitl import up
 from sitl_bridge.transport.stop import install_stop_handlers
@@ -245,6 +246,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         f"up: {how}{len(result.trace['t_s'])} steps ({result.sim_time_s:.1f} s), achieved real-time factor {rtf:.2f}; "
         f"wrote {out}/{', '.join(written)}" + (f"; {'; '.join(faults)}" if faults else "")
     )
+    if RECORD_NOT_WRITTEN in faults:  # its rows may stop before the flight did: not a clean ending
+        raise UsageError(f"{out / 'trace.csv'}: the simulator could not write its record (disk full?): "
+                         f"{len(result.trace['t_s'])} steps kept, later ones lost")  # fmt: skip
     return 1 if result.diverged else 0
 
 

@@ -49,6 +49,9 @@ log = logging.getLogger(__name__)
 
 #: A dead autopilot is restarted at most this many times per flight.
 MAX_RESTARTS = 5
+#: The fault noted when the simulator ended by itself but left no report: its record could not
+#: be written (a full disk), so its rows may end before the flight did.
+RECORD_NOT_WRITTEN = "simulator left no report (it ended by itself; the report could not be written)"
 
 
 def child_logging(level: int) -> None:
@@ -354,7 +357,7 @@ def merge_flight(plan: FlightPlan, incarnations: int = 1, notes: list[str] | Non
         sim_report = SimReport(steps=len(sim_rows), reason="simulator died" if died else "", diverged=died,
                                sim_s=len(sim_rows) * scenario.sim.control_dt_s)  # fmt: skip
         if not died:
-            faults.append("simulator left no report (it ended by itself; the report could not be written)")
+            faults.append(RECORD_NOT_WRITTEN)
     # The controllers' rows, only the columns the merge takes, a chunk at a time, into the
     # simulator's rows in place (a long flight's rows are never held twice); later
     # incarnations' rows win for a step recorded twice.
