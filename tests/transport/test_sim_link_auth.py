@@ -273,16 +273,22 @@ def test_an_attacker_racing_and_injecting_changes_nothing_of_an_authenticated_fl
 
 @pytest.mark.slow
 def test_without_the_key_the_same_attacker_wins_the_pairing(scenario, reference) -> None:
-    """What was reported (the attack reproduced on an unauthenticated link): the test above can fail."""
-    port = free_udp_port()
-    attacker = Attacker(port)
-    attacker.start()
-    time.sleep(0.1)
-    try:
-        res = run_lockstep(scenario, "adrc", sim_port=port, sim_first=True, authenticate=False)
-    finally:
-        attacker.stop.set()
-        attacker.join(5)
+    """What was reported (the attack reproduced on an unauthenticated link): the test above can fail.
+
+    A race: the autopilot's hello may still come first on a loaded machine, so up to three flights.
+    """
+    for _ in range(3):
+        port = free_udp_port()
+        attacker = Attacker(port)
+        attacker.start()
+        time.sleep(0.1)
+        try:
+            res = run_lockstep(scenario, "adrc", sim_port=port, sim_first=True, authenticate=False)
+        finally:
+            attacker.stop.set()
+            attacker.join(5)
+        if attacker.states_received > 0:
+            break
     assert attacker.states_received > 0  # it paired and flew states
     assert len(res.trace["t_s"]) != len(reference.trace["t_s"]) or trace_difference(res.trace, reference.trace) > 0.0
 
