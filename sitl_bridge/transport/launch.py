@@ -17,6 +17,10 @@
 * A dead autopilot (``restart_controller``) is started again, up to :data:`MAX_RESTARTS`
   times; a dead simulator ends the flight, and the result is merged from what it left.
   Neither makes :func:`fly` raise.
+* The simulator link is authenticated (:func:`with_flight_key`): :func:`fly` makes a secret
+  for the flight (32 bytes of :mod:`secrets`) and gives it to the simulator and every
+  autopilot it starts inside their options, which ``spawn`` pickles through the pipe to the
+  child (never on a command line or in the environment, where ``ps`` and ``/proc`` show it).
 """
 
 from __future__ import annotations
@@ -24,11 +28,12 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import secrets
 import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,12 +55,16 @@ from sitl_bridge.results import (
 )
 from sitl_bridge.row_files import MergedRows
 from sitl_bridge.transport.reports import ControllerReport, SimReport
+from sitl_bridge.transport.signing import SigningKey
 from sitl_bridge.transport.stop import StopRequest, install_stop_handlers, watch_parent
 
 log = logging.getLogger(__name__)
 
 #: A dead autopilot is restarted at most this many times per flight.
 MAX_RESTARTS = 5
+#: The fault noted when the simulator ended by itself but left no report: its record could not
+#: be written (a full disk), so its rows may end before the flight did.
+RECORD_NOT_WRITTEN = "simulator left no report (it ended by itself; the report could not be written)"
 
 
 def child_logging(level: int) -> None:
@@ -137,6 +146,9 @@ class FlightPlan:
         ``(front_port, back_port, up, down, seed)``: run a
         :class:`~sitl_bridge.transport.faults.LossyProxy` between autopilot (which must send
         to ``front_port``) and simulator (listening on ``back_port``).
+    authenticate : bool
+        Sign the simulator link with a secret made for the flight (:func:`with_flight_key`);
+        False only to measure what that costs (``benchmarks/bench_mavlink.py``).
     """
 
     scenario: Scenario
@@ -150,6 +162,7 @@ class FlightPlan:
     spill: bool = False
     restart_controller: bool = False
     proxy: tuple | None = None
+    authenticate: bool = True
 
     @property
     def sim_rows(self) -> Path:
@@ -176,6 +189,19 @@ class FlightPlan:
             files += [self.controller_rows(i), self.controller_report(i),
                       self.controller_report(i).with_name(self.controller_report(i).name + ".tmp")]  # fmt: skip
         return files
+
+
+def with_flight_key(plan: FlightPlan) -> FlightPlan:
+    """``plan`` with one new secret as the simulator key of its simulator and autopilot.
+
+    A key already set in either's options (a caller's own) is kept; ``plan.authenticate``
+    False leaves the link unauthenticated.
+    """
+    if not plan.authenticate or plan.sim_options.sim_key is not None or plan.controller_options.sim_key is not None:
+        return plan
+    key = SigningKey(secrets.token_bytes(32))
+    return replace(plan, sim_options=replace(plan.sim_options, sim_key=key),
+                   controller_options=replace(plan.controller_options, sim_key=key))  # fmt: skip
 
 
 def _child_stop() -> StopRequest:
@@ -249,6 +275,7 @@ def fly_processes(
     plan's record files. A child that dies never makes this raise: a dead autopilot is
     restarted when the plan says so, a dead simulator ends the flight. ``on_tick`` is called
     every ``tick_s`` of wall time while the flight goes (e.g. to write the trace as it goes).
+    The simulator link is signed with a key made here for the flight (:func:`with_flight_key`).
 
     Returns
     -------
@@ -256,6 +283,7 @@ def fly_processes(
         How many autopilot processes flew and the process faults seen (the arguments of
         :func:`merge_flight` and :func:`summarize_flight`); None when the simulator left no rows.
     """
+    plan = with_flight_key(plan)
     for f in plan.record_files():
         f.unlink(missing_ok=True)
     level = logging.getLogger().getEffectiveLevel()
@@ -352,7 +380,7 @@ def _reports(plan: FlightPlan, incarnations: int, notes: list[str] | None, n_row
         sim_report = SimReport(steps=n_rows, reason="simulator died" if died else "", diverged=died,
                                sim_s=n_rows * plan.scenario.sim.control_dt_s)  # fmt: skip
         if not died:
-            faults.append("simulator left no report (it ended by itself; the report could not be written)")
+            faults.append(RECORD_NOT_WRITTEN)
     controller_report = ControllerReport()
     reports = [r for r in (_read_report(plan.controller_report(i), ControllerReport) for i in range(incarnations)) if r]
     if reports:

@@ -45,6 +45,16 @@ file beside it (:class:`~sitl_bridge.transport.signing.StreamState`): a frame ca
 earlier flight with the same key is refused as a replay in the next one (the new-stream
 rule alone accepts frames up to a minute old), and a ground station whose signing clock is
 behind ours is not locked out.
+
+On a ``fast_hil`` link (the simulator link) a key signs the hand-packed lockstep frames too
+(:meth:`Link.send_packed`, :class:`~sitl_bridge.transport.signing.FrameSigner`) and the
+lean receive (:meth:`Link.recv_hil`) checks their signatures before it decodes them: with a
+key, a paired ``udpin`` link pairs only with a validly signed HEARTBEAT, so a datagram from
+a process without the key is dropped and counted, never paired, never flown.
+
+A ``udpin`` socket is bound without SO_REUSEADDR or SO_REUSEPORT: no other socket can bind
+its port while it is open (with SO_REUSEADDR on both, Linux lets a second one share it and
+take the datagrams).
 """
 
 from __future__ import annotations
@@ -65,7 +75,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_bridge.transport import hil_frames, wire
 from sitl_bridge.transport.addresses import DEFAULT_HOST, LinkError, check_udp_port_free, is_loopback, parse_url
-from sitl_bridge.transport.signing import SigningKey, StreamState
+from sitl_bridge.transport.signing import FrameSigner, SigningKey, StreamState
 from sitl_bridge.transport.tlog_writer import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -177,15 +187,18 @@ class Link:
     loss_seed : int
         Seed of the loss injection.
     fast_hil : bool
-        Parse datagrams that hold only lockstep HIL frames with :mod:`~sitl_bridge.transport.wire`
-        (the simulator link); anything else still goes through pymavlink.
+        Parse datagrams that hold only lockstep HIL frames with :mod:`~sitl_bridge.transport.hil_frames`
+        (the simulator link; with ``signing_key`` their signatures checked first); anything
+        else still goes through pymavlink.
     spin_s : float
         Before blocking in :meth:`poll`, busy-poll this long, s (keeps a lockstep partner's
         wake-up latency low: a blocked process on an idle vCPU can take ~100 us to wake).
     require_v2 : bool
         Drop MAVLink 1 frames (counted in ``mavlink1``).
     signing_key : SigningKey, optional
-        Sign every frame sent; accept only validly signed frames with fresh timestamps.
+        Sign every frame sent; accept only validly signed frames with fresh timestamps
+        (with ``fast_hil`` the frames given to :meth:`send_packed` and read by
+        :meth:`recv_hil` too).
     pair : bool
         ``udpin`` only: talk to the first address that sends a good HEARTBEAT (the hello of
         an autopilot), drop (and count in ``foreign``) datagrams from any other until
@@ -261,8 +274,12 @@ class Link:
         self._client_seen: dict[tuple[str, int], float] = {}
         self._next_expiry = 0.0
         self._streams: StreamState | None = None
+        #: Signs the hand-packed frames and checks the lean path's (a keyed fast-HIL link), else None.
+        self._frame_signer: FrameSigner | None = None
         if signing_key is not None:
             wire.install_signing(self.mav, signing_key.secret)
+            if fast_hil:
+                self._frame_signer = FrameSigner(self.mav)
             if signing_key.state_path is not None:
                 self._streams = StreamState(signing_key.state_path)
                 self._streams.load_into(self.mav.signing.stream_timestamps)
@@ -280,7 +297,7 @@ class Link:
         self._loss_rng = random.Random(loss_seed)
         self.tx_injected_losses = 0
         self.spin_s = spin_s
-        self.fast_hil = fast_hil and not self.signed
+        self.fast_hil = fast_hil
         self.last_rx_wall = 0.0
         self._closed = False
         self._held: list[bytes] | None = None
@@ -327,7 +344,7 @@ class Link:
         if self._held is not None:
             self._held.extend(bufs)
             return
-        self.send_packed(bufs[0] if len(bufs) == 1 else b"".join(bufs), len(bufs))
+        self._send_datagram(bufs[0] if len(bufs) == 1 else b"".join(bufs), len(bufs))
 
     def hold_sends(self) -> None:
         """Keep what :meth:`send` and :meth:`send_many` send until :meth:`flush_sends`.
@@ -350,11 +367,11 @@ class Link:
         size = 0
         for b in held:
             if part and (len(part) >= HELD_FRAMES_PER_DATAGRAM or size + len(b) > HELD_DATAGRAM_BYTES):
-                self.send_packed(b"".join(part), len(part))
+                self._send_datagram(b"".join(part), len(part))
                 part, size = [], 0
             part.append(b)
             size += len(b)
-        self.send_packed(b"".join(part), len(part))
+        self._send_datagram(b"".join(part), len(part))
 
     def next_seq(self, n: int = 1) -> int:
         """Reserve ``n`` sequence numbers for frames packed elsewhere; returns the first."""
@@ -363,7 +380,17 @@ class Link:
         return seq
 
     def send_packed(self, buf: bytes, n_messages: int = 1) -> None:
-        """Send already packed frames as one datagram (loss injection applies; not logged)."""
+        """Send unsigned frames packed elsewhere as one datagram (loss injection applies; not logged).
+
+        On a keyed ``fast_hil`` link they are signed first, each time (a re-sent state gets
+        new timestamps: the same bytes again would be a replay).
+        """
+        signer = self._frame_signer
+        if signer is not None:
+            buf = signer.sign(buf)
+        self._send_datagram(buf, n_messages)
+
+    def _send_datagram(self, buf: bytes, n_messages: int) -> None:
         self.stats.tx_messages += n_messages
         if self.tx_loss > 0.0 and self._loss_rng.random() < self.tx_loss:
             self.tx_injected_losses += 1
@@ -477,7 +504,9 @@ class Link:
         other datagram goes through the same checks as in :meth:`poll` (pairing, CRC,
         targets, counting what is dropped); its good messages are appended to
         :attr:`backlog` for the caller, and None is returned, as on a timeout. With ``spin_s``
-        the link busy-polls that long before it blocks, as :meth:`poll` does.
+        the link busy-polls that long before it blocks, as :meth:`poll` does. On a keyed link
+        ``decode`` sees only frames whose signatures and timestamps were checked (and
+        stripped); the rest goes the general way, where pymavlink checks and counts them.
         """
         sock = self._sock
         if timeout_s <= 0.0:
@@ -509,7 +538,14 @@ class Link:
             log.debug("recv failed on %s: %s", self.url, exc)
             return None
         if (addr is None or not self.pair or addr == self.peer) and self._tlog is None:
-            value = decode(data)
+            signer = self._frame_signer
+            if signer is None:
+                value = decode(data)
+            else:
+                checked = signer.check(data)
+                value = None if checked is None else decode(checked[0])
+                if value is not None:
+                    signer.commit(checked[1], checked[2])
             if value is not None:
                 self.stats.rx_messages += n_messages
                 self.last_rx_wall = time.monotonic()
@@ -619,7 +655,14 @@ class Link:
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
             mav.have_prefix_error = False
         if self.fast_hil:
-            fast = hil_frames.parse_datagram(data)
+            signer = self._frame_signer
+            if signer is None:
+                fast = hil_frames.parse_datagram(data)
+            else:  # signed: the signatures checked first, as on the lean path
+                checked = signer.check(data)
+                fast = None if checked is None else hil_frames.parse_datagram(checked[0])
+                if fast is not None:
+                    signer.commit(checked[1], checked[2])
             if fast is not None:  # only valid lockstep frames: no pymavlink needed
                 stats.rx_messages += len(fast)
                 if self._tlog is not None:
@@ -715,8 +758,9 @@ def _grow_buffers(sock: socket.socket, size: int, url: str) -> None:
 class _UdpConn:
     """A UDP socket owned by the link (what it used of pymavlink's ``mavutil`` UDP connection).
 
-    ``udpin`` binds ``host:port`` (SO_REUSEADDR, as pymavlink; :func:`check_udp_port_free`
-    refuses a port in use first) and learns its clients from what it receives; ``udpout``
+    ``udpin`` binds ``host:port`` without SO_REUSEADDR (pymavlink sets it, and Linux then lets
+    another socket with it bind the same port mid-flight and take its datagrams; nothing
+    else is needed for UDP: it has no TIME_WAIT) and learns its clients from what it receives; ``udpout``
     binds its local end to loopback (to 0.0.0.0 for a remote peer) and *connects* to the
     peer, so the kernel drops datagrams from anyone else. The socket is blocking: reads and
     writes that must not wait pass MSG_DONTWAIT; :meth:`Link.recv_hil` blocks with a
@@ -729,7 +773,6 @@ class _UdpConn:
         self.udp_server = scheme == "udpin"
         try:
             if scheme == "udpin":
-                self.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 self.port.bind((host, port))
             else:
                 self.port.bind((DEFAULT_HOST if is_loopback(host) else "0.0.0.0", 0))
