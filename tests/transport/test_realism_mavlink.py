@@ -287,8 +287,8 @@ def test_up_with_the_realistic_battery_reports_it_to_a_pymavlink_ground_station(
                 continue
             if m.get_type() == "BATTERY_STATUS":
                 batteries.append(m)
-            elif m.battery_remaining != -1:  # SYS_STATUS once the autopilot has had a reading (before: unknown)
-                statuses.append(m)
+            elif m.battery_remaining != -1 and m.current_battery != 0:  # SYS_STATUS once the autopilot has had a
+                statuses.append(m)  # reading of the flying pack (before: unknown; at rest before the first step: no load)
         assert len(batteries) >= 4 and len(statuses) >= 2, (len(batteries), len(statuses))
         bat = NOMINAL
         for n, m in enumerate(batteries):
