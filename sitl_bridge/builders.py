@@ -40,6 +40,7 @@ def fdm_config(scenario: Scenario) -> FDMConfig:
         wind_from_rad=scenario.wind.from_rad,
         turbulence=scenario.wind.turbulence,
         seed=scenario.seed,
+        payload_slot=scenario.realism.has_payload_events,
     )
 
 

@@ -202,6 +202,8 @@ class SimulatorStage:
         self.limit_rad = math.radians(scenario.sim.divergence_deg)
         self.state: VehicleState | None = None
         r = scenario.realism
+        if r.has_payload_events and not self.fdm.config.payload_slot:
+            raise ValueError("the scenario picks up or drops a payload: its FDM needs FDMConfig(payload_slot=True)")
         self.vehicle = Vehicle(r, self.fdm, scenario.sim.control_rate_hz, self.n_sub, scenario.seed) if r.active else None
         self.control_dt_s = scenario.sim.control_dt_s
         self.plant: Callable[[int, float, tuple], VehicleState] | None = None

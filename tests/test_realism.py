@@ -54,6 +54,11 @@ def test_no_realism_table_is_the_ideal_vehicle_and_an_empty_one_too() -> None:
         ({"event": [{"t_s": 1.0, "kind": "explode"}]}, "realism.event[0].kind: must be one of"),
         ({"event": [{"t_s": 1.0, "kind": "rotor_loss", "rotor": 5, "fraction": 0.2}]}, "rotor in 1..4"),
         ({"imu": {"sample_rate_hz": 300}}, "control_rate_hz (1000) must be a multiple of it"),
+        ({"event": [{"t_s": 1.0, "kind": "payload"}]}, "realism.event[0].mass_kg: a payload event needs mass_kg"),
+        ({"event": [{"t_s": 1.0, "kind": "payload", "mass_kg": -0.1}]}, "realism.event[0].mass_kg: must be in 0..10 kg"),
+        ({"event": [{"t_s": 1.0, "kind": "payload", "mass_kg": 0.2, "offset_m": [2.0, 0, 0]}]}, "offset_m: each component"),
+        ({"event": [{"t_s": 1.0, "kind": "payload", "mass_kg": 0.2, "offset_m": [0, 0]}]}, "offset_m: expected 3 numbers"),
+        ({"event": [{"t_s": 1.0, "kind": "wind", "mass_kg": 0.2}]}, "realism.event[0].mass_kg: only a payload event"),
     ],
 )
 def test_bad_realism_tables_name_the_file_and_key(realism: dict, message: str) -> None:
@@ -121,6 +126,45 @@ def test_rotor_loss_event_scales_the_rotor_speed_from_its_time_on() -> None:
     lp.close()
     assert before.motor2_rad_s == pytest.approx(before.motor1_rad_s, rel=1e-6)
     assert after.motor2_rad_s == pytest.approx(0.8 * after.motor1_rad_s, rel=1e-3)  # sqrt(1 - 0.36)
+
+
+def test_payload_picked_up_then_dropped_in_flight_the_altitude_hold_carries_its_weight() -> None:
+    """Hover with the altitude hold: picking up m kg at 1 s, the mean rotor thrust (C_T sum w^2)
+    settles at (M + m) g; dropping it at 6 s, back to M g (measured: 0.4 % and 0.3 % off; the
+    hold's slow vertical mode is what is left, so the windows start 3 s after each event)."""
+    from sitl_bridge.core.params import NOMINAL
+    from sitl_bridge.sim.fdm import QuadrotorFDM
+
+    m = 0.4
+    events = [{"t_s": 1.0, "kind": "payload", "mass_kg": m}, {"t_s": 6.0, "kind": "payload", "mass_kg": 0.0}]
+    sc = scenario({"event": events}, duration_s=12.0)
+    assert sc.realism.has_payload_events and [e.mass_kg for e in sc.realism.events] == [m, 0.0]
+    res = run_inprocess(sc, make_controller(sc, "adrc"))
+    assert not res.diverged, res.reason
+    tr = res.trace
+    t = np.asarray(tr["t_s"])
+    thrust = NOMINAL.ct_n_per_rad2_s2 * sum(np.asarray(tr[f"motor{i}_rad_s"]) ** 2 for i in range(1, 5))
+    with QuadrotorFDM() as f:
+        big_m, g = f.mass_kg, f.gravity_m_s2
+
+    def mean(a: float, b: float) -> float:
+        return float(thrust[(t >= a) & (t < b)].mean())
+
+    assert mean(0.2, 1.0) == pytest.approx(big_m * g, rel=1e-2)
+    assert mean(4.0, 6.0) == pytest.approx((big_m + m) * g, rel=1e-2)
+    assert mean(9.0, 12.0) == pytest.approx(big_m * g, rel=1e-2)
+    assert mean(4.0, 6.0) - mean(9.0, 12.0) == pytest.approx(m * g, rel=0.05)
+
+
+def test_an_offset_payload_event_pitches_the_vehicle_until_the_controller_holds_it() -> None:
+    """0.3 kg 10 cm forward at 0.5 s: nose down at first (the torque m g x r), then held near level."""
+    sc = scenario({"event": [{"t_s": 0.5, "kind": "payload", "mass_kg": 0.3, "offset_m": [0.1, 0.0, 0.0]}]},
+                  command=[{"axis": "pitch", "steps": [[0.0, 0.0]]}], duration_s=2.0)  # fmt: skip
+    tr = run_inprocess(sc, make_controller(sc, "adrc")).trace
+    t, pitch = np.asarray(tr["t_s"]), np.asarray(tr["pitch_rad"])
+    assert abs(pitch[t < 0.5]).max() < 1e-12
+    assert pitch[(t > 0.5) & (t < 0.7)].min() < -math.radians(0.3)
+    assert abs(pitch[t > 1.5]).max() < math.radians(0.5)
 
 
 def test_noise_is_seeded_same_seed_same_trace_other_seed_other_trace() -> None:

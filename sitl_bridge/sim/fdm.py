@@ -30,6 +30,12 @@ Payload scenarios (mass scale, inertia scale, CG offset) cannot be applied throu
 1.3.3 properties (the mass properties are read-only and the model has no point masses), so
 for a non-nominal payload the model XML is rewritten with the scaled mass balance into a
 temporary folder at construction, which :meth:`QuadrotorFDM.close` removes.
+
+A payload picked up or dropped during a flight (``FDMConfig.payload_slot``) is one point mass
+added to that rewritten model (weight 0 at the geometric centre); JSBSim recomputes mass, CG
+and inertia from its point masses every frame, so :meth:`QuadrotorFDM.set_payload` writing
+``inertia/pointmass-weight-lbs`` and ``inertia/pointmass-location-{X,Y,Z}-inches`` is a real
+change of the plant. The nominal model (no slot) has no point mass at all.
 """
 
 from __future__ import annotations
@@ -80,6 +86,15 @@ SLUGFT2_TO_KGM2 = 1.35581795
 KT_TO_M_S = 1852.0 / 3600.0
 
 MODEL_NAME = "quadrotor"
+#: Name of the point mass of ``FDMConfig.payload_slot``.
+PAYLOAD_NAME = "payload"
+#: Kilograms to pounds (mass; JSBSim's point mass weights are in lbs).
+KG_TO_LB = 1.0 / 0.45359237
+#: Metres to inches (exact).
+M_TO_IN = 1.0 / 0.0254
+# Properties of point mass 0 (JSBSim's index [0] is the bare name).
+_PAYLOAD_WEIGHT = "inertia/pointmass-weight-lbs"
+_PAYLOAD_LOCATION = tuple(f"inertia/pointmass-location-{a}-inches" for a in "XYZ")
 
 #: Turbulence level -> (JSBSim Milspec severity index, wind speed at 20 ft AGL in knots).
 #: MIL-F-8785C low-altitude model: light = probability of exceedance 1e-2 with W20 = 15 kt,
@@ -152,6 +167,9 @@ class FDMConfig:
         :data:`TURBULENCE_LEVELS`).
     seed : int
         Seed of JSBSim's random generator (turbulence); same seed, same trace.
+    payload_slot : bool
+        Give the model one point mass (weight 0 until :meth:`QuadrotorFDM.set_payload`), for
+        payloads picked up or dropped during a flight. False: the model as before, bit for bit.
     """
 
     physics_rate_hz: int = 1000
@@ -166,6 +184,7 @@ class FDMConfig:
     wind_from_rad: float = 0.0
     turbulence: str = "none"
     seed: int = 0
+    payload_slot: bool = False
 
     def __post_init__(self) -> None:
         if self.physics_rate_hz <= 0:
@@ -183,6 +202,11 @@ class FDMConfig:
     def is_nominal_payload(self) -> bool:
         """True when the mass balance of the XML model is used unchanged."""
         return self.mass_scale == 1.0 and self.inertia_scale == 1.0 and tuple(self.cg_offset_m) == (0.0, 0.0, 0.0)
+
+    @property
+    def rewrites_model(self) -> bool:
+        """True when the FDM flies a rewritten copy of the XML model (payload or payload slot)."""
+        return self.payload_slot or not self.is_nominal_payload
 
 
 def _write_scaled_model(src: Path, dst_aircraft_dir: Path, config: FDMConfig) -> None:
@@ -219,6 +243,12 @@ def _write_scaled_model(src: Path, dst_aircraft_dir: Path, config: FDMConfig) ->
         if el is None:
             raise ValueError(f"{src}: CG location lacks <{axis}>")
         el.text = repr(float(el.text or 0.0) + value)
+    if config.payload_slot:
+        pm = ET.SubElement(mb, "pointmass", name=PAYLOAD_NAME)
+        ET.SubElement(pm, "weight", unit="LBS").text = "0"
+        loc = ET.SubElement(pm, "location", unit="IN")
+        for axis in ("x", "y", "z"):
+            ET.SubElement(loc, axis).text = "0"
     out = dst_aircraft_dir / MODEL_NAME
     out.mkdir(parents=True, exist_ok=True)
     tree.write(out / f"{MODEL_NAME}.xml", encoding="utf-8", xml_declaration=True)
@@ -271,7 +301,7 @@ class QuadrotorFDM:
         src = src_dir / MODEL_NAME / f"{MODEL_NAME}.xml"
         if not src.is_file():
             raise FileNotFoundError(f"JSBSim model not found: {src}")
-        if config.is_nominal_payload:
+        if not config.rewrites_model:
             model_dir = src_dir
         else:
             self._tmpdir = Path(tempfile.mkdtemp(prefix="sitl_bridge_fdm_"))
@@ -352,6 +382,8 @@ class QuadrotorFDM:
     def _initialise(self, rotor_rad_s: float) -> None:
         """Load initial conditions, atmosphere and rotor state, and run JSBSim's IC."""
         c, f = self._config, self._fdm
+        if c.payload_slot:
+            self.set_payload(0.0, (0.0, 0.0, 0.0))  # a reset flies without the payload
         f["ic/lat-geod-deg"] = 0.0
         f["ic/long-gc-deg"] = 0.0
         f["ic/terrain-elevation-ft"] = 0.0
@@ -423,6 +455,46 @@ class QuadrotorFDM:
         fps = speed_m_s / FT_TO_M
         self._fdm["atmosphere/wind-north-fps"] = -fps * math.cos(from_rad)
         self._fdm["atmosphere/wind-east-fps"] = -fps * math.sin(from_rad)
+
+    def set_payload(self, mass_kg: float, offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Carry a payload from now on (a pick-up), or none (``mass_kg`` 0: dropped).
+
+        JSBSim recomputes mass, CG and inertia (the payload as a point mass) at its next frame.
+        Needs ``FDMConfig.payload_slot``; ``reset()`` removes the payload.
+
+        Parameters
+        ----------
+        mass_kg : float
+            Payload mass, kg (>= 0).
+        offset_m : tuple of 3 float
+            Where it sits relative to the geometric centre (rotor plane centre), m, body FRD.
+        """
+        if not self._config.payload_slot:
+            raise RuntimeError("set_payload needs FDMConfig(payload_slot=True)")
+        if not (mass_kg >= 0.0 and math.isfinite(mass_kg)):
+            raise ValueError(f"payload mass must be >= 0 kg (got {mass_kg})")
+        f = self._fdm
+        fx, fy, fz = (float(c) for c in offset_m)
+        # FRD body -> JSBSim structural frame (X aft, Y right, Z up), inches.
+        for prop, value in zip(_PAYLOAD_LOCATION, (-fx, fy, -fz), strict=True):
+            f[prop] = value * M_TO_IN
+        f[_PAYLOAD_WEIGHT] = mass_kg * KG_TO_LB
+
+    def mass_properties(self) -> tuple[float, tuple[float, float, float], tuple[float, float, float]]:
+        """Mass, principal inertias about the CG and CG position as JSBSim has them now.
+
+        Returns
+        -------
+        mass_kg : float
+        inertia_kg_m2 : tuple of 3 float
+            Jxx, Jyy, Jzz about the current CG, kg m^2.
+        cg_m : tuple of 3 float
+            CG relative to the geometric centre, m, body FRD.
+        """
+        f = self._fdm
+        inertia = tuple(float(f[f"inertia/{a}-slugs_ft2"]) * SLUGFT2_TO_KGM2 for a in ("ixx", "iyy", "izz"))
+        cx, cy, cz = (float(f[f"inertia/cg-{a}-in"]) / M_TO_IN for a in "xyz")
+        return float(f["inertia/mass-slugs"]) * SLUG_TO_KG, inertia, (-cx, cy, -cz)  # type: ignore[return-value]
 
     def set_rotor_speeds(self, w1: float, w2: float, w3: float, w4: float) -> None:
         """Set rotor speeds and commands at once, skipping the lag (e.g. for tests).

@@ -29,6 +29,11 @@ scenario file (SI units, keys named as the dataclass fields)::
     kind = "rotor_loss"           # or "gyro_bias", "wind"
     rotor = 1                     # 1..4
     fraction = 0.3                # of its thrust lost
+    [[realism.event]]
+    t_s = 4.0
+    kind = "payload"              # picked up (mass_kg > 0) or dropped (mass_kg = 0)
+    mass_kg = 0.3                 # the payload carried from then on, kg
+    offset_m = [0.05, 0.0, 0.0]   # where it sits, m, FRD from the geometric centre
 
 An empty sub-table turns a model on with its documented defaults.
 """
@@ -44,7 +49,11 @@ from sitl_bridge.schema import SchemaError, Table, dataclass_from_table
 from sitl_bridge.sim.actuators import ActuatorConfig, BatteryConfig
 from sitl_bridge.sim.imu import ImuConfig
 
-EVENT_KINDS = ("rotor_loss", "gyro_bias", "wind")
+EVENT_KINDS = ("rotor_loss", "gyro_bias", "wind", "payload")
+#: Heaviest payload accepted, kg.
+MAX_PAYLOAD_KG = 10.0
+#: Farthest payload offset accepted (each FRD component), m.
+MAX_PAYLOAD_OFFSET_M = 1.0
 #: Longest delay accepted, control steps.
 MAX_DELAY_STEPS = 100
 
@@ -64,10 +73,16 @@ class Event:
     kind : str
         ``"rotor_loss"``: rotor ``rotor`` (1..4) loses ``fraction`` of its thrust from then on;
         ``"gyro_bias"``: the gyro's bias steps by ``vector`` (rad/s, FRD);
-        ``"wind"``: the mean wind becomes ``vector[0]`` m/s from ``vector[1]`` rad (a gust front).
+        ``"wind"``: the mean wind becomes ``vector[0]`` m/s from ``vector[1]`` rad (a gust front);
+        ``"payload"``: from then on the vehicle carries ``mass_kg`` (0: the payload dropped)
+        at ``offset_m`` (a point mass: mass, CG and inertia change; it replaces any earlier one).
     rotor : int
     fraction : float
     vector : tuple of 3 float
+    mass_kg : float
+        Payload mass, kg (``"payload"``).
+    offset_m : tuple of 3 float
+        Payload position relative to the geometric centre, m, body FRD (``"payload"``).
     """
 
     t_s: float
@@ -75,6 +90,8 @@ class Event:
     rotor: int = 0
     fraction: float = 0.0
     vector: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mass_kg: float = 0.0
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -128,10 +145,15 @@ class RealismConfig:
             parts.append(f"{len(self.events)} event(s)")
         return ", ".join(parts) if parts else "ideal"
 
+    @property
+    def has_payload_events(self) -> bool:
+        """True when a payload is picked up or dropped during the flight (the FDM needs its slot)."""
+        return any(e.kind == "payload" for e in self.events)
+
 
 MODEL_KEYS = ("imu", "estimator", "actuators", "battery")
 TOP_KEYS = (*MODEL_KEYS, "delay_steps", "seed", "event")
-EVENT_KEYS = ("t_s", "kind", "rotor", "fraction", "vector")
+EVENT_KEYS = ("t_s", "kind", "rotor", "fraction", "vector", "mass_kg", "offset_m")
 
 
 def _model(defaults: Any, top: Table, key: str) -> Any:
@@ -161,11 +183,23 @@ def realism_from_dict(table: Any, src: str = "<memory>") -> RealismConfig:
         rotor = e.get("rotor", int, 0)
         frac = e.get("fraction", float, 0.0)
         vec = e.vector("vector", 3, (0.0, 0.0, 0.0))
+        mass = e.get("mass_kg", float, 0.0)
+        off = e.vector("offset_m", 3, (0.0, 0.0, 0.0))
+        if kind == "payload":
+            if "mass_kg" not in e:
+                raise e.err("mass_kg", "a payload event needs mass_kg (0: the payload dropped)")
+            if not (0.0 <= mass <= MAX_PAYLOAD_KG):
+                raise e.err("mass_kg", f"must be in 0..{MAX_PAYLOAD_KG:g} kg (got {mass})")
+            if not all(abs(c) <= MAX_PAYLOAD_OFFSET_M for c in off):
+                raise e.err("offset_m", f"each component must be within +-{MAX_PAYLOAD_OFFSET_M:g} m (got {list(off)})")
+        elif "mass_kg" in e or "offset_m" in e:
+            raise e.err("mass_kg" if "mass_kg" in e else "offset_m", "only a payload event takes it")
         if kind == "rotor_loss" and not (1 <= rotor <= 4 and 0.0 <= frac <= 1.0):
             raise e.err("rotor", f"rotor_loss needs rotor in 1..4 and fraction in 0..1 (got {rotor}, {frac})")
         if kind == "gyro_bias" and imu is None:
             raise e.err("kind", "gyro_bias needs [realism.imu]")
         if kind == "wind" and not (0.0 <= vec[0] <= 40.0):
             raise e.err("vector", f"wind speed must be in 0..40 m/s (got {vec[0]})")
-        events.append(Event(t, kind, rotor, frac, (float(vec[0]), float(vec[1]), float(vec[2]))))
+        vector = (float(vec[0]), float(vec[1]), float(vec[2]))
+        events.append(Event(t, kind, rotor, frac, vector, float(mass), (float(off[0]), float(off[1]), float(off[2]))))
     return RealismConfig(imu, est, act, bat, delay, seed, tuple(sorted(events, key=lambda ev: ev.t_s)))

@@ -7,7 +7,8 @@ the scenario's realism (:mod:`sitl_bridge.sim.realism`) on,
 1. the delay: the commands computed ``delay_steps`` control steps ago are applied
    (computation plus transport; before the first commands arrive the rotors hold their
    initial speeds);
-2. the events due (rotor thrust loss, gyro bias step, wind change);
+2. the events due (rotor thrust loss, gyro bias step, wind change, payload picked up or
+   dropped: the FDM's point mass, so JSBSim's mass, CG and inertia change);
 3. the actuators (:class:`~sitl_bridge.sim.actuators.Actuators`: ESC resolution, thrust
    curve, idle, spin-up/down lag, slew, battery sag), stepped once per physics step, whose
    rotor speeds the FDM takes directly (its own first-order lag skipped); without them the
@@ -115,6 +116,8 @@ class Vehicle:
                 self._bias_step = (b[0] + e.vector[0], b[1] + e.vector[1], b[2] + e.vector[2])
             elif e.kind == "wind":
                 self.fdm.set_wind(e.vector[0], e.vector[1])
+            elif e.kind == "payload":
+                self.fdm.set_payload(e.mass_kg, e.offset_m)
 
     def step(self, t_s: float, w1: float, w2: float, w3: float, w4: float) -> VehicleState:
         """Rotor commands (rad/s) computed at sim time ``t_s`` in; the state one control step later out."""

@@ -299,3 +299,76 @@ def test_quaternion_matches_euler(fdm: QuadrotorFDM) -> None:
     roll = math.atan2(2 * (s.qw * s.qx + s.qy * s.qz), 1 - 2 * (s.qx**2 + s.qy**2))
     assert roll == pytest.approx(s.roll_rad, abs=1e-9)
     assert s.roll_rad > 0 and s.pitch_rad > 0 and s.yaw_rad > 0
+
+
+# ------------------------------------------------------------ payload picked up or dropped in flight
+
+
+def test_an_empty_payload_slot_flies_bit_for_bit_as_the_model_without_it() -> None:
+    """The zero point mass changes nothing (the slot is added only for payload events anyway)."""
+    runs = []
+    for slot in (False, True):
+        with QuadrotorFDM(FDMConfig(payload_slot=slot)) as f:
+            w = f.hover_rotor_rad_s
+            runs.append([f.advance(w - 15, w + 10, w + 15, w - 10, 1) for _ in range(300)])
+    assert runs[0] == runs[1]
+
+
+def test_picking_up_a_payload_at_hover_needs_its_weight_and_dropping_it_returns_to_m_g() -> None:
+    m = 0.35
+    with QuadrotorFDM(FDMConfig(payload_slot=True)) as f:
+        g, big_m = f.gravity_m_s2, f.mass_kg
+        w_empty = f.hover_rotor_rad_s
+        f.set_payload(m, (0.0, 0.0, 0.0))
+        f.step(1)
+        mass, inertia, cg = f.mass_properties()
+        assert mass == pytest.approx(big_m + m, rel=1e-6) and cg == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+        assert inertia == pytest.approx(f.inertia_kg_m2, rel=1e-9)  # a point mass at the CG adds no inertia
+        # the empty vehicle's hover thrust now sinks it at m g / (M + m); the thrust of (M + m) g holds it
+        f.set_rotor_speeds(*(w_empty,) * 4)
+        assert -_rate(f, "vd_m_s", 50) == pytest.approx(-m * g / (big_m + m), rel=1e-2)
+        f.reset()  # a reset flies without it
+        assert f.mass_properties()[0] == pytest.approx(big_m, rel=1e-9)
+        f.set_payload(m)
+        w_loaded = math.sqrt((big_m + m) * g / (4 * CT))
+        f.set_rotor_speeds(*(w_loaded,) * 4)
+        assert abs(_rate(f, "vd_m_s", 50)) < 1e-3 * g
+        f.set_payload(0.0)  # dropped
+        f.step(1)
+        assert f.mass_properties()[0] == pytest.approx(big_m, rel=1e-9)
+        # (M + m) g lifts the empty vehicle at m g / M
+        assert _rate(f, "vd_m_s", 50) == pytest.approx(-m * g / big_m, rel=1e-2)
+
+
+@pytest.mark.parametrize("offset", [(0.1, 0.0, 0.0), (0.0, -0.08, 0.0)])
+def test_an_offset_payload_torques_the_vehicle_by_m_g_cross_offset(offset: tuple[float, float, float]) -> None:
+    """Open loop at the thrust (M + m) g: angular acceleration = (r x m g) / J about the new CG."""
+    m = 0.3
+    with QuadrotorFDM(FDMConfig(payload_slot=True)) as f:
+        g, big_m = f.gravity_m_s2, f.mass_kg
+        f.set_payload(m, offset)
+        f.step(1)
+        mass, (jxx, jyy, _), cg = f.mass_properties()
+        assert cg == pytest.approx(tuple(m * c / (big_m + m) for c in offset), abs=1e-9)
+        # parallel axes: the payload about the shifted CG, with the reduced mass M m / (M + m)
+        mu = big_m * m / (big_m + m)
+        assert jxx == pytest.approx(P.jxx_kg_m2 + mu * offset[1] ** 2, rel=1e-6)
+        assert jyy == pytest.approx(P.jyy_kg_m2 + mu * offset[0] ** 2, rel=1e-6)
+        f.set_rotor_speeds(*(math.sqrt(mass * g / (4 * CT)),) * 4)
+        # weight m g (down, +z FRD) at r = offset: torque r x (0, 0, m g)
+        torque = (offset[1] * m * g, -offset[0] * m * g)
+        pdot = _rate(f, "p_rad_s")
+        f.reset()
+        f.set_payload(m, offset)
+        f.set_rotor_speeds(*(math.sqrt(mass * g / (4 * CT)),) * 4)
+        qdot = _rate(f, "q_rad_s")
+        assert pdot == pytest.approx(torque[0] / jxx, rel=1e-2, abs=1e-6)
+        assert qdot == pytest.approx(torque[1] / jyy, rel=1e-2, abs=1e-6)
+        assert max(abs(pdot), abs(qdot)) > 10.0  # rad/s^2: the torque is there
+
+
+def test_set_payload_needs_the_slot_and_a_mass_of_at_least_zero() -> None:
+    with QuadrotorFDM() as f, pytest.raises(RuntimeError, match="payload_slot"):
+        f.set_payload(0.1)
+    with QuadrotorFDM(FDMConfig(payload_slot=True)) as f, pytest.raises(ValueError, match=">= 0"):
+        f.set_payload(-0.1)

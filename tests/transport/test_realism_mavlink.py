@@ -316,3 +316,19 @@ def test_up_with_the_realistic_battery_reports_it_to_a_pymavlink_ground_station(
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+
+
+@pytest.mark.slow
+def test_lockstep_with_a_payload_picked_up_and_dropped_equals_inprocess_bit_for_bit() -> None:
+    """The payload events act in the simulator process (its plant step), as in process."""
+    from sitl_bridge.transport.sitl import run_lockstep
+
+    events = [{"t_s": 0.3, "kind": "payload", "mass_kg": 0.3, "offset_m": [0.05, -0.02, 0.0]},
+              {"t_s": 1.0, "kind": "payload", "mass_kg": 0.0}]  # fmt: skip
+    sc = scenario_from_dict({**BASE, "realism": {"event": events}}, "payload.toml")
+    ref = run_inprocess(sc, make_controller(sc, "adrc"))
+    res = run_lockstep(sc, "adrc")
+    assert res.transport == "mavlink-lockstep" and res.extra["missing_controller_rows"] == 0
+    _identical(ref.trace, res.trace)
+    ideal = run_inprocess(dataclasses.replace(sc, realism=type(sc.realism)()), make_controller(sc, "adrc"))
+    assert not np.array_equal(ideal.trace["pitch_rad"], res.trace["pitch_rad"])
