@@ -137,7 +137,7 @@ def test_payload_picked_up_then_dropped_in_flight_the_altitude_hold_carries_its_
 
     m = 0.4
     events = [{"t_s": 1.0, "kind": "payload", "mass_kg": m}, {"t_s": 6.0, "kind": "payload", "mass_kg": 0.0}]
-    sc = scenario({"event": events}, duration_s=12.0)
+    sc = scenario({"event": events}, duration_s=12.0, command=[{"axis": "pitch", "steps": [[0.0, 0.0]]}])  # level
     assert sc.realism.has_payload_events and [e.mass_kg for e in sc.realism.events] == [m, 0.0]
     res = run_inprocess(sc, make_controller(sc, "adrc"))
     assert not res.diverged, res.reason
