@@ -493,6 +493,8 @@ def run_markdown(summary: dict, plot: str | None = "response.png") -> str:
                                                 else "") + ".",  # fmt: skip
         "",
     ]
+    if summary.get("airframe"):
+        lines += [f"Airframe: {summary['airframe']}.", ""]
     if summary["diverged"]:
         lines += [f"**Diverged**: {summary['reason']}.", ""]
     elif summary.get("reason"):

@@ -36,6 +36,7 @@ from sitl_bridge.trace_schema import (
     TRACE_COLUMNS,
     columns,
 )
+from sitl_bridge.twin import airframe_text
 
 __all__ = [
     "COLUMN_INDEX", "CONTROL_COLUMNS", "CONTROL_INDEX", "CONTROL_READ_COLUMNS", "RAW_ROW", "SIM_COLUMNS", "STREAM_FLUSH_S",
@@ -437,7 +438,7 @@ def result_from_trace(
         reason=reason,
         commanded_axes=scenario.commanded_axes,
         transport=transport,
-        extra=dict(extra or {}),
+        extra={"airframe": airframe_text(scenario), **(extra or {})},
         breaks_s=outside_changes_s(scenario),
     )
 

@@ -155,3 +155,71 @@ def test_the_training_environment_flies_the_twin(tmp_path) -> None:
         assert env.base.twin is not None and fdm_config(env.base).inertia_scale == pytest.approx(1.5)
     finally:
         env.close()
+
+
+def _pitch_column(path: Path) -> np.ndarray:
+    import csv
+
+    with path.open(newline="") as f:
+        return np.array([float(row["pitch_rad"]) for row in csv.DictReader(f)])
+
+
+def test_run_flies_the_twin_and_names_the_airframe(tmp_path, capsys) -> None:
+    """``run --twin``: the trace is that of 1.5x the inertia (bit for bit the [payload] flight), not
+    the paper airframe's, and summary.json, report.html and the printout say which airframe flew."""
+    twin = write_twin(tmp_path / "v.twin.json", k_j=1.5)
+    (tmp_path / "short.toml").write_text("duration_s = 1.0\n")
+    (tmp_path / "heavy.toml").write_text("duration_s = 1.0\n[payload]\ninertia_scale = 1.5\n")
+    short = ["--override", str(tmp_path / "short.toml")]
+    assert main(["run", "paper-step", *short, "--twin", str(twin), "--out", str(tmp_path / "twin")]) == 0
+    assert "airframe: the twin of `own-flight.tlog`" in capsys.readouterr().out
+    assert main(["run", "paper-step", *short, "--out", str(tmp_path / "paper")]) == 0
+    assert main(["run", "paper-step", "--override", str(tmp_path / "heavy.toml"), "--out", str(tmp_path / "heavy")]) == 0
+    on_twin, paper, heavy = (_pitch_column(tmp_path / d / "trace.csv") for d in ("twin", "paper", "heavy"))
+    assert np.array_equal(on_twin, heavy)
+    assert np.max(np.abs(on_twin - paper)) > np.radians(0.2)
+    s_twin = json.loads((tmp_path / "twin" / "summary.json").read_text())
+    s_paper = json.loads((tmp_path / "paper" / "summary.json").read_text())
+    assert s_twin["airframe"].startswith("the twin of `own-flight.tlog`") and "inertia x1.5" in s_twin["airframe"]
+    assert s_paper["airframe"].startswith("the paper's 1.4 kg quadrotor")
+    assert "Airframe: the twin of" in (tmp_path / "twin" / "report.html").read_text()
+
+
+def test_run_and_up_refuse_a_bad_twin_in_one_line(tmp_path, capsys) -> None:
+    bad = write_twin(tmp_path / "foreign.twin.json", unit="normalised output")
+    for cmd in (["run", "paper-step"], ["up", "paper-step", "--gcs", ""]):
+        out = tmp_path / cmd[0]
+        assert main([*cmd, "--twin", str(bad), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "not (rad/s^2)/N" in err[0] and "Traceback" not in err[0]
+        assert not out.exists()  # refused before anything flew
+
+
+def test_up_flies_the_twin_and_names_it(tmp_path) -> None:
+    """Real processes over UDP: ``up --twin`` flies the twin's inertia (the pitch acceleration per N
+    of the applied u, at its best-fitting lag, is the twin's b = l / (1.5 J), not Table 1's) and
+    names it in its summary."""
+    import socket
+
+    twin = write_twin(tmp_path / "v.twin.json", k_j=1.5)
+    out = tmp_path / "up"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a free port, not 4560 (other flights may hold it)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert main(["up", "paper-step", "--duration", "0.5", "--gcs", "", "--sim-port", str(port), "--twin", str(twin),
+                 "--out", str(out)]) == 0  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["airframe"].startswith("the twin of `own-flight.tlog`") and "inertia x1.5" in summary["airframe"]
+    import csv
+
+    with (out / "trace.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    t, q, u = (np.array([float(r[c]) for r in rows]) for c in ("t_s", "q_rad_s", "u_pitch"))
+    qdot = np.gradient(q, t)
+    fits = []
+    for k in range(60):  # rotor lag: the lag (steps) at which u best explains qdot
+        uu, qq = u[: len(u) - k], qdot[k:]
+        fits.append((np.corrcoef(uu, qq)[0, 1], float(np.dot(uu, qq) / np.dot(uu, uu))))
+    corr, b_seen = max(fits)
+    assert corr > 0.99
+    assert b_seen == pytest.approx(NOMINAL.b_pitch / 1.5, rel=0.05)  # measured 9.13 against 9.28; the paper's airframe gives 13.5

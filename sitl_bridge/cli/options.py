@@ -96,6 +96,16 @@ def add_twin(parser: argparse.ArgumentParser) -> None:
                              "the paper's airframe")  # fmt: skip
 
 
+def with_twin(scenario, args: argparse.Namespace):  # noqa: ANN001, ANN201 - Scenario (config loads lazily)
+    """``scenario`` flying ``--twin FILE`` when given (as ``evaluate --twin``: the twin is the airframe,
+    the scenario's [payload] on top, the controller unchanged); a bad twin is one line (exit 2)."""
+    if not getattr(args, "twin", None):
+        return scenario
+    from sitl_bridge.twin import apply_twin, load_twin
+
+    return apply_twin(scenario, load_twin(args.twin))
+
+
 def overrides(args: argparse.Namespace) -> tuple[str, ...]:
     """The ``--override`` files given (none: empty)."""
     return tuple(getattr(args, "override", None) or ())

@@ -15,7 +15,7 @@ from sitl_bridge.output import check_writable, default_out_dir, metrics_table, t
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Fly a scenario and write summary.json, trace.csv and response.png."""
-    scenario = load_scenario(args.scenario, options.overrides(args))
+    scenario = options.with_twin(load_scenario(args.scenario, options.overrides(args)), args)
     if args.controller is None and args.policy is None:  # the best available constant's gains, for both transports
         scenario = best_available(scenario) or scenario
     controller = resolve_controller(scenario, args.controller, args.policy)  # bad input fails here, before any run
@@ -30,6 +30,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = run_inprocess(scenario, controller)
     summary = write_run(result, out, every=every)
     print(f"controller {controller.name}: {controller_reason(scenario, args.controller, args.policy)}")
+    print(f"airframe: {summary['airframe']}")
     print(metrics_table(summary))
     print(f"wrote {out}/summary.json, trace.csv, response.png, report.html")
     if result.diverged:
@@ -44,6 +45,7 @@ def register(subparsers) -> None:
     options.add_scenario(p)
     options.add_controller(p)
     options.add_override(p)
+    options.add_twin(p)
     options.add_out(p, "runs/<scenario>-<controller>")
     options.add_trace_hz(p, "every control step")
     p.add_argument("--transport", choices=("inprocess", "mavlink"), default="inprocess",

@@ -201,7 +201,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     realtime, speed = options.pace(args)
     if not args.pilot:
         realtime = True  # a person flies: wall-clock pacing (x --speed), as PX4 SITL does
-    scenario = load_scenario(args.scenario, options.overrides(args))
+    scenario = options.with_twin(load_scenario(args.scenario, options.overrides(args)), args)
     ctrl = resolve_controller(scenario, args.controller, args.policy)  # a bad controller or policy fails here, not in a child
     _check_ctrl_type(args, ctrl.name)
     out = Path(args.out) if args.out else default_out_dir(scenario, "", suffix="up")
@@ -317,4 +317,5 @@ def register(subparsers) -> None:
     options.add_exposure(p)
     options.add_param(p)
     options.add_override(p)
+    options.add_twin(p)
     p.set_defaults(func=cmd_up)
