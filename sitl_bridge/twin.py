@@ -124,6 +124,9 @@ def twin_summary(twin: dict) -> str:
         text = f"{a}: b {v['b']:.4g} (95 % {ci[0]:.4g}..{ci[1]:.4g}) per {v.get('b_unit', '')} by {v.get('method', '')}"
         if pred:
             text += ", prediction RMS " + "/".join(f"{pred[k]:.3g}" for k in pred) + f" rad/s at {'/'.join(pred)} s"
+            still = val.get("no_change_rms_rad_s") or {}
+            if still:
+                text += " (no-change " + "/".join(f"{still[k]:.3g}" for k in still) + ")"
         clp = val.get("closed_loop")
         if isinstance(clp, dict):
             text += f", own controller on the twin: rate corr {clp['rate_corr']:.3f}, RMS {clp['rate_rms_diff_rad_s']:.3g} rad/s"

@@ -7,7 +7,10 @@ stderr and exit status 2.
 - :func:`identify_log` identifies a log (or a project ``trace.csv``), writes
   ``identify.json`` (``{axis: {"b", "r2", "delay_s", "tau_s", ...}}``) and beside it
   ``identify.toml``, a scenario override with ``[controller] b`` / ``b_yaw`` and
-  ``[payload] inertia_scale = l / (b Jyy)`` when b is in the controller's units (N, N m).
+  ``[payload] inertia_scale = l / (b Jyy)`` when b is in the controller's units (N, N m);
+  for a flight log also ``NAME.twin.json``, whose per-axis ``validation`` (on the held-out
+  end of the flight when it is long enough: prediction RMS at 0.1/0.5/1 s, the vehicle's
+  own controller on the twin) is copied into each axis of ``identify.json``.
 """
 
 from __future__ import annotations
@@ -165,6 +168,10 @@ def identify_log(
         twin["override"] = str(out.with_suffix(".toml"))
         twin_path(out).write_text(json.dumps(json_safe(twin), indent=2) + "\n", encoding="utf-8")
         log.info("wrote %s", twin_path(out))
+        for a, v in twin["axes"].items():  # the twin's validation, per axis, in identify.json too
+            if "validation" in v and isinstance(data.get(a), dict):
+                data[a]["validation"] = v["validation"]
+        write_text(out, json.dumps(json_safe(data), indent=2) + "\n")
     refused = [r for r in ident.axes.values() if not r.identifiable]
     if refused and (strict or len(refused) == len(ident.axes)):
         r = refused[0]

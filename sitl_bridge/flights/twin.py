@@ -7,7 +7,8 @@ for fitting** (the last ``HOLDOUT_FRACTION`` of the longest in-air stretch when 
 ``MIN_HOLDOUT_S`` long, else in-sample, and it says so):
 
 - multi-step prediction error of the rate at 0.1, 0.5 and 1 s horizons (the model run from
-  the logged actuator differential with the rate reset to the log at each start);
+  the logged actuator differential with the rate reset to the log at each start), beside the
+  error of predicting no change over the same horizons (the model helps only below it);
 - with the vehicle's own controller in the loop (our ADRC; for a firmware PID only when the
   fit was closed-loop, which gives its output scale ``k_out``), the simulated rate against
   the logged one: correlation and RMS difference (and the angle's), flagged at noise level
@@ -265,6 +266,11 @@ def validate_axis(flight: FlightLog, axis: str, r, mixer: MixerSpec, window: tup
     if st is not None:
         pred = prediction_rms([st], r.b, r.disturbance or 0.0, r.tau_s or 0.0, r.delay_s or 0.0, HORIZONS_S)
         out["prediction_rms_rad_s"] = {f"{h:g}": v for h, (v, _) in pred.items()}
+        # the same error of predicting no change (the rate increment over the horizon): the model's
+        # figure means something only below it
+        still = prediction_rms([st], 0.0, 0.0, r.tau_s or 0.0, r.delay_s or 0.0, HORIZONS_S)
+        out["no_change_rms_rad_s"] = {f"{h:g}": v for h, (v, _) in still.items()}
+        out["prediction_starts"] = {f"{h:g}": n for h, (_, n) in pred.items()}
         out["logged_rate_std_rad_s"] = float(np.std(st.omega))
     ctrl = cl.vehicle_controller(flight, axis)
     if ctrl is None:

@@ -159,3 +159,64 @@ def test_replay_twin_auto_on_a_log_without_a_twin_says_why(tmp_path) -> None:
     args = argparse.Namespace(log=str(log_path(ARDU_TLOG)), flight=1, twin="auto")
     twin, why = _twin_for_replay(args, tmp_path)
     assert twin is None and "not identifiable" in why and "did not fly" in why
+
+
+#: 20 s of pitch steps: long enough (0.3 x 20 s >= 5 s) for the twin to be validated on a held-out end.
+LONG_STEPS = """name = "long-steps"
+description = "pitch steps for 20 s"
+duration_s = 20.0
+seed = 0
+
+[sim]
+physics_rate_hz = 1000
+control_rate_hz = 1000
+initial_altitude_m = 10.0
+
+[[command]]
+axis = "pitch"
+kind = "steps"
+steps = [[0.0, 10.0], [2.0, -6.0], [4.0, 8.0], [6.0, -10.0], [8.0, 4.0], [10.0, -8.0], [12.0, 10.0], [14.0, -4.0],
+         [16.0, 6.0], [18.0, -8.0]]
+
+[controller]
+name = "adrc"
+wc = 22.2
+b = 12.0
+"""
+
+
+@pytest.mark.slow
+def test_the_twin_is_validated_on_the_part_of_the_flight_it_was_not_fitted_on(tmp_path) -> None:
+    """``up --pilot`` for 20 s at the default stream rates: identify fits pitch on the first 70 %
+    of the flight and validates on the rest (identify.json, twin.json and the line replay prints
+    say so), with prediction errors at 0.1/0.5/1 s beside the no-change baseline and the
+    vehicle's own controller flown on the twin over the held-out part."""
+    import json
+
+    from sitl_bridge.flights.commands import identify_log, twin_path
+    from sitl_bridge.twin import load_twin
+
+    (tmp_path / "long.toml").write_text(LONG_STEPS)
+    out = tmp_path / "up"
+    res = up(load_scenario(str(tmp_path / "long.toml")), out, gcs_url="", pilot=True,
+             sim_url=f"udpin:127.0.0.1:{free_udp_port()}", controller_name="adrc")  # fmt: skip
+    assert res is not None and not res.diverged
+    ident_path = tmp_path / "identify.json"
+    ident = identify_log(str(out / "flight.tlog"), ("pitch",), ident_path)
+    twin = json.loads(twin_path(ident_path).read_text())
+    val = twin["axes"]["pitch"]["validation"]
+    assert val["held_out"] and val["note"] == ""
+    start, end = val["window_s"]
+    assert 5.0 <= end - start <= 7.0 and end > 19.0  # the last 30 % of about 20 s in the air
+    fit_to = float(ident["pitch"]["source"].split(" ")[1].split("-")[1].rstrip(","))  # "PATH 0.0-14.0 s, ..."
+    assert fit_to == pytest.approx(start, abs=0.05)  # the fit stops where the validation starts
+    assert json.loads(ident_path.read_text())["pitch"]["validation"] == val  # in identify.json too
+    assert ident["pitch"]["b"] == pytest.approx(NOMINAL.b_pitch, rel=0.10)
+    pred, still = val["prediction_rms_rad_s"], val["no_change_rms_rad_s"]
+    assert set(pred) == set(still) == {"0.1", "0.5", "1"}
+    assert all(0.0 < v < 5.0 for v in (*pred.values(), *still.values()))
+    assert min(val["prediction_starts"].values()) > 100  # one start per 50 Hz sample of the held-out 6 s
+    clp = val["closed_loop"]
+    assert clp["rate_corr"] > 0.9 and clp["rate_rms_diff_rad_s"] < 0.5 * val["logged_rate_std_rad_s"]
+    assert not clp["noise_level"]
+    assert f"on {start:.1f}-{end:.1f} s (held out)" in load_twin(twin_path(ident_path)).validation
