@@ -87,6 +87,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     realtime, speed = options.pace(args)
     scenario = load_scenario(args.scenario, options.overrides(args))
     _check_exposure(args, [args.url])
+    sim_key = _sim_key(args)  # the key file before the port
     _check_listen(args.url, "--url")
     opts = SimOptions(
         url=args.url,
@@ -99,7 +100,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         tx_loss=args.loss,
         startup_timeout_s=3600.0,
         allow_remote=args.allow_remote,
-        sim_key=_sim_key(args),
+        sim_key=sim_key,
     )
     stop = install_stop_handlers()
     try:
@@ -118,9 +119,10 @@ def cmd_controller(args: argparse.Namespace) -> int:
     _check_ctrl_type(args, ctrl.name)
     gcs_urls = list(args.gcs or [DEFAULT_GCS])
     _check_exposure(args, [args.sim, *gcs_urls])
+    key = options.signing_key(args)  # the files before the ports (a busy port says nothing of a bad key)
+    sim_key = _sim_key(args)
     for url in gcs_urls:
         _check_listen(url, "--gcs")
-    key = options.signing_key(args)
     if args.tlog is not None:
         check_writable(Path(args.tlog).parent, "--tlog")
         if Path(args.tlog).is_dir():
@@ -138,7 +140,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         allow_remote=args.allow_remote,
         params=_params(args),
         sysid=_sysid(args),
-        sim_key=_sim_key(args),
+        sim_key=sim_key,
     )
     stop = install_stop_handlers()
     try:
@@ -209,10 +211,10 @@ def cmd_up(args: argparse.Namespace) -> int:
     sim_port = args.sim_port if args.sim_port is not None else DEFAULT_SIM_PORT + args.instance
     sim_url = f"udpin:127.0.0.1:{sim_port}"
     _check_exposure(args, [args.gcs] if args.gcs else [])
+    key = options.signing_key(args)  # the files before the ports (a busy port says nothing of a bad key)
     _check_listen(sim_url, "--sim-port")
     if args.gcs:
         _check_listen(args.gcs, "--gcs")
-    key = options.signing_key(args)
     open_ended = not args.pilot and args.duration is None
     trace_hz = args.trace_hz if args.trace_hz is not None else (options.OPEN_ENDED_TRACE_HZ if open_ended else None)
     every = trace_every(scenario.sim.control_rate_hz, trace_hz)
