@@ -168,6 +168,13 @@ def _realism_table(params: dict, sim: dict) -> dict:
     elif event == "wind":
         r["event"] = [{"t_s": params["realism.event_t_s"], "kind": "wind",
                        "vector": [params["realism.wind_front_m_s"], math.radians(params["wind.from_deg"]), 0.0]}]  # fmt: skip
+    elif event == "payload":
+        t_s, mass_kg, offset_m = params["realism.event_t_s"], params["realism.payload_kg"], list(params["realism.payload_offset_m"])
+        if params["realism.payload_action"] == "pick_up":
+            r["event"] = [{"t_s": t_s, "kind": "payload", "mass_kg": mass_kg, "offset_m": offset_m}]
+        else:  # carried from the start, dropped at t_s
+            r["event"] = [{"t_s": 0.0, "kind": "payload", "mass_kg": mass_kg, "offset_m": offset_m},
+                          {"t_s": t_s, "kind": "payload", "mass_kg": 0.0, "offset_m": offset_m}]  # fmt: skip
     return r
 
 
@@ -206,9 +213,17 @@ def csv_params(params: dict) -> dict:
         "noise": params["realism.noise"],
         "event": params["realism.event"],
         "event_t_s": params["realism.event_t_s"] if params["realism.event"] != "none" else "",
-        "event_value": (params["realism.rotor_loss_fraction"] if params["realism.event"] == "rotor_loss"
-                        else params["realism.wind_front_m_s"] if params["realism.event"] == "wind" else ""),  # fmt: skip
+        "event_value": _event_value(params),
     }
+
+
+def _event_value(params: dict) -> float | str:
+    """runs.csv's ``event_value``: the lost fraction, the wind front (m/s) or the payload change (kg, < 0 dropped)."""
+    event = params["realism.event"]
+    if event == "payload":
+        return params["realism.payload_kg"] * (1.0 if params["realism.payload_action"] == "pick_up" else -1.0)
+    key = {"rotor_loss": "rotor_loss_fraction", "wind": "wind_front_m_s"}.get(event)
+    return params[f"realism.{key}"] if key else ""
 
 
 RESULT_COLUMNS = ("controller", "itae", "itse", "iae", "itae_si", "itse_si", "iae_si", "reward", "diverged", "steps", "reason",
@@ -390,10 +405,19 @@ def _toml_value(v: Any) -> str:
 
 
 def to_toml(doc: dict, header: str = "") -> str:
-    """A scenario document as TOML text (floats written exactly, so it reads back identically)."""
+    """A scenario document as TOML text (floats written exactly, so it reads back identically).
+
+    Sub-tables and arrays of tables at any depth (``[realism.actuators]``, ``[[realism.event]]``).
+    """
     lines = [f"# {x}" for x in header.splitlines()]
+    _toml_table(doc, "", lines)
+    return "\n".join(lines) + "\n"
+
+
+def _toml_table(table: dict, prefix: str, lines: list[str]) -> None:
+    """Append ``table``'s keys, then its sub-tables under ``prefix`` (dotted), to ``lines``."""
     tables = []
-    for k, v in doc.items():
+    for k, v in table.items():
         if isinstance(v, dict):
             tables.append((k, v, False))
         elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
@@ -401,10 +425,10 @@ def to_toml(doc: dict, header: str = "") -> str:
         else:
             lines.append(f"{k} = {_toml_value(v)}")
     for k, v, is_array in tables:
+        name = f"{prefix}{k}"
         for t in v if is_array else [v]:
-            lines += ["", f"[[{k}]]" if is_array else f"[{k}]"]
-            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in t.items()]
-    return "\n".join(lines) + "\n"
+            lines += ["", f"[[{name}]]" if is_array else f"[{name}]"]
+            _toml_table(t, name + ".", lines)
 
 
 def export_run(spec: CampaignSpec, run: int, out_dir: Path) -> list[Path]:

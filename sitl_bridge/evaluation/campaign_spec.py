@@ -45,7 +45,7 @@ differences, and distributions::
 
 A distribution is a constant (number or string), ``{uniform = [lo, hi]}`` or
 ``{choice = [...], weights = [...]}``. Every parameter takes exactly one uniform draw (three
-for ``cg_offset_m``) from the run's own generator, ``SeedSequence(seed, spawn_key=(run,))``,
+for ``cg_offset_m`` and ``payload_offset_m``) from the run's own generator, ``SeedSequence(seed, spawn_key=(run,))``,
 in a fixed order, whether it is used or not: run K is the same whatever ``--runs`` and
 whatever the other distributions' kinds, and a campaign of N runs is the first N of a
 longer one. Angles are in degrees in the file and in runs.csv (the scenario file's units).
@@ -249,12 +249,18 @@ _PARAMS: tuple[tuple[str, str, Any, tuple[float, float] | None, tuple], ...] = (
     ("realism", "rotor_down_ratio", 2.0, (0.5, 5.0), ()),
     ("realism", "delay_steps", 0.0, (0.0, 100.0), ()),
     ("realism", "noise", "off", None, ("off", "on")),
-    ("realism", "event", "none", None, ("none", "rotor_loss", "wind")),
+    ("realism", "event", "none", None, ("none", "rotor_loss", "wind", "payload")),
     ("realism", "event_t_s", 2.5, (0.0, 3600.0), ()),
     ("realism", "rotor", 1, None, (1, 2, 3, 4)),
     ("realism", "rotor_loss_fraction", 0.2, (0.0, 1.0), ()),
     ("realism", "wind_front_m_s", 5.0, (0.0, 40.0), ()),
+    # a payload of payload_kg picked up at event_t_s, or carried from the start and dropped then
+    ("realism", "payload_action", "pick_up", None, ("pick_up", "drop")),
+    ("realism", "payload_kg", 0.3, (0.0, 5.0), ()),
+    ("realism", "payload_offset_m", 0.0, (-0.5, 0.5), ()),
 )
+#: Parameters drawn three times (one per FRD component, m).
+_VECTORS = ("payload.cg_offset_m", "realism.payload_offset_m")
 _TOP = ("name", "description", "runs", "seed", "base", "duration_s", "controllers", "reference", "policy",
         "confidence", "bootstrap", "adrc_best", "adrc_rbest", "payload", "gust", "wind", "command", "realism",
         "twin")  # fmt: skip
@@ -372,7 +378,7 @@ def sample_run(spec: CampaignSpec, run: int) -> dict:
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(run,)))
     out: dict[str, Any] = {"run": run, "seed": int(rng.integers(0, 2**31))}
     for key, d in spec.dists.items():
-        if key == "payload.cg_offset_m":
+        if key in _VECTORS:
             out[key] = [float(d.sample(rng)) for _ in range(3)]
         else:
             out[key] = d.sample(rng)
