@@ -169,7 +169,8 @@ def _realism_table(params: dict, sim: dict) -> dict:
         r["event"] = [{"t_s": params["realism.event_t_s"], "kind": "wind",
                        "vector": [params["realism.wind_front_m_s"], math.radians(params["wind.from_deg"]), 0.0]}]  # fmt: skip
     elif event == "payload":
-        t_s, mass_kg, offset_m = params["realism.event_t_s"], params["realism.payload_kg"], list(params["realism.payload_offset_m"])
+        t_s, mass_kg = params["realism.event_t_s"], params["realism.payload_kg"]
+        offset_m = list(params["realism.payload_offset_m"])
         if params["realism.payload_action"] == "pick_up":
             r["event"] = [{"t_s": t_s, "kind": "payload", "mass_kg": mass_kg, "offset_m": offset_m}]
         else:  # carried from the start, dropped at t_s
