@@ -1,11 +1,11 @@
 """What the simulator link's authentication costs a lockstep step, beside the HIL framing it protects.
 
 Each figure is the best of 3000 short runs of 200 calls (on a loaded machine the best of many
-short runs is the least disturbed), in one process: the simulator signs its state and checks
-the answer, the autopilot checks the state and signs its answer
-(:class:`~sitl_bridge.transport.signing.FrameSigner`, streams already known: the steady
-state of a flight). Printed beside: packing and decoding the same messages
-(:mod:`~sitl_bridge.transport.hil_frames`), measured in the same run.
+short runs is the least disturbed), in one process: the simulator packs its state signed and
+checks and decodes the answer, the autopilot checks and decodes the state and packs its
+answer signed (:mod:`~sitl_bridge.transport.hil_frames` with
+:class:`~sitl_bridge.transport.signing.FrameSigner`, streams already known: the steady state
+of a flight), against the same four operations unsigned, measured in the same run.
 
 Usage: ``python benchmarks/bench_sim_link_signing.py``. The lockstep figure with and without
 authentication is ``bench_mavlink.py``'s (authentication rows).
@@ -21,6 +21,7 @@ from sitl_bridge.core.types import VehicleState
 from sitl_bridge.transport import hil_frames, signing, wire
 
 KEY = b"k" * 32
+MOTORS = (500.0,) * 4
 ST = VehicleState(0.0, 1.0, 2.0, -10.0, 0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03,
                   0.0, 0.0, -9.8, 528.0, 528.0, 528.0, 528.0, 10.0)  # fmt: skip
 
@@ -38,28 +39,32 @@ def _best_us(f, n: int = 200) -> float:
 def main() -> None:
     sim, simm = _signer(1, 51)
     ap, apm = _signer(1, 1)
+    s_state = hil_frames.pack_state(ST, 7, 1, 51, seal=sim.seal)
+    s_act = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1, seal=ap.seal)
     state = hil_frames.pack_state(ST, 7, 1, 51)
     act = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1)
-    s_state, s_act = sim.sign(state), ap.sign(act)
     apm.signing.stream_timestamps[(0, 1, 51)] = 1  # steady state: the streams known
     simm.signing.stream_timestamps[(0, 1, 1)] = 1
-    assert ap.check(s_state)[0] == state and sim.check(s_act)[0] == act
+    assert ap.verify(s_state) is not None and sim.verify(s_act) is not None
+    assert hil_frames.decode_state_datagram(s_state, True) == hil_frames.decode_state_datagram(state)
     t = _best_us
-    r = {
-        "sign state (sim)": t(lambda: sim.sign(state)),
-        "check state (autopilot)": t(lambda: ap.check(s_state)),
-        "sign actuators (autopilot)": t(lambda: ap.sign(act)),
-        "check actuators (sim)": t(lambda: sim.check(s_act)),
+    # one after the other in each round (a loaded machine moves every figure; the differences are the cost)
+    signed = {
+        "pack state, signed (sim)": t(lambda: hil_frames.pack_state(ST, 7, 1, 51, seal=sim.seal)),
+        "check + decode state (autopilot)": t(lambda: ap.verify(s_state) and hil_frames.decode_state_datagram(s_state, True)),
+        "pack actuators, signed (autopilot)": t(lambda: hil_frames.pack_actuators(1000, MOTORS, True, 3, 1, 1, seal=ap.seal)),
+        "check + decode actuators (sim)": t(lambda: sim.verify(s_act) and hil_frames.decode_actuators_datagram(s_act, True)),
     }
-    ref = {
+    plain = {
         "pack state": t(lambda: hil_frames.pack_state(ST, 7, 1, 51)),
         "decode state": t(lambda: hil_frames.decode_state_datagram(state)),
         "pack actuators": t(lambda: hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1)),
         "decode actuators": t(lambda: hil_frames.decode_actuators_datagram(act)),
     }
-    for k, v in {**r, **ref}.items():
-        print(f"{k:28s} {v:6.2f} us")
-    print(f"signing, per step            {sum(r.values()):6.2f} us; the HIL framing it protects {sum(ref.values()):6.2f} us")
+    for k, v in {**signed, **plain}.items():
+        print(f"{k:36s} {v:6.2f} us")
+    s, p = sum(signed.values()), sum(plain.values())
+    print(f"HIL framing per step: signed {s:6.2f} us, unsigned {p:6.2f} us: authentication {s - p:+6.2f} us a step")
 
 
 if __name__ == "__main__":

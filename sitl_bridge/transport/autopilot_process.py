@@ -205,7 +205,7 @@ class AutopilotProcess:
         if t_us == last_t_us:
             self.report.duplicates += 1
             if self.cached_answer is not None:
-                self.sim_link.send_packed(self.cached_answer)
+                self.sim_link.resend_packed(self.cached_answer)
             return
         now = time.monotonic()
         ap = self.autopilot
@@ -227,7 +227,7 @@ class AutopilotProcess:
             return
         out = ap.on_state(t_us, observed, imu)
         link = self.sim_link
-        answer = hil_frames.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1)
+        answer = hil_frames.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1, seal=link.seal)
         self.cached_answer = answer
         link.send_packed(answer)
         self.report.answers += 1
@@ -248,13 +248,13 @@ class AutopilotProcess:
             if self.autopilot.handler_errors <= 3:
                 log.warning("autopilot: a state from the simulator dropped: %s", exc)
 
-    def decode_state(self, data: bytes) -> tuple | None:
+    def decode_state(self, data: bytes, signed: bool = False) -> tuple | None:
         """The lean decoding of a state datagram: ``(time_usec, observed)``, plus HIL_SENSOR's
         ``(fields_updated, sample)`` with the scenario's IMU; None for anything else."""
-        values = hil_frames.decode_state_datagram(data)
+        values = hil_frames.decode_state_datagram(data, signed)
         if values is None or not self.imu_on:
             return values
-        return values[0], values[1], hil_frames.imu_of_state_datagram(data)
+        return values[0], values[1], hil_frames.imu_of_state_datagram(data, signed)
 
     def _housekeeping(self, now: float, next_hello: float) -> float:
         """Telemetry-lost check, tlog flush, hello, wall-clock timers; returns the next hello time."""

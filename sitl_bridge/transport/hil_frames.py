@@ -7,9 +7,16 @@ the step. This module packs them straight from field values with pymavlink's own
 layouts, CRC extras and CRC code (:func:`pack_state`, :func:`pack_actuators`), and unpacks a
 datagram holding only those messages (unsigned MAVLink 2 frames, CRC checked) in one pass
 (:func:`parse_datagram`, and the processes' one-call decoders :func:`decode_state_datagram`
-and :func:`decode_actuators_datagram`). Anything else -- another message, a signed frame,
-MAVLink 1, a bad CRC, garbage -- makes them return None and the caller hands the datagram
-to pymavlink, which counts and drops what is bad.
+and :func:`decode_actuators_datagram`). Anything else -- another message, MAVLink 1, a bad
+CRC, garbage -- makes them return None and the caller hands the datagram to pymavlink, which
+counts and drops what is bad.
+
+On an authenticated link the frames are MAVLink 2 signed: the packers take the link's
+``seal`` (:meth:`~sitl_bridge.transport.signing.FrameSigner.seal`), write the signed flag and
+the CRC over it and let it append the signature blocks; the decoders take ``signed=True`` and
+read the frames with their blocks in place, after the link has checked the signatures
+(:meth:`~sitl_bridge.transport.signing.FrameSigner.verify`). A decoder accepts only the kind
+it is asked for: a signed frame is never read as unsigned, nor the reverse.
 
 The field values and their units are :mod:`sitl_bridge.transport.codec`'s; the pymavlink
 messages of the same fields are :mod:`sitl_bridge.transport.wire`'s. Packing is tested byte
@@ -21,6 +28,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from operator import attrgetter
 from typing import Any
 
@@ -39,6 +47,7 @@ from sitl_bridge.sim.sensors import (
     Home,
 )
 from sitl_bridge.transport import codec
+from sitl_bridge.transport.signing import IFLAG_SIGNED, SIGNATURE_LEN
 
 _MAGIC_V2 = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8
@@ -215,17 +224,21 @@ def frame(spec: _Spec, flat_values: tuple | list, seq: int, src_system: int, src
     return body + _CRC.pack(crc.crc)
 
 
-def parse_datagram(data: bytes) -> list[WireMessage] | None:
-    """All frames of ``data`` if it holds only valid unsigned lockstep frames, else None."""
+def parse_datagram(data: bytes, signed: bool = False) -> list[WireMessage] | None:
+    """All frames of ``data`` if it holds only valid lockstep frames (unsigned; ``signed``: signed), else None.
+
+    A message's :meth:`~WireMessage.get_msgbuf` is its whole frame (with its signature block).
+    """
     out: list[WireMessage] = []
     i = 0
     n = len(data)
+    flag, tail = (IFLAG_SIGNED, SIGNATURE_LEN) if signed else (0, 0)
     while i < n:
-        if n - i < 12 or data[i] != _MAGIC_V2 or data[i + 2] != 0:
+        if n - i < 12 + tail or data[i] != _MAGIC_V2 or data[i + 2] != flag:
             return None
         plen = data[i + 1]
         end = i + 12 + plen
-        if end > n:
+        if end + tail > n:
             return None
         spec = SPECS.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
         if spec is None or plen > spec.size:
@@ -239,16 +252,17 @@ def parse_datagram(data: bytes) -> list[WireMessage] | None:
             payload += bytes(spec.size - plen)
         values = spec.unpacker.unpack(payload)
         src = (data[i + 4], data[i + 5], data[i + 6])
-        out.append(WireMessage(spec.name, spec.msgid, src, bytes(data[i:end]), spec.fields(values)))
-        i = end
+        out.append(WireMessage(spec.name, spec.msgid, src, bytes(data[i : end + tail]), spec.fields(values)))
+        i = end + tail
     return out
 
 
-def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleState | None] | None:
+def decode_state_datagram(data: bytes, signed: bool = False, home: Home = HOME) -> tuple[int, VehicleState | None] | None:
     """``(time_usec, observed)`` of a datagram that is exactly HIL_STATE_QUATERNION + HIL_SENSOR, else None.
 
-    The autopilot's lean path (it runs every control step): both frames unsigned MAVLink 2
-    with good CRCs, in that order, with the same ``time_usec``, nothing else in the datagram;
+    The autopilot's lean path (it runs every control step): both frames MAVLink 2, unsigned
+    (``signed``: signed, their signatures checked by the caller, which cover the CRCs), with
+    good CRCs, in that order, with the same ``time_usec``, nothing else in the datagram;
     payloads cut of their trailing zeros are zero-filled, as MAVLink 2 says. Only the fields
     the decoding reads are unpacked (HIL_STATE_QUATERNION up to ``vz``, HIL_SENSOR up to
     ``zacc``); the check and the decoding are the codec's
@@ -256,23 +270,27 @@ def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleS
     :func:`~sitl_bridge.transport.codec.state_from_values`), as for pymavlink's messages
     (tested against pymavlink's own parsing). ``observed`` is None when the state is not valid
     (no usable quaternion or rates): the caller counts it. Anything else (one half only,
-    other messages, signed frames, a bad CRC) returns None: the caller hands the datagram to
-    the general parser, which counts and drops what is bad.
+    other messages, the other kind of frame, a bad CRC) returns None: the caller hands the
+    datagram to the general parser, which counts and drops what is bad.
     """
+    flag, tail = (IFLAG_SIGNED, SIGNATURE_LEN) if signed else (0, 0)
     n = len(data)
-    if n < 24 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_HSQ:
+    if n < 24 + 2 * tail or data[0] != 0xFD or data[2] != flag or data[7:10] != _MSGID_HSQ:
         return None
     p1 = data[1]
-    e1 = 12 + p1
-    if p1 > _HSQ_SIZE or n < e1 + 12 or data[e1] != 0xFD or data[e1 + 2] != 0 or data[e1 + 7 : e1 + 10] != _MSGID_SENSOR:
+    c1 = 10 + p1  # the first frame's CRC
+    e1 = c1 + 2 + tail  # the second frame
+    if p1 > _HSQ_SIZE or n < e1 + 12 or data[e1] != 0xFD or data[e1 + 2] != flag or data[e1 + 7 : e1 + 10] != _MSGID_SENSOR:
         return None
     p2 = data[e1 + 1]
-    if p2 > _SENSOR_SIZE or n != e1 + 12 + p2:
+    c2 = e1 + 10 + p2
+    if p2 > _SENSOR_SIZE or n != c2 + 2 + tail:
         return None
-    if _mcrf4xx(data[1 : e1 - 2] + _EXTRA_HSQ, 0xFFFF) != _CRC_UNPACK(data, e1 - 2)[0]:
-        return None
-    if _mcrf4xx(data[e1 + 1 : n - 2] + _EXTRA_SENSOR, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
-        return None
+    if not signed:  # a signature covers its frame's CRC: checked, the frame is as its sender made it
+        if _mcrf4xx(data[1:c1] + _EXTRA_HSQ, 0xFFFF) != _CRC_UNPACK(data, c1)[0]:
+            return None
+        if _mcrf4xx(data[e1 + 1 : c2] + _EXTRA_SENSOR, 0xFFFF) != _CRC_UNPACK(data, c2)[0]:
+            return None
     if p1 >= _HSQ_HEAD_SIZE:
         t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz = _HSQ_HEAD_UNPACK(data, 10)
     else:
@@ -290,17 +308,17 @@ def decode_state_datagram(data: bytes, home: Home = HOME) -> tuple[int, VehicleS
     return t_us, _state_from_values(t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz, ax, ay, az, home)
 
 
-def imu_of_state_datagram(data: bytes) -> tuple[int, tuple[float, float, float, float, float, float]]:
+def imu_of_state_datagram(data: bytes, signed: bool = False) -> tuple[int, tuple[float, float, float, float, float, float]]:
     """``(fields_updated, sample)`` of HIL_SENSOR in a datagram :func:`decode_state_datagram` accepted.
 
     ``sample`` is (gyro ``xgyro``, ``ygyro``, ``zgyro`` rad/s, ``xacc``, ``yacc``, ``zacc``
     m/s^2) as float32 values, the order of :attr:`~sitl_bridge.sim.vehicle.Vehicle.sensor`;
     ``fields_updated`` tells a new IMU sample (:data:`~sitl_bridge.transport.codec.HIL_SENSOR_UPDATED_IMU`
     bits set) from the last one sent again. Call it only on a datagram the state decoder
-    accepted (the frames and CRCs are not checked again); a payload cut of its trailing
-    zeros is zero-filled.
+    accepted (the frames and CRCs are not checked again), with the same ``signed``; a payload
+    cut of its trailing zeros is zero-filled.
     """
-    e1 = 12 + data[1]
+    e1 = 12 + data[1] + (SIGNATURE_LEN if signed else 0)
     p2 = data[e1 + 1]
     start = e1 + 10
     if p2 >= _SENSOR_IMU_SIZE:
@@ -324,23 +342,27 @@ assert HIL_SENSOR.unpacker.format.endswith("IB")
 _SENSOR_IMU_UNPACK, _SENSOR_IMU_SIZE = _SENSOR_IMU.unpack_from, _SENSOR_IMU.size
 
 
-def decode_actuators_datagram(data: bytes) -> tuple[int, tuple[float, float, float, float]] | None:
+def decode_actuators_datagram(data: bytes, signed: bool = False) -> tuple[int, tuple[float, float, float, float]] | None:
     """``(time_usec, motor_rad_s)`` of a datagram that is exactly one HIL_ACTUATOR_CONTROLS, else None.
 
-    The simulator's lean path (it runs every control step): an unsigned MAVLink 2 frame with
-    a good CRC, nothing else; a payload cut of its trailing zeros is zero-filled. The rotor
+    The simulator's lean path (it runs every control step): a MAVLink 2 frame, unsigned
+    (``signed``: signed, its signature checked by the caller, which covers the CRC), with a
+    good CRC, nothing else;
+    a payload cut of its trailing zeros is zero-filled. The rotor
     commands are :func:`~sitl_bridge.transport.codec.actuator_rotors` of ``mode`` and
     ``controls[0..3]`` (disarmed: zeros), as :func:`~sitl_bridge.transport.codec.decode_actuators`
     gives for pymavlink's message (tested); ``flags`` is not read. Anything else returns None.
     """
+    flag, tail = (IFLAG_SIGNED, SIGNATURE_LEN) if signed else (0, 0)
     n = len(data)
-    if n < 13 or data[0] != 0xFD or data[2] != 0 or data[7:10] != _MSGID_ACT:
+    if n < 13 + tail or data[0] != 0xFD or data[2] != flag or data[7:10] != _MSGID_ACT:
         return None
     plen = data[1]
-    if plen > _ACT_SIZE or n != 12 + plen:
+    crc_at = 10 + plen
+    if plen > _ACT_SIZE or n != crc_at + 2 + tail:
         return None
-    if _mcrf4xx(data[1 : n - 2] + _EXTRA_ACT, 0xFFFF) != _CRC_UNPACK(data, n - 2)[0]:
-        return None
+    if not signed and _mcrf4xx(data[1:crc_at] + _EXTRA_ACT, 0xFFFF) != _CRC_UNPACK(data, crc_at)[0]:
+        return None  # (a signature covers the CRC)
     if plen == _ACT_SIZE:
         t_us, c1, c2, c3, c4 = _ACT_CONTROLS_UNPACK(data, 10)
         mode = data[10 + _ACT_MODE_AT]
@@ -365,6 +387,7 @@ def pack_state(
     home: Home = HOME,
     imu: tuple[float, ...] | None = None,
     imu_new: bool = True,
+    seal: Callable[..., bytes] | None = None,
 ) -> bytes:
     """VehicleState -> the bytes of HIL_STATE_QUATERNION + HIL_SENSOR (two frames, seq, seq+1).
 
@@ -381,6 +404,9 @@ def pack_state(
     keeps the truth), with ``fields_updated`` :data:`~sitl_bridge.transport.codec.HIL_SENSOR_FIELDS_ALL`
     when ``imu_new`` and :data:`~sitl_bridge.transport.codec.HIL_SENSOR_FIELDS_IMU_HELD`
     when the sample is the last one again. None (the ideal vehicle): the truth, all fields new.
+
+    ``seal``: an authenticated link's :meth:`~sitl_bridge.transport.signing.FrameSigner.seal`;
+    the frames are then signed (the flag, the CRC over it, the signature blocks).
     """
     t_s, north_m, east_m, vn, ve, vd, w, x, y, z, p, q, r, ax, ay, az, alt_m = _PACK_FIELDS(state)
     alt_amsl_m = home.alt_m + alt_m
@@ -414,29 +440,32 @@ def pack_state(
     pres = ISA_P0_HPA * (1.0 - ISA_P_COEF_PER_M * alt_amsl_m) ** ISA_P_EXP
     temp = ISA_T0_C - ISA_LAPSE_K_PER_M * alt_amsl_m
     seq1 = seq & 0xFF
+    flag = 0 if seal is None else IFLAG_SIGNED
     if not 0 <= gz <= 255:
         # The payload's last byte (zacc's high byte) is not zero: the whole payload goes out, and
         # both frames are one struct each (HIL_SENSOR always ends in fields_updated's 0x1F).
         f1 = _HSQ_FRAME_PACK(
-            _MAGIC_V2, _HSQ_SIZE, 0, 0, seq1, src_system, src_component, _ID_HSQ, 0,
+            _MAGIC_V2, _HSQ_SIZE, flag, 0, seq1, src_system, src_component, _ID_HSQ, 0,
             t_us, w, x, y, z, p, q, r, lat_e7, lon_e7, alt_mm, cvn, cve, cvd, ias, ias, gx, gy, gz,
         )  # fmt: skip
     else:
         hsq = _HSQ_PACK(t_us, w, x, y, z, p, q, r, lat_e7, lon_e7, alt_mm, cvn, cve, cvd, ias, ias, gx, gy, gz)
         hsq = hsq.rstrip(b"\0") or b"\0"
-        f1 = _HEADER.pack(_MAGIC_V2, len(hsq), 0, 0, seq1, src_system, src_component, _ID_HSQ, 0) + hsq
+        f1 = _HEADER.pack(_MAGIC_V2, len(hsq), flag, 0, seq1, src_system, src_component, _ID_HSQ, 0) + hsq
     if imu is None:
         f2 = _SENSOR_FRAME_PACK(
-            _MAGIC_V2, _SENSOR_PLEN, 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
+            _MAGIC_V2, _SENSOR_PLEN, flag, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
             t_us, ax, ay, az, p, q, r, mx, my, mz, pres, 0.0, alt_amsl_m, temp, _SENSOR_FIELDS,
         )  # fmt: skip
     else:
         f2 = _SENSOR_FRAME_PACK(
-            _MAGIC_V2, _SENSOR_PLEN, 0, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
+            _MAGIC_V2, _SENSOR_PLEN, flag, 0, (seq + 1) & 0xFF, src_system, src_component, _ID_SENSOR, 0,
             t_us, imu[3], imu[4], imu[5], imu[0], imu[1], imu[2], mx, my, mz, pres, 0.0, alt_amsl_m, temp,
             _SENSOR_FIELDS if imu_new else _SENSOR_FIELDS_IMU_HELD,
         )  # fmt: skip
-    return f1 + _CRC_PACK(_mcrf4xx(f1[1:] + _EXTRA_HSQ, 0xFFFF)) + f2 + _CRC_PACK(_mcrf4xx(f2[1:] + _EXTRA_SENSOR, 0xFFFF))
+    f1 += _CRC_PACK(_mcrf4xx(f1[1:] + _EXTRA_HSQ, 0xFFFF))
+    f2 += _CRC_PACK(_mcrf4xx(f2[1:] + _EXTRA_SENSOR, 0xFFFF))
+    return f1 + f2 if seal is None else seal(f1, f2)
 
 
 #: The fields of a VehicleState that :func:`pack_state` sends, by name.
@@ -454,19 +483,22 @@ def pack_actuators(
     src_system: int,
     src_component: int,
     lockstep: bool = True,
+    seal: Callable[..., bytes] | None = None,
 ) -> bytes:
     """The bytes of :func:`encode_actuators`'s message, packed directly (tested equal).
 
     The fields of :func:`~sitl_bridge.transport.codec.actuator_fields` packed straight into
     one frame (:func:`~sitl_bridge.transport.codec.rotor_to_control` per rotor, the float32
-    rounding done by the payload's struct): this runs every step.
+    rounding done by the payload's struct): this runs every step. ``seal`` as for
+    :func:`pack_state`.
     """
     w1, w2, w3, w4 = motor_rad_s[:4]
     to_control = _rotor_to_control
     body = _ACT_FRAME_PACK(
-        _MAGIC_V2, _ACT_SIZE, 0, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0,
+        _MAGIC_V2, _ACT_SIZE, 0 if seal is None else IFLAG_SIGNED, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0,
         time_usec, _FLAG_LOCKSTEP if lockstep else 0, to_control(w1), to_control(w2), to_control(w3), to_control(w4),
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         _MODE_ARMED if armed else _MODE_DISARMED,
     )  # fmt: skip
-    return body + _CRC_PACK(_mcrf4xx(body[1:] + _EXTRA_ACT, 0xFFFF))
+    body += _CRC_PACK(_mcrf4xx(body[1:] + _EXTRA_ACT, 0xFFFF))
+    return body if seal is None else seal(body)

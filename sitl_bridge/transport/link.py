@@ -47,8 +47,8 @@ rule alone accepts frames up to a minute old), and a ground station whose signin
 behind ours is not locked out.
 
 On a ``fast_hil`` link (the simulator link) a key signs the hand-packed lockstep frames too
-(:meth:`Link.send_packed`, :class:`~sitl_bridge.transport.signing.FrameSigner`) and the
-lean receive (:meth:`Link.recv_hil`) checks their signatures before it decodes them: with a
+(the packers take :attr:`Link.seal`, :class:`~sitl_bridge.transport.signing.FrameSigner`) and
+the lean receive (:meth:`Link.recv_hil`) checks their signatures before it decodes them: with a
 key, a paired ``udpin`` link pairs only with a validly signed HEARTBEAT, so a datagram from
 a process without the key is dropped and counted, never paired, never flown.
 
@@ -197,8 +197,8 @@ class Link:
         Drop MAVLink 1 frames (counted in ``mavlink1``).
     signing_key : SigningKey, optional
         Sign every frame sent; accept only validly signed frames with fresh timestamps
-        (with ``fast_hil`` the frames given to :meth:`send_packed` and read by
-        :meth:`recv_hil` too).
+        (with ``fast_hil`` the frames packed with :attr:`seal` and read by :meth:`recv_hil`
+        too).
     pair : bool
         ``udpin`` only: talk to the first address that sends a good HEARTBEAT (the hello of
         an autopilot), drop (and count in ``foreign``) datagrams from any other until
@@ -276,10 +276,14 @@ class Link:
         self._streams: StreamState | None = None
         #: Signs the hand-packed frames and checks the lean path's (a keyed fast-HIL link), else None.
         self._frame_signer: FrameSigner | None = None
+        #: What the hand packers of :mod:`~sitl_bridge.transport.hil_frames` take as ``seal``: the
+        #: frame signer's on a keyed fast-HIL link, else None (unsigned frames).
+        self.seal: Callable[..., bytes] | None = None
         if signing_key is not None:
             wire.install_signing(self.mav, signing_key.secret)
             if fast_hil:
                 self._frame_signer = FrameSigner(self.mav)
+                self.seal = self._frame_signer.seal
             if signing_key.state_path is not None:
                 self._streams = StreamState(signing_key.state_path)
                 self._streams.load_into(self.mav.signing.stream_timestamps)
@@ -380,15 +384,13 @@ class Link:
         return seq
 
     def send_packed(self, buf: bytes, n_messages: int = 1) -> None:
-        """Send unsigned frames packed elsewhere as one datagram (loss injection applies; not logged).
-
-        On a keyed ``fast_hil`` link they are signed first, each time (a re-sent state gets
-        new timestamps: the same bytes again would be a replay).
-        """
-        signer = self._frame_signer
-        if signer is not None:
-            buf = signer.sign(buf)
+        """Send frames packed elsewhere (with :attr:`seal`) as one datagram (loss injection applies; not logged)."""
         self._send_datagram(buf, n_messages)
+
+    def resend_packed(self, buf: bytes, n_messages: int = 1) -> None:
+        """:meth:`send_packed` again: on a keyed ``fast_hil`` link with new timestamps (the same bytes would be a replay)."""
+        signer = self._frame_signer
+        self._send_datagram(buf if signer is None else signer.restamp(buf), n_messages)
 
     def _send_datagram(self, buf: bytes, n_messages: int) -> None:
         self.stats.tx_messages += n_messages
@@ -499,14 +501,15 @@ class Link:
         or after the socket's receive timeout (SO_RCVTIMEO, set only when ``timeout_s``
         changes; the kernel rounds it up to its clock tick), no ``select``, no read ending in
         EAGAIN. A datagram from the paired peer (any, if the link does not pair) that
-        ``decode`` accepts (``hil_frames.decode_state_datagram``, ``hil_frames.decode_actuators_datagram``:
-        not None) counts ``n_messages`` good messages and its decoding is returned. Any
+        ``decode(data, signed)`` accepts (``hil_frames.decode_state_datagram``,
+        ``hil_frames.decode_actuators_datagram``: not None) counts ``n_messages`` good messages
+        and its decoding is returned. Any
         other datagram goes through the same checks as in :meth:`poll` (pairing, CRC,
         targets, counting what is dropped); its good messages are appended to
         :attr:`backlog` for the caller, and None is returned, as on a timeout. With ``spin_s``
         the link busy-polls that long before it blocks, as :meth:`poll` does. On a keyed link
         ``decode`` sees only frames whose signatures and timestamps were checked (and
-        stripped); the rest goes the general way, where pymavlink checks and counts them.
+        ``signed=True``); the rest goes the general way, where pymavlink checks and counts them.
         """
         sock = self._sock
         if timeout_s <= 0.0:
@@ -540,12 +543,12 @@ class Link:
         if (addr is None or not self.pair or addr == self.peer) and self._tlog is None:
             signer = self._frame_signer
             if signer is None:
-                value = decode(data)
+                value = decode(data, False)
             else:
-                checked = signer.check(data)
-                value = None if checked is None else decode(checked[0])
+                checked = signer.verify(data)
+                value = None if checked is None else decode(data, True)
                 if value is not None:
-                    signer.commit(checked[1], checked[2])
+                    signer.commit(*checked)
             if value is not None:
                 self.stats.rx_messages += n_messages
                 self.last_rx_wall = time.monotonic()
@@ -659,10 +662,10 @@ class Link:
             if signer is None:
                 fast = hil_frames.parse_datagram(data)
             else:  # signed: the signatures checked first, as on the lean path
-                checked = signer.check(data)
-                fast = None if checked is None else hil_frames.parse_datagram(checked[0])
+                checked = signer.verify(data)
+                fast = None if checked is None else hil_frames.parse_datagram(data, True)
                 if fast is not None:
-                    signer.commit(checked[1], checked[2])
+                    signer.commit(*checked)
             if fast is not None:  # only valid lockstep frames: no pymavlink needed
                 stats.rx_messages += len(fast)
                 if self._tlog is not None:

@@ -10,9 +10,9 @@ at most every :data:`STATE_SAVE_S` and when it closes, so a frame captured in on
 a replay in the next. Not protected: frames accepted in the last :data:`STATE_SAVE_S` before
 a ``kill -9`` of the process, and keys given without a file.
 
-:class:`FrameSigner` puts MAVLink 2 signatures on frames packed by hand and checks them (the
-simulator link's fast path, :mod:`~sitl_bridge.transport.hil_frames`), sharing the
-timestamps of the link's pymavlink signing, so both kinds of frame are one stream.
+:class:`FrameSigner` puts MAVLink 2 signatures on frames packed by hand and checks them in
+place (the simulator link's fast path, :mod:`~sitl_bridge.transport.hil_frames`), sharing
+the timestamps of the link's pymavlink signing, so both kinds of frame are one stream.
 """
 
 from __future__ import annotations
@@ -196,35 +196,12 @@ class StreamState:
 # ---------------------------------------------------------------- signatures on hand-packed frames
 
 _MAGIC_V2 = 0xFD
-#: MAVLink 2 incompatibility flag of a signed frame.
-_IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+#: MAVLink 2 incompatibility flag of a signed frame (header byte 2).
+IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 #: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
 SIGNATURE_LEN = 13
-
-
-def _flag_crc_deltas() -> tuple[int, ...]:
-    """Per payload length: what setting the signed flag (header byte 2) does to a frame's CRC.
-
-    The CRC (X.25, CRC-16/MCRF4XX) is affine in the bits it covers, so two frames of the same
-    length that differ in one bit differ in their CRC by a constant: the CRC of that bit
-    alone against zeros. A frame's CRC covers bytes 1..9 of its header, the payload and the
-    message's CRC extra: ``10 + plen`` bytes, the flag byte the second of them.
-    """
-
-    def crc(data: bytes) -> int:
-        return int(mavlink.x25crc(data).crc)
-
-    return tuple(crc(b"\0" + bytes((_IFLAG_SIGNED,)) + bytes(8 + plen)) ^ crc(bytes(10 + plen)) for plen in range(256))
-
-
-_CRC_DELTA = _flag_crc_deltas()
-#: The first three bytes of a frame of each payload length: magic, length, incompat flags (signed; unsigned).
-_HEAD_SIGNED = tuple(bytes((_MAGIC_V2, plen, _IFLAG_SIGNED)) for plen in range(256))
-_HEAD_UNSIGNED = tuple(bytes((_MAGIC_V2, plen, 0)) for plen in range(256))
-#: CRC, link id and the 48-bit timestamp (low 32 bits, high 16): what follows a signed frame's payload.
-_TAIL_PACK = struct.Struct("<HBIH").pack
-_CRC_PACK = struct.Struct("<H").pack
-_U16_UNPACK = struct.Struct("<H").unpack_from
+#: Link id and the 48-bit timestamp (low 32 bits, high 16): the signature block's first 7 bytes.
+_STAMP_PACK = struct.Struct("<BIH").pack
 _U64_UNPACK = struct.Struct("<Q").unpack_from
 _TS_MASK = (1 << 48) - 1
 _sha256 = hashlib.sha256
@@ -232,25 +209,31 @@ _compare = hmac.compare_digest
 _time = time.time
 _EPOCH_S = wire.SIGNING_EPOCH_S
 _NEW_STREAM_UNITS = int(wire.SIGNING_NEW_STREAM_WINDOW_S * 1e5)
+#: :meth:`FrameSigner.seal` raises its timestamps to the wall clock every this many calls (and
+#: on every :meth:`FrameSigner.restamp`): between, one more per frame, so the timestamps only
+#: grow (a receiver that knows the stream needs no more); reading the clock costs about as much
+#: as a tenth of a frame's signature.
+CLOCK_EVERY = 64
 
 
 class FrameSigner:
-    """MAVLink 2 signing of frames packed elsewhere, and the check of received ones.
+    """MAVLink 2 signatures on frames packed by hand (the simulator link's fast path), and their check.
 
-    :meth:`sign` turns unsigned MAVLink 2 frames (one datagram of them, as
-    :func:`~sitl_bridge.transport.hil_frames.pack_state` and
-    :func:`~sitl_bridge.transport.hil_frames.pack_actuators` give) into signed ones: the
-    signed flag set, the CRC corrected for it (:func:`_flag_crc_deltas`: no second pass over
-    the frame), and the 13-byte signature block (link id, timestamp, the first 6 bytes of
-    SHA-256 over key, frame and block) appended: byte for byte what pymavlink sends (tested).
-    The timestamp is the link's, raised to the wall clock, one more per frame.
-    :meth:`check` does the reverse for a received datagram of signed frames: every signature
-    (constant-time compare) and a timestamp newer than the last of its (link id, system,
-    component) stream (a new stream: at most
-    :data:`~sitl_bridge.transport.wire.SIGNING_NEW_STREAM_WINDOW_S` old), and gives the
-    unsigned frames for the one-call decoders with the timestamps to :meth:`commit` once the
-    datagram is used (a datagram the caller hands to pymavlink instead is checked there
-    again, not refused as a replay of itself).
+    The packers of :mod:`~sitl_bridge.transport.hil_frames` write a keyed link's frames with the
+    signed flag set and their CRC over it, and hand them to :meth:`seal`, which appends each
+    frame's 13-byte signature block (link id, timestamp, the first 6 bytes of SHA-256 over key,
+    frame and the block's first 7 bytes): byte for byte what pymavlink sends (tested). The
+    timestamp is the link's, one more per frame, raised to the wall clock every
+    :data:`CLOCK_EVERY` calls (a lockstep step takes longer than the 10 us a frame adds, so it
+    stays behind the clock by at most those calls' time). :meth:`restamp`
+    seals frames already sealed again with new timestamps (a re-sent state: the same bytes
+    again would be a replay). :meth:`verify` checks a received datagram of signed frames in
+    place -- every signature (constant-time compare) and a timestamp newer than the last of
+    its (link id, system, component) stream (a new stream: at most
+    :data:`~sitl_bridge.transport.wire.SIGNING_NEW_STREAM_WINDOW_S` old) -- and gives what
+    :meth:`commit` records once the datagram is used; the decoders then read the signed frames
+    as they are (``signed=True``). A datagram the caller hands to pymavlink instead is checked
+    there again, not refused as a replay of itself.
 
     The outgoing timestamp and the streams are the link's pymavlink signing state
     (``mav.signing``, set up by :func:`~sitl_bridge.transport.wire.install_signing`), so the
@@ -262,78 +245,99 @@ class FrameSigner:
         The link's codec, with signing installed.
     """
 
-    __slots__ = ("_signing", "_secret", "_link_id")
+    __slots__ = ("_signing", "_keyed", "_link_id", "_calls")
 
     def __init__(self, mav: Any) -> None:
         self._signing = mav.signing
-        self._secret: bytes = bytes(mav.signing.secret_key)
+        #: SHA-256 fed with the key: each signature is a copy of it fed with the frame (cheaper
+        #: than hashing key + frame anew).
+        self._keyed = _sha256(bytes(mav.signing.secret_key))
         self._link_id: int = int(mav.signing.link_id)
+        self._calls = 0  # seals since the clock was read
 
-    def sign(self, buf: bytes) -> bytes:
-        """The signed form of ``buf`` (whole unsigned MAVLink 2 frames), one timestamp per frame."""
+    def seal(self, *frames: bytes) -> bytes:
+        """Whole MAVLink 2 frames (signed flag set, CRC over it) with their signature blocks, one datagram.
+
+        One timestamp per frame, in order.
+        """
         signing = self._signing
-        secret, link_id = self._secret, self._link_id
+        keyed, link_id = self._keyed, self._link_id
         ts = signing.timestamp
-        now = int((_time() - _EPOCH_S) * 1e5)
-        if now > ts:
-            ts = now
-        n = len(buf)
-        plen = buf[1]
-        end = 12 + plen
-        signed = _HEAD_SIGNED[plen] + buf[3 : end - 2] + _TAIL_PACK(_U16_UNPACK(buf, end - 2)[0] ^ _CRC_DELTA[plen],
-                                                                     link_id, ts & 0xFFFFFFFF, ts >> 32)  # fmt: skip
-        out = signed + _sha256(secret + signed).digest()[:6]
-        while end < n:  # more frames (a state: HIL_STATE_QUATERNION + HIL_SENSOR)
+        calls = self._calls
+        if calls:
+            self._calls = calls - 1
+        else:
+            self._calls = CLOCK_EVERY - 1
+            now = int((_time() - _EPOCH_S) * 1e5)
+            if now > ts:
+                ts = now
+        parts = []
+        for f in frames:
+            f += _STAMP_PACK(link_id, ts & 0xFFFFFFFF, ts >> 32)
+            h = keyed.copy()
+            h.update(f)
+            parts += (f, h.digest()[:6])
             ts += 1
-            i = end
-            plen = buf[i + 1]
-            end = i + 12 + plen
-            signed = _HEAD_SIGNED[plen] + buf[i + 3 : end - 2] + _TAIL_PACK(
-                _U16_UNPACK(buf, end - 2)[0] ^ _CRC_DELTA[plen], link_id, ts & 0xFFFFFFFF, ts >> 32)  # fmt: skip
-            out += signed + _sha256(secret + signed).digest()[:6]
-        signing.timestamp = ts + 1
-        return out
+        signing.timestamp = ts
+        return b"".join(parts)
 
-    def check(self, data: bytes) -> tuple[bytes, tuple[int, int, int], int] | None:
-        """``(unsigned frames, stream, timestamp)`` of a datagram of validly signed fresh frames of one stream, else None.
+    def restamp(self, data: bytes) -> bytes:
+        """``data`` (frames :meth:`seal` gave) sealed again with new timestamps."""
+        frames = []
+        i, n = 0, len(data)
+        while i < n:
+            end = i + 12 + data[i + 1]
+            frames.append(data[i:end])
+            i = end + SIGNATURE_LEN
+        self._calls = 0  # a re-send: the clock read (a receiver restarted meanwhile sees a fresh stream)
+        return self.seal(*frames)
+
+    def verify(self, data: bytes) -> tuple[tuple[int, int, int], int] | None:
+        """``(stream, timestamp)`` of a datagram of validly signed fresh frames of one stream, else None.
 
         ``stream`` is (link id, system, component), ``timestamp`` the last frame's: what
-        :meth:`commit` records. A datagram mixing streams is left to pymavlink (None).
+        :meth:`commit` records. Only the signature blocks are read (the frames' own layout and
+        CRC are the decoder's); a datagram mixing streams is left to pymavlink (None).
         """
         n = len(data)
-        if n < 12 + SIGNATURE_LEN or data[0] != _MAGIC_V2 or data[2] != _IFLAG_SIGNED:
+        if n < 12 + SIGNATURE_LEN or data[0] != _MAGIC_V2 or data[2] != IFLAG_SIGNED:
             return None
-        plen = data[1]
-        end = 12 + plen
+        keyed = self._keyed
+        end = 12 + data[1]
         stop = end + SIGNATURE_LEN
-        secret = self._secret
-        if stop > n or not _compare(_sha256(secret + data[: end + 7]).digest()[:6], data[end + 7 : stop]):
+        if stop > n:
+            return None
+        h = keyed.copy()
+        h.update(data[: end + 7])
+        if not _compare(h.digest()[:6], data[end + 7 : stop]):
             return None
         ts = _U64_UNPACK(data, end + 1)[0] & _TS_MASK
-        stream = (data[end], data[5], data[6])
+        link_id, sysid, compid = data[end], data[5], data[6]
+        stream = (link_id, sysid, compid)
         last = self._signing.stream_timestamps.get(stream)
         if last is None:
             if ts + _NEW_STREAM_UNITS < max(self._signing.timestamp, int((_time() - _EPOCH_S) * 1e5)):
                 return None
         elif ts <= last:
             return None
-        plain = _HEAD_UNSIGNED[plen] + data[3 : end - 2] + _CRC_PACK(_U16_UNPACK(data, end - 2)[0] ^ _CRC_DELTA[plen])
         while stop < n:  # more frames (a state: HIL_STATE_QUATERNION + HIL_SENSOR), the same stream, later
             i = stop
-            if n - i < 12 + SIGNATURE_LEN or data[i] != _MAGIC_V2 or data[i + 2] != _IFLAG_SIGNED:
+            if n - i < 12 + SIGNATURE_LEN or data[i] != _MAGIC_V2 or data[i + 2] != IFLAG_SIGNED:
                 return None
-            plen = data[i + 1]
-            end = i + 12 + plen
+            end = i + 12 + data[i + 1]
             stop = end + SIGNATURE_LEN
-            if stop > n or not _compare(_sha256(secret + data[i : end + 7]).digest()[:6], data[end + 7 : stop]):
+            if stop > n:
+                return None
+            h = keyed.copy()
+            h.update(data[i : end + 7])
+            if not _compare(h.digest()[:6], data[end + 7 : stop]):
                 return None
             last = ts
             ts = _U64_UNPACK(data, end + 1)[0] & _TS_MASK
-            if ts <= last or data[end] != stream[0] or data[i + 5] != stream[1] or data[i + 6] != stream[2]:
+            if ts <= last or data[end] != link_id or data[i + 5] != sysid or data[i + 6] != compid:
                 return None
-            plain += _HEAD_UNSIGNED[plen] + data[i + 3 : end - 2] + _CRC_PACK(_U16_UNPACK(data, end - 2)[0] ^ _CRC_DELTA[plen])
-        return plain, stream, ts
+        return stream, ts
 
     def commit(self, stream: tuple[int, int, int], ts: int) -> None:
-        """Record the timestamp :meth:`check` gave: the frames were used (a later copy is a replay)."""
+        """Record the timestamp :meth:`verify` gave: the frames were used (a later copy is a replay)."""
         self._signing.stream_timestamps[stream] = ts

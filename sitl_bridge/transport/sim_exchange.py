@@ -90,7 +90,7 @@ def receive_lockstep(
         if now >= stall_at:
             raise LockstepStallError.at(t_s, opts.stall_limit_s)
         if now >= resend_at:
-            link.send_packed(packed, 2)
+            link.resend_packed(packed, 2)
             report.resends += 1
             resend_at = now + resend_s
         wait_s = min(resend_at, stall_at) - now
@@ -139,7 +139,7 @@ def receive_free_running(
         if now >= stall_at:
             raise LockstepStallError.at(t_s, opts.stall_limit_s)
         if now >= resend_at:
-            link.send_packed(packed, 2)
+            link.resend_packed(packed, 2)
             report.resends += 1
             resend_at = now + opts.resend_timeout_s
     return answer

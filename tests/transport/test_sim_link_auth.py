@@ -53,7 +53,7 @@ def test_signed_hand_packed_frames_are_pymavlinks_signed_frames() -> None:
     tx = _signed_mav(KEY, 1, 51)
     signer = FrameSigner(tx)
     plain = hil_frames.pack_state(STATE, 7, 1, 51)
-    signed = signer.sign(plain)
+    signed = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
     assert len(signed) == len(plain) + 2 * 13
     ts = int.from_bytes(signed[12 + signed[1] + 1 : 12 + signed[1] + 7], "little")
     ref = mavlink.MAVLink(None, 1, 51)
@@ -64,52 +64,67 @@ def test_signed_hand_packed_frames_are_pymavlinks_signed_frames() -> None:
     ref.seq = 8
     assert signed == first + sensor.pack(ref)  # byte for byte, both timestamps (ts, ts + 1)
     assert tx.signing.timestamp == ts + 2
-    act = hil_frames.pack_actuators(250_000, (510.0, 520.0, 530.0, 540.0), True, 9, 1, 1)
-    signed_act = FrameSigner(_signed_mav(KEY, 1, 1)).sign(act)
+    again = signer.restamp(signed)  # a re-sent state: the same frames, later timestamps
+    ts2 = int.from_bytes(again[12 + again[1] + 1 : 12 + again[1] + 7], "little")
+    assert ts2 >= ts + 2
+    ref.signing.timestamp, ref.seq = ts2, 7
+    first = hsq.pack(ref)
+    ref.seq = 8
+    assert again == first + sensor.pack(ref)
+    act_signer = FrameSigner(_signed_mav(KEY, 1, 1))
+    signed_act = hil_frames.pack_actuators(250_000, (510.0, 520.0, 530.0, 540.0), True, 9, 1, 1, seal=act_signer.seal)
+    ts = int.from_bytes(signed_act[-12:-6], "little")
+    ref = mavlink.MAVLink(None, 1, 1)
+    ref.signing.secret_key, ref.signing.sign_outgoing, ref.signing.link_id, ref.signing.timestamp = KEY, True, 0, ts
+    ref.seq = 9
+    assert signed_act == wire.encode_actuators(250_000, (510.0, 520.0, 530.0, 540.0), True).pack(ref)
     rx = _signed_mav(KEY, 1, 1)
     assert [m.get_type() for m in rx.parse_buffer(signed)] == ["HIL_STATE_QUATERNION", "HIL_SENSOR"]
     assert [m.get_type() for m in rx.parse_buffer(signed_act)] == ["HIL_ACTUATOR_CONTROLS"]
+    # the decoders read the signed frames in place, as their unsigned twins
+    act = hil_frames.pack_actuators(250_000, (510.0, 520.0, 530.0, 540.0), True, 9, 1, 1)
+    assert hil_frames.decode_actuators_datagram(signed_act, True) == hil_frames.decode_actuators_datagram(act)
+    assert hil_frames.decode_actuators_datagram(signed_act) is None and hil_frames.decode_actuators_datagram(act, True) is None
+    parsed = hil_frames.parse_datagram(signed + signed_act, True)
+    cut = 12 + signed[1] + 13  # the second frame
+    assert [m.get_msgbuf() for m in parsed] == [signed[:cut], signed[cut:], signed_act]  # whole signed frames
+    unsigned = hil_frames.parse_datagram(plain + act)
+    assert [m.__dict__ for m in parsed] == [m.__dict__ for m in unsigned]
+    assert hil_frames.parse_datagram(signed) is None and hil_frames.parse_datagram(plain, True) is None
 
 
-def test_the_check_gives_the_unsigned_frames_once_and_refuses_everything_else() -> None:
+def test_the_check_passes_fresh_signed_frames_once_and_refuses_everything_else() -> None:
     signer = FrameSigner(_signed_mav(KEY, 1, 51))
     plain = hil_frames.pack_state(STATE, 7, 1, 51)
-    signed = signer.sign(plain)
+    signed = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
     rx = FrameSigner(_signed_mav(KEY, 1, 1))
-    checked = rx.check(signed)
-    assert checked is not None and checked[0] == plain
-    assert hil_frames.decode_state_datagram(checked[0]) == hil_frames.decode_state_datagram(plain)
-    assert rx.check(signed) is not None  # not used yet: checking commits nothing
-    rx.commit(*checked[1:])
-    assert rx.check(signed) is None  # used: the same bytes again are a replay
-    assert rx.check(signer.sign(plain)) is not None  # a re-sent state is signed anew
-    wrong = FrameSigner(_signed_mav(b"\x01" * 32, 1, 51)).sign(plain)
-    flipped = bytearray(signer.sign(plain))
+    checked = rx.verify(signed)
+    assert checked is not None and checked[0] == (0, 1, 51)
+    assert hil_frames.decode_state_datagram(signed, True) == hil_frames.decode_state_datagram(plain)
+    # each decoder reads only the kind of frame it is asked for
+    assert hil_frames.decode_state_datagram(signed) is None and hil_frames.decode_state_datagram(plain, True) is None
+    assert rx.verify(signed) is not None  # not used yet: checking commits nothing
+    rx.commit(*checked)
+    assert rx.verify(signed) is None  # used: the same bytes again are a replay
+    assert rx.verify(signer.restamp(signed)) is not None  # a re-sent state is signed anew
+    wrong = hil_frames.pack_state(STATE, 7, 1, 51, seal=FrameSigner(_signed_mav(b"\x01" * 32, 1, 51)).seal)
+    flipped = bytearray(signer.restamp(signed))
     flipped[20] ^= 1
+    second_flipped = bytearray(signer.restamp(signed))
+    second_flipped[len(signed) - 20] ^= 1  # in the second frame
     old = mavlink.MAVLink(None, 1, 52)  # a stream never seen, with a timestamp a minute old
     old.signing.secret_key, old.signing.sign_outgoing = KEY, True
     old.signing.timestamp = wire.signing_timestamp_now() - int(61 * 1e5)
     stale = b"".join(m.pack(old) for m in wire.encode_state(STATE))
     old.signing.timestamp = wire.signing_timestamp_now() - int(59 * 1e5)
     recent = b"".join(m.pack(old) for m in wire.encode_state(STATE))
-    for bad in (plain, wrong, bytes(flipped), stale, signer.sign(plain)[:-1], b"", b"\xfd" * 40):
-        assert rx.check(bad) is None
-    assert rx.check(recent) is not None
-
-
-@pytest.mark.parametrize("plen", [1, 30, 63, 64, 100, 255])
-def test_the_crc_correction_for_the_signed_flag_is_the_crc_of_the_flagged_frame(plen: int) -> None:
-    body = bytes((0xFD, plen, 0, 0, 3, 1, 51, 0x73, 0, 0)) + os.urandom(plen)
-
-    def crc(frame: bytes) -> int:
-        c = mavlink.x25crc(frame[1:])
-        c.accumulate(bytes((40,)))
-        return int(c.crc)
-
-    flagged = body[:2] + b"\x01" + body[3:]
-    frame = body + crc(body).to_bytes(2, "little")
-    signed = FrameSigner(_signed_mav(KEY, 1, 51)).sign(frame)
-    assert signed[: 10 + plen] == flagged and int.from_bytes(signed[10 + plen : 12 + plen], "little") == crc(flagged)
+    other = FrameSigner(_signed_mav(KEY, 1, 53))
+    cut = 12 + signed[1] + 13  # the second frame
+    mixed = signer.restamp(signed)[:cut] + hil_frames.pack_state(STATE, 7, 1, 53, seal=other.seal)[cut:]  # two streams
+    bad = (plain, wrong, bytes(flipped), bytes(second_flipped), stale, signer.restamp(signed)[:-1], mixed, b"", b"\xfd" * 40)
+    for data in bad:
+        assert rx.verify(data) is None
+    assert rx.verify(recent) is not None
 
 
 # ---------------------------------------------------------------- the sockets
@@ -145,11 +160,13 @@ def test_a_keyed_link_pairs_only_with_a_signed_hello_and_counts_the_rest() -> No
         assert sim.stats.unsigned >= 2 and sim.stats.bad_signature == 1
         ap.send(hb)
         assert [m.get_type() for m in sim.poll(1.0)] == ["HEARTBEAT"] and sim.peer == ap.local_address()
-        sim.send_packed(hil_frames.pack_state(STATE, sim.next_seq(2), 1, 51), 2)
+        sim.send_packed(hil_frames.pack_state(STATE, sim.next_seq(2), 1, 51, seal=sim.seal), 2)
         got = ap.recv_hil(1.0, hil_frames.decode_state_datagram, 2)
         assert got is not None and got[0] == 250_000
-        ap.send_packed(hil_frames.pack_actuators(got[0], (500.0,) * 4, True, ap.next_seq(), 1, 1))
+        ap.send_packed(hil_frames.pack_actuators(got[0], (500.0,) * 4, True, ap.next_seq(), 1, 1, seal=ap.seal))
         assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) == (250_000, (500.0,) * 4)
+        ap.send_packed(hil_frames.pack_actuators(got[0], (400.0,) * 4, True, ap.next_seq(), 1, 1))  # unsigned: refused
+        assert sim.recv_hil(0.2, hil_frames.decode_actuators_datagram, 1) is None and sim.stats.unsigned >= 3
         stranger.close()
 
 

@@ -82,7 +82,7 @@ def _reference_actuators(data: bytes) -> tuple | None:
 
 
 def _check_state(data: bytes, home: Home = HOME) -> tuple | None:
-    got, ref = hil_frames.decode_state_datagram(data, home), _reference_state(data, home)
+    got, ref = hil_frames.decode_state_datagram(data, home=home), _reference_state(data, home)
     if ref is None or ref[1] is None:
         assert got == ref
     else:
