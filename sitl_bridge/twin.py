@@ -260,4 +260,9 @@ def airframe_text(scenario: Any) -> str:
         extra = f", payload mass x{pl.mass_scale:g}, inertia x{pl.inertia_scale:g} on top"
     if scenario.twin is not None:
         return scenario.twin.describe() + extra
-    return f"the paper's 1.4 kg quadrotor (Table 1), rotor lag {scenario.sim.rotor_time_constant_s * 1e3:.1f} ms{extra}"
+    act = scenario.realism.actuators if scenario.realism is not None else None
+    if act is not None:  # the realistic actuators replace the FDM's rotor lag
+        lag = f"rotor lag {act.tau_up_s * 1e3:.1f} ms up, {act.tau_down_s * 1e3:.1f} ms down (realistic actuators)"
+    else:
+        lag = f"rotor lag {scenario.sim.rotor_time_constant_s * 1e3:.1f} ms"
+    return f"the paper's 1.4 kg quadrotor (Table 1), {lag}{extra}"

@@ -55,7 +55,9 @@ def test_the_twin_is_the_vehicle_not_the_controller(tmp_path) -> None:
     assert sc.controller == base.controller  # b stays the scenario's 12
     text = airframe_text(sc)
     assert text.startswith("the twin of `own-flight.tlog`") and "inertia x1.5" in text and "mass 1.680 kg" in text
-    assert airframe_text(base).startswith("the paper's 1.4 kg quadrotor")
+    assert airframe_text(base) == "the paper's 1.4 kg quadrotor (Table 1), rotor lag 5.0 ms"
+    # the realistic actuators replace the FDM's rotor lag: the line gives theirs
+    assert airframe_text(load_scenario("realistic-step")).endswith("rotor lag 12.5 ms up, 25.0 ms down (realistic actuators)")
 
 
 def test_flying_the_twin_is_flying_its_inertia(tmp_path) -> None:
