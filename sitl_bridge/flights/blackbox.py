@@ -19,8 +19,12 @@ Owns the blackbox-specific knowledge:
   to 0..1 over that range; ``eRPM[i]`` (bidirectional DShot telemetry, x100 electrical rpm)
   becomes rotor speed in rad/s when ``motor_poles`` is given;
 - motor order of the quad X: 1 rear-right, 2 front-right, 3 rear-left, 4 front-left;
-  ``yaw_motors_reversed`` (props out) flips the yaw moments; a log without that header is
-  taken as props in (the default), and says so;
+  ``yaw_motors_reversed`` (props out) flips the yaw moments. Betaflight 4.2 does not write
+  that header: the prop direction is then read from the log itself, by the sign of the
+  correlation between the logged yaw PID sum (``axisP/I/D/F[2]``) and the motors' yaw mix
+  (:func:`infer_yaw_reversed`: Betaflight's mixer adds ``+pidYaw`` to motors 1 and 4 with
+  props in and ``-pidYaw`` with props out); only a log with neither is taken as props in
+  (the default), and says so;
 - the recorder writes while armed: armed is ``flightModeFlags`` bit 0 (BOXARM) where the
   slow frame has it, else the logged span; ANGLE (bit 1) and HORIZON (bit 2) are attitude
   modes, everything else is ACRO (rate mode: no attitude to replay).
@@ -122,12 +126,53 @@ def blackbox_log_count(path: str | Path) -> int:
         raise FlightLogError(f"{path}: not a readable blackbox log ({one_line(exc)})") from None
 
 
-def _bf_quad_x(reversed_yaw: bool | None) -> Frame:
+#: Motors' yaw mix with props in, per unit of Betaflight's yaw PID sum (mixer.c: the yaw sum is
+#: negated unless ``yaw_motors_reversed``, then times the QUADX table's yaw column -1, +1, +1, -1).
+BF_YAW_MIX_PROPS_IN = np.array([1.0, -1.0, -1.0, 1.0])
+#: Smallest |correlation| between the yaw PID sum and the motors' yaw mix that decides the prop direction.
+MIN_YAW_MIX_CORR = 0.8
+
+
+def infer_yaw_reversed(motors: np.ndarray, yaw_pid_sum: np.ndarray) -> tuple[bool | None, float]:
+    """Prop direction of a Betaflight quad X from the log: (reversed, correlation).
+
+    Parameters
+    ----------
+    motors : ndarray (N, 4)
+        Motor commands (any affine scaling), Betaflight order.
+    yaw_pid_sum : ndarray (N,)
+        The logged yaw PID sum (``axisP[2] + axisI[2] + axisD[2] + axisF[2]``), Betaflight units.
+
+    Returns
+    -------
+    reversed : bool or None
+        True (props out, ``yaw_motors_reversed`` on) when the motors' yaw mix moves against the
+        yaw sum, False (props in) when with it; None when ``|correlation| < MIN_YAW_MIX_CORR``
+        (saturated, no yaw activity or a mixer that is not Betaflight's).
+    correlation : float
+        Correlation of ``motors @ BF_YAW_MIX_PROPS_IN`` with the yaw sum (NaN when undefined).
+    """
+    m = np.asarray(motors, dtype=float)
+    y = np.asarray(yaw_pid_sum, dtype=float)
+    ok = np.all(np.isfinite(m), axis=1) & np.isfinite(y)
+    if ok.sum() < 100:
+        return None, math.nan
+    mix = m[ok] @ BF_YAW_MIX_PROPS_IN
+    ys = y[ok]
+    if not (np.std(mix) > 0 and np.std(ys) > 0):
+        return None, math.nan
+    r = float(np.corrcoef(mix, ys)[0, 1])
+    if abs(r) < MIN_YAW_MIX_CORR:
+        return None, r
+    return r < 0, r
+
+
+def _bf_quad_x(reversed_yaw: bool | None, how: str = "") -> Frame:
     """Betaflight quad X on a unit arm: 1 rear-right, 2 front-right, 3 rear-left, 4 front-left."""
     s = math.sqrt(0.5)
     km = 0.05 if reversed_yaw else -0.05  # props in: 1 and 4 spin clockwise (nose-left torque)
-    how = "yaw_motors_reversed=1 (props out)" if reversed_yaw else (
-        "yaw_motors_reversed=0 (props in)" if reversed_yaw is not None else "no yaw_motors_reversed header: props in assumed")
+    how = how or ("yaw_motors_reversed=1 (props out)" if reversed_yaw else (
+        "yaw_motors_reversed=0 (props in)" if reversed_yaw is not None else "no yaw_motors_reversed header: props in assumed"))
     return Frame(
         positions_m=((-s, s), (s, s), (-s, -s), (s, -s)),
         yaw_moment=(km, -km, -km, km),
@@ -268,10 +313,20 @@ def _convert(path: str, index: int, n_logs: int, names: list[str], rows: list[tu
     n_mot = sum(1 for i in range(8) if f"motor[{i}]" in col)
     frame = None
     if n_mot == 4:
-        frame = _bf_quad_x(reversed_yaw)
+        how = ""
+        yaw_terms = [f"axis{k}[2]" for k in "PIDF" if f"axis{k}[2]" in col]
+        if reversed_yaw is None and yaw_terms and fw in ("Betaflight", "Cleanflight"):
+            yaw_sum = np.sum([np.nan_to_num(c(x)) for x in yaw_terms], axis=0)
+            inferred, r = infer_yaw_reversed(np.column_stack([c(f"motor[{i}]") for i in range(4)]), yaw_sum)
+            if inferred is not None:
+                reversed_yaw = inferred
+                how = (f"no yaw_motors_reversed header: props {'out' if inferred else 'in'} read from the log "
+                       f"(motors' yaw mix against the yaw PID sum {'+'.join(yaw_terms)}: correlation {r:+.3f})")  # fmt: skip
+        frame = _bf_quad_x(reversed_yaw, how)
         missing.append(("frame geometry", "the blackbox holds no rotor positions: Betaflight quad X on a unit arm assumed"))
         if reversed_yaw is None:
-            missing.append(("prop direction", "no yaw_motors_reversed header: props in assumed (wrong yaw sign: props out)"))
+            missing.append(("prop direction", "no yaw_motors_reversed header and no decisive yaw PID sum: props in assumed "
+                                              "(wrong yaw sign: props out)"))  # fmt: skip
     else:
         missing.append(("frame geometry", f"{n_mot} motors: only the quad X layout is known"))
     if n_mot:

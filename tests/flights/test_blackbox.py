@@ -114,3 +114,29 @@ def test_cli_log_info_and_refusals(two_flights, tmp_path, capsys) -> None:
     assert "no decodable frame" in err and len(err.splitlines()) == 1
     assert main(["replay", str(two_flights), "--flight", "3", "--out", str(tmp_path / "r")]) == 2
     assert "no flight 3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", [BF_GECKO, BF_AR8])
+def test_prop_direction_is_read_from_the_yaw_pid_sum(flight, name) -> None:
+    """Betaflight 4.2 writes no yaw_motors_reversed header; the logged yaw PID sum against the
+    motors' yaw mix says both shipped quads fly props out (the angular acceleration agrees:
+    with props in, the yaw fit came out with the wrong sign)."""
+    f = flight(name)
+    assert "props out read from the log" in f.frame.source
+    assert f.frame.yaw_moment == (0.05, -0.05, -0.05, 0.05)  # 1 and 4 counter-clockwise
+    assert not f.why_missing("prop direction")
+    r = float(f.frame.source.split("correlation ")[1].rstrip(")"))
+    assert r < -0.95
+
+
+def test_infer_yaw_reversed_on_a_synthetic_mixer() -> None:
+    from sitl_bridge.flights.blackbox import BF_YAW_MIX_PROPS_IN, infer_yaw_reversed
+
+    rng = np.random.default_rng(3)
+    yaw = rng.normal(0.0, 100.0, 2000)
+    base = 1000.0 + rng.normal(0.0, 20.0, (2000, 1))
+    props_in = base + 0.5 * yaw[:, None] * BF_YAW_MIX_PROPS_IN
+    assert infer_yaw_reversed(props_in, yaw)[0] is False
+    assert infer_yaw_reversed(base - 0.5 * yaw[:, None] * BF_YAW_MIX_PROPS_IN, yaw)[0] is True
+    # no relation between the sum and the motors: undecided, the caller assumes props in and says so
+    assert infer_yaw_reversed(base + rng.normal(0.0, 5.0, (2000, 4)), yaw)[0] is None
