@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl_bridge.flights.errors import FlightLogError
-from sitl_bridge.flights.model import S_GYRO, S_MOTORS, S_RATES, FlightLog, MixerSpec, sitl_bridge_mixer
+from sitl_bridge.flights.model import S_GYRO, S_MOTORS, S_RATES, S_RATES_SP, FlightLog, MixerSpec, sitl_bridge_mixer
 
 log = logging.getLogger(__name__)
 
@@ -620,6 +620,102 @@ def _with_closed_loop(
     return AxisIdentification(axis=axis, identifiable=True, b=fit.b, disturbance=0.0, **res)
 
 
+#: Logged PID-term series whose sum is a rate controller's output (Betaflight blackbox, FLU).
+PID_TERM_SERIES = ("pid_p", "pid_i", "pid_d", "pid_f")
+
+
+def _controller_output_scale(flight: FlightLog, axis: str, spans: Sequence, mixer: MixerSpec) -> float | None:
+    """The logged differential per unit of the logged controller output (Betaflight's PID sum
+    / 1000, FLU -> FRD): what flies the firmware's PID on a twin (``k_out``); None without PID terms."""
+    terms = [flight.get(n) for n in PID_TERM_SERIES]
+    terms = [t for t in terms if t is not None]
+    mot = flight.get(S_MOTORS)
+    if not terms or mot is None or not flight.firmware.startswith(("Betaflight", "Cleanflight")):
+        return None
+    i = AXES.index(axis)
+    sign = (1.0, -1.0, -1.0)[i]  # Betaflight's pitch and yaw are nose down and nose left
+    xs, ys = [], []
+    for s in spans:
+        mw = mot.window(s.start_s, s.end_s)
+        if len(mw) < 10:
+            continue
+        ok = ~mixer.saturated(mw.values)
+        out = np.zeros(len(mw))
+        for t in terms:
+            out += np.nan_to_num(t.at(mw.t_s)[:, i].astype(float))
+        xs.append(sign * out[ok] / 1000.0)
+        ys.append((mixer.forces(mw.values) @ mixer.coefficients(axis))[ok])
+    if not xs:
+        return None
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    x, y = x - x.mean(), y - y.mean()
+    return float(x @ y / (x @ x)) if x @ x > 0 else None
+
+
+def _with_instrument(flight: FlightLog, axis: str, first: AxisIdentification, spans: Sequence,
+                     mixer: MixerSpec) -> AxisIdentification:  # fmt: skip
+    """The first result, or the fit with the rate setpoint as instrument
+    (:mod:`~sitl_bridge.flights.instrumental`) when the first is refused for its fit and the log
+    holds gyro, actuator outputs and rate setpoints at >= its ``MIN_RATE_HZ``."""
+    from sitl_bridge.flights import instrumental as iv
+
+    if first.identifiable or "excitation too small" in first.reason or "wrong sign" in first.reason:
+        return first
+    gyro = flight.get(S_GYRO) or flight.get(S_RATES)
+    mot, sp = flight.get(S_MOTORS), flight.get(S_RATES_SP)
+    if gyro is None or mot is None or sp is None or min(gyro.rate_hz, mot.rate_hz, sp.rate_hz) < iv.MIN_RATE_HZ:
+        return first
+    i = AXES.index(axis)
+    u_all = mixer.forces(np.where(np.isfinite(mot.values), mot.values, 0.0)) @ mixer.coefficients(axis)
+    sat_all = mixer.saturated(mot.values)
+    pieces = []
+    dt = 1.0 / gyro.rate_hz
+    for s in spans:
+        g = gyro.window(s.start_s, s.end_s)
+        if len(g) < 10:
+            continue
+        cut = np.nonzero(np.diff(g.t_s) > 5.0 * dt)[0]
+        for idx in np.split(np.arange(len(g)), cut + 1):
+            if idx.size < 10:
+                continue
+            tt = g.t_s[idx]
+            grid = np.arange(tt[0], tt[-1] + 1e-9, dt)
+            pieces.append(iv.make_piece(grid, tt, g.values[idx, i], mot.t_s, u_all, sat_all, sp.t_s,
+                                        sp.values[:, i].astype(float)))  # fmt: skip
+    fit, why, diag = iv.fit_instrumental(pieces)
+    lo_b, hi_b = iv.BAND_HZ
+    src = (f"{flight.path} {len(spans)} in-air stretch(es): {gyro.source}; {mot.source}; instrument {sp.source}")
+    common = {"method": "instrumental", "rate_hz": gyro.rate_hz, "b_unit": first.b_unit, "source": src,
+              "excitation": first.excitation,
+              "filter": f"band-pass {lo_b:g}-{hi_b:g} Hz (Butterworth order {iv.BAND_ORDER}, zero phase) on every "
+                        "signal; rate setpoint as instrument (two-stage least squares); constant disturbance "
+                        "removed by the band"}  # fmt: skip
+    before = first.reason.removeprefix("not identifiable: ")
+    if fit is None:
+        return _refuse(axis, f"{before}; setpoint-instrumented: {why}", **common)
+    lo, hi = fit.ci95
+    half = 0.5 * (hi - lo) if math.isfinite(lo) and math.isfinite(hi) else math.inf
+    res = {"b_ci95": fit.ci95, "r2": fit.r2, "tau_s": fit.tau_s, "delay_s": fit.delay_s, "n_samples": fit.n_samples,
+           **common}  # fmt: skip
+    text = (f"b {fit.b:.4g}, 95 % interval {lo:.4g}..{hi:.4g}, R^2 {fit.r2:.2f}; the setpoint explains "
+            f"{fit.first_stage_r2:.0%} of the differential in {lo_b:g}-{hi_b:g} Hz")  # fmt: skip
+    if fit.first_stage_r2 < iv.MIN_FIRST_STAGE_R2:
+        return _refuse(axis, f"{before}; setpoint-instrumented: weak instrument on {axis} ({text}, < "
+                             f"{iv.MIN_FIRST_STAGE_R2:.0%}: the differential is mostly the controller's answer to "
+                             "disturbances, not to the pilot)", **res)  # fmt: skip
+    if fit.r2 < iv.R2_MIN:
+        return _refuse(axis, f"{before}; setpoint-instrumented: fit too poor on {axis} ({text}; R^2 < "
+                             f"{iv.R2_MIN:.2f})", **res)  # fmt: skip
+    if not fit.b > 0:
+        return _refuse(axis, f"wrong sign on {axis} in the setpoint-instrumented fit ({text})", **res)
+    if half > iv.MAX_REL_CI * fit.b:
+        return _refuse(axis, f"{before}; setpoint-instrumented: b poorly determined on {axis} ({text}: wider than "
+                             f"+-{iv.MAX_REL_CI:.0%})", **res)  # fmt: skip
+    k_out = _controller_output_scale(flight, axis, spans, mixer)
+    log.info("identify %s (instrumental): %s", axis, text)
+    return AxisIdentification(axis=axis, identifiable=True, b=fit.b, disturbance=0.0, k_out=k_out, **res)
+
+
 def _stretches(segs: Sequence) -> list:
     """Contiguous runs of segments merged into one Segment each (mode "segments i-j (modes)")."""
     from sitl_bridge.flights.segments import Segment
@@ -659,7 +755,9 @@ def identify_flight(
     **kw
         Passed to :func:`identify_arrays` (thresholds, ``method``); ``closed_loop=False``
         keeps a refused low-rate axis refused instead of trying the closed-loop fit with the
-        vehicle's own controller (:mod:`~sitl_bridge.flights.closed_loop`).
+        vehicle's own controller (:mod:`~sitl_bridge.flights.closed_loop`); ``instrumental=False``
+        skips the fit with the rate setpoint as instrument (:mod:`~sitl_bridge.flights.instrumental`),
+        tried first on a refused axis when gyro, actuators and rate setpoints are logged at >= 45 Hz.
 
     Returns
     -------
@@ -695,6 +793,7 @@ def identify_flight(
     from sitl_bridge.flights.twin import split_for_validation
 
     closed_loop = bool(kw.pop("closed_loop", True))
+    instrumental = bool(kw.pop("instrumental", True))
     results: dict[str, list[AxisIdentification]] = {a: [] for a in axes}
     spans = _stretches(segs)
     longest = max(spans, key=lambda s: s.duration_s)
@@ -722,6 +821,8 @@ def identify_flight(
         ident = identify_arrays(gyro.t_s[keep_g], gyro.values[keep_g], mot.values[keep_m], mixer, axes,
                                 motor_t_s=mot.t_s[keep_m], gyro_range_rad_s=flight.gyro_range_rad_s, source=src,
                                 **kw)  # fmt: skip
+        if instrumental:
+            ident = Identification({a: _with_instrument(flight, a, r, spans, mixer) for a, r in ident.axes.items()}, mixer)
         if not closed_loop:
             return done(ident)
         return done(Identification({a: _with_closed_loop(flight, a, r, (longest.start_s, longest.end_s), mixer)
@@ -738,5 +839,6 @@ def identify_flight(
         g.t_s, g.values, mo.values, mixer, axes, motor_t_s=mo.t_s, gyro_range_rad_s=flight.gyro_range_rad_s, source=src, **kw
     )
     for a in axes:
-        results[a].append(ident.axes[a])
+        r = ident.axes[a]
+        results[a].append(_with_instrument(flight, a, r, spans, mixer) if instrumental else r)
     return done(Identification({a: results[a][0] for a in axes}, mixer))

@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-from conftest import ALL_LOGS, ARDU_BIN, PX4_S250, PX4_SITL, log_path
+from conftest import ALL_LOGS, ARDU_BIN, BF_AR8, BF_GECKO, PX4_S250, PX4_SITL, log_path
 
 from sitl_bridge.core.params import NOMINAL
 from sitl_bridge.flights import FlightLogError
+from sitl_bridge.flights import instrumental as iv
 from sitl_bridge.flights.commands import identify_log
 from sitl_bridge.flights.identify import identify_arrays, identify_flight, identify_trace_csv, savgol
 from sitl_bridge.flights.model import sitl_bridge_mixer
@@ -198,16 +200,55 @@ def test_decimated_to_50_hz_the_multistep_fit_agrees_with_the_full_rate_fit(pape
 def test_the_shipped_high_rate_logs_are_refused_at_full_rate_and_at_50_hz(flight) -> None:
     from dataclasses import replace
 
-    from conftest import BF_AR8
-
     from sitl_bridge.flights.model import Series
 
     f = flight(BF_AR8)
     for method in ("derivative", "multistep"):
-        r = identify_flight(f, ("roll", "pitch"), method=method, closed_loop=False)
+        r = identify_flight(f, ("roll", "pitch"), method=method, closed_loop=False, instrumental=False)
         for a in ("roll", "pitch"):
             assert not r.axes[a].identifiable and "R^2" in r.axes[a].reason, (method, r.axes[a].reason)
     dec = {k: Series(s.name, s.t_s[::20], s.values[::20], s.unit, s.source, s.rate_hz / 20, s.columns)
            for k, s in f.series.items()}  # fmt: skip
-    r = identify_flight(replace(f, series=dec), ("pitch",), closed_loop=False)
+    r = identify_flight(replace(f, series=dec), ("pitch",), closed_loop=False, instrumental=False)
     assert r.axes["pitch"].method == "multistep" and not r.axes["pitch"].identifiable
+
+
+def _decimated(f, k: int):
+    from dataclasses import replace
+
+    from sitl_bridge.flights.model import Series
+
+    return replace(f, series={n: Series(s.name, s.t_s[::k], s.values[::k], s.unit, s.source, s.rate_hz / k, s.columns)
+                              for n, s in f.series.items()})  # fmt: skip
+
+
+def test_the_ar8_log_decimated_to_50_hz_gives_the_full_rate_b(flight) -> None:
+    """Issue 19: a shipped high-rate log decimated to 50 Hz gives the full-rate b within 15 %.
+    The open-loop fits are refused (above); with the pilot's rate setpoint as instrument the
+    1 kHz AR8 flight is identified at full rate and at 50 Hz (README: the figures)."""
+    f = flight(BF_AR8)
+    full = identify_flight(f, ("roll", "pitch"), closed_loop=False)
+    low = identify_flight(_decimated(f, 20), ("roll",), closed_loop=False)
+    for r, hz in ((full.axes["roll"], 1000.0), (full.axes["pitch"], 1000.0), (low.axes["roll"], 50.0)):
+        assert r.identifiable and r.method == "instrumental", r.reason
+        assert r.rate_hz == pytest.approx(hz, rel=0.01)
+        lo, hi = r.b_ci95
+        assert lo <= r.b <= hi and 0.5 * (hi - lo) <= iv.MAX_REL_CI * r.b
+    assert low.axes["roll"].b == pytest.approx(full.axes["roll"].b, rel=0.15)
+    # the logged differential per unit of Betaflight's PID sum / 1000: its mixer adds +-pid/1000 to
+    # each normalised motor, so 4 sqrt(1/2) on a unit arm (TPA and mix scaling move it a little)
+    assert full.axes["roll"].k_out == pytest.approx(4.0 * math.sqrt(0.5), rel=0.1)
+
+
+def test_the_gecko_log_is_refused_for_a_weak_instrument(flight) -> None:
+    """The Gecko's freestyle flight: the pilot's setpoint explains under 30 % of the band-limited
+    differential (the rest is the PID answering propwash and disturbances), at full rate and at 50 Hz."""
+    f = flight(BF_GECKO)
+    for g, hz in ((f, 500.0), (_decimated(f, 10), 50.0)):
+        r = identify_flight(g, ("roll", "pitch"), closed_loop=False)
+        for a in ("roll", "pitch"):
+            ax = r.axes[a]
+            assert not ax.identifiable and ax.method == "instrumental" and ax.rate_hz == pytest.approx(hz, rel=0.01)
+            assert f"weak instrument on {a}" in ax.reason and "R^2" in ax.reason, ax.reason
+            share = float(ax.reason.split("the setpoint explains ")[1].split("%")[0])
+            assert share < 100 * iv.MIN_FIRST_STAGE_R2
