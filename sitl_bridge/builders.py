@@ -35,6 +35,7 @@ def fdm_config(scenario: Scenario) -> FDMConfig:
         mass_scale=scenario.payload.mass_scale if twin is None else scenario.payload.mass_scale * twin.mass_scale,
         inertia_scale=scenario.payload.inertia_scale if twin is None else scenario.payload.inertia_scale * twin.inertia_scale,
         cg_offset_m=scenario.payload.cg_offset_m,
+        inertia_axis_scale=_axis_scales(scenario),
         rotor_time_constant_s=scenario.sim.rotor_time_constant_s,
         wind_speed_m_s=scenario.wind.speed_m_s,
         wind_from_rad=scenario.wind.from_rad,
@@ -42,6 +43,15 @@ def fdm_config(scenario: Scenario) -> FDMConfig:
         seed=scenario.seed,
         payload_slot=scenario.realism.has_payload_events,
     )
+
+
+def _axis_scales(scenario: Scenario) -> tuple[float, float, float]:
+    """Per-axis inertia factors: the scenario's [payload] times its twin's (roll/pitch/yaw b apart)."""
+    own = tuple(float(k) for k in scenario.payload.inertia_axis_scale)
+    twin = scenario.twin
+    if twin is None:
+        return own  # type: ignore[return-value]
+    return tuple(a * b for a, b in zip(own, twin.inertia_axis_scale, strict=True))  # type: ignore[return-value]
 
 
 def controller_spec(scenario: Scenario, name: str | None = None) -> ControllerSpec:

@@ -87,7 +87,7 @@ TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "payload", "dist
             "provenance", "realism", "twin")  # fmt: skip
 SIM_KEYS = ("physics_rate_hz", "control_rate_hz", "initial_altitude_m", "initial_attitude_deg", "rotor_time_constant_s",
             "divergence_deg")  # fmt: skip
-PAYLOAD_KEYS = ("mass_scale", "inertia_scale", "cg_offset_m")
+PAYLOAD_KEYS = ("mass_scale", "inertia_scale", "cg_offset_m", "inertia_axis_scale")
 DISTURBANCE_KEYS = ("start_s", "end_s", "shape", "torque_nm")
 WIND_KEYS = ("speed_m_s", "from_deg", "turbulence")
 COMMAND_KEYS = ("axis", "kind", "steps", "start_s", "duration_s", "f0_hz", "f1_hz", "amplitude_deg", "file", "column")
@@ -267,9 +267,12 @@ def _load_payload(p: Table) -> PayloadConfig:
         ),
         inertia_scale=p.get("inertia_scale", float, 1.0, lambda v: 0.2 <= v <= 5.0, "must be in 0.2..5"),
         cg_offset_m=p.vector("cg_offset_m", 3, [0.0, 0.0, 0.0]),
+        inertia_axis_scale=tuple(p.vector("inertia_axis_scale", 3, [1.0, 1.0, 1.0])),
     )
     if max(abs(x) for x in payload.cg_offset_m) > 0.2:
         raise p.err("cg_offset_m", "each component must be within 0.2 m")
+    if not all(0.2 <= payload.inertia_scale * k <= 5.0 for k in payload.inertia_axis_scale):
+        raise p.err("inertia_axis_scale", "each factor times inertia_scale must be in 0.2..5 (Jxx, Jyy, Jzz apart)")
     return payload
 
 

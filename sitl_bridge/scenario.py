@@ -78,11 +78,13 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class PayloadConfig:
-    """k_m, k_J and CG offset (m, FRD) of the payload."""
+    """k_m, k_J and CG offset (m, FRD) of the payload; ``inertia_axis_scale`` multiplies
+    Jxx, Jyy, Jzz apart, on top of k_J."""
 
     mass_scale: float = 1.0
     inertia_scale: float = 1.0
     cg_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    inertia_axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,13 @@ which airframe a scenario flies (every report prints it).
 
 What the twin changes, and what it does not:
 
-- inertia: ``inertia_scale = l / (b J)`` from the identified roll/pitch b in our controller's
-  units, (rad/s^2)/N (pitch preferred; our model scales its inertia tensor as a whole, so a
-  yaw b is reported, not applied);
+- inertia, per axis: ``inertia_scale = l / (b J)`` from the identified pitch b (else roll) in
+  our controller's units, (rad/s^2)/N, for the whole tensor, and ``inertia_axis_scale``
+  on top of it for each axis identified apart: Jxx from a roll b (``l / (b Jxx)``), Jzz from a
+  yaw b in (rad/s^2)/(N m) (``1 / (b Jzz)``); an axis not identified follows the first scale.
+  The plant is JSBSim's model with those principal moments (``FDMConfig.inertia_axis_scale``).
+  Moments that no rigid body has (one larger than the sum of the other two: a yaw b lumps
+  the rotors' drag coefficient with the inertia) are flown as identified and said so;
 - mass: ``mass_scale`` from the identified mass (the mean thrust in the air over g), when the
   twin has one; else Table 1's 1.4 kg, and the text says so;
 - the rotor time constant (``[sim] rotor_time_constant_s``, or the actuator model's
@@ -79,7 +83,9 @@ class VehicleTwin:
     delay_s : float
         Identified delay, s.
     yaw_b : float or None
-        Identified yaw b, (rad/s^2)/(N m) (reported, not applied).
+        Identified yaw b, (rad/s^2)/(N m) (gives Jzz).
+    inertia_axis_scale : (float, float, float)
+        Factors on Jxx, Jyy, Jzz on top of ``inertia_scale`` (1 for an axis not identified apart).
     validation : str
         How well the twin reproduces its log (:func:`twin_summary`).
     """
@@ -97,6 +103,20 @@ class VehicleTwin:
     delay_s: float = 0.0
     yaw_b: float | None = None
     validation: str = ""
+    inertia_axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    @property
+    def inertia_kg_m2(self) -> tuple[float, float, float]:
+        """The twin's principal moments Jxx, Jyy, Jzz, kg m^2 (Table 1's times the scales)."""
+        kx, ky, kz = self.inertia_axis_scale
+        k = self.inertia_scale
+        return NOMINAL.jxx_kg_m2 * k * kx, NOMINAL.jyy_kg_m2 * k * ky, NOMINAL.jzz_kg_m2 * k * kz
+
+    @property
+    def rigid_body(self) -> bool:
+        """True when the moments satisfy the triangle inequality (each <= the sum of the others)."""
+        j = self.inertia_kg_m2
+        return all(j[i] <= j[(i + 1) % 3] + j[(i + 2) % 3] for i in range(3))
 
     def describe(self) -> str:
         """One line: which vehicle, what of it flies, how well it reproduces its log."""
@@ -105,9 +125,14 @@ class VehicleTwin:
                 else f"mass not identified (Table 1's {NOMINAL.mass_kg:g} kg)")  # fmt: skip
         tau = (f"rotor lag {self.rotor_time_constant_s * 1e3:.1f} ms" if self.rotor_time_constant_s is not None
                else "rotor lag not identified (the scenario's)")  # fmt: skip
-        yaw = "" if self.yaw_b is None else f"; yaw b {self.yaw_b:.4g} identified, not applied (one inertia scale)"
+        inertia = f"inertia x{self.inertia_scale:.4g}"
+        if tuple(self.inertia_axis_scale) != (1.0, 1.0, 1.0):
+            jx, jy, jz = self.inertia_kg_m2
+            inertia += (f", per axis Jxx/Jyy/Jzz {jx:.4g}/{jy:.4g}/{jz:.4g} kg m^2"
+                        + ("" if self.rigid_body else " (no rigid body has these moments: flown as identified)"))  # fmt: skip
+        yaw = "" if self.yaw_b is None else f"; yaw b {self.yaw_b:.4g} (rad/s^2)/(N m)"
         text = (f"the twin of `{Path(self.log).name}` ({self.vehicle}) from `{self.path}`: {self.axis} b {self.b:.4g} "
-                f"(95 % {lo:.4g}..{hi:.4g}) (rad/s^2)/N, i.e. inertia x{self.inertia_scale:.4g}; {mass}; {tau}; "
+                f"(95 % {lo:.4g}..{hi:.4g}) (rad/s^2)/N, i.e. {inertia}; {mass}; {tau}; "
                 f"delay {self.delay_s * 1e3:.1f} ms{yaw}")  # fmt: skip
         return text + (f". Validation: {self.validation}" if self.validation else "")
 
@@ -192,10 +217,33 @@ def twin_from_dict(doc: Any, path: str = "<memory>") -> VehicleTwin:
     y = axes.get("yaw")
     yaw_ok = isinstance(y, dict) and y.get("identifiable") and y.get("b_unit") == "N m"
     yaw_b = _number(y, "b", f"{path}: axes.yaw") if yaw_ok else None
+    factors = [1.0, 1.0, 1.0]
+    other = "roll" if ax == "pitch" else "pitch"
+    o = axes.get(other)
+    if isinstance(o, dict) and o.get("identifiable") and o.get("b_unit") == "N":
+        factors[AXIS_INDEX[other]] = _axis_factor(_number(o, "b", f"{path}: axes.{other}"), other, k_j, path)
+    if yaw_b is not None:
+        factors[2] = _axis_factor(yaw_b, "yaw", k_j, path)
     return VehicleTwin(path=path, log=str(doc.get("log", "?")), vehicle=vehicle, axis=ax, b=b, b_ci95=ci,
                        inertia_scale=k_j, mass_scale=k_m, mass_kg=mass,
                        rotor_time_constant_s=tau if tau is not None and 0.0 < tau <= 1.0 else None,
-                       delay_s=delay, yaw_b=yaw_b, validation=twin_summary(doc))  # fmt: skip
+                       delay_s=delay, yaw_b=yaw_b, validation=twin_summary(doc),
+                       inertia_axis_scale=(factors[0], factors[1], factors[2]))  # fmt: skip
+
+
+AXIS_INDEX = {"roll": 0, "pitch": 1, "yaw": 2}
+
+
+def _axis_factor(b: float | None, axis: str, k_j: float, path: str) -> float:
+    """The factor on the ``axis`` moment over ``k_j`` that an identified b of that axis gives."""
+    if b is None or b <= 0:
+        raise TwinError(f"{path}: axes.{axis}: b must be a positive number")
+    nominal = {"roll": NOMINAL.b_roll, "pitch": NOMINAL.b_pitch, "yaw": NOMINAL.b_yaw}[axis]
+    k = nominal / b
+    if not INERTIA_RANGE[0] <= k <= INERTIA_RANGE[1]:
+        lo_j, hi_j = INERTIA_RANGE
+        raise TwinError(f"{path}: axes.{axis}: b {b:.4g} gives {axis} inertia x{k:.3g} of Table 1's, outside {lo_j:g}..{hi_j:g}")
+    return k / k_j
 
 
 def load_twin(path: str | Path) -> VehicleTwin:
@@ -229,7 +277,9 @@ def apply_twin(scenario: Any, twin: VehicleTwin) -> Any:
     """
     k_j = twin.inertia_scale * scenario.payload.inertia_scale
     k_m = twin.mass_scale * scenario.payload.mass_scale
-    if not INERTIA_RANGE[0] <= k_j <= INERTIA_RANGE[1] or not MASS_RANGE[0] <= k_m <= MASS_RANGE[1]:
+    per_axis = [k_j * a * b for a, b in zip(twin.inertia_axis_scale, scenario.payload.inertia_axis_scale, strict=True)]
+    if (not all(INERTIA_RANGE[0] <= k <= INERTIA_RANGE[1] for k in (k_j, *per_axis))
+            or not MASS_RANGE[0] <= k_m <= MASS_RANGE[1]):  # fmt: skip
         raise TwinError(f"{twin.path}: the twin with {scenario.source}'s payload (mass x{k_m:.3g}, inertia x{k_j:.3g} of "
                         "Table 1's) is outside the model's ranges")  # fmt: skip
     sim, realism = scenario.sim, scenario.realism
@@ -258,6 +308,8 @@ def airframe_text(scenario: Any) -> str:
     extra = ""
     if (pl.mass_scale, pl.inertia_scale) != (1.0, 1.0):
         extra = f", payload mass x{pl.mass_scale:g}, inertia x{pl.inertia_scale:g} on top"
+    if tuple(pl.inertia_axis_scale) != (1.0, 1.0, 1.0):
+        extra += ", Jxx/Jyy/Jzz x" + "/".join(f"{k:g}" for k in pl.inertia_axis_scale) + " on top"
     if scenario.twin is not None:
         return scenario.twin.describe() + extra
     return f"the paper's 1.4 kg quadrotor (Table 1), rotor lag {scenario.sim.rotor_time_constant_s * 1e3:.1f} ms{extra}"

@@ -223,3 +223,64 @@ def test_up_flies_the_twin_and_names_it(tmp_path) -> None:
     corr, b_seen = max(fits)
     assert corr > 0.99
     assert b_seen == pytest.approx(NOMINAL.b_pitch / 1.5, rel=0.05)  # measured 9.13 against 9.28; the paper's airframe gives 13.5
+
+
+def write_axes_twin(path: Path, roll_b: float | None = None, yaw_b: float | None = None) -> Path:
+    """A twin of the paper's pitch b with a roll and/or a yaw b identified apart."""
+    doc = json.loads(write_twin(path, k_j=1.0).read_text())
+    for axis, b, unit in (("roll", roll_b, "N"), ("yaw", yaw_b, "N m")):
+        if b is not None:
+            doc["axes"][axis] = {"identifiable": True, "b": b, "b_unit": unit, "b_ci95": [0.97 * b, 1.03 * b],
+                                 "tau_s": None, "delay_s": 0.0, "disturbance": 0.0, "method": "closed-loop"}  # fmt: skip
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_each_axis_b_gives_its_own_moment_of_inertia(tmp_path) -> None:
+    from sitl_bridge.sim.fdm import QuadrotorFDM
+
+    twin = load_twin(write_axes_twin(tmp_path / "a.twin.json", roll_b=NOMINAL.b_roll / 1.25, yaw_b=NOMINAL.b_yaw / 2))
+    assert twin.inertia_axis_scale == pytest.approx((1.25, 1.0, 2.0))
+    sc = apply_twin(load_scenario("paper-step"), twin)
+    fdm = QuadrotorFDM(fdm_config(sc))
+    try:  # the JSBSim model itself carries the three moments
+        jx, jy, jz = fdm.inertia_kg_m2
+    finally:
+        fdm.close()
+    assert (jx, jy, jz) == pytest.approx((1.25 * NOMINAL.jxx_kg_m2, NOMINAL.jyy_kg_m2, 2.0 * NOMINAL.jzz_kg_m2), rel=1e-6)
+    text = airframe_text(sc)
+    assert "per axis Jxx/Jyy/Jzz 0.02155/0.01724/0.04586 kg m^2" in text
+    assert not twin.rigid_body and "no rigid body has these moments" in text  # Jzz > Jxx + Jyy
+    assert load_twin(write_axes_twin(tmp_path / "b.twin.json", yaw_b=NOMINAL.b_yaw / 1.2)).rigid_body
+    with pytest.raises(TwinError, match="axes.yaw: b .* gives yaw inertia x10 of Table 1's"):
+        load_twin(write_axes_twin(tmp_path / "c.twin.json", yaw_b=NOMINAL.b_yaw / 10))
+
+
+def test_a_twin_with_half_the_yaw_b_flies_as_twice_the_yaw_inertia(tmp_path) -> None:
+    """JSBSim: the twin's yaw b at half the paper's flies bit for bit like a scenario with
+    ``[payload] inertia_axis_scale = [1, 1, 2]``, and not like the paper's airframe."""
+    base = with_duration(load_scenario("three-axis"), 4.0)
+    twin = load_twin(write_axes_twin(tmp_path / "y.twin.json", yaw_b=NOMINAL.b_yaw / 2))
+    on_twin = run_inprocess(apply_twin(base, twin), make_controller(base, "adrc"))
+    heavy = dataclasses.replace(base, payload=dataclasses.replace(base.payload, inertia_axis_scale=(1.0, 1.0, 2.0)))
+    as_payload = run_inprocess(heavy, make_controller(heavy, "adrc"))
+    paper = run_inprocess(base, make_controller(base, "adrc"))
+    for col in ("roll_rad", "pitch_rad", "yaw_rad"):
+        assert np.array_equal(on_twin.trace[col], as_payload.trace[col]), col
+    assert np.max(np.abs(on_twin.trace["yaw_rad"] - paper.trace["yaw_rad"])) > np.radians(1.0)
+    assert "Jxx/Jyy/Jzz x1/1/2 on top" in airframe_text(heavy)
+
+
+def test_a_yaw_identification_round_trip_on_the_twin(tmp_path, capsys) -> None:
+    """Fly the three-axis steps on a twin of half the paper's yaw b; identify yaw from the
+    flight's trace: the twin's yaw b comes back within 10 % (the rotor drag torque, C_M w^2,
+    is what the yaw differential in N m is; the rotors' own reaction torque is not modelled)."""
+    from sitl_bridge.flights.identify import identify_trace_csv
+
+    path = write_axes_twin(tmp_path / "y.twin.json", yaw_b=NOMINAL.b_yaw / 2)
+    assert main(["run", "three-axis", "--controller", "adrc", "--twin", str(path), "--out", str(tmp_path / "run")]) == 0
+    capsys.readouterr()
+    y = identify_trace_csv(tmp_path / "run" / "trace.csv", ("yaw",)).axes["yaw"]
+    assert y.identifiable and y.b_unit == "N m", y.reason
+    assert y.b == pytest.approx(NOMINAL.b_yaw / 2, rel=0.10)
+    assert abs(y.b - NOMINAL.b_yaw) > 0.4 * NOMINAL.b_yaw  # not the paper's

@@ -295,7 +295,8 @@ class QuadAttitudeEnv(gym.Env):
             tq = [0.0, 0.0, 0.0]
             tq[ax] = self._sign() * self._u(c.gust_torque_nm)
             dist = (TorqueWindow(t0, t0 + dur, "step" if rng.random() < 0.5 else "one-minus-cosine", tuple(tq)),)
-        payload = PayloadConfig(mass_scale=km, inertia_scale=kj, cg_offset_m=base.payload.cg_offset_m)
+        payload = PayloadConfig(mass_scale=km, inertia_scale=kj, cg_offset_m=base.payload.cg_offset_m,
+                                inertia_axis_scale=base.payload.inertia_axis_scale)
         return dataclasses.replace(
             base, name=f"{base.name}-random", duration_s=c.episode_s, commands=(cmd,), disturbances=dist, payload=payload
         )

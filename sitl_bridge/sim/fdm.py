@@ -153,6 +153,10 @@ class FDMConfig:
         Payload mass scale k_m (plant mass = k_m * 1.4 kg).
     inertia_scale : float
         Payload inertia scale k_J applied to Jxx, Jyy, Jzz.
+    inertia_axis_scale : tuple of 3 float
+        Factors on Jxx, Jyy, Jzz on top of ``inertia_scale`` (a twin's per-axis b: roll, pitch
+        and yaw inertia identified apart); the products of inertia take the geometric mean of
+        their two axes' factors. (1, 1, 1): the tensor scaled as a whole, as before.
     cg_offset_m : tuple of 3 float
         CG position relative to the geometric centre (rotor plane centre), m, body FRD.
     rotor_time_constant_s : float
@@ -185,6 +189,7 @@ class FDMConfig:
     turbulence: str = "none"
     seed: int = 0
     payload_slot: bool = False
+    inertia_axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         if self.physics_rate_hz <= 0:
@@ -197,11 +202,20 @@ class FDMConfig:
             raise ValueError(f"turbulence must be one of {sorted(TURBULENCE_LEVELS)}")
         if len(self.cg_offset_m) != 3:
             raise ValueError("cg_offset_m must have three components")
+        if len(self.inertia_axis_scale) != 3 or not all(k > 0.0 for k in self.inertia_axis_scale):
+            raise ValueError("inertia_axis_scale must have three positive components")
 
     @property
     def is_nominal_payload(self) -> bool:
         """True when the mass balance of the XML model is used unchanged."""
-        return self.mass_scale == 1.0 and self.inertia_scale == 1.0 and tuple(self.cg_offset_m) == (0.0, 0.0, 0.0)
+        return (self.mass_scale == 1.0 and self.inertia_scale == 1.0 and tuple(self.cg_offset_m) == (0.0, 0.0, 0.0)
+                and tuple(self.inertia_axis_scale) == (1.0, 1.0, 1.0))  # fmt: skip
+
+    @property
+    def inertia_factors(self) -> tuple[float, float, float]:
+        """Plant Jxx, Jyy, Jzz over the model's: ``inertia_scale`` times each axis' factor."""
+        kx, ky, kz = (float(k) for k in self.inertia_axis_scale)
+        return self.inertia_scale * kx, self.inertia_scale * ky, self.inertia_scale * kz
 
     @property
     def rewrites_model(self) -> bool:
@@ -225,10 +239,13 @@ def _write_scaled_model(src: Path, dst_aircraft_dir: Path, config: FDMConfig) ->
     mb = tree.getroot().find("mass_balance")
     if mb is None:
         raise ValueError(f"{src} has no <mass_balance>")
-    for tag in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz"):
+    kx, ky, kz = (float(k) for k in config.inertia_axis_scale)
+    factors = {"ixx": kx, "iyy": ky, "izz": kz, "ixy": math.sqrt(kx * ky), "ixz": math.sqrt(kx * kz),
+               "iyz": math.sqrt(ky * kz)}  # fmt: skip
+    for tag, k in factors.items():
         el = mb.find(tag)
         if el is not None and el.text is not None:
-            el.text = repr(float(el.text) * config.inertia_scale)
+            el.text = repr(float(el.text) * config.inertia_scale * k)
     wt = mb.find("emptywt")
     if wt is None or wt.text is None:
         raise ValueError(f"{src} has no <emptywt>")
@@ -366,9 +383,9 @@ class QuadrotorFDM:
         p, c, f = self._params, self._config, self._fdm
         pairs = {
             "mass_kg": (self._mass_kg, p.mass_kg * c.mass_scale),
-            "jxx_kg_m2": (self._inertia[0], p.jxx_kg_m2 * c.inertia_scale),
-            "jyy_kg_m2": (self._inertia[1], p.jyy_kg_m2 * c.inertia_scale),
-            "jzz_kg_m2": (self._inertia[2], p.jzz_kg_m2 * c.inertia_scale),
+            "jxx_kg_m2": (self._inertia[0], p.jxx_kg_m2 * c.inertia_factors[0]),
+            "jyy_kg_m2": (self._inertia[1], p.jyy_kg_m2 * c.inertia_factors[1]),
+            "jzz_kg_m2": (self._inertia[2], p.jzz_kg_m2 * c.inertia_factors[2]),
             "ct_n_per_rad2_s2": (self._ct_n, p.ct_n_per_rad2_s2),
             "cm_nm_per_rad2_s2": (float(f["model/cm-nm-per-rad2_s2"]), p.cm_nm_per_rad2_s2),
             "jr_kg_m2": (float(f["model/jr-kg_m2"]), p.jr_kg_m2),
