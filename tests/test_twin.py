@@ -284,3 +284,10 @@ def test_a_yaw_identification_round_trip_on_the_twin(tmp_path, capsys) -> None:
     assert y.identifiable and y.b_unit == "N m", y.reason
     assert y.b == pytest.approx(NOMINAL.b_yaw / 2, rel=0.10)
     assert abs(y.b - NOMINAL.b_yaw) > 0.4 * NOMINAL.b_yaw  # not the paper's
+    # identify.toml carries the moment too: Jzz x about 2 over the pitch scale
+    from sitl_bridge.flights.commands import override_toml
+
+    ident = identify_trace_csv(tmp_path / "run" / "trace.csv")
+    (tmp_path / "identify.toml").write_text(override_toml(ident, "trace.csv"))
+    sc = load_scenario("three-axis", overrides=(str(tmp_path / "identify.toml"),))
+    assert sc.payload.inertia_scale * sc.payload.inertia_axis_scale[2] == pytest.approx(2.0, rel=0.10)

@@ -66,7 +66,8 @@ def override_toml(ident: Identification, source: str) -> str:
     Only values in the controller's own units are written: roll/pitch b in (rad/s^2)/N (the
     controller has one b for both; pitch preferred) and yaw b in (rad/s^2)/(N m). The
     payload ``inertia_scale`` is the nominal l/Jyy over the identified b (= l / (b Jyy)),
-    written when it lies in the scenario's accepted range 0.2..5.
+    written when it lies in the scenario's accepted range 0.2..5; ``inertia_axis_scale`` on top
+    of it when the other of roll/pitch or yaw was identified too (Jxx, Jzz apart, as the twin).
     """
     from sitl_bridge.core.params import NOMINAL
 
@@ -80,6 +81,19 @@ def override_toml(ident: Identification, source: str) -> str:
         k = nominal / rp.b
         line = f"inertia_scale = {k:.4f}  # l/(b J) with l = {NOMINAL.arm_m} m, J = {NOMINAL.jyy_kg_m2} kg m^2"
         payload.append(line if 0.2 <= k <= 5.0 else f"# {line} (outside 0.2..5, not applied)")
+        factors = [1.0, 1.0, 1.0]
+        other = ident.axes.get("roll" if rp.axis == "pitch" else "pitch")
+        if other is not None and other.identifiable and other.b_unit == "N" and other.b > 0:
+            nominal_o = NOMINAL.b_roll if other.axis == "roll" else NOMINAL.b_pitch
+            factors[("roll", "pitch").index(other.axis)] = nominal_o / other.b / k
+        yy = ident.axes.get("yaw")
+        if yy is not None and yy.identifiable and yy.b_unit == "N m" and yy.b > 0:
+            factors[2] = NOMINAL.b_yaw / yy.b / k
+        if factors != [1.0, 1.0, 1.0] and 0.2 <= k <= 5.0:
+            line = (f"inertia_axis_scale = [{factors[0]:.4f}, {factors[1]:.4f}, {factors[2]:.4f}]  # Jxx, Jyy, Jzz "
+                    "from each axis' b, on top of inertia_scale")  # fmt: skip
+            ok = all(0.2 <= k * f <= 5.0 for f in factors)
+            payload.append(line if ok else f"# {line} (outside 0.2..5, not applied)")
     elif rp is not None:
         lines.append(f"# {rp.axis} b = {rp.b:.4g} per {rp.b_unit}: not in the controller's units (N), not written")
     y = ident.axes.get("yaw")
