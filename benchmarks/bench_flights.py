@@ -12,8 +12,11 @@ best of ``--repeat``:
 
 Then identification time of a 2-minute log, per method: the ArduCopter log's 170 s in the
 air at 50 Hz (multi-step prediction, with the closed-loop fit tried on the refused axes),
-the Betaflight Gecko's 151 s at 500 Hz (derivative) and the same decimated to 50 Hz
-(multi-step); target under 30 s on 2 cores.
+the Betaflight Gecko's 122 s in the air at 500 Hz (derivative, then the setpoint-instrumented
+fit on the refused axes) and the same decimated to 50 Hz (multi-step, instrumented, closed
+loop), and the 16 s AR8 flight at 1 kHz (instrumented); target under 30 s on 2 cores. The
+baseline beside each, measured in the same run: the bare import of the same log
+(``load_flight``, best of ``--repeat``), so a loaded machine shows in both.
 
 Prints MB/s and the ratio import time / bare time (target: within 1.5x of the bare parse).
 
@@ -23,7 +26,7 @@ more than any of them holds, and the ACRO flips after it are a rate segment) wit
 in real-time factor per controller (target > 20x), beside bare JSBSim stepping of the same
 length measured in the same run.
 
-    .venv/bin/python benchmarks/bench_flights.py [--repeat 3] [--no-replay] [--no-identify] [LOG ...]
+    .venv/bin/python benchmarks/bench_flights.py [--repeat 3] [--no-import] [--no-replay] [--no-identify] [LOG ...]
 """
 
 from __future__ import annotations
@@ -97,33 +100,45 @@ def load_all(path: str) -> None:
         load_flight(path, i)
 
 
-def bench_identify() -> None:
-    """Wall time of ``identify_flight`` on the 2-minute logs (see the module docstring)."""
+def _decimated(f, k: int):
     from dataclasses import replace
 
-    from sitl_bridge.flights import find_segments, load_flight
-    from sitl_bridge.flights.identify import identify_flight
     from sitl_bridge.flights.model import Series
 
+    return replace(f, series={n: Series(s.name, s.t_s[::k], s.values[::k], s.unit, s.source, s.rate_hz / k, s.columns)
+                              for n, s in f.series.items()})  # fmt: skip
+
+
+def bench_identify(repeat: int = 1) -> None:
+    """Wall time of ``identify_flight`` on the 2-minute logs, beside the bare import of each
+    log measured in the same run (see the module docstring)."""
+    from sitl_bridge.flights import find_segments, load_flight
+    from sitl_bridge.flights.identify import identify_flight
+
     cases = []
-    ardu = FLIGHTS / "arducopter-3.3-loiter-acro.bin"
-    gecko = FLIGHTS / "betaflight-4.2-gecko-500hz.bbl"
-    if ardu.is_file():
-        cases.append(("ArduCopter .bin, 50 Hz", load_flight(ardu), {}))
-    if gecko.is_file():
-        g = load_flight(gecko)
-        cases.append(("Betaflight Gecko, 500 Hz", g, {}))
-        dec = {k: Series(s.name, s.t_s[::10], s.values[::10], s.unit, s.source, s.rate_hz / 10, s.columns)
-               for k, s in g.series.items()}  # fmt: skip
-        cases.append(("Betaflight Gecko decimated to 50 Hz", replace(g, series=dec), {}))
-    print("identify (all three axes), wall time:")
-    for label, f, kw in cases:
+    logs = [("ArduCopter .bin, 50 Hz", "arducopter-3.3-loiter-acro.bin", 0),
+            ("Betaflight Gecko, 500 Hz", "betaflight-4.2-gecko-500hz.bbl", 0),
+            ("Betaflight Gecko decimated to 50 Hz", "betaflight-4.2-gecko-500hz.bbl", 10),
+            ("Betaflight AR8, 1 kHz", "betaflight-4.2-ar8-1khz.bfl", 0)]  # fmt: skip
+    loaded: dict[str, tuple[object, float]] = {}
+    for label, name, dec in logs:
+        path = FLIGHTS / name
+        if not path.is_file():
+            print(f"  {label}: {path} not available")
+            continue
+        if name not in loaded:
+            loaded[name] = (load_flight(path), _best(lambda p=path: load_flight(p), repeat))
+        f, t_import = loaded[name]
+        cases.append((label, _decimated(f, dec) if dec else f, t_import))
+    print("identify (all three axes), wall time, beside the bare import of the same log (same run):")
+    for label, f, t_import in cases:
         air = sum(s.duration_s for s in find_segments(f))
         t0 = time.perf_counter()
-        r = identify_flight(f, **kw)
+        r = identify_flight(f)
         wall = time.perf_counter() - t0
         how = ", ".join(f"{a} {x.method} " + (f"b={x.b:.3g}" if x.identifiable else "refused") for a, x in r.axes.items())
-        print(f"  {label:38s} {air:6.1f} s in the air: {wall:6.1f} s ({how}) (target < 30 s)")
+        print(f"  {label:38s} {air:6.1f} s in the air: {wall:6.1f} s (import {t_import:5.1f} s; {wall / t_import:5.1f}x) "
+              f"(target < 30 s)\n      {how}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-replay", action="store_true")
     ap.add_argument("--no-identify", action="store_true")
+    ap.add_argument("--no-import", action="store_true", help="skip the import table")
     ap.add_argument("--replay-s", type=float, default=200.0)
     args = ap.parse_args(argv)
     from sitl_bridge.flights import detect_format
@@ -142,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no logs (looked in {FLIGHTS})")
         return 1
     print(f"{'log':36s} {'MB':>6s} {'bare':>24s} {'import':>16s} {'ratio':>6s}")
-    for p in logs:
+    for p in [] if args.no_import else logs:
         mb = os.path.getsize(p) / 1e6
         fmt = detect_format(p)
         rows = []
@@ -163,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name:36s} {size} {label:>17s} {mb / t_bare:6.1f} MB/s {imp:>16s} {t_imp / t_bare:5.2f}x")
     print("ratio = import time / bare parse time (target <= 1.5)")
     if not args.no_identify:
-        bench_identify()
+        bench_identify(1 if args.no_import else args.repeat)
     if not args.no_replay:
         bench_replay(args.replay_s)
     return 0

@@ -146,12 +146,12 @@ def _lag(u: np.ndarray, dt: float, tau: float) -> np.ndarray:
     return lfilter([a], [1.0, a - 1.0], u, zi=[(1.0 - a) * u[0]])[0]
 
 
-def _shift(x: np.ndarray, dt: float, d_s: float) -> np.ndarray:
-    """``x(t - d_s)`` by linear interpolation (the first value held before the start)."""
+def _shift_at(x: np.ndarray, pos: np.ndarray, dt: float, d_s: float) -> np.ndarray:
+    """``x(t - d_s)`` at the sample positions ``pos`` (linear interpolation; the first value
+    held before the start)."""
     if d_s <= 0:
-        return x
-    k = np.arange(x.size, dtype=float) - d_s / dt
-    return np.interp(k, np.arange(x.size, dtype=float), x)
+        return x[pos.astype(np.intp)]
+    return np.interp(pos - d_s / dt, np.arange(x.size, dtype=float), x)
 
 
 def fit_instrumental(
@@ -200,7 +200,7 @@ def fit_instrumental(
     edge = int(round(EDGE_S / dt))
     lags = sorted({int(round(k / dt)) for k in INSTRUMENT_LAGS_S})
     kmax = max(lags)
-    q = max(1, int(rate // FIT_RATE_HZ))
+    q = max(1, int(rate / FIT_RATE_HZ + 1e-6))
     ys, zs, keeps, blocks, lagged_src = [], [], [], [], []
     for ip, p in enumerate(use):
         n = p.t_s.size
@@ -227,6 +227,7 @@ def fit_instrumental(
         keeps.append(keep)
         blocks.append(ip * 1_000_000 + np.floor((p.t_s[keep] - p.t_s[0]) / BLOCK_S).astype(np.int64))
         lagged_src.append(p)
+    positions = [np.nonzero(k)[0].astype(float) for k in keeps]
     n_use = int(sum(y.size for y in ys))
     if n_use < MIN_SAMPLES:
         return None, f"only {n_use} usable samples (< {MIN_SAMPLES}) after saturation and filter edges", {}
@@ -242,26 +243,29 @@ def fit_instrumental(
     except np.linalg.LinAlgError:
         return None, "the setpoint does not vary in the band: no instrument", {}
     syy = float(Y @ Y)
+    zy = np.einsum("i,ij->j", Y, Z)
     best = None
     grid = np.full((len(taus_s), len(delays_s)), np.inf)
     bs_grid = np.full_like(grid, np.nan)
     for it, tau in enumerate(taus_s):
         xl = [sosfiltfilt(sos, _lag(p.u, dt, float(tau))) for p in lagged_src]
         for jd, d in enumerate(delays_s):
-            X = np.concatenate([_shift(x, dt, float(d))[k] for x, k in zip(xl, keeps, strict=True)])
-            zx = Z.T @ X
+            X = np.concatenate([_shift_at(x, pos, dt, float(d)) for x, pos in zip(xl, positions, strict=True)])
+            # in the instruments' space: x_hat = Z c with c = (Z'Z)^-1 Z'x, so x_hat.x = x_hat.x_hat
+            # = c.Z'x and x_hat.y = c.Z'y; Z'x by einsum's own loop (a tall BLAS product spins
+            # threads on a loaded machine: 13 ms against 0.2 ms here)
+            zx = np.einsum("i,ij->j", X, Z)
             coef = np.linalg.solve(L.T, np.linalg.solve(L, zx))
-            xh = Z @ coef
-            den = float(xh @ X)
+            den = float(coef @ zx)
             if not abs(den) > 0:
                 continue
-            b = float(xh @ Y) / den
-            cost = float(np.sum((Y - b * xh) ** 2))
+            b = float(coef @ zy) / den
+            cost = syy - 2.0 * b * float(coef @ zy) + b * b * den
             grid[it, jd] = cost
             bs_grid[it, jd] = b
             if best is None or cost < best[0]:
-                fs_r2 = float(xh @ xh) / float(X @ X) if float(X @ X) > 0 else 0.0
-                best = (cost, b, it, jd, X, fs_r2)
+                xx = float(np.einsum("i,i->", X, X))
+                best = (cost, b, it, jd, X, den / xx if xx > 0 else 0.0)
     if best is None:
         return None, "the actuator differential does not vary in the band: nothing to fit", {}
     cost, b, it, jd, X, fs_r2 = best
