@@ -121,12 +121,6 @@ _new_tuple = tuple.__new__
 _sqrt, _isfinite, _atan2 = math.sqrt, math.isfinite, math.atan2
 
 
-def _clip(v: float, lim: float) -> float:
-    """``min(lim, max(-lim, v))``: the same comparisons, without two builtin calls."""
-    v = v if v > -lim else -lim
-    return v if v < lim else lim
-
-
 def _rotate_to_ned(q: tuple[float, float, float, float], v: tuple[float, float, float]) -> tuple[float, float, float]:
     """R(q) v: a body-frame vector in NED."""
     w, x, y, z = q
@@ -247,9 +241,9 @@ class AttitudeEstimator:
         # Derived from the (frozen) gains once: update() runs once per IMU sample.
         c = self.config
         self._use_mag_gain = c.w_mag_rad_s > 0.0
-        self._learn_bias = c.w_gyro_bias > 0.0
         lo, hi = ACCEL_GATE[0] * G_M_S2, ACCEL_GATE[1] * G_M_S2
-        self._gate2 = (lo * lo, hi * hi)
+        # w_acc, w_gyro_bias (0: no learning), bias limit, the accelerometer gate's squared bounds
+        self._gains = (c.w_acc_rad_s, c.w_gyro_bias, c.bias_max_rad_s, lo * lo, hi * hi)
 
     @property
     def q(self) -> tuple[float, float, float, float] | None:
@@ -283,7 +277,6 @@ class AttitudeEstimator:
             The new estimate; the previous one when an input is not finite (counted in
             :attr:`rejected`); None when nothing has been estimated yet.
         """
-        c = self.config
         gx, gy, gz = gyro_rad_s
         ax, ay, az = accel_m_s2
         # one finiteness test for all inputs: a sum is finite only if every term is
@@ -297,40 +290,51 @@ class AttitudeEstimator:
         q = self._q
         if q is None:
             try:
-                q = self._q = attitude_from_accel_mag(accel_m_s2, mag if use_mag else None, c.mag_declination_rad)
+                q = self._q = attitude_from_accel_mag(accel_m_s2, mag if use_mag else None, self.config.mag_declination_rad)
             except ValueError:
                 self.rejected += 1
                 return self._last
+        w_acc, w_gyro_bias, lim, lo2, hi2 = self._gains
         spin = _sqrt(gx * gx + gy * gy + gz * gz)
+        w, x, y, z = q
+        # k = R^T (0, 0, 1), the estimated down direction in the body: R^T's last column
+        kx = 2.0 * (x * z - w * y)
+        ky = 2.0 * (y * z + w * x)
         cx = cy = cz = 0.0
         if use_mag:
             mn, me, _ = _rotate_to_ned(q, (float(mag[0]), float(mag[1]), float(mag[2])))
-            err = wrap_pi(_atan2(me, mn) - c.mag_declination_rad)
+            err = wrap_pi(_atan2(me, mn) - self.config.mag_declination_rad)
             gain = min(spin / MAG_SPIN_RATE_RAD_S, MAG_SPIN_GAIN_MAX) if spin > MAG_SPIN_RATE_RAD_S else 1.0
             bx, by, bz = _rotate_to_body(q, (0.0, 0.0, -err))
-            k = c.w_mag_rad_s * gain
+            k = self.config.w_mag_rad_s * gain
             cx, cy, cz = bx * k, by * k, bz * k
-        w, x, y, z = q
-        kx = 2.0 * (x * z - w * y)
-        ky = 2.0 * (y * z + w * x)
         kz = w * w - x * x - y * y + z * z
         if accel_ned_m_s2 is not None:
-            bx_, by_, bz_ = _rotate_to_body(q, accel_ned_m_s2)
-            ax, ay, az = ax - bx_, ay - by_, az - bz_
-        a2 = ax * ax + ay * ay + az * az
-        lo2, hi2 = self._gate2
-        if (accel_ned_m_s2 is not None and a2 > 0.0) or lo2 < a2 < hi2:
-            inv = c.w_acc_rad_s / _sqrt(a2)
+            # the kinematic acceleration in the body, R^T a (_rotate_to_body; its z column is k)
+            vx, vy, vz = accel_ned_m_s2
+            ax -= (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + w * z) * vy + kx * vz
+            ay -= 2.0 * (x * y - w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + ky * vz
+            az -= 2.0 * (x * z + w * y) * vx + 2.0 * (y * z - w * x) * vy + (1.0 - 2.0 * (x * x + y * y)) * vz
+            a2 = ax * ax + ay * ay + az * az
+            tilt = a2 > 0.0
+        else:
+            a2 = ax * ax + ay * ay + az * az
+            tilt = lo2 < a2 < hi2
+        if tilt:
+            inv = w_acc / _sqrt(a2)
             cx += (ky * az - kz * ay) * inv
             cy += (kz * ax - kx * az) * inv
             cz += (kx * ay - ky * ax) * inv
         b = self.gyro_bias_rad_s
-        if spin < BIAS_LEARN_RATE_RAD_S and self._learn_bias:
-            gb = c.w_gyro_bias * dt_s
-            lim = c.bias_max_rad_s
-            b[0] = _clip(b[0] - cx * gb, lim)
-            b[1] = _clip(b[1] - cy * gb, lim)
-            b[2] = _clip(b[2] - cz * gb, lim)
+        if spin < BIAS_LEARN_RATE_RAD_S and w_gyro_bias:
+            gb = w_gyro_bias * dt_s
+            # each component min(lim, max(-lim, .)), NaN -> -lim
+            v = b[0] - cx * gb
+            b[0] = (v if v < lim else lim) if v > -lim else -lim
+            v = b[1] - cy * gb
+            b[1] = (v if v < lim else lim) if v > -lim else -lim
+            v = b[2] - cz * gb
+            b[2] = (v if v < lim else lim) if v > -lim else -lim
         p, qr, r = gx - b[0], gy - b[1], gz - b[2]
         ox, oy, oz = p + cx, qr + cy, r + cz
         h = 0.5 * dt_s

@@ -55,6 +55,8 @@ LIPO_OCV_V = (3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 3.97, 4.10, 
 _sqrt = math.sqrt
 #: 1.5 * 2^52: ``(y + M) - M`` is ``round(y)`` (half to even) for ``|y| < 2^51``.
 _ROUND_MAGIC = 1.5 * 2.0**52
+#: How far :meth:`Actuators._pipeline` goes: the normalised commands, the ESC throttles, a step.
+_COMMAND, _THROTTLE, _SPIN = 0, 1, 2
 
 
 def thrust_fraction(throttle: float, factor: float) -> float:
@@ -102,16 +104,27 @@ def throttle_for_thrust(thrust: float, factor: float) -> float:
     return 0.0 if den == 0.0 else 2.0 * t / den
 
 
+def _lipo_segment(s: float) -> tuple[float, float, float, float, float, float]:
+    """The piece of :data:`LIPO_OCV_V` that holds a state of charge ``s`` in [0, 1].
+
+    Returns ``(lo, hi, s0, v0, dv, ds)``: the piece covers ``lo < s <= hi`` (``lo`` is -inf
+    for the first), and the voltage on it is ``v0 + dv * (s - s0) / ds``
+    (:func:`lipo_ocv_cell_v`). The last point (s = 1) is the degenerate piece (1, 1].
+    """
+    i = _bisect_left(LIPO_SOC, s, 1)  # the first i >= 1 with s <= LIPO_SOC[i]
+    if i == len(LIPO_SOC):  # s > 1: not after the callers' clip
+        return (LIPO_SOC[-1], math.inf, LIPO_SOC[-1], LIPO_OCV_V[-1], 0.0, 1.0)
+    s0, s1 = LIPO_SOC[i - 1], LIPO_SOC[i]
+    v0, v1 = LIPO_OCV_V[i - 1], LIPO_OCV_V[i]
+    return (-math.inf if i == 1 else s0, s1, s0, v0, v1 - v0, s1 - s0)
+
+
 def lipo_ocv_cell_v(soc: float) -> float:
     """Open-circuit voltage of one LiPo cell at a state of charge (0..1, clipped), V (linear in :data:`LIPO_OCV_V`)."""
     s = soc if soc > 0.0 else 0.0  # min(1, max(0, soc)), NaN -> 0
     s = s if s < 1.0 else 1.0
-    i = _bisect_left(LIPO_SOC, s, 1)  # the first i >= 1 with s <= LIPO_SOC[i]
-    if i == len(LIPO_SOC):
-        return LIPO_OCV_V[-1]
-    s0, s1 = LIPO_SOC[i - 1], LIPO_SOC[i]
-    v0, v1 = LIPO_OCV_V[i - 1], LIPO_OCV_V[i]
-    return v0 + (v1 - v0) * (s - s0) / (s1 - s0)
+    _lo, _hi, s0, v0, dv, ds = _lipo_segment(s)
+    return v0 + dv * (s - s0) / ds
 
 
 @dataclass(frozen=True)
@@ -175,6 +188,8 @@ class Battery:
         self.current_a = 0.0
         self._four_r = 4.0 * config.internal_resistance_ohm
         self._charge_as = 3600.0 * config.capacity_ah  # capacity, A s
+        self._cells = config.cells
+        self._segment = _lipo_segment(self.soc)  # the OCV curve's piece at soc, looked up when soc leaves it
 
     @property
     def open_circuit_v(self) -> float:
@@ -195,15 +210,20 @@ class Battery:
         -------
         float
             Terminal voltage ``V = (E + sqrt(E^2 - 4 R P)) / 2`` (the root of ``V = E - R P / V``
-            near E); past the pack's maximum power ``E^2 / 4R`` it stays at ``E / 2``.
+            near E, with E = :attr:`open_circuit_v`); past the pack's maximum power ``E^2 / 4R``
+            it stays at ``E / 2``.
         """
-        e = self.open_circuit_v
+        soc = self.soc  # in [0, 1]: lipo_ocv_cell_v's clip changes nothing
+        lo, hi, s0, v0, dv, ds = self._segment
+        if not lo < soc <= hi:
+            lo, hi, s0, v0, dv, ds = self._segment = _lipo_segment(soc)
+        e = self._cells * (v0 + dv * (soc - s0) / ds)  # lipo_ocv_cell_v(soc) on its piece
         disc = e * e - self._four_r * power_w
         v = 0.5 * (e + _sqrt(disc)) if disc > 0.0 else 0.5 * e
         i = power_w / v if v > 0.0 else 0.0
         self.voltage_v = v
         self.current_a = i
-        soc = self.soc - i * dt_s / self._charge_as
+        soc -= i * dt_s / self._charge_as
         self.soc = soc if soc > 0.0 else 0.0  # max(0, soc)
         return v
 
@@ -312,6 +332,11 @@ class Actuators:
         self.rotor_rad_s = [float(w) for w in initial_rad_s] if initial_rad_s is not None else [w0] * N_ROTORS
         if len(self.rotor_rad_s) != N_ROTORS:
             raise ValueError(f"initial_rad_s must have {N_ROTORS} values")
+        # The constants of _pipeline, unpacked there at once (it runs every physics step).
+        self._constants = (
+            config.max_speed_rad_s, self._factor, self._idle, self._span, float(self._n_steps),
+            self._a_up, self._a_down, self._max_step, self._max_step != math.inf,
+        )  # fmt: skip
 
     @property
     def max_speed_now_rad_s(self) -> float:
@@ -333,7 +358,7 @@ class Actuators:
         float
             Throttle ``x`` in [idle, 1], rounded to the protocol's steps (:meth:`throttles`).
         """
-        return self.throttles((command,))[0]
+        return self._pipeline((command,), False, _THROTTLE)[0]
 
     def throttles(self, commands) -> list[float]:
         """ESC throttle of each command: ``idle + (1 - idle) u``, rounded to the protocol's steps.
@@ -348,15 +373,7 @@ class Actuators:
         list of float
             Throttle ``x`` per command, in [idle, 1].
         """
-        idle, span, n = self._idle, self._span, float(self._n_steps)
-        out = []
-        for u in commands:
-            u = (1.0 if u > 1.0 else u) if u > 0.0 else 0.0  # NaN -> 0
-            x = idle + span * u
-            # round(x n) / n: 0 <= x n <= 1999, where adding and taking away 1.5 2^52 rounds half
-            # to even as round() does, and the integral float divides as the int would
-            out.append(((x * n + _ROUND_MAGIC) - _ROUND_MAGIC) / n if n else x)
-        return out
+        return self._pipeline(commands, False, _THROTTLE)
 
     def command_for_speed(self, speed_rad_s: float) -> float:
         """The mixer's inverse: normalised command for a wanted steady rotor speed at the reference voltage.
@@ -371,7 +388,7 @@ class Actuators:
         float
             Command in [0, 1] (0 below idle, 1 above the top speed; :meth:`commands_for_speeds`).
         """
-        return self.commands_for_speeds((speed_rad_s,))[0]
+        return self._pipeline((speed_rad_s,), True, _COMMAND)[0]
 
     def commands_for_speeds(self, speeds_rad_s) -> list[float]:
         """The mixer's inverse per rotor: ``u = (x - idle) / (1 - idle)`` with ``x`` the throttle of
@@ -387,13 +404,7 @@ class Actuators:
         list of float
             Normalised command per speed, in [0, 1].
         """
-        w_max, factor, idle, span = self.config.max_speed_rad_s, self._factor, self._idle, self._span
-        out = []
-        for w in speeds_rad_s:
-            u = (throttle_for_thrust((w / w_max) ** 2 if w > 0.0 else 0.0, factor) - idle) / span
-            u = u if u > 0.0 else 0.0  # max(0, u), NaN -> 0
-            out.append(u if u < 1.0 else 1.0)
-        return out
+        return self._pipeline(speeds_rad_s, True, _COMMAND)
 
     def step(self, commands) -> list[float]:
         """Advance one step with normalised commands and return the rotor speeds, rad/s.
@@ -408,7 +419,7 @@ class Actuators:
         list of 4 float
             Rotor speeds at the end of the step, rad/s (the same list object every call).
         """
-        return self._spin(self.throttles(commands))
+        return self._pipeline(commands, False, _SPIN)
 
     def step_speed(self, speeds_rad_s) -> list[float]:
         """Advance one step with rotor-speed commands (rad/s) through :meth:`commands_for_speeds`.
@@ -423,21 +434,50 @@ class Actuators:
         list of 4 float
             Rotor speeds at the end of the step, rad/s (the same list object every call).
         """
-        return self._spin(self.throttles(self.commands_for_speeds(speeds_rad_s)))
+        return self._pipeline(speeds_rad_s, True, _SPIN)
 
-    def _spin(self, throttles: list[float]) -> list[float]:
-        """Steps 3 to 6 of the module docstring for ESC throttles ``throttles``: the rotor speeds, rad/s."""
-        bat = self.battery
-        w_top = self.config.max_speed_rad_s if bat is None else self.config.max_speed_rad_s * bat.voltage_v / self._v_ref
-        a = self._factor
-        b = self._linear
-        a_up, a_down = self._a_up, self._a_down
-        w = self.rotor_rad_s
-        lim = self._max_step
-        slew = lim != math.inf
-        for i in range(N_ROTORS):
-            x = throttles[i]
-            ss = w_top * _sqrt(b * x + a * x * x)  # thrust_fraction(x, a), thrust ~ w^2
+    def _pipeline(self, values, from_speed: bool, stage: int) -> list[float]:
+        """Steps 1 to 6 of the module docstring, per rotor, up to ``stage``: the one implementation.
+
+        ``values`` are rotor-speed commands (rad/s; ``from_speed``: the mixer's inverse first)
+        or normalised commands. ``stage`` :data:`_COMMAND` returns the normalised commands,
+        :data:`_THROTTLE` the ESC throttles, :data:`_SPIN` advances the rotors (and the
+        battery) one step and returns their speeds, rad/s (:attr:`rotor_rad_s`, the same list
+        object every call; ``values`` then holds the four rotors').
+        """
+        w_max, a, idle, span, n, a_up, a_down, lim, slew = self._constants
+        spin = stage == _SPIN
+        commands_only = stage == _COMMAND
+        magic, sqrt = _ROUND_MAGIC, _sqrt
+        if spin:
+            bat = self.battery
+            w_top = w_max if bat is None else w_max * bat.voltage_v / self._v_ref
+            w = self.rotor_rad_s
+        out = [] if not spin else w
+        i = 0
+        for v in values:
+            if from_speed:
+                # the thrust fraction (v / w_max)^2 >= 0, clipped to 1, then its throttle
+                t = (v / w_max) ** 2 if v > 0.0 else 0.0  # NaN -> 0
+                t = t if t < 1.0 else 1.0
+                if a:
+                    t = throttle_for_thrust(t, a)
+                u = (t - idle) / span
+                u = (u if u < 1.0 else 1.0) if u > 0.0 else 0.0  # clipped to [0, 1]
+            else:
+                u = (1.0 if v > 1.0 else v) if v > 0.0 else 0.0  # clipped to [0, 1], NaN -> 0
+            if commands_only:
+                out.append(u)
+                continue
+            x = idle + span * u
+            if n:
+                # round(x n) / n: 0 <= x n <= 1999, where adding and taking away 1.5 2^52 rounds
+                # half to even as round() does, and the integral float divides as the int would
+                x = ((x * n + magic) - magic) / n
+            if not spin:
+                out.append(x)
+                continue
+            ss = w_top * sqrt(thrust_fraction(x, a) if a else x)  # thrust ~ w^2; linear: the fraction is x
             wi = w[i]
             nxt = ss + (wi - ss) * (a_up if ss > wi else a_down)
             if slew:
@@ -447,7 +487,8 @@ class Actuators:
                 elif d < -lim:
                     nxt = wi - lim
             w[i] = nxt
-        if bat is not None:
+            i += 1
+        if spin and bat is not None:
             mech = self._cm * (w[0] ** 3 + w[1] ** 3 + w[2] ** 3 + w[3] ** 3)
             bat.step(mech / self._efficiency, self.dt_s)
-        return w
+        return out

@@ -90,6 +90,6 @@ def make_observe(
             return controller_view(state)
         # the down velocity and the height as the codec delivers them (controller_view's, without
         # the attitude the estimate replaces)
-        return (*last, cm_s_to_m_s(m_s_to_cm_s(state[vd_i])), mm_to_alt(alt_to_mm(state[alt_i])))
+        return last + (cm_s_to_m_s(m_s_to_cm_s(state[vd_i])), mm_to_alt(alt_to_mm(state[alt_i])))
 
     return observe_estimated
