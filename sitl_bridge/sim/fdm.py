@@ -338,8 +338,7 @@ class QuadrotorFDM:
         self._run = fdm.run
         self.state, self.advance = _plant_io(self._state_getters, self._cmd_setters, self._run)
         speed_setters = tuple(n.set_double_value for n in self._speed_nodes)
-        both = tuple(zip(self._cmd_setters, speed_setters))
-        self.advance_speeds = _plant_io(self._state_getters, tuple(_both(a, b) for a, b in both), self._run)[1]
+        self.advance_speeds = _plant_io(self._state_getters, self._cmd_setters, self._run, speed_setters)[1]
 
         # First initialisation with the rotors off: JSBSim's mass properties are valid only
         # after it, and it measures the local effective gravity (gravitation + centrifugal)
@@ -607,14 +606,16 @@ class QuadrotorFDM:
 
 
 def _plant_io(
-    getters: tuple, setters: tuple, run: Callable[[], object]
+    getters: tuple, setters: tuple, run: Callable[[], object], speed_setters: tuple | None = None
 ) -> tuple[Callable[[], VehicleState], Callable[..., VehicleState]]:
     """The plant's per-step interface, on JSBSim's cached property nodes: ``(state, advance)``.
 
     ``state()`` reads the vehicle state in SI units (:class:`~sitl_bridge.core.types.
     VehicleState`; JSBSim's feet, ft/s and ft/s^2 converted here, yaw from [0, 2 pi) to
     (-pi, pi], the quaternion from the Euler angles). ``advance(w1, w2, w3, w4, n=1)`` sets
-    the four rotor speed commands (rad/s), runs ``n`` physics steps and returns ``state()``.
+    the four rotor speed commands (rad/s), runs ``n`` physics steps and returns ``state()``;
+    with ``speed_setters`` the second is ``advance_speeds``, which writes each rotor's lag state
+    (its speed) too, after its command (an actuator model computes the speeds).
     These are the one state read of the project: the in-process loop and the simulator
     process both call them every step. Invalid after :meth:`QuadrotorFDM.close`.
     """
@@ -651,14 +652,24 @@ def _plant_io(
                 run()
         return state()
 
-    return state, advance
+    if speed_setters is None:
+        return state, advance
+    v1, v2, v3, v4 = speed_setters
 
+    def advance_speeds(w1: float, w2: float, w3: float, w4: float, n: int = 1) -> VehicleState:
+        s1(w1)
+        v1(w1)
+        s2(w2)
+        v2(w2)
+        s3(w3)
+        v3(w3)
+        s4(w4)
+        v4(w4)
+        if n == 1:
+            run()
+        else:
+            for _ in range(n):
+                run()
+        return state()
 
-def _both(set_command: Callable[[float], object], set_speed: Callable[[float], object]) -> Callable[[float], None]:
-    """A setter writing a rotor's command and its lag state (the speed) at once."""
-
-    def setter(w: float) -> None:
-        set_command(w)
-        set_speed(w)
-
-    return setter
+    return state, advance_speeds

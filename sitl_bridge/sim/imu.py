@@ -262,9 +262,14 @@ class ImuModel:
             self._a2 = config.gyro_vibration_2x_per_rad2_s2 + config.accel_vibration_2x_per_rad2_s2
         self._bias = np.zeros(6)  # Gauss-Markov state b_{k-1}, starts at 0 as in the plugins
         self._bias_block = np.empty((0, 6))
-        self._rows: list[list[float]] = []  # the block's noise per sample, plain floats
-        self._row = 0
+        # The block's noise as one flat list of plain floats, six a sample (gyro x, y, z, then
+        # accelerometer x, y, z): one list, not a list per sample, so a block makes no objects
+        # for the garbage collector to track.
+        self._noise: list[float] = []
+        self._row = 0  # samples of the block used
         self._step = 0
+        # Every step a sample and no vibration: step() takes its short path.
+        self._every_step = self._hold == 1 and not self._vibration
         #: IMU samples taken so far (a new one every ``physics_rate_hz / sample_rate_hz`` steps).
         self.samples = 0
         self._gyro: Vector3 = _ZERO3
@@ -295,7 +300,7 @@ class ImuModel:
         self._bias = bias[-1].copy()
         self._bias_block = bias
         # Plain floats per sample: adding six of them to the truth is cheaper than numpy on 3-vectors.
-        self._rows = (bias + white + self.turn_on_bias).tolist()
+        self._noise = (bias + white + self.turn_on_bias).ravel().tolist()
         self._row = 0
 
     def _vibration_now(self, rotor_rad_s) -> tuple[float, ...]:
@@ -338,30 +343,33 @@ class ImuModel:
         """
         k = self._step
         self._step = k + 1
-        if self._vibration:
-            if rotor_rad_s is None:
-                raise ValueError("rotor_rad_s is needed when IMU vibration is on")
-            # Sampled at the phase of t_k, then advanced over the step at this step's speeds.
-            if k % self._hold == 0:
-                vib = self._vibration_now(rotor_rad_s)
-            dt, ph = self._physics_dt, self._phase
-            for i in range(N_ROTORS):
-                ph[i] = math.fmod(ph[i] + rotor_rad_s[i] * dt, _TWO_PI)
+        vib = None
+        if not self._every_step:
+            if self._vibration:
+                if rotor_rad_s is None:
+                    raise ValueError("rotor_rad_s is needed when IMU vibration is on")
+                # Sampled at the phase of t_k, then advanced over the step at this step's speeds.
+                if k % self._hold == 0:
+                    vib = self._vibration_now(rotor_rad_s)
+                dt, ph = self._physics_dt, self._phase
+                for i in range(N_ROTORS):
+                    ph[i] = math.fmod(ph[i] + rotor_rad_s[i] * dt, _TWO_PI)
             if k % self._hold:
                 return self._gyro, self._accel
-        elif k % self._hold:
-            return self._gyro, self._accel
         row = self._row
-        if row >= len(self._rows):
+        i = 6 * row
+        n = self._noise
+        if i >= len(n):
             self._next_block()
-            row = 0
+            row = i = 0
+            n = self._noise
         self._row = row + 1
         self.samples += 1
-        n = self._rows[row]
-        if self._vibration:
-            n = [n[j] + vib[j] for j in range(6)]
+        if vib is not None:
+            n = [n[i + j] + vib[j] for j in range(6)]
+            i = 0
         g0, g1, g2 = gyro_rad_s
         a0, a1, a2 = accel_m_s2
-        self._gyro = gyro = (g0 + n[0], g1 + n[1], g2 + n[2])
-        self._accel = accel = (a0 + n[3], a1 + n[4], a2 + n[5])
+        self._gyro = gyro = (g0 + n[i], g1 + n[i + 1], g2 + n[i + 2])
+        self._accel = accel = (a0 + n[i + 3], a1 + n[i + 4], a2 + n[i + 5])
         return gyro, accel

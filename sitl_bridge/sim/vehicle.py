@@ -77,6 +77,7 @@ class Vehicle:
         self.samples = 0
         self.imu: ImuModel | None = None
         self.actuators: Actuators | None = None
+        self._substeps = range(n_sub)
         if realism.imu is not None:
             ImuModel.preload()  # its import at set-up, not inside the first flight's time
 
@@ -87,11 +88,12 @@ class Vehicle:
         w0 = (state0.motor1_rad_s, state0.motor2_rad_s, state0.motor3_rad_s, state0.motor4_rad_s)
         self._pending: deque[tuple[float, float, float, float]] = deque([w0] * r.delay_steps)
         self._events = list(r.events)
-        self._loss = [1.0, 1.0, 1.0, 1.0]  # speed factor sqrt(1 - thrust lost) per rotor
-        self._bias_step = (0.0, 0.0, 0.0)
+        self._loss: list[float] | None = None  # speed factor sqrt(1 - thrust lost) per rotor, once one lost any
+        self._bias_step: tuple[float, float, float] | None = None  # the gyro_bias events' sum, rad/s
         dt_phys = 1.0 / (self.control_rate_hz * self.n_sub)
         self.actuators = Actuators(r.actuators, dt_phys, r.battery, initial_rad_s=w0) if r.actuators is not None else None
         self.imu = ImuModel(r.imu, self.control_rate_hz, rng) if r.imu is not None else None
+        self._rotors_to_imu = r.imu is not None and r.imu.vibration_on  # the IMU's vibration needs the rotor speeds
         self.samples = 0
         self.sensor = None
         if self.imu is not None:
@@ -100,19 +102,21 @@ class Vehicle:
     def _sample(self, s: VehicleState) -> None:
         imu = self.imu
         # ImuModel's first call is a sample, then every control_rate_hz / sample_rate_hz calls
-        gyro, acc = imu.step(s[_RATES], s[_SPECIFIC_FORCE], s[_ROTORS])
+        gyro, acc = imu.step(s[_RATES], s[_SPECIFIC_FORCE], s[_ROTORS] if self._rotors_to_imu else None)
         self.samples = imu.samples
         b = self._bias_step
-        self.sensor = (gyro[0] + b[0], gyro[1] + b[1], gyro[2] + b[2], *acc)
+        self.sensor = gyro + acc if b is None else (gyro[0] + b[0], gyro[1] + b[1], gyro[2] + b[2], *acc)
 
     def _apply_events(self, t_s: float) -> None:
         events = self._events
         while events and events[0].t_s <= t_s + 1e-9:
             e = events.pop(0)
             if e.kind == "rotor_loss":
+                if self._loss is None:
+                    self._loss = [1.0, 1.0, 1.0, 1.0]
                 self._loss[e.rotor - 1] = math.sqrt(max(0.0, 1.0 - e.fraction))
             elif e.kind == "gyro_bias":
-                b = self._bias_step
+                b = self._bias_step if self._bias_step is not None else (0.0, 0.0, 0.0)
                 self._bias_step = (b[0] + e.vector[0], b[1] + e.vector[1], b[2] + e.vector[2])
             elif e.kind == "wind":
                 self.fdm.set_wind(e.vector[0], e.vector[1])
@@ -121,21 +125,26 @@ class Vehicle:
 
     def step(self, t_s: float, w1: float, w2: float, w3: float, w4: float) -> VehicleState:
         """Rotor commands (rad/s) computed at sim time ``t_s`` in; the state one control step later out."""
-        if self._pending:
-            self._pending.append((w1, w2, w3, w4))
-            w1, w2, w3, w4 = self._pending.popleft()
+        pending = self._pending
+        if pending:
+            pending.append((w1, w2, w3, w4))
+            w1, w2, w3, w4 = pending.popleft()
         if self._events:
             self._apply_events(t_s)
-        l1, l2, l3, l4 = self._loss
+        loss = self._loss  # None: every rotor at full thrust (the factors would all be 1.0)
         act = self.actuators
-        fdm = self.fdm
         if act is None:
-            state = fdm.advance(w1 * l1, w2 * l2, w3 * l3, w4 * l4, self.n_sub)
+            if loss is not None:
+                w1, w2, w3, w4 = w1 * loss[0], w2 * loss[1], w3 * loss[2], w4 * loss[3]
+            state = self.fdm.advance(w1, w2, w3, w4, self.n_sub)
         else:
             cmds = (w1, w2, w3, w4)
-            for _ in range(self.n_sub):
+            advance = self.fdm.advance_speeds
+            for _ in self._substeps:
                 s1, s2, s3, s4 = act.step_speed(cmds)
-                state = fdm.advance_speeds(s1 * l1, s2 * l2, s3 * l3, s4 * l4, 1)
+                if loss is not None:
+                    s1, s2, s3, s4 = s1 * loss[0], s2 * loss[1], s3 * loss[2], s4 * loss[3]
+                state = advance(s1, s2, s3, s4, 1)
         if self.imu is not None:
             self._sample(state)
         return state
