@@ -293,10 +293,12 @@ class ImuModel:
         n = self._rng.standard_normal((BLOCK_SAMPLES, 12))
         drive = np.concatenate([n[:, 0:3], n[:, 6:9]], axis=1) * self._bias_sigma
         white = np.concatenate([n[:, 3:6], n[:, 9:12]], axis=1) * self._white_sigma
-        # b_k = phi b_{k-1} + drive_k, per column; zi carries b_{k-1} of the previous block.
+        # b_k = phi b_{k-1} + drive_k, per column; zi carries b_{k-1} of the previous block. One
+        # filter call per sensor (its three axes share phi), each column filtered on its own.
         bias = np.empty_like(drive)
-        for j in range(6):
-            bias[:, j], _ = lfilter([1.0], [1.0, -self._phi[j]], drive[:, j], zi=[self._phi[j] * self._bias[j]])
+        for axes in (slice(0, 3), slice(3, 6)):
+            phi = self._phi[axes]
+            bias[:, axes], _ = lfilter([1.0], [1.0, -phi[0]], drive[:, axes], axis=0, zi=(phi * self._bias[axes])[None, :])
         self._bias = bias[-1].copy()
         self._bias_block = bias
         # Plain floats per sample: adding six of them to the truth is cheaper than numpy on 3-vectors.
