@@ -44,8 +44,37 @@ DEFAULT_POLICY_NAME = "ddpg-adrc"
 ACTOR_FILE = "actor.npz"
 CARD_JSON = "card.json"
 CARD_MD = "card.md"
-OBSERVATIONS = {"command_error": 2, "command_error_rate": 3, "extended": 7}
+OBSERVATIONS = {"command_error": 2, "command_error_rate": 3, "extended": 7, "autopilot": 9}
 AXIS_NAMES = ("roll", "pitch", "yaw")
+
+
+def autopilot_observation(
+    command_rad: float, error_rad: float, axis, saturated_share: float, du_dt_rms_n_s: float
+) -> tuple[float, ...]:
+    """The ``autopilot`` observation of one ADRC axis: only what the autopilot itself holds.
+
+    Parameters
+    ----------
+    command_rad : float
+        The axis's attitude command, rad.
+    error_rad : float
+        Command minus the *measured* attitude (the controller's own input: the attitude
+        estimator's output when the scenario's realism has one), rad.
+    axis : sitl_bridge.core.adrc.AdrcAxis
+        The controller's axis: its ESO state, applied control and current gains are read.
+    saturated_share : float
+        Share of the control steps since the last decision in which the mixer saturated.
+    du_dt_rms_n_s : float
+        RMS of the applied control's rate over those steps, N/s.
+
+    Returns
+    -------
+    tuple of float
+        (command rad, error rad, ESO z2 rad/s, ESO z3 rad/s^2, applied u N, b (rad/s^2)/N,
+        w_c rad/s, saturated share, RMS du/dt N/s). No component depends on the true state.
+    """
+    _z1, z2, z3 = axis.observer
+    return (command_rad, error_rad, z2, z3, axis.u, axis.b, axis.wc_rad_s, saturated_share, du_dt_rms_n_s)
 
 
 class PolicyError(Exception):
@@ -261,7 +290,8 @@ class PolicyScheduler:
         self.observation = actor.meta.get("observation", "command_error")
         period_s = float(actor.meta.get("action_period_s", self.dt_s))
         self.repeat = max(1, int(round(period_s / self.dt_s)))
-        self._rate = self.observation != "command_error"
+        self._autopilot = self.observation == "autopilot"
+        self._rate = self.observation in ("command_error_rate", "extended")
         self._extended = self.observation == "extended"
         self._controller = None
         self.fallback_count = 0
@@ -302,6 +332,8 @@ class PolicyScheduler:
         self._held: tuple[tuple[float, float] | None, ...] = (None, None, None)
         self._prev_err = [0.0, 0.0, 0.0]
         self._sat0 = None
+        self._u_prev = [0.0, 0.0, 0.0]  # autopilot: each axis's applied control at the last step, N
+        self._du2 = [0.0, 0.0, 0.0]  # and the sum of its squared changes since the last decision, N^2
 
     def bind(self, controller) -> None:
         """Read the ESO state, applied control and saturation count of ``controller`` (an
@@ -342,11 +374,30 @@ class PolicyScheduler:
         """
         k = self._k
         self._k = k + 1
+        if self._autopilot:
+            self._track_u(k)
         if k % self.repeat == 0:
             self._decide(k, commands_rad, errors_rad)
         if self._rate:
             self._prev_err = errors_rad if type(errors_rad) is tuple else [float(e) for e in errors_rad]
         return self._held
+
+    def _track_u(self, k: int) -> None:
+        """Autopilot observation: add the change of each driven axis's applied control over the
+        last step (the control of step k - 1 against k - 2; nothing at k = 0)."""
+        c = self._controller
+        if c is None:
+            raise RuntimeError("an 'autopilot' policy needs bind(controller) before use")
+        if k == 0:
+            for ax in self.axes:
+                self._u_prev[ax] = c.axes[ax].u
+            return
+        caxes, prev, acc = c.axes, self._u_prev, self._du2
+        for ax in self.axes:
+            u = caxes[ax].u
+            d = u - prev[ax]
+            prev[ax] = u
+            acc[ax] += d * d
 
     def _decide(self, k: int, commands_rad: tuple[float, ...], errors_rad: tuple[float, ...]) -> None:
         """One forward pass for every driven axis; sets the held gains.
@@ -364,11 +415,20 @@ class PolicyScheduler:
             sat = (c.saturation_count - self._sat0) / self.repeat if k > 0 and self._sat0 is not None else 0.0
             self._sat0 = c.saturation_count
             caxes = c.axes
+        elif self._autopilot:
+            c = self._controller
+            sat = (c.saturation_count - self._sat0) / self.repeat if k > 0 and self._sat0 is not None else 0.0
+            self._sat0 = c.saturation_count
+            caxes = c.axes
         dt, prev = self.dt_s, self._prev_err
         rows = []
         for ax in self.axes:
             e = errors_rad[ax]
-            if ext:
+            if self._autopilot:
+                du_rms = math.sqrt(self._du2[ax] / self.repeat) / dt if k > 0 else 0.0
+                self._du2[ax] = 0.0
+                o = autopilot_observation(commands_rad[ax], e, caxes[ax], sat, du_rms)
+            elif ext:
                 a = caxes[ax]
                 z3 = a.z3
                 o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0, z3, z3 / a.b, a.u, sat)

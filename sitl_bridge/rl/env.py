@@ -35,6 +35,26 @@ b = l / Jyy = 13.92.
 Reward weight: in eqs. 9-11 the +5/+3 bonuses dwarf R1 (a 0.01 rad error costs 0.01 per
 step), so the paper reward hardly distinguishes gains once the error is inside 0.5 deg.
 ``r1_weight`` scales R1 (default 1 = the paper); training uses 50 (see train.py).
+
+The realistic world (issue 18, every option below off by default)
+------------------------------------------------------------------
+* ``observation="autopilot"``: only what the autopilot has. Per axis: the command, the
+  tracking error against the *measured* attitude (the estimator's when the scenario's realism
+  turns it on: the very input of the controller's step), the ESO's z2 (its rate estimate,
+  rad/s) and z3 (rad/s^2), the applied control u (N), the current gains (b, w_c) and, over
+  the steps since the last decision, the share of saturated mixer steps and the RMS of
+  du/dt (N/s). Nothing is read from the true state
+  (:func:`sitl_bridge.policy.autopilot_observation` builds the vector for the environment
+  and for :class:`~sitl_bridge.policy.PolicyScheduler` alike).
+* ``effort_weight``: the reward loses ``effort_weight * |du/dt|`` (N/s, the driven axis's
+  applied control) every control step: control effort and chattering cost, and a sustained
+  oscillation costs through both the error and the effort. ``gain_change_weight``: each
+  decision loses ``gain_change_weight`` times the mean absolute change of the two actions
+  (units of the [-1, 1] action) from the previous decision.
+* ``campaign_seed``: the campaign's draws with another seed (a training stream of the
+  validation distribution that never meets the validation or test seeds); ``mix_campaign``
+  with ``mix_probability``: that share of episodes is drawn from a second campaign (e.g. the
+  ideal-world robustness distribution, where high bandwidth pays).
 """
 
 from __future__ import annotations
@@ -53,14 +73,18 @@ from sitl_bridge.core.frames import wrap_pi
 from sitl_bridge.core.metrics import BONUS_LOOSE, BONUS_LOOSE_RAD, BONUS_TIGHT, BONUS_TIGHT_RAD, TERMINATION_PENALTY, step_reward
 from sitl_bridge.core.profiles import StepsCommand, SweepCommand, TorqueWindow
 from sitl_bridge.loop import ScenarioLoop
+from sitl_bridge.policy import autopilot_observation
 from sitl_bridge.sim.fdm import QuadrotorFDM
 from sitl_bridge.stages import ScenarioTables
 
-OBSERVATIONS = ("command_error", "command_error_rate", "extended")
+OBSERVATIONS = ("command_error", "command_error_rate", "extended", "autopilot")
 #: Size of each observation (see :mod:`sitl_bridge.policy`, which computes the same vectors).
-OBSERVATION_SIZES = {"command_error": 2, "command_error_rate": 3, "extended": 7}
+OBSERVATION_SIZES = {"command_error": 2, "command_error_rate": 3, "extended": 7, "autopilot": 9}
 #: Bounds of the raw observation components (NaN -> 0, then clipped to +-these).
 _OBS_HIGH = (math.pi, math.pi, 1e3, 1e4, 1e3, 1e2, 1.0)
+#: Bounds of the ``autopilot`` observation: command, error (rad), ESO z2 (rad/s), z3 (rad/s^2),
+#: u (N), b ((rad/s^2)/N), w_c (rad/s), saturated share, RMS du/dt (N/s).
+_OBS_HIGH_AUTOPILOT = (math.pi, math.pi, 1e3, 1e4, 1e2, 1e3, 1e3, 1.0, 1e5)
 REWARDS = ("paper", "axis")
 
 
@@ -127,6 +151,16 @@ class EnvConfig:
         Magnitude range, N m (sign random).
     gust_duration_s : (float, float)
         Duration range, s.
+    effort_weight : float
+        Reward lost per control step per N/s of |du/dt| of the driven axis (0: off).
+    gain_change_weight : float
+        Reward lost per decision per unit of mean |change| of the [-1, 1] actions (0: off).
+    campaign_seed : int
+        Seed of the campaign's run draws (-1: the campaign file's own).
+    mix_campaign : str
+        A second campaign file; ``mix_probability`` of the episodes are its runs ("": none).
+    mix_probability : float
+        Share of episodes drawn from ``mix_campaign``.
     """
 
     base_scenario: str = "paper-step"
@@ -154,6 +188,11 @@ class EnvConfig:
     gust_probability: float = 0.5
     gust_torque_nm: tuple[float, float] = (0.02, 0.15)
     gust_duration_s: tuple[float, float] = (0.2, 0.8)
+    effort_weight: float = 0.0
+    gain_change_weight: float = 0.0
+    campaign_seed: int = -1
+    mix_campaign: str = ""
+    mix_probability: float = 0.0
 
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATIONS:
@@ -174,6 +213,12 @@ class EnvConfig:
             raise ValueError("episode_s, termination_deg and reward_scale must be > 0, r1_weight >= 0")
         if not self.payloads:
             raise ValueError("payloads must not be empty")
+        if not (self.effort_weight >= 0.0 and self.gain_change_weight >= 0.0):
+            raise ValueError("effort_weight and gain_change_weight must be >= 0")
+        if not 0.0 <= self.mix_probability <= 1.0:
+            raise ValueError("mix_probability must be in 0..1")
+        if self.mix_probability > 0.0 and not (self.mix_campaign and self.campaign):
+            raise ValueError("mix_probability > 0 needs campaign and mix_campaign")
 
 
 class _BoundedBox(spaces.Box):
@@ -224,7 +269,7 @@ class QuadAttitudeEnv(gym.Env):
 
             self.base = apply_twin(self.base, load_twin(c.twin))
         n_obs = OBSERVATION_SIZES[c.observation]
-        high = np.array(_OBS_HIGH[:n_obs], dtype=np.float32)
+        high = np.array(_OBS_HIGH_AUTOPILOT if c.observation == "autopilot" else _OBS_HIGH[:n_obs], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = _BoundedBox(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._low = np.array([c.b_bounds[0], c.wc_bounds_rad_s[0]])
@@ -236,23 +281,12 @@ class QuadAttitudeEnv(gym.Env):
         self._axis = c.axis if c.axis >= 0 else 1
         self._other = tuple(c.other_gains) if c.other_gains else None
         self._gains = (self.base.controller.b, self.base.controller.wc)  # the trained axis's (b, w_c) now
-        self._campaign = None
-        if c.campaign:
-            from pathlib import Path
-
-            from sitl_bridge.evaluation.campaign import base_tables, load_campaign
-            from sitl_bridge.paths import scenarios_dir
-
-            path = Path(c.campaign)
-            if not path.is_file() and (scenarios_dir() / path).is_file():  # "campaigns/training.toml"
-                path = scenarios_dir() / path
-            spec = load_campaign(path)
-            if c.twin:
-                from sitl_bridge.evaluation.campaign_spec import with_twin
-
-                spec = with_twin(spec, c.twin)
-            self._campaign = (spec, base_tables(spec))
+        self._campaign = self._load_campaign(c.campaign, c.campaign_seed) if c.campaign else None
+        self._mix = self._load_campaign(c.mix_campaign, c.campaign_seed) if c.mix_campaign and c.mix_probability > 0 else None
         self._sat0 = 0
+        self._du2 = 0.0  # sum of (du/dt)^2 of the driven axis over the last held steps, (N/s)^2
+        self._u_prev = 0.0  # the driven axis's applied control before the next step, N
+        self._action_prev: tuple[float, float] | None = None
         self._held_steps = 0
         # The agent's gains go straight into the loop (ScenarioLoop.set_axis_gains) before the
         # held steps: where a gain scheduler's answer would take effect, without asking one
@@ -262,6 +296,25 @@ class QuadAttitudeEnv(gym.Env):
         self.loop: ScenarioLoop | None = None
         self.scenario = self.base
         self._prev_err = 0.0
+
+    def _load_campaign(self, name: str, seed: int):  # noqa: ANN202 - (CampaignSpec, tables)
+        """A campaign file (path, or relative to ``scenarios/``) and its base tables; ``seed`` >= 0 replaces its seed."""
+        from pathlib import Path
+
+        from sitl_bridge.evaluation.campaign import base_tables, load_campaign
+        from sitl_bridge.paths import scenarios_dir
+
+        path = Path(name)
+        if not path.is_file() and (scenarios_dir() / path).is_file():  # "campaigns/training.toml"
+            path = scenarios_dir() / path
+        spec = load_campaign(path)
+        if seed >= 0:
+            spec = dataclasses.replace(spec, seed=int(seed))
+        if self.config.twin:
+            from sitl_bridge.evaluation.campaign_spec import with_twin
+
+            spec = with_twin(spec, self.config.twin)
+        return spec, base_tables(spec)
 
     # -- episode generation ------------------------------------------------------------------
     def _u(self, r: tuple[float, float]) -> float:
@@ -307,6 +360,8 @@ class QuadAttitudeEnv(gym.Env):
         from sitl_bridge.evaluation.controllers import ControllerChoice
 
         spec, tables = self._campaign
+        if self._mix is not None and self.np_random.random() < self.config.mix_probability:
+            spec, tables = self._mix
         k = int(self.np_random.integers(0, 2**31 - 1))
         doc = run_document(spec, sample_run(spec, k), ControllerChoice("adrc", "adrc"), tables)
         return scenario_from_dict(doc, f"{spec.source}#run{k}")
@@ -340,6 +395,9 @@ class QuadAttitudeEnv(gym.Env):
         self._prev_err = self._observed_error()
         self._sat0 = self.controller.saturation_count
         self._held_steps = 0
+        self._du2 = 0.0
+        self._u_prev = self.controller.axes[self._axis].u
+        self._action_prev = None
         return self._obs(), {"scenario": sc.name, "payload": (sc.payload.mass_scale, sc.payload.inertia_scale)}
 
     def _observed_error(self) -> float:
@@ -363,7 +421,12 @@ class QuadAttitudeEnv(gym.Env):
         cmd = loop.tables.setpoints[min(loop.k, loop.n_steps - 1)][ax]
         err = self._observed_error()
         kind = self.config.observation
-        if kind == "command_error":
+        if kind == "autopilot":
+            held = self._held_steps
+            sat = (self.controller.saturation_count - self._sat0) / held if held else 0.0
+            du_rms = math.sqrt(self._du2 / held) / self.base.sim.control_dt_s if held else 0.0
+            o = autopilot_observation(cmd, err, self.controller.axes[ax], sat, du_rms)
+        elif kind == "command_error":
             o = (cmd, err)
         elif kind == "command_error_rate":
             o = (cmd, err, (err - self._prev_err) / self.base.sim.control_dt_s)
@@ -389,9 +452,15 @@ class QuadAttitudeEnv(gym.Env):
         loop = self.loop
         if loop is None:
             raise RuntimeError("call reset() before step()")
+        c = self.config
+        gain_cost = 0.0
+        if c.gain_change_weight > 0.0:
+            act = tuple(min(1.0, max(-1.0, v)) for v in np.asarray(action, dtype=np.float64).reshape(2).tolist())
+            if self._action_prev is not None:
+                gain_cost = c.gain_change_weight * 0.5 * (abs(act[0] - self._action_prev[0]) + abs(act[1] - self._action_prev[1]))
+            self._action_prev = act  # type: ignore[assignment]
         self._gains = self.gains_from_action(action)
         loop.set_axis_gains(self._axis, *self._gains)
-        c = self.config
         sps = loop.tables.setpoints
         n_last = loop.n_steps - 1
         term_rad = self._term_rad
@@ -399,15 +468,23 @@ class QuadAttitudeEnv(gym.Env):
         axis_reward = c.reward == "axis"
         r1w = c.r1_weight
         ax = self._axis
-        total = 0.0
+        total = -gain_cost
         terminated = False
         reason = ""
         self._sat0 = self.controller.saturation_count
+        # the driven axis's applied control: its du/dt for the effort term and the autopilot
+        # observation's RMS (read after each step, as the scheduler reads it before the next)
+        watch_u = c.observation == "autopilot" or c.effort_weight > 0.0
+        u_of = type(self.controller.axes[ax]).u.fget
+        axis_obj = self.controller.axes[ax]
+        effort_per_n = c.effort_weight / loop.scenario.sim.control_dt_s  # reward per N of |du| in one step
+        u_prev = self._u_prev
+        du2 = 0.0
         k0 = loop.k
         s0 = loop.state
         before = [s0, s0]  # the true state before the latest step, and after it
 
-        track = c.observation != "command_error"  # the error rate needs the state before the last step
+        track = c.observation in ("command_error_rate", "extended")  # the error rate needs the state before the last step
         sqrt, fmod, isfinite = math.sqrt, math.fmod, math.isfinite
         pi, two_pi = math.pi, 2.0 * math.pi
         tight, loose = BONUS_TIGHT_RAD, BONUS_LOOSE_RAD
@@ -416,10 +493,16 @@ class QuadAttitudeEnv(gym.Env):
             # eqs. 9-11 on the true attitude after the step against the setpoint of step k
             # (core.frames.wrap_pi and core.metrics.step_reward written out: this runs every
             # control step of training; tests/rl/test_env_fast_path.py holds it to them)
-            nonlocal total, terminated, reason
+            nonlocal total, terminated, reason, u_prev, du2
             if track:
                 before[0] = before[1]
                 before[1] = s
+            if watch_u:
+                u = u_of(axis_obj)
+                d = u - u_prev
+                u_prev = u
+                du2 += d * d
+                total -= effort_per_n * abs(d)
             e = sps[k if k < n_last else n_last]
             er, ep = e[0] - s[11], e[1] - s[12]
             a = fmod(e[2] - s[13] + pi, two_pi)
@@ -454,7 +537,10 @@ class QuadAttitudeEnv(gym.Env):
                 total -= extra_r1 * n2
             return ""
 
-        stop = loop.fly(c.action_repeat, None, on_step)
+        try:
+            stop = loop.fly(c.action_repeat, None, on_step)
+        finally:
+            self._u_prev, self._du2 = u_prev, du2
         diverged = bool(stop) and not terminated  # a step that did not advance
         if diverged:
             terminated = True
@@ -464,7 +550,7 @@ class QuadAttitudeEnv(gym.Env):
             er, ep, ey = e[0] - s.roll_rad, e[1] - s.pitch_rad, wrap_pi(e[2] - s.yaw_rad)
             worst = max(abs(er), abs(ep)) if axis_reward else max(abs(er), abs(ep), abs(ey))
             total += step_reward(er, ep, ey, True) if math.isfinite(worst) else TERMINATION_PENALTY - math.pi
-        if c.observation != "command_error":
+        if track:
             # The error rate's previous error: what the controller saw before the last step
             # it took (the current state if that step diverged; unchanged if none was taken).
             if diverged:

@@ -133,6 +133,10 @@ ENV_RANGES = {
     "termination_deg": (lambda v: 0.0 < v <= 180.0, "must be in (0, 180] deg"),
     "sweep_probability": (_in(0.0, 1.0), "must be in 0..1"),
     "gust_probability": (_in(0.0, 1.0), "must be in 0..1"),
+    "effort_weight": (_in(0.0, 1e6), "must be in 0..1e6 (reward per N/s of |du/dt| a control step)"),
+    "gain_change_weight": (_in(0.0, 1e6), "must be in 0..1e6 (reward per unit of action change a decision)"),
+    "campaign_seed": (_in(-1, 2**32 - 1), "must be -1 (the campaign's own) or in 0..2^32-1"),
+    "mix_probability": (_in(0.0, 1.0), "must be in 0..1"),
 }
 
 
@@ -151,7 +155,7 @@ def _paths_relative_to(cfg: TrainConfig, path: Path) -> TrainConfig:
     shipped ``scenarios/``), so older configs that wrote paths from the checkout root still load.
     """
     env = cfg.env
-    for key in ("campaign", "twin"):
+    for key in ("campaign", "mix_campaign", "twin"):
         value = getattr(env, key)
         if not value or Path(value).is_absolute():
             continue
