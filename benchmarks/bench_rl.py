@@ -26,11 +26,13 @@ import numpy as np
 from baselines import bare_jsbsim
 
 
-def bench_env(n_agent_steps: int, action_repeat: int, random_actions: bool, observation: str = "command_error") -> float:
-    """Seconds per agent step of QuadAttitudeEnv (resets included, as in training)."""
+def bench_env(
+    n_agent_steps: int, action_repeat: int, random_actions: bool, observation: str = "command_error", config=None  # noqa: ANN001
+) -> float:
+    """Seconds per agent step of QuadAttitudeEnv (resets included, as in training); ``config`` replaces the EnvConfig."""
     from sitl_bridge.rl.env import EnvConfig, QuadAttitudeEnv
 
-    env = QuadAttitudeEnv(EnvConfig(action_repeat=action_repeat, observation=observation))
+    env = QuadAttitudeEnv(config or EnvConfig(action_repeat=action_repeat, observation=observation))
     env.reset(seed=0)
     env.action_space.seed(0)
     fixed = [env.action_space.sample() for _ in range(256)]
@@ -144,6 +146,17 @@ def env_cases(n10: int) -> dict:
     }
 
 
+def realistic_case(n: int) -> tuple[float, int]:
+    """Seconds per agent step, and the action repeat, of the realistic training environment
+    (scenarios/training/realistic.toml's [env]: realistic campaign episodes, autopilot
+    observation, a decision every 20 ms), fixed actions."""
+    from sitl_bridge.rl.train_config import load_train_config
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cfg = load_train_config(os.path.join(root, "scenarios", "training", "realistic.toml")).env
+    return bench_env(n, cfg.action_repeat, False, config=cfg), cfg.action_repeat
+
+
 def baseline_tree(rev: str, dest: str) -> str:
     """The package of commit ``rev`` of this repository extracted under ``dest`` (``git archive``)."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -199,6 +212,10 @@ def main() -> None:
         if tree:
             doc["cases"][k]["baseline_agent_steps_per_s"] = 1.0 / old[k]
             doc["cases"][k]["vs_baseline"] = old[k] / t
+    t_real, rep = realistic_case(max(200, n10 // 2))
+    print(f"{'env realistic training (autopilot obs)':<46} {1.0 / t_real:>8.0f} {rep / t_real:>10.0f} "
+          f"{t_real / rep * 1e6:>11.2f} {base / (t_real / rep):>8.3f}  (one pass, not interleaved)")  # fmt: skip
+    doc["cases"]["env realistic training"] = {"agent_steps_per_s": 1.0 / t_real, "control_steps_per_s": rep / t_real}
     if tree:
         print(f"baseline {a.baseline_rev}: " + ", ".join(f"{k} {1.0 / old[k]:.0f}/s" for k in cases))
         print("target (issue 12): the environment at least 2x its steps/s of ddae0a9")

@@ -15,7 +15,10 @@ paper's (command, tracking error) in rad of one axis, or ``"command_error_rate"`
 error rate in rad/s added, or ``"extended"``: command, error, error rate, the ESO's z3
 (rad/s^2), z3/b (N), the applied control u (N) and the share of saturated mixer steps since
 the last decision, read from the controller the scheduler is bound to with
-:meth:`PolicyScheduler.bind`), for how long an action is held (``action_period_s``) and which
+:meth:`PolicyScheduler.bind`; or ``"autopilot"``, issue 18: only what the autopilot holds,
+:func:`autopilot_observation`: command, error against the measured (estimated) attitude, the
+ESO's z2 and z3, the applied u, the current b and w_c, the saturated share and the RMS du/dt
+since the last decision), for how long an action is held (``action_period_s``) and which
 axes it drives (``axes``: ``{"roll": "policy", "pitch": "policy", "yaw": "fixed"}`` for the
 shipped policy: trained on pitch, shared by roll because Jxx = Jyy and the mixer is
 symmetric; yaw keeps the scenario's fixed gains).
