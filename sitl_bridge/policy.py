@@ -52,7 +52,7 @@ AXIS_NAMES = ("roll", "pitch", "yaw")
 
 
 def autopilot_observation(
-    command_rad: float, error_rad: float, axis, saturated_share: float, du_dt_rms_n_s: float
+    command_rad: float, error_rad: float, axis, gains: tuple[float, float], saturated_share: float, du_dt_rms_n_s: float
 ) -> tuple[float, ...]:
     """The ``autopilot`` observation of one ADRC axis: only what the autopilot itself holds.
 
@@ -64,7 +64,9 @@ def autopilot_observation(
         Command minus the *measured* attitude (the controller's own input: the attitude
         estimator's output when the scenario's realism has one), rad.
     axis : sitl_bridge.core.adrc.AdrcAxis
-        The controller's axis: its ESO state, applied control and current gains are read.
+        The controller's axis: its ESO state and applied control are read.
+    gains : (float, float)
+        The axis's current (b, w_c): the gains the scheduler (or the environment) last gave it.
     saturated_share : float
         Share of the control steps since the last decision in which the mixer saturated.
     du_dt_rms_n_s : float
@@ -77,7 +79,7 @@ def autopilot_observation(
         w_c rad/s, saturated share, RMS du/dt N/s). No component depends on the true state.
     """
     _z1, z2, z3 = axis.observer
-    return (command_rad, error_rad, z2, z3, axis.u, axis.b, axis.wc_rad_s, saturated_share, du_dt_rms_n_s)
+    return (command_rad, error_rad, z2, z3, axis.u, gains[0], gains[1], saturated_share, du_dt_rms_n_s)
 
 
 class PolicyError(Exception):
@@ -297,6 +299,7 @@ class PolicyScheduler:
         self._rate = self.observation in ("command_error_rate", "extended")
         self._extended = self.observation == "extended"
         self._controller = None
+        self._u_of = None
         self.fallback_count = 0
         self.decisions = 0
         # Normalisation folded into layer 0: clip(z) with z = (obs - mean) / std equals
@@ -340,8 +343,10 @@ class PolicyScheduler:
 
     def bind(self, controller) -> None:
         """Read the ESO state, applied control and saturation count of ``controller`` (an
-        :class:`~sitl_bridge.core.controller.AttitudeController`) for the extended observation."""
+        :class:`~sitl_bridge.core.controller.AttitudeController`) for the extended and the
+        autopilot observations."""
         self._controller = controller
+        self._u_of = type(controller.axes[0]).u.fget  # the applied-control property's getter, once
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
         """(b, w_c) for raw observations of shape (n, n_obs): shape (n, 2)."""
@@ -395,9 +400,9 @@ class PolicyScheduler:
             for ax in self.axes:
                 self._u_prev[ax] = c.axes[ax].u
             return
-        caxes, prev, acc = c.axes, self._u_prev, self._du2
+        caxes, prev, acc, u_of = c.axes, self._u_prev, self._du2, self._u_of
         for ax in self.axes:
-            u = caxes[ax].u
+            u = u_of(caxes[ax])
             d = u - prev[ax]
             prev[ax] = u
             acc[ax] += d * d
@@ -430,7 +435,9 @@ class PolicyScheduler:
             if self._autopilot:
                 du_rms = math.sqrt(self._du2[ax] / self.repeat) / dt if k > 0 else 0.0
                 self._du2[ax] = 0.0
-                o = autopilot_observation(commands_rad[ax], e, caxes[ax], sat, du_rms)
+                g = self._held[ax]
+                g = g if g is not None else self.fixed_gains[ax]
+                o = autopilot_observation(commands_rad[ax], e, caxes[ax], g, sat, du_rms)
             elif ext:
                 a = caxes[ax]
                 z3 = a.z3
