@@ -51,6 +51,9 @@ The realistic world (issue 18, every option below off by default)
   oscillation costs through both the error and the effort. ``gain_change_weight``: each
   decision loses ``gain_change_weight`` times the mean absolute change of the two actions
   (units of the [-1, 1] action) from the previous decision.
+* ``termination_cost="remaining"``: a terminated episode also pays for every step it did not
+  fly, at the termination error (with the realistic world's large per-step errors the fixed
+  penalty made crashing early cheaper than flying on).
 * ``campaign_seed``: the campaign's draws with another seed (a training stream of the
   validation distribution that never meets the validation or test seeds); ``mix_campaign``
   with ``mix_probability``: that share of episodes is drawn from a second campaign (e.g. the
@@ -86,6 +89,7 @@ _OBS_HIGH = (math.pi, math.pi, 1e3, 1e4, 1e3, 1e2, 1.0)
 #: u (N), b ((rad/s^2)/N), w_c (rad/s), saturated share, RMS du/dt (N/s).
 _OBS_HIGH_AUTOPILOT = (math.pi, math.pi, 1e3, 1e4, 1e2, 1e3, 1e3, 1.0, 1e5)
 REWARDS = ("paper", "axis")
+TERMINATION_COSTS = ("fixed", "remaining")
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,9 @@ class EnvConfig:
         A second campaign file; ``mix_probability`` of the episodes are its runs ("": none).
     mix_probability : float
         Share of episodes drawn from ``mix_campaign``.
+    termination_cost : str
+        ``"fixed"``: the termination penalty only (the paper's); ``"remaining"``: plus
+        ``r1_weight * termination_deg`` (in rad) for every control step the episode does not fly.
     """
 
     base_scenario: str = "paper-step"
@@ -193,6 +200,7 @@ class EnvConfig:
     campaign_seed: int = -1
     mix_campaign: str = ""
     mix_probability: float = 0.0
+    termination_cost: str = "fixed"
 
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATIONS:
@@ -215,6 +223,8 @@ class EnvConfig:
             raise ValueError("payloads must not be empty")
         if not (self.effort_weight >= 0.0 and self.gain_change_weight >= 0.0):
             raise ValueError("effort_weight and gain_change_weight must be >= 0")
+        if self.termination_cost not in TERMINATION_COSTS:
+            raise ValueError(f"termination_cost must be one of {TERMINATION_COSTS}, got {self.termination_cost!r}")
         if not 0.0 <= self.mix_probability <= 1.0:
             raise ValueError("mix_probability must be in 0..1")
         if self.mix_probability > 0.0 and not (self.mix_campaign and self.campaign):
@@ -558,6 +568,11 @@ class QuadAttitudeEnv(gym.Env):
             elif loop.k > k0:
                 self._prev_err = self._observed_error_of(before[0], loop.k - 1)
         self._held_steps = loop.k - k0
+        if terminated and c.termination_cost == "remaining":
+            # every control step not flown costs as much as flying it at the termination error:
+            # ending an episode early never pays (with large per-step errors the fixed -1000
+            # would be cheaper than flying on)
+            total -= c.r1_weight * self._term_rad * max(0, loop.n_steps - loop.k)
         truncated = (not terminated) and loop.done
         info = {"b": self._gains[0], "wc_rad_s": self._gains[1]}
         if reason:

@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl_bridge.rl.env import OBSERVATIONS, REWARDS, EnvConfig
+from sitl_bridge.rl.env import OBSERVATIONS, REWARDS, TERMINATION_COSTS, EnvConfig
 from sitl_bridge.schema import SchemaError, Table, check_shape, dataclass_from_table, read_toml
 
 PAPER_SCENARIOS = ("paper-step", "paper-gust", "paper-sweep")
@@ -137,6 +137,7 @@ ENV_RANGES = {
     "gain_change_weight": (_in(0.0, 1e6), "must be in 0..1e6 (reward per unit of action change a decision)"),
     "campaign_seed": (_in(-1, 2**32 - 1), "must be -1 (the campaign's own) or in 0..2^32-1"),
     "mix_probability": (_in(0.0, 1.0), "must be in 0..1"),
+    "termination_cost": (lambda v: v in TERMINATION_COSTS, f"must be one of {', '.join(TERMINATION_COSTS)}"),
 }
 
 
