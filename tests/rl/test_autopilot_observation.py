@@ -4,6 +4,7 @@ reward terms (effort, gain changes) and campaign options do what they say."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -156,3 +157,21 @@ def test_realistic_training_config_loads_with_its_own_seed_stream(tmp_path):
     p.write_text("[env]\neffort_weight = -1.0\n")
     with pytest.raises(TrainConfigError, match="effort_weight"):
         load_train_config(p)
+
+
+def test_remaining_termination_cost_charges_the_steps_not_flown():
+    base = EnvConfig(randomize=False, axis=1, observation="autopilot", action_repeat=10, reward="axis", termination_deg=1.0,
+                     r1_weight=50.0, **BOX)  # fmt: skip
+    out = {}
+    for cost in ("fixed", "remaining"):
+        env = QuadAttitudeEnv(dataclasses.replace(base, termination_cost=cost), scenario=load_scenario("paper-step"))
+        env.reset(seed=0)
+        _obs, r, term, _trunc, info = env.step(np.zeros(2))
+        assert term and "beyond 1 deg" in info["reason"]
+        out[cost] = (r, env.loop.k, env.loop.n_steps)
+        env.close()
+    (r_fixed, k, n), (r_rem, k2, _) = out["fixed"], out["remaining"]
+    assert k == k2 == 1  # the 10 deg step is beyond 1 deg at once
+    assert r_fixed - r_rem == pytest.approx(50.0 * math.radians(1.0) * (n - k), rel=1e-12)
+    with pytest.raises(ValueError, match="termination_cost"):
+        EnvConfig(termination_cost="never")
