@@ -52,7 +52,13 @@ AXIS_NAMES = ("roll", "pitch", "yaw")
 
 
 def autopilot_observation(
-    command_rad: float, error_rad: float, axis, gains: tuple[float, float], saturated_share: float, du_dt_rms_n_s: float
+    command_rad: float,
+    error_rad: float,
+    observer: tuple[float, float, float],
+    u_n: float,
+    gains: tuple[float, float],
+    saturated_share: float,
+    du_dt_rms_n_s: float,
 ) -> tuple[float, ...]:
     """The ``autopilot`` observation of one ADRC axis: only what the autopilot itself holds.
 
@@ -63,8 +69,10 @@ def autopilot_observation(
     error_rad : float
         Command minus the *measured* attitude (the controller's own input: the attitude
         estimator's output when the scenario's realism has one), rad.
-    axis : sitl_bridge.core.adrc.AdrcAxis
-        The controller's axis: its ESO state and applied control are read.
+    observer : (float, float, float)
+        The axis's ESO estimates (z1 rad, z2 rad/s, z3 rad/s^2), ``AdrcAxis.observer``.
+    u_n : float
+        The control the axis last applied, N (``AdrcAxis.u``).
     gains : (float, float)
         The axis's current (b, w_c): the gains the scheduler (or the environment) last gave it.
     saturated_share : float
@@ -78,8 +86,7 @@ def autopilot_observation(
         (command rad, error rad, ESO z2 rad/s, ESO z3 rad/s^2, applied u N, b (rad/s^2)/N,
         w_c rad/s, saturated share, RMS du/dt N/s). No component depends on the true state.
     """
-    _z1, z2, z3 = axis.observer
-    return (command_rad, error_rad, z2, z3, axis.u, gains[0], gains[1], saturated_share, du_dt_rms_n_s)
+    return (command_rad, error_rad, observer[1], observer[2], u_n, gains[0], gains[1], saturated_share, du_dt_rms_n_s)
 
 
 class PolicyError(Exception):
@@ -437,7 +444,8 @@ class PolicyScheduler:
                 self._du2[ax] = 0.0
                 g = self._held[ax]
                 g = g if g is not None else self.fixed_gains[ax]
-                o = autopilot_observation(commands_rad[ax], e, caxes[ax], g, sat, du_rms)
+                # the applied control as _track_u read it this very step
+                o = autopilot_observation(commands_rad[ax], e, caxes[ax].observer, self._u_prev[ax], g, sat, du_rms)
             elif ext:
                 a = caxes[ax]
                 z3 = a.z3

@@ -435,7 +435,8 @@ class QuadAttitudeEnv(gym.Env):
             held = self._held_steps
             sat = (self.controller.saturation_count - self._sat0) / held if held else 0.0
             du_rms = math.sqrt(self._du2 / held) / self.base.sim.control_dt_s if held else 0.0
-            o = autopilot_observation(cmd, err, self.controller.axes[ax], self._gains, sat, du_rms)
+            a = self.controller.axes[ax]
+            o = autopilot_observation(cmd, err, a.observer, a.u, self._gains, sat, du_rms)
         elif kind == "command_error":
             o = (cmd, err)
         elif kind == "command_error_rate":
