@@ -15,7 +15,10 @@ paper's (command, tracking error) in rad of one axis, or ``"command_error_rate"`
 error rate in rad/s added, or ``"extended"``: command, error, error rate, the ESO's z3
 (rad/s^2), z3/b (N), the applied control u (N) and the share of saturated mixer steps since
 the last decision, read from the controller the scheduler is bound to with
-:meth:`PolicyScheduler.bind`), for how long an action is held (``action_period_s``) and which
+:meth:`PolicyScheduler.bind`; or ``"autopilot"``, issue 18: only what the autopilot holds,
+:func:`autopilot_observation`: command, error against the measured (estimated) attitude, the
+ESO's z2 and z3, the applied u, the current b and w_c, the saturated share and the RMS du/dt
+since the last decision), for how long an action is held (``action_period_s``) and which
 axes it drives (``axes``: ``{"roll": "policy", "pitch": "policy", "yaw": "fixed"}`` for the
 shipped policy: trained on pitch, shared by roll because Jxx = Jyy and the mixer is
 symmetric; yaw keeps the scenario's fixed gains).
@@ -44,8 +47,46 @@ DEFAULT_POLICY_NAME = "ddpg-adrc"
 ACTOR_FILE = "actor.npz"
 CARD_JSON = "card.json"
 CARD_MD = "card.md"
-OBSERVATIONS = {"command_error": 2, "command_error_rate": 3, "extended": 7}
+OBSERVATIONS = {"command_error": 2, "command_error_rate": 3, "extended": 7, "autopilot": 9}
 AXIS_NAMES = ("roll", "pitch", "yaw")
+
+
+def autopilot_observation(
+    command_rad: float,
+    error_rad: float,
+    observer: tuple[float, float, float],
+    u_n: float,
+    gains: tuple[float, float],
+    saturated_share: float,
+    du_dt_rms_n_s: float,
+) -> tuple[float, ...]:
+    """The ``autopilot`` observation of one ADRC axis: only what the autopilot itself holds.
+
+    Parameters
+    ----------
+    command_rad : float
+        The axis's attitude command, rad.
+    error_rad : float
+        Command minus the *measured* attitude (the controller's own input: the attitude
+        estimator's output when the scenario's realism has one), rad.
+    observer : (float, float, float)
+        The axis's ESO estimates (z1 rad, z2 rad/s, z3 rad/s^2), ``AdrcAxis.observer``.
+    u_n : float
+        The control the axis last applied, N (``AdrcAxis.u``).
+    gains : (float, float)
+        The axis's current (b, w_c): the gains the scheduler (or the environment) last gave it.
+    saturated_share : float
+        Share of the control steps since the last decision in which the mixer saturated.
+    du_dt_rms_n_s : float
+        RMS of the applied control's rate over those steps, N/s.
+
+    Returns
+    -------
+    tuple of float
+        (command rad, error rad, ESO z2 rad/s, ESO z3 rad/s^2, applied u N, b (rad/s^2)/N,
+        w_c rad/s, saturated share, RMS du/dt N/s). No component depends on the true state.
+    """
+    return (command_rad, error_rad, observer[1], observer[2], u_n, gains[0], gains[1], saturated_share, du_dt_rms_n_s)
 
 
 class PolicyError(Exception):
@@ -261,9 +302,11 @@ class PolicyScheduler:
         self.observation = actor.meta.get("observation", "command_error")
         period_s = float(actor.meta.get("action_period_s", self.dt_s))
         self.repeat = max(1, int(round(period_s / self.dt_s)))
-        self._rate = self.observation != "command_error"
+        self._autopilot = self.observation == "autopilot"
+        self._rate = self.observation in ("command_error_rate", "extended")
         self._extended = self.observation == "extended"
         self._controller = None
+        self._u_of = None
         self.fallback_count = 0
         self.decisions = 0
         # Normalisation folded into layer 0: clip(z) with z = (obs - mean) / std equals
@@ -302,11 +345,15 @@ class PolicyScheduler:
         self._held: tuple[tuple[float, float] | None, ...] = (None, None, None)
         self._prev_err = [0.0, 0.0, 0.0]
         self._sat0 = None
+        self._u_prev = [0.0, 0.0, 0.0]  # autopilot: each axis's applied control at the last step, N
+        self._du2 = [0.0, 0.0, 0.0]  # and the sum of its squared changes since the last decision, N^2
 
     def bind(self, controller) -> None:
         """Read the ESO state, applied control and saturation count of ``controller`` (an
-        :class:`~sitl_bridge.core.controller.AttitudeController`) for the extended observation."""
+        :class:`~sitl_bridge.core.controller.AttitudeController`) for the extended and the
+        autopilot observations."""
         self._controller = controller
+        self._u_of = type(controller.axes[0]).u.fget  # the applied-control property's getter, once
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
         """(b, w_c) for raw observations of shape (n, n_obs): shape (n, 2)."""
@@ -342,11 +389,30 @@ class PolicyScheduler:
         """
         k = self._k
         self._k = k + 1
+        if self._autopilot:
+            self._track_u(k)
         if k % self.repeat == 0:
             self._decide(k, commands_rad, errors_rad)
         if self._rate:
             self._prev_err = errors_rad if type(errors_rad) is tuple else [float(e) for e in errors_rad]
         return self._held
+
+    def _track_u(self, k: int) -> None:
+        """Autopilot observation: add the change of each driven axis's applied control over the
+        last step (the control of step k - 1 against k - 2; nothing at k = 0)."""
+        c = self._controller
+        if c is None:
+            raise RuntimeError("an 'autopilot' policy needs bind(controller) before use")
+        if k == 0:
+            for ax in self.axes:
+                self._u_prev[ax] = c.axes[ax].u
+            return
+        caxes, prev, acc, u_of = c.axes, self._u_prev, self._du2, self._u_of
+        for ax in self.axes:
+            u = u_of(caxes[ax])
+            d = u - prev[ax]
+            prev[ax] = u
+            acc[ax] += d * d
 
     def _decide(self, k: int, commands_rad: tuple[float, ...], errors_rad: tuple[float, ...]) -> None:
         """One forward pass for every driven axis; sets the held gains.
@@ -364,11 +430,23 @@ class PolicyScheduler:
             sat = (c.saturation_count - self._sat0) / self.repeat if k > 0 and self._sat0 is not None else 0.0
             self._sat0 = c.saturation_count
             caxes = c.axes
+        elif self._autopilot:
+            c = self._controller
+            sat = (c.saturation_count - self._sat0) / self.repeat if k > 0 and self._sat0 is not None else 0.0
+            self._sat0 = c.saturation_count
+            caxes = c.axes
         dt, prev = self.dt_s, self._prev_err
         rows = []
         for ax in self.axes:
             e = errors_rad[ax]
-            if ext:
+            if self._autopilot:
+                du_rms = math.sqrt(self._du2[ax] / self.repeat) / dt if k > 0 else 0.0
+                self._du2[ax] = 0.0
+                g = self._held[ax]
+                g = g if g is not None else self.fixed_gains[ax]
+                # the applied control as _track_u read it this very step
+                o = autopilot_observation(commands_rad[ax], e, caxes[ax].observer, self._u_prev[ax], g, sat, du_rms)
+            elif ext:
                 a = caxes[ax]
                 z3 = a.z3
                 o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0, z3, z3 / a.b, a.u, sat)
