@@ -204,7 +204,13 @@ SIGNATURE_LEN = 13
 _STAMP_PACK = struct.Struct("<BIH").pack
 _U64_UNPACK = struct.Struct("<Q").unpack_from
 _TS_MASK = (1 << 48) - 1
-_sha256 = hashlib.sha256
+try:  # CPython's own SHA-256: in lockstep it beats OpenSSL's (see below), hot it is slower
+    from _sha256 import sha256 as _sha256  # CPython 3.11
+except ImportError:  # pragma: no cover - other interpreters and versions
+    try:
+        from _sha2 import sha256 as _sha256  # CPython >= 3.12
+    except ImportError:
+        _sha256 = hashlib.sha256
 _compare = hmac.compare_digest
 _time = time.time
 _EPOCH_S = wire.SIGNING_EPOCH_S
@@ -238,6 +244,15 @@ class FrameSigner:
     The outgoing timestamp and the streams are the link's pymavlink signing state
     (``mav.signing``, set up by :func:`~sitl_bridge.transport.wire.install_signing`), so the
     frames pymavlink packs on the same link (HEARTBEAT, STATUSTEXT) and these are one stream.
+
+    The hash is CPython's built-in SHA-256, not hashlib's OpenSSL one: measured in the
+    lockstep exchange (``bench_mavlink.transport_lockstep``, both processes on one CPU, best of
+    5 rounds), the authenticated step costs 82.7-85.3 us with it against 88.9-93.4 us with
+    OpenSSL (unauthenticated 58.6-62.5 us), although hot, in a loop, OpenSSL hashes a frame in
+    0.53 us and CPython in 0.92 us: between two processes alternating on one core every step
+    starts with cold caches, and CPython's hash is far less code to bring back than OpenSSL's
+    EVP path. (With no hash at all the authenticated step still costs +21 us: most of the cost
+    is the extra interpreter work, cold for the same reason.)
 
     Parameters
     ----------
