@@ -45,15 +45,19 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from sitl_bridge.core.frames import quat_to_euler, wrap_pi
+from sitl_bridge.core.compiled import load_kernels
 from sitl_bridge.core.params import G_M_S2
 
-#: PX4's spin rate above which the magnetometer gain grows (50 deg/s), rad/s.
-MAG_SPIN_RATE_RAD_S = 0.873
-#: PX4's largest magnetometer gain multiplier while spinning.
-MAG_SPIN_GAIN_MAX = 10.0
-#: PX4's spin rate below which the gyro bias is learned (10 deg/s), rad/s.
-BIAS_LEARN_RATE_RAD_S = 0.175
+_k = load_kernels("sitl_bridge.core._kernels")
+BIAS_LEARN_RATE_RAD_S, MAG_SPIN_RATE_RAD_S = _k.BIAS_LEARN_RATE_RAD_S, _k.MAG_SPIN_RATE_RAD_S
+MAG_SPIN_GAIN_MAX = _k.MAG_SPIN_GAIN_MAX
+EstimatorCore = _k.EstimatorCore
+
+__all__ = [
+    "ACCEL_GATE", "BIAS_LEARN_RATE_RAD_S", "MAG_SPIN_GAIN_MAX", "MAG_SPIN_RATE_RAD_S",
+    "AttitudeEstimator", "Estimate", "EstimatorConfig", "attitude_from_accel_mag",
+]  # fmt: skip
+
 #: Accelerometer norm window (fraction of g) inside which the tilt correction is applied.
 ACCEL_GATE = (0.9, 1.1)
 
@@ -116,31 +120,6 @@ class Estimate(NamedTuple):
     r_rad_s: float
 
 
-#: ``Estimate(...)`` without the Python-level ``__new__`` of a NamedTuple (once per update).
-_new_tuple = tuple.__new__
-_sqrt, _isfinite, _atan2 = math.sqrt, math.isfinite, math.atan2
-
-
-def _rotate_to_ned(q: tuple[float, float, float, float], v: tuple[float, float, float]) -> tuple[float, float, float]:
-    """R(q) v: a body-frame vector in NED."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    return (
-        (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y - w * z) * vy + 2.0 * (x * z + w * y) * vz,
-        2.0 * (x * y + w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + 2.0 * (y * z - w * x) * vz,
-        2.0 * (x * z - w * y) * vx + 2.0 * (y * z + w * x) * vy + (1.0 - 2.0 * (x * x + y * y)) * vz,
-    )
-
-
-def _rotate_to_body(q: tuple[float, float, float, float], v: tuple[float, float, float]) -> tuple[float, float, float]:
-    """R(q)^T v: a NED vector in the body frame."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    return (
-        (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + w * z) * vy + 2.0 * (x * z - w * y) * vz,
-        2.0 * (x * y - w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + 2.0 * (y * z + w * x) * vz,
-        2.0 * (x * z + w * y) * vx + 2.0 * (y * z - w * x) * vy + (1.0 - 2.0 * (x * x + y * y)) * vz,
-    )
 
 
 def attitude_from_accel_mag(accel_m_s2, mag=None, declination_rad: float = 0.0) -> tuple[float, float, float, float]:
@@ -208,7 +187,7 @@ def attitude_from_accel_mag(accel_m_s2, mag=None, declination_rad: float = 0.0) 
     return q
 
 
-class AttitudeEstimator:
+class AttitudeEstimator(EstimatorCore):
     """Mahony / PX4 ``attitude_estimator_q`` filter, one :meth:`update` per IMU sample.
 
     Parameters
@@ -220,136 +199,41 @@ class AttitudeEstimator:
         accelerometer and magnetometer, as PX4 does (:func:`attitude_from_accel_mag`).
     initial_gyro_bias_rad_s : sequence of 3 float
         Starting gyro-bias estimate, rad/s.
+
+    Attributes
+    ----------
+    q : tuple of 4 float or None
+        Present attitude estimate (w, x, y, z), or None before initialisation.
+    gyro_bias_rad_s : tuple of 3 float
+        Learned gyro bias, the sensor's (subtracted from the gyro), rad/s.
+    rejected : int
+        Updates refused because an input was not finite (the estimate was kept).
+
+    Notes
+    -----
+    ``update(gyro_rad_s, accel_m_s2, dt_s, mag=None, accel_ned_m_s2=None)`` fuses one sample
+    and returns the new :class:`Estimate` (documented on
+    :meth:`~sitl_bridge.core._kernels.EstimatorCore.update`). The state and the update are
+    compiled (Cython): the update runs once per IMU sample.
     """
 
     def __init__(
         self, config: EstimatorConfig | None = None, initial_q=None, initial_gyro_bias_rad_s=(0.0, 0.0, 0.0)
     ) -> None:
-        self.config = config if config is not None else EstimatorConfig()
-        self._q: tuple[float, float, float, float] | None = None
+        self.config = c = config if config is not None else EstimatorConfig()
+        q = None
         if initial_q is not None:
             w, x, y, z = (float(v) for v in initial_q)
             n = math.sqrt(w * w + x * x + y * y + z * z)
             if not (n > 0.0 and math.isfinite(n)):
                 raise ValueError("initial_q must be a finite, non-zero quaternion")
-            self._q = (w / n, x / n, y / n, z / n)
-        #: Learned gyro bias, the sensor's (subtracted from the gyro), rad/s.
-        self.gyro_bias_rad_s = [float(v) for v in initial_gyro_bias_rad_s]
-        #: Updates refused because an input was not finite (the estimate was kept).
-        self.rejected = 0
-        self._last: Estimate | None = None
-        # Derived from the (frozen) gains once: update() runs once per IMU sample.
-        c = self.config
-        self._use_mag_gain = c.w_mag_rad_s > 0.0
+            q = (w / n, x / n, y / n, z / n)
+        bias = tuple(float(v) for v in initial_gyro_bias_rad_s)
+        if len(bias) != 3:
+            raise ValueError("initial_gyro_bias_rad_s must have 3 values")
         lo, hi = ACCEL_GATE[0] * G_M_S2, ACCEL_GATE[1] * G_M_S2
-        # w_acc, w_gyro_bias (0: no learning), bias limit, the accelerometer gate's squared bounds
-        self._gains = (c.w_acc_rad_s, c.w_gyro_bias, c.bias_max_rad_s, lo * lo, hi * hi)
-
-    @property
-    def q(self) -> tuple[float, float, float, float] | None:
-        """Present attitude estimate (w, x, y, z), or None before initialisation."""
-        return self._q
-
-    def update(self, gyro_rad_s, accel_m_s2, dt_s: float, mag=None, accel_ned_m_s2=None) -> Estimate | None:
-        """Fuse one IMU sample.
-
-        Parameters
-        ----------
-        gyro_rad_s : sequence of 3 float
-            Measured body rates, FRD, rad/s.
-        accel_m_s2 : sequence of 3 float
-            Measured specific force, FRD, m/s^2.
-        dt_s : float
-            Time since the previous sample, s (> 0).
-        mag : sequence of 3 float, optional
-            Measured magnetic field, FRD (any unit); None, or ``w_mag_rad_s = 0``, skips the
-            heading correction.
-        accel_ned_m_s2 : sequence of 3 float, optional
-            The vehicle's kinematic acceleration in NED (PX4 ATT_ACC_COMP: the derivative of
-            the GPS velocity), m/s^2. Given, it is taken out of the specific force before the
-            tilt correction (``accel - R^T a``) and the 0.9..1.1 g gate is not applied, as in
-            PX4; without it a sustained acceleration (a tilted hover holding height) pulls the
-            estimate towards level.
-
-        Returns
-        -------
-        Estimate or None
-            The new estimate; the previous one when an input is not finite (counted in
-            :attr:`rejected`); None when nothing has been estimated yet.
-        """
-        gx, gy, gz = gyro_rad_s
-        ax, ay, az = accel_m_s2
-        # one finiteness test for all inputs: a sum is finite only if every term is
-        total = gx + gy + gz + ax + ay + az + dt_s
-        if mag is not None:
-            total += mag[0] + mag[1] + mag[2]
-        if not _isfinite(total) or not dt_s > 0.0:
-            self.rejected += 1
-            return self._last
-        use_mag = mag is not None and self._use_mag_gain
-        q = self._q
-        if q is None:
-            try:
-                q = self._q = attitude_from_accel_mag(accel_m_s2, mag if use_mag else None, self.config.mag_declination_rad)
-            except ValueError:
-                self.rejected += 1
-                return self._last
-        w_acc, w_gyro_bias, lim, lo2, hi2 = self._gains
-        spin = _sqrt(gx * gx + gy * gy + gz * gz)
-        w, x, y, z = q
-        # k = R^T (0, 0, 1), the estimated down direction in the body: R^T's last column
-        kx = 2.0 * (x * z - w * y)
-        ky = 2.0 * (y * z + w * x)
-        cx = cy = cz = 0.0
-        if use_mag:
-            mn, me, _ = _rotate_to_ned(q, (float(mag[0]), float(mag[1]), float(mag[2])))
-            err = wrap_pi(_atan2(me, mn) - self.config.mag_declination_rad)
-            gain = min(spin / MAG_SPIN_RATE_RAD_S, MAG_SPIN_GAIN_MAX) if spin > MAG_SPIN_RATE_RAD_S else 1.0
-            bx, by, bz = _rotate_to_body(q, (0.0, 0.0, -err))
-            k = self.config.w_mag_rad_s * gain
-            cx, cy, cz = bx * k, by * k, bz * k
-        kz = w * w - x * x - y * y + z * z
-        if accel_ned_m_s2 is not None:
-            # the kinematic acceleration in the body, R^T a (_rotate_to_body; its z column is k)
-            vx, vy, vz = accel_ned_m_s2
-            ax -= (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + w * z) * vy + kx * vz
-            ay -= 2.0 * (x * y - w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + ky * vz
-            az -= 2.0 * (x * z + w * y) * vx + 2.0 * (y * z - w * x) * vy + (1.0 - 2.0 * (x * x + y * y)) * vz
-            a2 = ax * ax + ay * ay + az * az
-            tilt = a2 > 0.0
-        else:
-            a2 = ax * ax + ay * ay + az * az
-            tilt = lo2 < a2 < hi2
-        if tilt:
-            inv = w_acc / _sqrt(a2)
-            cx += (ky * az - kz * ay) * inv
-            cy += (kz * ax - kx * az) * inv
-            cz += (kx * ay - ky * ax) * inv
-        b = self.gyro_bias_rad_s
-        if spin < BIAS_LEARN_RATE_RAD_S and w_gyro_bias:
-            gb = w_gyro_bias * dt_s
-            # each component min(lim, max(-lim, .)), NaN -> -lim
-            v = b[0] - cx * gb
-            b[0] = (v if v < lim else lim) if v > -lim else -lim
-            v = b[1] - cy * gb
-            b[1] = (v if v < lim else lim) if v > -lim else -lim
-            v = b[2] - cz * gb
-            b[2] = (v if v < lim else lim) if v > -lim else -lim
-        p, qr, r = gx - b[0], gy - b[1], gz - b[2]
-        ox, oy, oz = p + cx, qr + cy, r + cz
-        h = 0.5 * dt_s
-        w, x, y, z = (
-            w + h * (-x * ox - y * oy - z * oz),
-            x + h * (w * ox + y * oz - z * oy),
-            y + h * (w * oy - x * oz + z * ox),
-            z + h * (w * oz + x * oy - y * ox),
-        )
-        n = _sqrt(w * w + x * x + y * y + z * z)
-        if not (n > 0.0 and _isfinite(n)):  # cannot happen with finite inputs; PX4 keeps the last
-            self.rejected += 1
-            return self._last
-        w, x, y, z = w / n, x / n, y / n, z / n
-        self._q = (w, x, y, z)
-        roll, pitch, yaw = quat_to_euler(w, x, y, z)
-        self._last = last = _new_tuple(Estimate, (w, x, y, z, roll, pitch, yaw, p, qr, r))
-        return last
+        self.configure(
+            c.w_acc_rad_s, c.w_mag_rad_s, c.w_gyro_bias, c.bias_max_rad_s, c.mag_declination_rad,
+            lo * lo, hi * hi, Estimate, attitude_from_accel_mag,
+        )  # fmt: skip
+        self.set_state(q, bias)

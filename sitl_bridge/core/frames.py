@@ -1,6 +1,7 @@
 """Rotations: scalar-first quaternions (body FRD relative to NED) and ZYX Euler angles, rad.
 
-Scalar functions for the control loop, and ``*_array`` versions of them on numpy arrays of
+Scalar functions for the control loop (:func:`quat_to_euler` and :func:`wrap_pi` compiled, in
+:mod:`sitl_bridge.core._kernels`), and ``*_array`` versions of them on numpy arrays of
 many attitudes (recorded flights).
 """
 
@@ -10,13 +11,16 @@ import math
 
 import numpy as np
 
+# Compiled (Cython): the estimator's update calls them once per IMU sample; one implementation.
+from sitl_bridge.core.compiled import load_kernels
 
-def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to (-pi, pi], rad."""
-    a = math.fmod(angle_rad + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
+_k = load_kernels("sitl_bridge.core._kernels")
+quat_to_euler, wrap_pi = _k.quat_to_euler, _k.wrap_pi
+
+__all__ = [
+    "euler_to_quat", "euler_to_quat_array", "quat_error_angle", "quat_to_euler", "quat_to_euler_array", "wrap_pi",
+    "wrap_pi_array",
+]  # fmt: skip
 
 
 def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
@@ -30,26 +34,6 @@ def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[fl
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     )
-
-
-def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """Scalar-first quaternion to ZYX Euler angles (roll, pitch, yaw), rad.
-
-    The quaternion need not be exactly unit length (it is normalised here).
-    """
-    n = _sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    if n == 0.0 or not _isfinite(n):
-        raise ValueError("quaternion has zero or non-finite norm")
-    w, i, j, k = qw / n, qx / n, qy / n, qz / n
-    s = 2.0 * (w * j - k * i)
-    return (
-        _atan2(2.0 * (w * i + j * k), 1.0 - 2.0 * (i * i + j * j)),
-        _asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
-        _atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k)),
-    )
-
-
-_sqrt, _isfinite, _atan2, _asin = math.sqrt, math.isfinite, math.atan2, math.asin
 
 
 def wrap_pi_array(a: np.ndarray | float) -> np.ndarray:

@@ -138,10 +138,9 @@ class Vehicle:
                 w1, w2, w3, w4 = w1 * loss[0], w2 * loss[1], w3 * loss[2], w4 * loss[3]
             state = self.fdm.advance(w1, w2, w3, w4, self.n_sub)
         else:
-            cmds = (w1, w2, w3, w4)
-            advance = self.fdm.advance_speeds
+            spin, advance = act.step_speeds, self.fdm.advance_speeds
             for _ in self._substeps:
-                s1, s2, s3, s4 = act.step_speed(cmds)
+                s1, s2, s3, s4 = spin(w1, w2, w3, w4)
                 if loss is not None:
                     s1, s2, s3, s4 = s1 * loss[0], s2 * loss[1], s3 * loss[2], s4 * loss[3]
                 state = advance(s1, s2, s3, s4, 1)

@@ -1,0 +1,293 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
+"""Compiled kernels of the actuators: the ESC-to-rotor pipeline and the battery, once per physics step.
+
+This module owns the numerics of :mod:`sitl_bridge.sim.actuators` (steps 1 to 6 of its
+docstring, which says what they model and with which sources): :func:`thrust_fraction`,
+:func:`throttle_for_thrust`, :func:`lipo_segment`, :class:`BatteryCore` (extended by
+:class:`~sitl_bridge.sim.actuators.Battery`) and :class:`ActuatorCore` (extended by
+:class:`~sitl_bridge.sim.actuators.Actuators`). Deterministic: no randomness.
+
+Numerics: C doubles, the same operations in the same order as the Python they replaced,
+built with ``-ffp-contract=off`` and without fast-math, with libm's ``pow`` for the squares
+and cubes Python's ``**`` computed: the results are bit for bit those of the former Python
+(the reference traces in ``tests/`` check it). Cython, compiled at install by ``hatch_build.py``.
+"""
+
+from libc.math cimport INFINITY, pow, sqrt
+
+#: Resting voltage of one LiPo cell against state of charge (0..1), V: a typical published
+#: open-circuit curve (hobby LiPo discharge charts; 4.20 V full, 3.70 V near the middle of the
+#: plateau is the "nominal" cell voltage; below 10 % the voltage falls steeply).
+LIPO_SOC = (0.0, 0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 1.00)
+LIPO_OCV_V = (3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 3.97, 4.10, 4.20)
+
+DEF N_LIPO = 12
+cdef double _SOC[N_LIPO]
+cdef double _OCV[N_LIPO]
+for _i in range(N_LIPO):
+    _SOC[_i] = LIPO_SOC[_i]
+    _OCV[_i] = LIPO_OCV_V[_i]
+
+#: 1.5 * 2^52: ``(y + M) - M`` is ``round(y)`` (half to even) for ``|y| < 2^51``.
+cdef double _ROUND_MAGIC = 1.5 * 2.0 ** 52
+#: How far the pipeline goes: the normalised commands, the ESC throttles, a step.
+COMMAND, THROTTLE, SPIN = 0, 1, 2
+DEF _COMMAND = 0
+DEF _THROTTLE = 1
+DEF _SPIN = 2
+
+
+cdef inline double _thrust_fraction(double throttle, double factor) noexcept nogil:
+    return (1.0 - factor) * throttle + factor * throttle * throttle
+
+
+def thrust_fraction(double throttle, double factor):
+    """Thrust curve: ESC throttle (0..1) -> fraction of the maximum thrust (0..1).
+
+    Parameters
+    ----------
+    throttle : float
+        ESC throttle ``x``, 0..1.
+    factor : float
+        Curve factor ``a`` in [0, 1]: PX4 ``THR_MDL_FAC`` or ArduPilot ``MOT_THST_EXPO``;
+        0 is linear, 1 quadratic.
+
+    Returns
+    -------
+    float
+        ``(1 - a) x + a x^2``.
+    """
+    return _thrust_fraction(throttle, factor)
+
+
+cdef inline double _throttle_for_thrust(double thrust, double factor) noexcept nogil:
+    cdef double t = thrust if thrust > 0.0 else 0.0  # min(1, max(0, thrust)), NaN -> 0
+    cdef double lin, den
+    t = t if t < 1.0 else 1.0
+    if factor == 0.0:  # linear: the root below is 2 t / (1 + sqrt(1)) = t exactly
+        return t
+    lin = 1.0 - factor
+    # 2T / (lin + sqrt(lin^2 + 4 a T)) is the same root without the cancellation at small a.
+    den = lin + sqrt(lin * lin + 4.0 * factor * t)
+    return 0.0 if den == 0.0 else 2.0 * t / den
+
+
+def throttle_for_thrust(double thrust, double factor):
+    """Inverse of :func:`thrust_fraction` on [0, 1]: the throttle that gives a thrust fraction.
+
+    Parameters
+    ----------
+    thrust : float
+        Wanted fraction of the maximum thrust; clipped to [0, 1].
+    factor : float
+        Curve factor ``a`` in [0, 1].
+
+    Returns
+    -------
+    float
+        ``x`` with ``(1 - a) x + a x^2 = thrust``: ``(-(1 - a) + sqrt((1 - a)^2 + 4 a T)) / (2 a)``,
+        written in the form that stays exact as ``a -> 0``.
+    """
+    return _throttle_for_thrust(thrust, factor)
+
+
+cdef struct Segment:
+    double lo, hi, s0, v0, dv, ds
+
+
+cdef inline Segment _segment(double s) noexcept nogil:
+    cdef Segment g
+    cdef int i = 1  # the first i >= 1 with s <= LIPO_SOC[i] (bisect_left; NaN: 1)
+    while i < N_LIPO and _SOC[i] < s:
+        i += 1
+    if i == N_LIPO:  # s > 1: not after the callers' clip
+        g.lo, g.hi, g.s0, g.v0, g.dv, g.ds = _SOC[N_LIPO - 1], INFINITY, _SOC[N_LIPO - 1], _OCV[N_LIPO - 1], 0.0, 1.0
+        return g
+    g.lo = -INFINITY if i == 1 else _SOC[i - 1]
+    g.hi, g.s0, g.v0 = _SOC[i], _SOC[i - 1], _OCV[i - 1]
+    g.dv, g.ds = _OCV[i] - _OCV[i - 1], _SOC[i] - _SOC[i - 1]
+    return g
+
+
+def lipo_segment(double s):
+    """The piece of :data:`LIPO_OCV_V` that holds a state of charge ``s`` in [0, 1].
+
+    Returns ``(lo, hi, s0, v0, dv, ds)``: the piece covers ``lo < s <= hi`` (``lo`` is -inf
+    for the first), and the voltage on it is ``v0 + dv * (s - s0) / ds``. The last point
+    (s = 1) is the degenerate piece (1, 1].
+    """
+    cdef Segment g = _segment(s)
+    return (g.lo, g.hi, g.s0, g.v0, g.dv, g.ds)
+
+
+cdef class BatteryCore:
+    """State of one pack: state of charge, terminal voltage, current (see
+    :class:`~sitl_bridge.sim.actuators.Battery`, which calls :meth:`configure`)."""
+
+    #: State of charge, 0..1.
+    cdef readonly double soc
+    #: Terminal voltage of the last step, V.
+    cdef readonly double voltage_v
+    #: Current of the last step, A.
+    cdef readonly double current_a
+    cdef double _cells, _four_r, _charge_as
+    cdef Segment _seg
+
+    def configure(self, int cells, double internal_resistance_ohm, double capacity_ah, double soc, double voltage_v):
+        """Set the pack (cells in series, resistance in ohm, capacity in A h) and its state."""
+        self._cells = cells
+        self._four_r = 4.0 * internal_resistance_ohm
+        self._charge_as = 3600.0 * capacity_ah  # capacity, A s
+        self.soc, self.voltage_v, self.current_a = soc, voltage_v, 0.0
+        self._seg = _segment(soc)  # the OCV curve's piece at soc, looked up when soc leaves it
+
+    cdef double _step(self, double power_w, double dt_s) noexcept:
+        cdef double soc = self.soc  # in [0, 1]: the OCV's clip changes nothing
+        cdef double e, disc, v, i
+        if not (self._seg.lo < soc <= self._seg.hi):
+            self._seg = _segment(soc)
+        e = self._cells * (self._seg.v0 + self._seg.dv * (soc - self._seg.s0) / self._seg.ds)  # OCV on its piece
+        disc = e * e - self._four_r * power_w
+        v = 0.5 * (e + sqrt(disc)) if disc > 0.0 else 0.5 * e
+        i = power_w / v if v > 0.0 else 0.0
+        self.voltage_v = v
+        self.current_a = i
+        soc -= i * dt_s / self._charge_as
+        self.soc = soc if soc > 0.0 else 0.0  # max(0, soc)
+        return v
+
+    def step(self, double power_w, double dt_s):
+        """Draw an electrical power for one step and return the terminal voltage, V.
+
+        Parameters
+        ----------
+        power_w : float
+            Electrical power drawn, W (>= 0).
+        dt_s : float
+            Step, s.
+
+        Returns
+        -------
+        float
+            Terminal voltage ``V = (E + sqrt(E^2 - 4 R P)) / 2`` (the root of ``V = E - R P / V``
+            near E, with E the open-circuit voltage); past the pack's maximum power ``E^2 / 4R``
+            it stays at ``E / 2``.
+        """
+        return self._step(power_w, dt_s)
+
+
+cdef class ActuatorCore:
+    """Four rotors' ESC-to-speed pipeline and their state (see
+    :class:`~sitl_bridge.sim.actuators.Actuators`, which calls :meth:`configure`)."""
+
+    cdef double _w[4]
+    cdef double _w_max, _a, _idle, _span, _n, _a_up, _a_down, _lim, _cm, _eff, _dt, _v_ref
+    # libm's pow exponents, as data: a constant 2.0 lets a C compiler square by one multiplication,
+    # which differs from libm's pow (what Python's ** 2 calls) in about 1 case in 1000
+    cdef double _two, _three
+    cdef bint _slew, _has_bat
+    cdef BatteryCore _bat
+
+    def configure(self, double max_speed_rad_s, double factor, double idle, double n_steps, double a_up,
+                  double a_down, double max_step, double cm, double efficiency, double dt_s, double v_ref,
+                  BatteryCore battery, rotors):
+        """Set the constants (the docstring of :mod:`sitl_bridge.sim.actuators`), the pack (or None) and the rotor speeds."""
+        self._w_max, self._a, self._idle, self._span, self._n = max_speed_rad_s, factor, idle, 1.0 - idle, n_steps
+        self._a_up, self._a_down, self._lim, self._slew = a_up, a_down, max_step, max_step != INFINITY
+        self._cm, self._eff, self._dt, self._v_ref = cm, efficiency, dt_s, v_ref
+        self._two, self._three = 2.0, 3.0
+        self._bat = battery
+        self._has_bat = battery is not None
+        self._w[0], self._w[1], self._w[2], self._w[3] = rotors
+
+    @property
+    def rotor_rad_s(self):
+        """Rotor speeds, rad/s (a list, a copy)."""
+        return [self._w[0], self._w[1], self._w[2], self._w[3]]
+
+    cdef inline double _one(self, double v, bint from_speed, int stage, double w_top, double wi) noexcept:
+        """Steps 1 to 5 for one rotor: the command, the throttle, or the speed after the step from ``wi``."""
+        cdef double t, u, x, ss, nxt, d
+        if from_speed:
+            # the thrust fraction (v / w_max)^2 >= 0 (libm's pow, as Python's ** 2), clipped to 1, then its throttle
+            t = pow(v / self._w_max, self._two) if v > 0.0 else 0.0  # NaN -> 0
+            t = t if t < 1.0 else 1.0
+            if self._a != 0.0:
+                t = _throttle_for_thrust(t, self._a)
+            u = (t - self._idle) / self._span
+            u = (u if u < 1.0 else 1.0) if u > 0.0 else 0.0  # clipped to [0, 1]
+        else:
+            u = (1.0 if v > 1.0 else v) if v > 0.0 else 0.0  # clipped to [0, 1], NaN -> 0
+        if stage == _COMMAND:
+            return u
+        x = self._idle + self._span * u
+        if self._n != 0.0:
+            # round(x n) / n: 0 <= x n <= 1999, where adding and taking away 1.5 2^52 rounds
+            # half to even as round() does, and the integral float divides as the int would
+            x = ((x * self._n + _ROUND_MAGIC) - _ROUND_MAGIC) / self._n
+        if stage == _THROTTLE:
+            return x
+        ss = w_top * sqrt(_thrust_fraction(x, self._a) if self._a != 0.0 else x)  # thrust ~ w^2
+        nxt = ss + (wi - ss) * (self._a_up if ss > wi else self._a_down)
+        if self._slew:
+            d = nxt - wi
+            if d > self._lim:
+                nxt = wi + self._lim
+            elif d < -self._lim:
+                nxt = wi - self._lim
+        return nxt
+
+    cdef tuple _spin(self, double v0, double v1, double v2, double v3, bint from_speed):
+        cdef double w_top = self._w_max * self._bat.voltage_v / self._v_ref if self._has_bat else self._w_max
+        cdef double w0 = self._one(v0, from_speed, _SPIN, w_top, self._w[0])
+        cdef double w1 = self._one(v1, from_speed, _SPIN, w_top, self._w[1])
+        cdef double w2 = self._one(v2, from_speed, _SPIN, w_top, self._w[2])
+        cdef double w3 = self._one(v3, from_speed, _SPIN, w_top, self._w[3])
+        cdef double mech
+        self._w[0], self._w[1], self._w[2], self._w[3] = w0, w1, w2, w3
+        if self._has_bat:  # this step's voltage sets the next step's top speed
+            mech = self._cm * (pow(w0, self._three) + pow(w1, self._three) + pow(w2, self._three) + pow(w3, self._three))
+            self._bat._step(mech / self._eff, self._dt)
+        return (w0, w1, w2, w3)
+
+    def stages(self, values, bint from_speed, int stage):
+        """Steps 1 to 2 up to ``stage`` (:data:`COMMAND` or :data:`THROTTLE`) for any number of values: a list."""
+        if stage == _SPIN:
+            raise ValueError("stages() does not step the rotors: use step() or step_speed()")
+        return [self._one(float(v), from_speed, stage, 0.0, 0.0) for v in values]
+
+    def step(self, commands):
+        """Advance one step with normalised commands and return the rotor speeds, rad/s.
+
+        Parameters
+        ----------
+        commands : sequence of 4 float
+            Normalised command per rotor, 0..1 (clipped; NaN is 0).
+
+        Returns
+        -------
+        tuple of 4 float
+            Rotor speeds at the end of the step, rad/s.
+        """
+        v0, v1, v2, v3 = commands
+        return self._spin(v0, v1, v2, v3, False)
+
+    def step_speed(self, speeds_rad_s):
+        """Advance one step with rotor-speed commands (rad/s) through the mixer's inverse.
+
+        Parameters
+        ----------
+        speeds_rad_s : sequence of 4 float
+            Wanted rotor speeds, rad/s, as the controller's mixer computes them.
+
+        Returns
+        -------
+        tuple of 4 float
+            Rotor speeds at the end of the step, rad/s.
+        """
+        v0, v1, v2, v3 = speeds_rad_s
+        return self._spin(v0, v1, v2, v3, True)
+
+    def step_speeds(self, double w1, double w2, double w3, double w4):
+        """:meth:`step_speed` with the four rotor-speed commands (rad/s) as arguments (the physics loop's form)."""
+        return self._spin(w1, w2, w3, w4, True)

@@ -1,0 +1,41 @@
+"""The compiled kernels' import: missing or stale modules give one clear line, not old machine code."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl_bridge.core import compiled
+from sitl_bridge.core.compiled import load_kernels
+
+PYX = Path(compiled.__file__).resolve().parent / "_kernels.pyx"
+
+
+def test_the_kernels_are_compiled_modules() -> None:
+    for name in ("sitl_bridge.core._kernels", "sitl_bridge.sim._kernels"):
+        m = load_kernels(name)
+        assert not m.__file__.endswith(".py"), f"{name} runs as Python: {m.__file__}"
+
+
+def test_a_module_never_built_names_the_build_command() -> None:
+    with pytest.raises(ImportError, match=r"sitl_bridge\.core\._absent is not built .*pip install -e \."):
+        load_kernels("sitl_bridge.core._absent")
+
+
+@pytest.mark.skipif(not compiled._IN_CHECKOUT, reason="file times are checked only in a source checkout")
+def test_a_source_newer_than_its_build_is_refused(tmp_path) -> None:
+    st = PYX.stat()
+    try:
+        os.utime(PYX, (st.st_atime, st.st_mtime + 3600.0))
+        out = subprocess.run(
+            [sys.executable, "-c", "import sitl_bridge.core.frames"], capture_output=True, text=True, timeout=60
+        )
+    finally:
+        os.utime(PYX, (st.st_atime, st.st_mtime))
+    assert out.returncode != 0
+    last = out.stderr.strip().splitlines()[-1]
+    assert "older than _kernels.pyx" in last and "pip install -e ." in last, out.stderr
