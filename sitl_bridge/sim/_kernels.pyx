@@ -291,3 +291,163 @@ cdef class ActuatorCore:
     def step_speeds(self, double w1, double w2, double w3, double w4):
         """:meth:`step_speed` with the four rotor-speed commands (rad/s) as arguments (the physics loop's form)."""
         return self._spin(w1, w2, w3, w4, True)
+
+
+from libc.math cimport cos, fmod, sin, M_PI
+
+
+def ar1_filter(const double[:, ::1] drive, const double[::1] phi, const double[::1] b_prev, double[:, ::1] out):
+    """The IMU's Gauss-Markov biases over a block: ``out[k, j] = phi[j] out[k-1, j] + drive[k, j]``, ``out[-1] = b_prev``.
+
+    Column by column, in the operations of ``scipy.signal.lfilter([1], [1, -phi], drive,
+    axis=0, zi=phi * b_prev)`` (direct form II transposed: ``y = z + 1 x``, ``z = 0 x - (-phi) y``),
+    so its results are that filter's, bit for bit.
+
+    Parameters
+    ----------
+    drive : float64 array, shape (n, m)
+        The driving noise, one column per axis.
+    phi : float64 array, shape (m,)
+        Each column's factor.
+    b_prev : float64 array, shape (m,)
+        The biases before the block.
+    out : float64 array, shape (n, m)
+        Written with the biases.
+    """
+    cdef Py_ssize_t n = drive.shape[0], m = drive.shape[1], k, j
+    cdef double z, y, x, a1, b1 = 0.0
+    if phi.shape[0] != m or b_prev.shape[0] != m or out.shape[0] != n or out.shape[1] != m:
+        raise ValueError("ar1_filter: the shapes of drive, phi, b_prev and out disagree")
+    for j in range(m):
+        a1 = -phi[j]
+        z = phi[j] * b_prev[j]
+        for k in range(n):
+            x = drive[k, j]
+            y = z + 1.0 * x
+            out[k, j] = y
+            z = x * b1 - y * a1
+
+
+cdef class ImuCore:
+    """The IMU's per-step sampling (see :class:`~sitl_bridge.sim.imu.ImuModel`, which extends
+    this class, calls :meth:`configure`, and makes the noise blocks in ``_next_block``)."""
+
+    cdef const double[:, ::1] _block
+    cdef Py_ssize_t _row, _n_rows
+    cdef long _k, _hold
+    cdef bint _every, _vib
+    cdef double _dt
+    cdef double _phase[4]
+    cdef double _a1[6]
+    cdef double _a2[6]
+    cdef object _gyro, _accel
+    #: IMU samples taken so far (a new one every ``physics_rate_hz / sample_rate_hz`` steps).
+    cdef public long samples
+
+    def __cinit__(self, *args, **kwargs):
+        self._row = self._n_rows = 0
+        self._k = 0
+        self.samples = 0
+        self._gyro = self._accel = (0.0, 0.0, 0.0)
+
+    def configure(self, long hold, double physics_dt_s, phases, a1, a2):
+        """Samples every ``hold`` physics steps of ``physics_dt_s``; vibration (rotor ``phases``,
+        amplitudes ``a1``, ``a2`` of 6: gyro x y z, accelerometer x y z) when ``phases`` is not None."""
+        cdef int i
+        self._hold, self._dt = hold, physics_dt_s
+        self._vib = phases is not None
+        self._every = hold == 1 and not self._vib
+        if self._vib:
+            for i in range(4):
+                self._phase[i] = phases[i]
+            for i in range(6):
+                self._a1[i], self._a2[i] = a1[i], a2[i]
+
+    def set_block(self, const double[:, ::1] noise):
+        """The next block's noise, shape (n, 6), read one row per sample from its first row on."""
+        if noise.shape[1] != 6:
+            raise ValueError("the noise block must have 6 columns")
+        self._block = noise
+        self._n_rows = noise.shape[0]
+        self._row = 0
+
+    @property
+    def row(self):
+        """Samples of the present block used."""
+        return self._row
+
+    @property
+    def phases(self):
+        """Rotor phases, rad (vibration on), a list of 4."""
+        return [self._phase[0], self._phase[1], self._phase[2], self._phase[3]] if self._vib else None
+
+    cdef void _vibration_now(self, rotor_rad_s, double* v):
+        cdef double c1 = 0.0, s1 = 0.0, c2 = 0.0, s2 = 0.0, w, w2, c, s
+        cdef int i
+        for i in range(4):
+            w = rotor_rad_s[i]
+            w2 = w * w
+            c, s = cos(self._phase[i]), sin(self._phase[i])
+            c1 += w2 * c
+            s1 += w2 * s
+            c2 += w2 * (c * c - s * s)  # cos 2 phi
+            s2 += w2 * 2.0 * s * c  # sin 2 phi
+        v[0] = self._a1[0] * c1 + self._a2[0] * c2
+        v[1] = self._a1[1] * s1 + self._a2[1] * s2
+        v[2] = self._a1[2] * s1 + self._a2[2] * s2
+        v[3] = self._a1[3] * c1 + self._a2[3] * c2
+        v[4] = self._a1[4] * s1 + self._a2[4] * s2
+        v[5] = self._a1[5] * s1 + self._a2[5] * s2
+
+    def step(self, gyro_rad_s, accel_m_s2, rotor_rad_s=None):
+        """Advance one physics step and return what the IMU reports now.
+
+        Parameters
+        ----------
+        gyro_rad_s : sequence of 3 float
+            True body rates p, q, r (FRD), rad/s.
+        accel_m_s2 : sequence of 3 float
+            True specific force (FRD), m/s^2; about (0, 0, -g) in hover.
+        rotor_rad_s : sequence of 4 float, optional
+            Rotor speeds, rad/s; needed (every step) only when vibration is on.
+
+        Returns
+        -------
+        gyro : tuple of 3 float
+            Measured body rates, rad/s.
+        accel : tuple of 3 float
+            Measured specific force, m/s^2.
+        """
+        cdef long k = self._k
+        cdef double v[6]
+        cdef double n0, n1, n2, n3, n4, n5, g0, g1, g2, a0, a1, a2
+        cdef bint vib = False
+        cdef int i
+        cdef Py_ssize_t row
+        self._k = k + 1
+        if not self._every:
+            if self._vib:
+                if rotor_rad_s is None:
+                    raise ValueError("rotor_rad_s is needed when IMU vibration is on")
+                # Sampled at the phase of t_k, then advanced over the step at this step's speeds.
+                if k % self._hold == 0:
+                    self._vibration_now(rotor_rad_s, v)
+                    vib = True
+                for i in range(4):
+                    self._phase[i] = fmod(self._phase[i] + <double>rotor_rad_s[i] * self._dt, 2.0 * M_PI)
+            if k % self._hold:
+                return self._gyro, self._accel
+        if self._row >= self._n_rows:
+            self._next_block()  # the subclass's: numpy's draws, then set_block
+        row = self._row
+        self._row = row + 1
+        self.samples += 1
+        n0, n1, n2 = self._block[row, 0], self._block[row, 1], self._block[row, 2]
+        n3, n4, n5 = self._block[row, 3], self._block[row, 4], self._block[row, 5]
+        if vib:
+            n0, n1, n2, n3, n4, n5 = n0 + v[0], n1 + v[1], n2 + v[2], n3 + v[3], n4 + v[4], n5 + v[5]
+        g0, g1, g2 = gyro_rad_s
+        a0, a1, a2 = accel_m_s2
+        self._gyro = gyro = (g0 + n0, g1 + n1, g2 + n2)
+        self._accel = accel = (a0 + n3, a1 + n4, a2 + n5)
+        return gyro, accel

@@ -75,13 +75,17 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from sitl_bridge.core.compiled import load_kernels
+
+_k = load_kernels("sitl_bridge.sim._kernels")
+ImuCore, ar1_filter = _k.ImuCore, _k.ar1_filter
+
 #: IMU samples whose random numbers are drawn (and whose noise is computed) at once.
 BLOCK_SAMPLES = 1024
 #: Rotors of the vehicle (vibration sources).
 N_ROTORS = 4
 
 _DEG = math.pi / 180.0
-_TWO_PI = 2.0 * math.pi
 #: ADIS16448 defaults of the RotorS / PX4 Gazebo IMU plugin (see the module docstring), SI.
 ADIS16448_GYRO_NOISE_DENSITY = 2.0 * 35.0 / 3600.0 * _DEG  # rad/s/sqrt(Hz)
 ADIS16448_GYRO_RANDOM_WALK = 2.0 * 4.0 / 3600.0 * _DEG  # rad/s^2/sqrt(Hz)
@@ -215,7 +219,7 @@ class ImuConfig:
         return out
 
 
-class ImuModel:
+class ImuModel(ImuCore):
     """Gyro and accelerometer of one vehicle, stepped once per physics step.
 
     Parameters
@@ -230,8 +234,10 @@ class ImuModel:
     Notes
     -----
     Physics step 0 is a sample; then every ``physics_rate_hz / sample_rate_hz`` steps.
-    Between samples :meth:`step` returns the held sample. The samples are tuples of plain
-    floats: per sample the model adds six numbers to the truth, cheaper in Python than in numpy.
+    Between samples ``step`` returns the held sample. ``step(gyro_rad_s, accel_m_s2,
+    rotor_rad_s=None) -> (gyro, accel)`` (tuples of 3 float) and ``samples`` (the IMU samples
+    taken so far) are compiled (:class:`~sitl_bridge.sim._kernels.ImuCore`, which documents
+    them); the noise is drawn and filtered here, :data:`BLOCK_SAMPLES` samples at a time.
     """
 
     def __init__(self, config: ImuConfig, physics_rate_hz: int, rng: np.random.Generator) -> None:
@@ -243,8 +249,6 @@ class ImuModel:
             )
         self.config = config
         self._rng = rng
-        self._hold = physics_rate_hz // config.sample_rate_hz
-        self._physics_dt = 1.0 / physics_rate_hz
         d = config.discrete()
         self._phi = np.array([d["gyro_bias_phi"]] * 3 + [d["accel_bias_phi"]] * 3)
         self._bias_sigma = np.array([d["gyro_bias_sigma"]] * 3 + [d["accel_bias_sigma"]] * 3)
@@ -254,124 +258,30 @@ class ImuModel:
         a_on = rng.standard_normal(3) * config.accel_turn_on_bias_sigma_m_s2
         #: Turn-on bias of the gyro (rad/s) and the accelerometer (m/s^2), FRD, shape (6,).
         self.turn_on_bias = np.concatenate([g_on, a_on])
-        self._vibration = config.vibration_on
-        if self._vibration:
-            # Plain floats: four rotors are cheaper in math than in numpy.
-            self._phase = [float(x) for x in rng.uniform(0.0, 2.0 * math.pi, N_ROTORS)]
-            self._a1 = config.gyro_vibration_1x_per_rad2_s2 + config.accel_vibration_1x_per_rad2_s2
-            self._a2 = config.gyro_vibration_2x_per_rad2_s2 + config.accel_vibration_2x_per_rad2_s2
+        phases = a1 = a2 = None
+        if config.vibration_on:
+            phases = [float(x) for x in rng.uniform(0.0, 2.0 * math.pi, N_ROTORS)]
+            a1 = config.gyro_vibration_1x_per_rad2_s2 + config.accel_vibration_1x_per_rad2_s2
+            a2 = config.gyro_vibration_2x_per_rad2_s2 + config.accel_vibration_2x_per_rad2_s2
+        self.configure(physics_rate_hz // config.sample_rate_hz, 1.0 / physics_rate_hz, phases, a1, a2)
         self._bias = np.zeros(6)  # Gauss-Markov state b_{k-1}, starts at 0 as in the plugins
         self._bias_block = np.empty((0, 6))
-        # The block's noise as one flat list of plain floats, six a sample (gyro x, y, z, then
-        # accelerometer x, y, z): one list, not a list per sample, so a block makes no objects
-        # for the garbage collector to track.
-        self._noise: list[float] = []
-        self._row = 0  # samples of the block used
-        self._step = 0
-        # Every step a sample and no vibration: step() takes its short path.
-        self._every_step = self._hold == 1 and not self._vibration
-        #: IMU samples taken so far (a new one every ``physics_rate_hz / sample_rate_hz`` steps).
-        self.samples = 0
-        self._gyro: Vector3 = _ZERO3
-        self._accel: Vector3 = _ZERO3
-
-    @staticmethod
-    def preload() -> None:
-        """Import what the noise blocks need (``scipy.signal``, 0.7 s) now, at set-up, not in the first flight."""
-        import scipy.signal  # noqa: F401
 
     @property
     def bias(self) -> np.ndarray:
         """Bias of the last sample, turn-on plus Gauss-Markov: gyro (rad/s) then accelerometer (m/s^2), shape (6,)."""
-        if self._row == 0:
+        if self.row == 0:
             return self.turn_on_bias + self._bias
-        return self.turn_on_bias + self._bias_block[self._row - 1]
+        return self.turn_on_bias + self._bias_block[self.row - 1]
 
     def _next_block(self) -> None:
-        from scipy.signal import lfilter  # here, not at import: scipy.signal costs 0.7 s to load
-
+        """Draw and filter the noise of the next :data:`BLOCK_SAMPLES` samples (called by ``step``)."""
         n = self._rng.standard_normal((BLOCK_SAMPLES, 12))
         drive = np.concatenate([n[:, 0:3], n[:, 6:9]], axis=1) * self._bias_sigma
         white = np.concatenate([n[:, 3:6], n[:, 9:12]], axis=1) * self._white_sigma
-        # b_k = phi b_{k-1} + drive_k, per column; zi carries b_{k-1} of the previous block. One
-        # filter call per sensor (its three axes share phi), each column filtered on its own.
+        # b_k = phi b_{k-1} + drive_k, per column, from the last block's b
         bias = np.empty_like(drive)
-        for axes in (slice(0, 3), slice(3, 6)):
-            phi = self._phi[axes]
-            bias[:, axes], _ = lfilter([1.0], [1.0, -phi[0]], drive[:, axes], axis=0, zi=(phi * self._bias[axes])[None, :])
+        ar1_filter(drive, self._phi, self._bias, bias)
         self._bias = bias[-1].copy()
         self._bias_block = bias
-        # Plain floats per sample: adding six of them to the truth is cheaper than numpy on 3-vectors.
-        self._noise = (bias + white + self.turn_on_bias).ravel().tolist()
-        self._row = 0
-
-    def _vibration_now(self, rotor_rad_s) -> tuple[float, ...]:
-        c1 = s1 = c2 = s2 = 0.0
-        for w, ph in zip(rotor_rad_s, self._phase):
-            w2 = w * w
-            c, s = math.cos(ph), math.sin(ph)
-            c1 += w2 * c
-            s1 += w2 * s
-            c2 += w2 * (c * c - s * s)  # cos 2 phi
-            s2 += w2 * 2.0 * s * c  # sin 2 phi
-        a1, a2 = self._a1, self._a2
-        return (
-            a1[0] * c1 + a2[0] * c2,
-            a1[1] * s1 + a2[1] * s2,
-            a1[2] * s1 + a2[2] * s2,
-            a1[3] * c1 + a2[3] * c2,
-            a1[4] * s1 + a2[4] * s2,
-            a1[5] * s1 + a2[5] * s2,
-        )
-
-    def step(self, gyro_rad_s, accel_m_s2, rotor_rad_s=None) -> tuple[Vector3, Vector3]:
-        """Advance one physics step and return what the IMU reports now.
-
-        Parameters
-        ----------
-        gyro_rad_s : sequence of 3 float
-            True body rates p, q, r (FRD), rad/s.
-        accel_m_s2 : sequence of 3 float
-            True specific force (FRD), m/s^2; about (0, 0, -g) in hover.
-        rotor_rad_s : sequence of 4 float, optional
-            Rotor speeds, rad/s; needed (every step) only when vibration is on.
-
-        Returns
-        -------
-        gyro : tuple of 3 float
-            Measured body rates, rad/s.
-        accel : tuple of 3 float
-            Measured specific force, m/s^2.
-        """
-        k = self._step
-        self._step = k + 1
-        vib = None
-        if not self._every_step:
-            if self._vibration:
-                if rotor_rad_s is None:
-                    raise ValueError("rotor_rad_s is needed when IMU vibration is on")
-                # Sampled at the phase of t_k, then advanced over the step at this step's speeds.
-                if k % self._hold == 0:
-                    vib = self._vibration_now(rotor_rad_s)
-                dt, ph = self._physics_dt, self._phase
-                for i in range(N_ROTORS):
-                    ph[i] = math.fmod(ph[i] + rotor_rad_s[i] * dt, _TWO_PI)
-            if k % self._hold:
-                return self._gyro, self._accel
-        row = self._row
-        i = 6 * row
-        n = self._noise
-        if i >= len(n):
-            self._next_block()
-            row = i = 0
-            n = self._noise
-        self._row = row + 1
-        self.samples += 1
-        if vib is not None:
-            n = [n[i + j] + vib[j] for j in range(6)]
-            i = 0
-        g0, g1, g2 = gyro_rad_s
-        a0, a1, a2 = accel_m_s2
-        self._gyro = gyro = (g0 + n[i], g1 + n[i + 1], g2 + n[i + 2])
-        self._accel = accel = (a0 + n[i + 3], a1 + n[i + 4], a2 + n[i + 5])
-        return gyro, accel
+        self.set_block(np.ascontiguousarray(bias + white + self.turn_on_bias))

@@ -78,8 +78,6 @@ class Vehicle:
         self.imu: ImuModel | None = None
         self.actuators: Actuators | None = None
         self._substeps = range(n_sub)
-        if realism.imu is not None:
-            ImuModel.preload()  # its import at set-up, not inside the first flight's time
 
     def reset(self, state0: VehicleState) -> None:
         """Start a flight at ``state0`` (the FDM's reset state): models anew, the noise re-seeded."""
