@@ -17,7 +17,7 @@ that callgrind can count the flight alone: ``--toggle-collect=builtin_sum`` coll
 inside it, and the summary over N is the cost of a step, start-up (imports, JSBSim load)
 excluded. Set PYTHONHASHSEED for counts that repeat to the instruction::
 
-    python benchmarks/bench_realism.py [--steps N] [--repeats R]
+    python benchmarks/bench_realism.py [--steps N] [--repeats R] [--processes P]
     PYTHONHASHSEED=0 valgrind --tool=callgrind --dump-instr=no --toggle-collect=builtin_sum \
         python benchmarks/bench_realism.py --fly preset --steps 2000
 """
@@ -26,6 +26,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -86,31 +90,57 @@ def fly_for_callgrind(sc: Scenario, n: int) -> None:
     lp.close()
 
 
+def measure(n: int, repeats: int) -> dict[str, float]:
+    """Seconds a step of bare JSBSim and of every case, best of ``repeats`` interleaved rounds."""
+    cases = variants()
+    timed: dict[str, Callable[[], float]] = {BARE: lambda: bare_jsbsim(n)}
+    timed.update({k: (lambda sc=sc: fly(sc, n)) for k, sc in cases.items()})
+    best = {k: float("inf") for k in timed}
+    for _ in range(repeats):  # interleaved so load changes hit every case alike
+        for k, f in timed.items():
+            best[k] = min(best[k], f() / n)
+    return best
+
+
+BARE = "bare JSBSim run()"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=10000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument(
+        "--processes", type=int, default=1,
+        help="measure in this many fresh processes, one after the other, and give the median of each figure "
+        "(the same flight can run 1.7x faster in one process than in the next on a shared machine)",
+    )  # fmt: skip
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)  # a child's answer
     ap.add_argument("--fly", choices=list(variants()), help="fly 100 + --steps of this case once and exit (for callgrind)")
     a = ap.parse_args()
-    cases = variants()
     if a.fly:
-        fly_for_callgrind(cases[a.fly], a.steps)
+        fly_for_callgrind(variants()[a.fly], a.steps)
         return
     n = a.steps
-    timed: dict[str, Callable[[], float]] = {"bare JSBSim run()": lambda: bare_jsbsim(n)}
-    timed.update({k: (lambda sc=sc: fly(sc, n)) for k, sc in cases.items()})
-    best = {k: float("inf") for k in timed}
-    for _ in range(a.repeats):  # interleaved so load changes hit every case alike
-        for k, f in timed.items():
-            best[k] = min(best[k], f() / n)
-    base, off = best["bare JSBSim run()"], best["off"]
-    print(f"{SCENARIO}, {n} steps at 1 kHz with the trace, best of {a.repeats} interleaved repeats")
+    if a.json:
+        print(json.dumps(measure(n, a.repeats)))
+        return
+    if a.processes <= 1:
+        runs = [measure(n, a.repeats)]
+    else:
+        cmd = [sys.executable, __file__, "--json", "--steps", str(n), "--repeats", str(a.repeats)]
+        runs = [json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout) for _ in range(a.processes)]
+    best = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    base, off = best[BARE], best["off"]
+    how = f"best of {a.repeats} interleaved repeats" + (f", median of {len(runs)} processes" if len(runs) > 1 else "")
+    print(f"{SCENARIO}, {n} steps at 1 kHz with the trace, {how}")
     print(f"{'case':<22} {'us/step':>8} {'x realtime':>11} {'vs bare':>8} {'over off':>9}")
     for k, t in best.items():
-        extra = f"{(t / off - 1.0) * 100.0:+8.1f}%" if k != "bare JSBSim run()" else ""
+        extra = f"{(t / off - 1.0) * 100.0:+8.1f}%" if k != BARE else ""
         print(f"{k:<22} {t * 1e6:>8.2f} {1e-3 / t:>11.1f} {base / t:>8.3f} {extra:>9}")
-    extra = (best["preset"] / off - 1.0) * 100.0
-    print(f"issue 17: the realistic preset costs {extra:+.1f} % a step over realism off (target <= +25 %)")
+    ratios = sorted((r["preset"] / r["off"] - 1.0) * 100.0 for r in runs)
+    extra = statistics.median(ratios)
+    per = f" (per process: {', '.join(f'{x:+.1f}' for x in ratios)})" if len(runs) > 1 else ""
+    print(f"issue 17: the realistic preset costs {extra:+.1f} % a step over realism off{per} (target <= +25 %)")
 
 
 if __name__ == "__main__":
