@@ -36,7 +36,7 @@ fast motion without lag; with bias learning the error dynamics become
 
 Sign convention: :attr:`AttitudeEstimator.gyro_bias_rad_s` is the sensor's bias (what it
 reads too much); PX4 stores its negative. Quaternions scalar first, body FRD relative to
-NED. Pure Python, no I/O, no clock, no randomness.
+NED. No I/O, no clock, no randomness; the update is compiled (Cython, :mod:`sitl_bridge.core._kernels`).
 """
 
 from __future__ import annotations
