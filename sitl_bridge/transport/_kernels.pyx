@@ -1,0 +1,211 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
+"""Compiled kernel of the simulator link's authentication: MAVLink 2 signatures on hand-packed frames.
+
+This module owns the work of :class:`~sitl_bridge.transport.signing.FrameSigner`
+(:class:`SignerCore`, which it extends; its docstring says what the signatures are and which
+state they share): it puts the 13-byte
+MAVLink 2 signature block on frames packed by :mod:`~sitl_bridge.transport.hil_frames` and
+checks the blocks of a received datagram in place, six SHA-256 signatures a lockstep step.
+
+The hash is OpenSSL's SHA-256 (``libcrypto``, the library CPython's :mod:`hashlib` uses), called
+from C: its block function uses the CPU's SHA extensions where there are some, and no
+interpreter work surrounds it. Byte for byte what pymavlink signs and accepts
+(``tests/transport/test_sim_link_auth.py``). Cython, compiled at install by ``hatch_build.py``.
+"""
+
+from cpython.bytes cimport PyBytes_AS_STRING, PyBytes_FromStringAndSize, PyBytes_GET_SIZE
+from libc.stdint cimport uint64_t
+from libc.string cimport memcpy
+from posix.time cimport CLOCK_REALTIME, clock_gettime, timespec
+
+cdef extern from *:
+    """
+    #define OPENSSL_SUPPRESS_DEPRECATED 1
+    #include <openssl/crypto.h>
+    #include <openssl/sha.h>
+    """
+    ctypedef struct SHA256_CTX:
+        pass
+    int SHA256_Init(SHA256_CTX* c) nogil
+    int SHA256_Update(SHA256_CTX* c, const void* data, size_t n) nogil
+    int SHA256_Final(unsigned char* md, SHA256_CTX* c) nogil
+    int CRYPTO_memcmp(const void* a, const void* b, size_t n) nogil
+
+#: MAVLink 2 magic and the signed incompatibility flag (header bytes 0 and 2).
+DEF MAGIC_V2 = 0xFD
+DEF IFLAG_SIGNED = 0x01
+#: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
+DEF SIG_LEN = 13
+#: A frame's header and CRC, payload apart.
+DEF FRAME_OVERHEAD = 12
+
+SIGNATURE_LEN = SIG_LEN
+#: :meth:`SignerCore.seal` raises its timestamps to the wall clock every this many calls (and
+#: on every :meth:`SignerCore.restamp`): between, one more per frame, so the timestamps only
+#: grow (a receiver that knows the stream needs no more).
+CLOCK_EVERY = 64
+
+
+cdef inline uint64_t _read_ts(const unsigned char* p) noexcept nogil:
+    """The 48-bit little-endian timestamp at ``p``."""
+    cdef uint64_t ts = 0
+    cdef int k
+    for k in range(5, -1, -1):
+        ts = (ts << 8) | p[k]
+    return ts
+
+
+cdef class SignerCore:
+    """The signatures of :class:`~sitl_bridge.transport.signing.FrameSigner` (which says what they are).
+
+    Parameters
+    ----------
+    mav : pymavlink ``MAVLink``
+        The link's codec, with signing installed: its key, link id, outgoing timestamp and
+        streams are the ones used (``mav.signing``, shared with pymavlink's own signing).
+    epoch_s : float
+        The signing epoch, Unix time s (MAVLink's: 2015-01-01).
+    new_stream_window_s : float
+        How old the first frame of a stream not seen before may be, s.
+    """
+
+    cdef SHA256_CTX _keyed
+    cdef object _signing
+    cdef unsigned char _link_id
+    cdef int _calls
+    cdef double _epoch_s
+    cdef uint64_t _window
+
+    def __cinit__(self, mav, double epoch_s, double new_stream_window_s):
+        cdef bytes key = bytes(mav.signing.secret_key)
+        self._signing = mav.signing
+        # SHA-256 fed with the key: each signature is a copy of it fed with the frame.
+        SHA256_Init(&self._keyed)
+        SHA256_Update(&self._keyed, PyBytes_AS_STRING(key), PyBytes_GET_SIZE(key))
+        self._link_id = <unsigned char>int(mav.signing.link_id)
+        self._calls = 0
+        self._epoch_s = epoch_s
+        self._window = <uint64_t>(new_stream_window_s * 1e5)
+
+    cdef uint64_t _now(self) noexcept:
+        """The wall clock in signing units (10 us since the epoch)."""
+        cdef timespec t
+        clock_gettime(CLOCK_REALTIME, &t)
+        return <uint64_t>(((<double>t.tv_sec + <double>t.tv_nsec * 1e-9) - self._epoch_s) * 1e5)
+
+    cdef bytes _seal(self, tuple frames):
+        cdef Py_ssize_t total = 0, pos = 0, length
+        cdef object f
+        cdef bytes fb
+        cdef SHA256_CTX ctx
+        cdef unsigned char md[32]
+        cdef uint64_t ts, now
+        cdef int k
+        for f in frames:
+            if type(f) is not bytes:
+                raise TypeError("seal takes bytes frames")
+            total += PyBytes_GET_SIZE(f) + SIG_LEN
+        ts = self._signing.timestamp
+        if self._calls:
+            self._calls -= 1
+        else:
+            self._calls = CLOCK_EVERY - 1
+            now = self._now()
+            if now > ts:
+                ts = now
+        out = PyBytes_FromStringAndSize(NULL, total)
+        cdef unsigned char* o = <unsigned char*>PyBytes_AS_STRING(out)
+        for f in frames:
+            fb = <bytes>f
+            length = PyBytes_GET_SIZE(fb)
+            memcpy(o + pos, PyBytes_AS_STRING(fb), length)
+            pos += length
+            o[pos] = self._link_id
+            for k in range(6):
+                o[pos + 1 + k] = (ts >> (8 * k)) & 0xFF
+            ctx = self._keyed
+            SHA256_Update(&ctx, o + pos - length, length + 7)
+            SHA256_Final(md, &ctx)
+            memcpy(o + pos + 7, md, 6)
+            pos += SIG_LEN
+            ts += 1
+        self._signing.timestamp = ts
+        return out
+
+    def seal(self, *frames):
+        """Whole MAVLink 2 frames (signed flag set, CRC over it) with their signature blocks, one datagram.
+
+        One timestamp per frame, in order.
+        """
+        return self._seal(frames)
+
+    def restamp(self, bytes data):
+        """``data`` (frames :meth:`seal` gave) sealed again with new timestamps."""
+        cdef list frames = []
+        cdef Py_ssize_t i = 0, end, n = PyBytes_GET_SIZE(data)
+        cdef const unsigned char* d = <const unsigned char*>PyBytes_AS_STRING(data)
+        while i + 1 < n:
+            end = i + FRAME_OVERHEAD + d[i + 1]
+            if end > n:
+                raise ValueError("restamp takes what seal gave")
+            frames.append(data[i:end])
+            i = end + SIG_LEN
+        self._calls = 0  # a re-send: the clock read (a receiver restarted meanwhile sees a fresh stream)
+        return self._seal(tuple(frames))
+
+    def verify(self, data):
+        """``(stream, timestamp)`` of a datagram of validly signed fresh frames of one stream, else None.
+
+        ``stream`` is (link id, system, component), ``timestamp`` the last frame's: what
+        :meth:`commit` records. Only the signature blocks are read (the frames' own layout and
+        CRC are the decoder's); a datagram mixing streams is left to pymavlink (None).
+        """
+        if type(data) is not bytes:
+            data = bytes(data)
+        cdef Py_ssize_t n = PyBytes_GET_SIZE(data), i = 0, end, stop
+        cdef const unsigned char* d = <const unsigned char*>PyBytes_AS_STRING(data)
+        cdef SHA256_CTX ctx
+        cdef unsigned char md[32]
+        cdef unsigned char link_id = 0, sysid = 0, compid = 0
+        cdef uint64_t ts = 0, first_ts = 0, now, signed_now
+        cdef bint first = True
+        if n < FRAME_OVERHEAD + SIG_LEN:
+            return None
+        while i < n:
+            if n - i < FRAME_OVERHEAD + SIG_LEN or d[i] != MAGIC_V2 or d[i + 2] != IFLAG_SIGNED:
+                return None
+            end = i + FRAME_OVERHEAD + d[i + 1]
+            stop = end + SIG_LEN
+            if stop > n:
+                return None
+            ctx = self._keyed
+            SHA256_Update(&ctx, d + i, end + 7 - i)
+            SHA256_Final(md, &ctx)
+            if CRYPTO_memcmp(md, d + end + 7, 6) != 0:
+                return None
+            if first:
+                link_id, sysid, compid = d[end], d[i + 5], d[i + 6]
+                ts = first_ts = _read_ts(d + end + 1)
+                first = False
+            else:
+                now = _read_ts(d + end + 1)
+                if now <= ts or d[end] != link_id or d[i + 5] != sysid or d[i + 6] != compid:
+                    return None
+                ts = now
+            i = stop
+        stream = (link_id, sysid, compid)
+        last = self._signing.stream_timestamps.get(stream)
+        if last is None:
+            signed_now = self._signing.timestamp
+            now = self._now()
+            if now > signed_now:
+                signed_now = now
+            if first_ts + self._window < signed_now:
+                return None
+        elif first_ts <= <uint64_t>last:
+            return None
+        return stream, ts
+
+    def commit(self, tuple stream, ts):
+        """Record the timestamp :meth:`verify` gave: the frames were used (a later copy is a replay)."""
+        self._signing.stream_timestamps[stream] = ts
