@@ -18,7 +18,10 @@ from hatchling.builders.hooks.plugin.interface import BuildHookInterface
 KERNELS = {
     "sitl_bridge.core._kernels": "sitl_bridge/core/_kernels.pyx",
     "sitl_bridge.sim._kernels": "sitl_bridge/sim/_kernels.pyx",
+    "sitl_bridge.transport._kernels": "sitl_bridge/transport/_kernels.pyx",
 }
+#: C libraries a kernel links with: OpenSSL's libcrypto (SHA-256) for the simulator link's signatures.
+LIBRARIES = {"sitl_bridge.transport._kernels": ["crypto"]}
 FLAGS = ["-O2", "-ffp-contract=off", "-fno-fast-math"]
 
 
@@ -32,7 +35,9 @@ class KernelsBuildHook(BuildHookInterface):
         from setuptools import Distribution, Extension
 
         root = Path(self.root)
-        exts = [Extension(name, [src], extra_compile_args=FLAGS) for name, src in KERNELS.items()]
+        exts = [
+            Extension(name, [src], extra_compile_args=FLAGS, libraries=LIBRARIES.get(name, [])) for name, src in KERNELS.items()
+        ]
         dist = Distribution({"ext_modules": cythonize(exts, quiet=True), "script_name": "hatch_build.py"})
         dist.src_root = str(root)
         cmd = dist.get_command_obj("build_ext")

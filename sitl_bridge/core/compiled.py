@@ -1,8 +1,8 @@
 """The compiled kernels' import: a clear error when they are missing or older than their sources.
 
-The per-step numerics of the realism models and the rotations are Cython modules
-(``sitl_bridge/core/_kernels.pyx``, ``sitl_bridge/sim/_kernels.pyx``), compiled by the
-install (``make``, or ``pip install -e .``; ``hatch_build.py``). In a source checkout a
+The per-step numerics of the realism models and the rotations, and the simulator link's
+signatures, are Cython modules (``sitl_bridge/core/_kernels.pyx``, ``sitl_bridge/sim/_kernels.pyx``,
+``sitl_bridge/transport/_kernels.pyx``), compiled by the install (``make``, or ``pip install -e .``; ``hatch_build.py``). In a source checkout a
 ``.pyx`` edited after the last install would otherwise go on running its old machine code,
 silently; this module refuses that with the command that rebuilds. Standard library only.
 """
@@ -10,7 +10,6 @@ silently; this module refuses that with the command that rebuilds. Standard libr
 from __future__ import annotations
 
 import importlib
-import importlib.machinery
 from pathlib import Path
 from types import ModuleType
 
@@ -39,7 +38,6 @@ def load_kernels(name: str) -> ModuleType:
         raise ImportError(f"{name} is not built (a Cython module): run {REBUILD}") from None
     if _IN_CHECKOUT and pyx.is_file():
         built = Path(module.__file__)
-        if built.suffix in importlib.machinery.EXTENSION_SUFFIXES or built.name.endswith(".so"):
-            if pyx.stat().st_mtime > built.stat().st_mtime:
-                raise ImportError(f"{built.name} is older than {pyx.name}, edited since the last build: run {REBUILD}")
+        if built.suffix != ".py" and pyx.stat().st_mtime > built.stat().st_mtime:
+            raise ImportError(f"{built.name} is older than {pyx.name}, edited since the last build: run {REBUILD}")
     return module

@@ -1,5 +1,5 @@
-"""MAVLink 2 signing keys: read from a file or a passphrase, never shown; and the streams'
-last timestamps kept across flights.
+"""MAVLink 2 signing keys: read from a file or a passphrase, never shown; the streams' last
+timestamps kept across flights; signatures on hand-packed frames.
 
 The signing itself (signatures on every frame sent, checks on every frame received) is
 :func:`~sitl_bridge.transport.wire.install_signing`'s; a :class:`~sitl_bridge.transport.link.Link`
@@ -19,17 +19,16 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import hmac
 import json
 import logging
 import os
-import struct
 import time
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_bridge.core.compiled import load_kernels
 from sitl_bridge.fileio import FileRefusedError, atomic_writer, read_regular
 from sitl_bridge.transport import wire
 from sitl_bridge.transport.addresses import LinkError
@@ -195,34 +194,18 @@ class StreamState:
 
 # ---------------------------------------------------------------- signatures on hand-packed frames
 
-_MAGIC_V2 = 0xFD
 #: MAVLink 2 incompatibility flag of a signed frame (header byte 2).
 IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 #: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
 SIGNATURE_LEN = 13
-#: Link id and the 48-bit timestamp (low 32 bits, high 16): the signature block's first 7 bytes.
-_STAMP_PACK = struct.Struct("<BIH").pack
-_U64_UNPACK = struct.Struct("<Q").unpack_from
-_TS_MASK = (1 << 48) - 1
-try:  # CPython's own SHA-256: in lockstep it beats OpenSSL's (see below), hot it is slower
-    from _sha256 import sha256 as _sha256  # CPython 3.11
-except ImportError:  # pragma: no cover - other interpreters and versions
-    try:
-        from _sha2 import sha256 as _sha256  # CPython >= 3.12
-    except ImportError:
-        _sha256 = hashlib.sha256
-_compare = hmac.compare_digest
-_time = time.time
-_EPOCH_S = wire.SIGNING_EPOCH_S
-_NEW_STREAM_UNITS = int(wire.SIGNING_NEW_STREAM_WINDOW_S * 1e5)
+_kernels = load_kernels("sitl_bridge.transport._kernels")
 #: :meth:`FrameSigner.seal` raises its timestamps to the wall clock every this many calls (and
-#: on every :meth:`FrameSigner.restamp`): between, one more per frame, so the timestamps only
-#: grow (a receiver that knows the stream needs no more); reading the clock costs about as much
-#: as a tenth of a frame's signature.
-CLOCK_EVERY = 64
+#: on every :meth:`FrameSigner.restamp`): between, one more per frame.
+CLOCK_EVERY: int = _kernels.CLOCK_EVERY
+assert SIGNATURE_LEN == _kernels.SIGNATURE_LEN
 
 
-class FrameSigner:
+class FrameSigner(_kernels.SignerCore):
     """MAVLink 2 signatures on frames packed by hand (the simulator link's fast path), and their check.
 
     The packers of :mod:`~sitl_bridge.transport.hil_frames` write a keyed link's frames with the
@@ -245,14 +228,12 @@ class FrameSigner:
     (``mav.signing``, set up by :func:`~sitl_bridge.transport.wire.install_signing`), so the
     frames pymavlink packs on the same link (HEARTBEAT, STATUSTEXT) and these are one stream.
 
-    The hash is CPython's built-in SHA-256, not hashlib's OpenSSL one: measured in the
-    lockstep exchange (``bench_mavlink.transport_lockstep``, both processes on one CPU, best of
-    5 rounds), the authenticated step costs 82.7-85.3 us with it against 88.9-93.4 us with
-    OpenSSL (unauthenticated 58.6-62.5 us), although hot, in a loop, OpenSSL hashes a frame in
-    0.53 us and CPython in 0.92 us: between two processes alternating on one core every step
-    starts with cold caches, and CPython's hash is far less code to bring back than OpenSSL's
-    EVP path. (With no hash at all the authenticated step still costs +21 us: most of the cost
-    is the extra interpreter work, cold for the same reason.)
+    The work is compiled (:mod:`sitl_bridge.transport._kernels`): the hash is OpenSSL's
+    SHA-256 called from C (the CPU's SHA extensions where it has them), the block parsing and
+    the constant-time compare C too. Measured in the lockstep exchange, the Python it replaced
+    (CPython's own SHA-256 through :mod:`hashlib`'s objects) cost most of the authenticated
+    step's extra time in interpreter work, not in hashing: between two processes alternating
+    on one core every step starts with cold caches.
 
     Parameters
     ----------
@@ -260,99 +241,7 @@ class FrameSigner:
         The link's codec, with signing installed.
     """
 
-    __slots__ = ("_signing", "_keyed", "_link_id", "_calls")
+    __slots__ = ()
 
-    def __init__(self, mav: Any) -> None:
-        self._signing = mav.signing
-        #: SHA-256 fed with the key: each signature is a copy of it fed with the frame (cheaper
-        #: than hashing key + frame anew).
-        self._keyed = _sha256(bytes(mav.signing.secret_key))
-        self._link_id: int = int(mav.signing.link_id)
-        self._calls = 0  # seals since the clock was read
-
-    def seal(self, *frames: bytes) -> bytes:
-        """Whole MAVLink 2 frames (signed flag set, CRC over it) with their signature blocks, one datagram.
-
-        One timestamp per frame, in order.
-        """
-        signing = self._signing
-        keyed, link_id = self._keyed, self._link_id
-        ts = signing.timestamp
-        calls = self._calls
-        if calls:
-            self._calls = calls - 1
-        else:
-            self._calls = CLOCK_EVERY - 1
-            now = int((_time() - _EPOCH_S) * 1e5)
-            if now > ts:
-                ts = now
-        parts = []
-        for f in frames:
-            f += _STAMP_PACK(link_id, ts & 0xFFFFFFFF, ts >> 32)
-            h = keyed.copy()
-            h.update(f)
-            parts += (f, h.digest()[:6])
-            ts += 1
-        signing.timestamp = ts
-        return b"".join(parts)
-
-    def restamp(self, data: bytes) -> bytes:
-        """``data`` (frames :meth:`seal` gave) sealed again with new timestamps."""
-        frames = []
-        i, n = 0, len(data)
-        while i < n:
-            end = i + 12 + data[i + 1]
-            frames.append(data[i:end])
-            i = end + SIGNATURE_LEN
-        self._calls = 0  # a re-send: the clock read (a receiver restarted meanwhile sees a fresh stream)
-        return self.seal(*frames)
-
-    def verify(self, data: bytes) -> tuple[tuple[int, int, int], int] | None:
-        """``(stream, timestamp)`` of a datagram of validly signed fresh frames of one stream, else None.
-
-        ``stream`` is (link id, system, component), ``timestamp`` the last frame's: what
-        :meth:`commit` records. Only the signature blocks are read (the frames' own layout and
-        CRC are the decoder's); a datagram mixing streams is left to pymavlink (None).
-        """
-        n = len(data)
-        if n < 12 + SIGNATURE_LEN or data[0] != _MAGIC_V2 or data[2] != IFLAG_SIGNED:
-            return None
-        keyed = self._keyed
-        end = 12 + data[1]
-        stop = end + SIGNATURE_LEN
-        if stop > n:
-            return None
-        h = keyed.copy()
-        h.update(data[: end + 7])
-        if not _compare(h.digest()[:6], data[end + 7 : stop]):
-            return None
-        ts = _U64_UNPACK(data, end + 1)[0] & _TS_MASK
-        link_id, sysid, compid = data[end], data[5], data[6]
-        stream = (link_id, sysid, compid)
-        last = self._signing.stream_timestamps.get(stream)
-        if last is None:
-            if ts + _NEW_STREAM_UNITS < max(self._signing.timestamp, int((_time() - _EPOCH_S) * 1e5)):
-                return None
-        elif ts <= last:
-            return None
-        while stop < n:  # more frames (a state: HIL_STATE_QUATERNION + HIL_SENSOR), the same stream, later
-            i = stop
-            if n - i < 12 + SIGNATURE_LEN or data[i] != _MAGIC_V2 or data[i + 2] != IFLAG_SIGNED:
-                return None
-            end = i + 12 + data[i + 1]
-            stop = end + SIGNATURE_LEN
-            if stop > n:
-                return None
-            h = keyed.copy()
-            h.update(data[i : end + 7])
-            if not _compare(h.digest()[:6], data[end + 7 : stop]):
-                return None
-            last = ts
-            ts = _U64_UNPACK(data, end + 1)[0] & _TS_MASK
-            if ts <= last or data[end] != link_id or data[i + 5] != sysid or data[i + 6] != compid:
-                return None
-        return stream, ts
-
-    def commit(self, stream: tuple[int, int, int], ts: int) -> None:
-        """Record the timestamp :meth:`verify` gave: the frames were used (a later copy is a replay)."""
-        self._signing.stream_timestamps[stream] = ts
+    def __new__(cls, mav: Any) -> FrameSigner:
+        return super().__new__(cls, mav, wire.SIGNING_EPOCH_S, wire.SIGNING_NEW_STREAM_WINDOW_S)

@@ -16,7 +16,7 @@ PYX = Path(compiled.__file__).resolve().parent / "_kernels.pyx"
 
 
 def test_the_kernels_are_compiled_modules() -> None:
-    for name in ("sitl_bridge.core._kernels", "sitl_bridge.sim._kernels"):
+    for name in ("sitl_bridge.core._kernels", "sitl_bridge.sim._kernels", "sitl_bridge.transport._kernels"):
         m = load_kernels(name)
         assert not m.__file__.endswith(".py"), f"{name} runs as Python: {m.__file__}"
 

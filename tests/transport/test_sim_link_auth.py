@@ -127,6 +127,24 @@ def test_the_check_passes_fresh_signed_frames_once_and_refuses_everything_else()
     assert rx.verify(recent) is not None
 
 
+def test_the_frames_of_a_datagram_must_be_one_stream_in_time_order() -> None:
+    signer = FrameSigner(_signed_mav(KEY, 1, 51))
+    rx = FrameSigner(_signed_mav(KEY, 1, 1))
+    a = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
+    cut = 12 + a[1] + 13
+    first, second = a[:cut], a[cut:]
+    ts1 = int.from_bytes(first[-12:-6], "little")
+    assert int.from_bytes(second[-12:-6], "little") == ts1 + 1
+    assert rx.verify(first + second) == ((0, 1, 51), ts1 + 1)  # the stream and the last frame's timestamp
+    assert rx.verify(second + first) is None  # each validly signed, but the second is older
+    assert rx.verify(first + first) is None  # the same timestamp twice
+    rx.commit((0, 1, 51), ts1)
+    assert rx.verify(first + second) is None  # its first frame is no newer than what was used
+    assert rx.verify(second) == ((0, 1, 51), ts1 + 1)
+    with pytest.raises(TypeError):
+        signer.seal(bytearray(first[: 12 + first[1]]))
+
+
 # ---------------------------------------------------------------- the sockets
 
 
