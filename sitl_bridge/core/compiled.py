@@ -2,9 +2,10 @@
 
 The per-step numerics of the realism models and the rotations, and the simulator link's
 signatures, are Cython modules (``sitl_bridge/core/_kernels.pyx``, ``sitl_bridge/sim/_kernels.pyx``,
-``sitl_bridge/transport/_kernels.pyx``), compiled by the install (``make``, or ``pip install -e .``; ``hatch_build.py``). In a source checkout a
-``.pyx`` edited after the last install would otherwise go on running its old machine code,
-silently; this module refuses that with the command that rebuilds. Standard library only.
+``sitl_bridge/transport/_kernels.pyx``), compiled by the install (``make``, or ``pip install -e .``;
+``hatch_build.py``). In a source checkout a ``.pyx`` edited after the last install would otherwise
+go on running its old machine code, silently; this module refuses that with the command that
+rebuilds. Standard library only.
 """
 
 from __future__ import annotations
