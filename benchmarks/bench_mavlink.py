@@ -26,7 +26,10 @@ Then:
 
 4 and 5 run twice in each round: with the simulator link authenticated (MAVLink 2 signing
 of every HIL frame, as ``run`` and ``up`` fly) and without (``authenticate=False``): the
-difference is what the authentication costs a step.
+difference is what the authentication costs a step. The two run in alternating order (the
+unauthenticated first in odd rounds, second in even ones): a flight's processes are still
+exiting while the next one starts, which slows the second of a pair, and a fixed order put
+that on the authenticated one (+4.1..5.4 us against +2.4 us alternated, measured).
 
 Other programs (training, evaluation) may load the CPUs: every figure is the best of
 ``--repeats`` interleaved rounds, and the lockstep's ratio to the floor is taken within each
@@ -244,7 +247,7 @@ def _row(name: str, us: list[float], extra: str = "") -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=4)
     ap.add_argument("--scenario", default="paper-step")
     ap.add_argument("--controller", default=None, help="default: the best available (ddpg-adrc with the shipped policy)")
     ap.add_argument("--flush-only", action="store_true", help="only the recording/flush cost")
@@ -269,10 +272,10 @@ def main() -> None:
         figs["pp1"].append(ping_pong(n, "one-cpu"))
         figs["ppj"].append(ping_pong(n, "one-cpu+jsbsim"))
         figs["ppx"].append(ping_pong(min(n, 2000), "cross-cpu"))
-        figs["tl0"].append(transport_lockstep(n, signed=False))
-        figs["tl"].append(transport_lockstep(n, signed=True))
-        figs["fl0"].append(full_lockstep(args.scenario, args.controller, n, authenticate=False))
-        figs["fl"].append(full_lockstep(args.scenario, args.controller, n))
+        for signed in (False, True) if len(figs["tl"]) % 2 == 0 else (True, False):  # alternating order
+            figs["tl" if signed else "tl0"].append(transport_lockstep(n, signed=signed))
+        for auth in (False, True) if len(figs["fl"]) % 2 == 0 else (True, False):
+            figs["fl" if auth else "fl0"].append(full_lockstep(args.scenario, args.controller, n, authenticate=auth))
         ratios.append(figs["ppj"][-1] / figs["fl"][-1])
         if not args.no_realism:
             figs["fi"].append(full_lockstep("paper-step", rc, n))

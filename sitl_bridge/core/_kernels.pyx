@@ -159,12 +159,29 @@ cdef class EstimatorCore:
             The new estimate; the previous one when an input is not finite (counted in
             :attr:`rejected`); None when nothing has been estimated yet.
         """
-        cdef double gx, gy, gz, ax, ay, az, mx = 0.0, my = 0.0, mz = 0.0, vx = 0.0, vy = 0.0, vz = 0.0
+        cdef double gx, gy, gz, ax, ay, az
+        gx, gy, gz = gyro_rad_s
+        ax, ay, az = accel_m_s2
+        return self._fuse(gx, gy, gz, ax, ay, az, dt_s, mag, accel_ned_m_s2)
+
+    def update_sample(self, sample, double dt_s, accel_ned_m_s2=None):
+        """:meth:`update` of one sample of 6 values, without a magnetometer.
+
+        ``sample`` is (gyro p, q, r rad/s, specific force x, y, z m/s^2), FRD: the order of
+        :attr:`~sitl_bridge.sim.vehicle.Vehicle.sensor` and of HIL_SENSOR's decode. The same
+        fusion as :meth:`update` (one implementation), without splitting the sample in two.
+        """
+        cdef double gx, gy, gz, ax, ay, az
+        gx, gy, gz, ax, ay, az = sample
+        return self._fuse(gx, gy, gz, ax, ay, az, dt_s, None, accel_ned_m_s2)
+
+    cdef object _fuse(self, double gx, double gy, double gz, double ax, double ay, double az, double dt_s, mag,
+                      accel_ned_m_s2):
+        """The fusion of one sample (:meth:`update`)."""
+        cdef double mx = 0.0, my = 0.0, mz = 0.0, vx = 0.0, vy = 0.0, vz = 0.0
         cdef double total, spin, kx, ky, kz, cx, cy, cz, a2, inv, gb, v, p, qr, r, ox, oy, oz, h, n
         cdef double w, x, y, z, w1, x1, y1, z1, mn, me, err, gain, kk, roll, pitch, yaw
         cdef bint use_mag, tilt, comp
-        gx, gy, gz = gyro_rad_s
-        ax, ay, az = accel_m_s2
         # one finiteness test for all inputs: a sum is finite only if every term is
         total = gx + gy + gz + ax + ay + az + dt_s
         if mag is not None:
@@ -176,7 +193,7 @@ cdef class EstimatorCore:
         use_mag = mag is not None and self._use_mag_gain
         if not self._have_q:
             try:
-                self._w, self._x, self._y, self._z = self._init(accel_m_s2, mag if use_mag else None, self._decl)
+                self._w, self._x, self._y, self._z = self._init((ax, ay, az), mag if use_mag else None, self._decl)
             except ValueError:
                 self.rejected += 1
                 return self._last

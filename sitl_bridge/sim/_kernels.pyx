@@ -340,7 +340,10 @@ cdef class ImuCore:
     cdef double _phase[4]
     cdef double _a1[6]
     cdef double _a2[6]
-    cdef object _gyro, _accel
+    cdef object _gyro, _accel, _six
+    cdef double _s[6]
+    cdef long _built, _built_six
+    cdef Py_ssize_t _at_rates, _at_force, _at_rotors
     #: IMU samples taken so far (a new one every ``physics_rate_hz / sample_rate_hz`` steps).
     cdef public long samples
 
@@ -349,6 +352,9 @@ cdef class ImuCore:
         self._k = 0
         self.samples = 0
         self._gyro = self._accel = (0.0, 0.0, 0.0)
+        self._six = (0.0,) * 6
+        self._built = self._built_six = 0
+        self._at_rates, self._at_force, self._at_rotors = -1, -1, -1
 
     def configure(self, long hold, double physics_dt_s, phases, a1, a2):
         """Samples every ``hold`` physics steps of ``physics_dt_s``; vibration (rotor ``phases``,
@@ -418,9 +424,45 @@ cdef class ImuCore:
         accel : tuple of 3 float
             Measured specific force, m/s^2.
         """
+        cdef double g0, g1, g2, a0, a1, a2
+        g0, g1, g2 = gyro_rad_s
+        a0, a1, a2 = accel_m_s2
+        self._advance(g0, g1, g2, a0, a1, a2, rotor_rad_s)
+        if self._built != self.samples:
+            self._built = self.samples
+            self._gyro = (self._s[0], self._s[1], self._s[2])
+            self._accel = (self._s[3], self._s[4], self._s[5])
+        return self._gyro, self._accel
+
+    def locate(self, Py_ssize_t rates_at, Py_ssize_t force_at, Py_ssize_t rotors_at):
+        """Where :meth:`step_state` finds p, q, r, the specific force x, y, z and the four rotor
+        speeds in a state (the first index of each run of fields)."""
+        self._at_rates, self._at_force, self._at_rotors = rates_at, force_at, rotors_at
+
+    def step_state(self, state):
+        """:meth:`step` of a state (a sequence of floats with the fields where :meth:`locate` says).
+
+        Returns
+        -------
+        sample : tuple of 6 float
+            What the IMU reports now: gyro p, q, r (rad/s) then specific force x, y, z
+            (m/s^2), FRD.
+        """
+        cdef Py_ssize_t i = self._at_rates, j = self._at_force, m = self._at_rotors
+        if i < 0:
+            raise ValueError("step_state needs locate() first")
+        self._advance(state[i], state[i + 1], state[i + 2], state[j], state[j + 1], state[j + 2],
+                      state[m : m + 4] if self._vib else None)
+        if self._built_six != self.samples:
+            self._built_six = self.samples
+            self._six = (self._s[0], self._s[1], self._s[2], self._s[3], self._s[4], self._s[5])
+        return self._six
+
+    cdef int _advance(self, double g0, double g1, double g2, double a0, double a1, double a2, rotor_rad_s) except -1:
+        """One physics step of the true values; a new sample goes to ``_s`` (and ``samples`` counts it)."""
         cdef long k = self._k
         cdef double v[6]
-        cdef double n0, n1, n2, n3, n4, n5, g0, g1, g2, a0, a1, a2
+        cdef double n0, n1, n2, n3, n4, n5
         cdef bint vib = False
         cdef int i
         cdef Py_ssize_t row
@@ -436,7 +478,7 @@ cdef class ImuCore:
                 for i in range(4):
                     self._phase[i] = fmod(self._phase[i] + <double>rotor_rad_s[i] * self._dt, 2.0 * M_PI)
             if k % self._hold:
-                return self._gyro, self._accel
+                return 0
         if self._row >= self._n_rows:
             self._next_block()  # the subclass's: numpy's draws, then set_block
         row = self._row
@@ -446,8 +488,6 @@ cdef class ImuCore:
         n3, n4, n5 = self._block[row, 3], self._block[row, 4], self._block[row, 5]
         if vib:
             n0, n1, n2, n3, n4, n5 = n0 + v[0], n1 + v[1], n2 + v[2], n3 + v[3], n4 + v[4], n5 + v[5]
-        g0, g1, g2 = gyro_rad_s
-        a0, a1, a2 = accel_m_s2
-        self._gyro = gyro = (g0 + n0, g1 + n1, g2 + n2)
-        self._accel = accel = (a0 + n3, a1 + n4, a2 + n5)
-        return gyro, accel
+        self._s[0], self._s[1], self._s[2] = g0 + n0, g1 + n1, g2 + n2
+        self._s[3], self._s[4], self._s[5] = a0 + n3, a1 + n4, a2 + n5
+        return 0

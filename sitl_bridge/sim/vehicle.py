@@ -36,11 +36,12 @@ from sitl_bridge.sim.imu import ImuModel
 from sitl_bridge.sim.realism import RealismConfig
 
 ZERO_TORQUE = (0.0, 0.0, 0.0)
-# Where the IMU's inputs sit in a VehicleState: one slice each instead of a field at a time.
+# Where the IMU's inputs sit in a VehicleState (ImuCore.locate: the first of each run of fields).
 _FIELDS = VehicleState._fields
-_RATES = slice(_FIELDS.index("p_rad_s"), _FIELDS.index("r_rad_s") + 1)
-_SPECIFIC_FORCE = slice(_FIELDS.index("ax_m_s2"), _FIELDS.index("az_m_s2") + 1)
-_ROTORS = slice(_FIELDS.index("motor1_rad_s"), _FIELDS.index("motor4_rad_s") + 1)
+_RATES_AT, _FORCE_AT, _ROTORS_AT = _FIELDS.index("p_rad_s"), _FIELDS.index("ax_m_s2"), _FIELDS.index("motor1_rad_s")
+assert _FIELDS[_RATES_AT : _RATES_AT + 3] == ("p_rad_s", "q_rad_s", "r_rad_s")
+assert _FIELDS[_FORCE_AT : _FORCE_AT + 3] == ("ax_m_s2", "ay_m_s2", "az_m_s2")
+assert _FIELDS[_ROTORS_AT : _ROTORS_AT + 4] == ("motor1_rad_s", "motor2_rad_s", "motor3_rad_s", "motor4_rad_s")
 
 
 class Vehicle:
@@ -91,7 +92,8 @@ class Vehicle:
         dt_phys = 1.0 / (self.control_rate_hz * self.n_sub)
         self.actuators = Actuators(r.actuators, dt_phys, r.battery, initial_rad_s=w0) if r.actuators is not None else None
         self.imu = ImuModel(r.imu, self.control_rate_hz, rng) if r.imu is not None else None
-        self._rotors_to_imu = r.imu is not None and r.imu.vibration_on  # the IMU's vibration needs the rotor speeds
+        if self.imu is not None:
+            self.imu.locate(_RATES_AT, _FORCE_AT, _ROTORS_AT)
         self.samples = 0
         self.sensor = None
         if self.imu is not None:
@@ -100,10 +102,10 @@ class Vehicle:
     def _sample(self, s: VehicleState) -> None:
         imu = self.imu
         # ImuModel's first call is a sample, then every control_rate_hz / sample_rate_hz calls
-        gyro, acc = imu.step(s[_RATES], s[_SPECIFIC_FORCE], s[_ROTORS] if self._rotors_to_imu else None)
+        sample = imu.step_state(s)
         self.samples = imu.samples
         b = self._bias_step
-        self.sensor = gyro + acc if b is None else (gyro[0] + b[0], gyro[1] + b[1], gyro[2] + b[2], *acc)
+        self.sensor = sample if b is None else (sample[0] + b[0], sample[1] + b[1], sample[2] + b[2], *sample[3:])
 
     def _apply_events(self, t_s: float) -> None:
         events = self._events

@@ -1,5 +1,5 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
-"""Compiled kernel of the simulator link's authentication: MAVLink 2 signatures on hand-packed frames.
+"""Compiled kernels of the transport: the simulator link's MAVLink 2 signatures, and the wire's roundings.
 
 This module owns the work of :class:`~sitl_bridge.transport.signing.FrameSigner`
 (:class:`SignerCore`, which it extends; its docstring says what the signatures are and which
@@ -10,13 +10,58 @@ checks the blocks of a received datagram in place, six SHA-256 signatures a lock
 The hash is OpenSSL's SHA-256 (``libcrypto``, the library CPython's :mod:`hashlib` uses), called
 from C: its block function uses the CPU's SHA extensions where there are some, and no
 interpreter work surrounds it. Byte for byte what pymavlink signs and accepts
-(``tests/transport/test_sim_link_auth.py``). Cython, compiled at install by ``hatch_build.py``.
+(``tests/transport/test_sim_link_auth.py``).
+
+:func:`wire_round`, :func:`wire_cm_s` and :func:`wire_vd_alt` are the integer round trips of
+the MAVLink encodings done in doubles (re-exported by :mod:`sitl_bridge.transport.codec`, whose
+in-process quantisation and controller view call them every step): the same values as the
+integer conversions, bit for bit (``tests/transport/test_codec.py``, the reference traces).
+Cython, compiled at install by ``hatch_build.py`` (no fused multiply-add, no fast-math).
 """
 
 from cpython.bytes cimport PyBytes_AS_STRING, PyBytes_FromStringAndSize, PyBytes_GET_SIZE
 from libc.stdint cimport uint64_t
 from libc.string cimport memcpy
 from posix.time cimport CLOCK_REALTIME, clock_gettime, timespec
+
+#: ``x + 1.5 * 2**52 - 1.5 * 2**52`` rounds a double of magnitude below 2**51 to an integer, half to even.
+cdef double _ROUND_MAGIC = 1.5 * 4503599627370496.0
+cdef double _ROUND_LIMIT = 2251799813685248.0
+_round = round
+
+
+cpdef double wire_round(double x) except? -1.0:
+    """``round(x)`` as a float: ``(x + 1.5 * 2**52) - 1.5 * 2**52`` where ``|x| < 2**51``.
+
+    The float addition rounds half to even exactly as ``round`` does and the integral float
+    multiplies as the int would (NaN, inf and larger values go through ``round`` and fail or
+    convert as on the wire).
+    """
+    if -_ROUND_LIMIT < x < _ROUND_LIMIT:
+        return (x + _ROUND_MAGIC) - _ROUND_MAGIC
+    return <double>_round(x)
+
+
+cpdef double wire_cm_s(double v_m_s) noexcept:
+    """A velocity after int16 cm/s and back (``m_s_to_cm_s``, ``cm_s_to_m_s``), m/s: saturated, NaN -> 0."""
+    cdef double x = v_m_s * 100.0
+    if x != x:
+        return 0.0
+    if x >= 32767.0:
+        return 32767.0 * 0.01
+    if x <= -32768.0:
+        return -32768.0 * 0.01
+    return ((x + _ROUND_MAGIC) - _ROUND_MAGIC) * 0.01
+
+
+def wire_vd_alt(double vd_m_s, double alt_m, double home_alt_m):
+    """The down velocity (m/s) and the height (m) as a controller reads them after the wire.
+
+    Through int16 cm/s and int32 mm AMSL (``home_alt_m`` above sea level) and back, in doubles:
+    the last two values of ``codec.controller_view``.
+    """
+    return wire_cm_s(vd_m_s), wire_round((home_alt_m + alt_m) * 1000.0) * 1e-3 - home_alt_m
+
 
 cdef extern from *:
     """

@@ -36,6 +36,7 @@ import struct
 from operator import attrgetter
 from typing import Any, NamedTuple
 
+from sitl_bridge.core.compiled import load_kernels
 from sitl_bridge.core.frames import quat_to_euler
 from sitl_bridge.core.params import G_M_S2, NOMINAL
 from sitl_bridge.core.types import AttitudeSetpoint, VehicleState, check_state_layout
@@ -48,6 +49,8 @@ from sitl_bridge.sim.sensors import (
     magnetometer_gauss,
     ned_to_lat_lon_deg,
 )
+
+_kernels = load_kernels("sitl_bridge.transport._kernels")
 
 #: Rotor speed that maps to a normalised actuator control of 1.0, rad/s (the rotor limit).
 ROTOR_MAX_RAD_S = NOMINAL.rotor_max_rad_s
@@ -304,26 +307,12 @@ def decode_state(hil_state_quaternion: Any, hil_sensor: Any, home: Home = HOME) 
     )  # fmt: skip
 
 
-_ROUND_MAGIC = 1.5 * 2.0**52
-_ROUND_LIMIT = 2.0**51
-
-
-def _wire_cm_s(v_m_s: float) -> float:
-    """A velocity after int16 cm/s and back (:func:`m_s_to_cm_s`, :func:`cm_s_to_m_s`), m/s."""
-    x = v_m_s * 100.0
-    big = _ROUND_MAGIC
-    # saturated, NaN -> 0 (clamp_int); float bounds, no int-float comparison, the same values
-    return (0.0 if x != x else 32767.0 if x >= 32767.0 else -32768.0 if x <= -32768.0 else (x + big) - big) * 0.01
-
-
-def _wire_round(x: float) -> float:
-    """``round(x)`` as a float: ``(x + 1.5 * 2**52) - 1.5 * 2**52`` where ``|x| < 2**51``.
-
-    The float addition rounds half to even exactly as ``round`` does and the integral float
-    multiplies as the int would (NaN, inf and larger values go through ``round`` and fail or
-    convert as on the wire).
-    """
-    return (x + _ROUND_MAGIC) - _ROUND_MAGIC if -_ROUND_LIMIT < x < _ROUND_LIMIT else round(x)
+# The integer round trips in doubles, compiled (transport/_kernels.pyx): wire_round(x) is round(x)
+# as a float, wire_cm_s(v) a velocity through int16 cm/s and back.
+_wire_round, _wire_cm_s = _kernels.wire_round, _kernels.wire_cm_s
+#: ``wire_vd_alt(vd_m_s, alt_m, home_alt_m) -> (vd, alt)``: the down velocity and the height as a
+#: controller reads them after the wire (int16 cm/s, int32 mm AMSL and back); :func:`controller_view`'s last two.
+wire_vd_alt = _kernels.wire_vd_alt
 
 
 def quantize_state(state: VehicleState, home: Home = HOME) -> VehicleState:
@@ -361,9 +350,9 @@ def controller_view(state: VehicleState, home: Home = HOME) -> tuple[float, floa
     """
     qw, qx, qy, qz, p, q, r, vd, alt = _VIEW_FIELDS(state)
     qw, qx, qy, qz, p, q, r = _F32X7.unpack(_F32X7.pack(qw, qx, qy, qz, p, q, r))
-    alt0 = home.alt_m
     roll, pitch, yaw = quat_to_euler(qw, qx, qy, qz)
-    return roll, pitch, yaw, p, q, r, _wire_cm_s(vd), _wire_round((alt0 + alt) * 1000.0) * 1e-3 - alt0
+    vd, alt = wire_vd_alt(vd, alt, home.alt_m)
+    return roll, pitch, yaw, p, q, r, vd, alt
 
 
 _F32X7 = struct.Struct("<7f")

@@ -24,7 +24,7 @@ from sitl_bridge.core.estimator import AttitudeEstimator
 from sitl_bridge.core.frames import euler_to_quat
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.sim.realism import RealismConfig
-from sitl_bridge.transport.codec import alt_to_mm, cm_s_to_m_s, controller_view, m_s_to_cm_s, mm_to_alt, quantize_state
+from sitl_bridge.transport.codec import HOME, controller_view, quantize_state, wire_vd_alt
 
 View = tuple[float, float, float, float, float, float, float, float]
 _F32X6 = struct.Struct("<6f")
@@ -66,6 +66,7 @@ def make_observe(
     v_fix: tuple[float, float, float] | None = None  # the last velocity fix, m/s (NED)
     accel_ned = (0.0, 0.0, 0.0)  # its derivative over the last fix interval, m/s^2
     vd_i, alt_i = VehicleState._fields.index("vd_m_s"), VehicleState._fields.index("alt_m")
+    home_alt_m = HOME.alt_m  # the codec's home, as controller_view's
 
     def observe_estimated(state: VehicleState) -> View:
         nonlocal estimator, seen, last, calls, v_fix, accel_ned
@@ -81,8 +82,7 @@ def make_observe(
             roll, pitch, yaw = controller_view(state)[:3]
             estimator = AttitudeEstimator(cfg, initial_q=euler_to_quat(roll, pitch, yaw))
         if n != seen:
-            g = unpack(pack(*sample))
-            out = estimator.update(g[:3], g[3:], dt_s, None, accel_ned)
+            out = estimator.update_sample(unpack(pack(*sample)), dt_s, accel_ned)
             seen = n
             if out is not None:
                 last = out[4:]  # roll, pitch, yaw, p, q, r
@@ -90,6 +90,6 @@ def make_observe(
             return controller_view(state)
         # the down velocity and the height as the codec delivers them (controller_view's, without
         # the attitude the estimate replaces)
-        return last + (cm_s_to_m_s(m_s_to_cm_s(state[vd_i])), mm_to_alt(alt_to_mm(state[alt_i])))
+        return last + wire_vd_alt(state[vd_i], state[alt_i], home_alt_m)
 
     return observe_estimated
