@@ -13,6 +13,7 @@ and cubes Python's ``**`` computed: the results are bit for bit those of the for
 (the reference traces in ``tests/`` check it). Cython, compiled at install by ``hatch_build.py``.
 """
 
+from cpython.tuple cimport PyTuple_Check, PyTuple_GET_ITEM, PyTuple_GET_SIZE, PyTuple_GetSlice
 from libc.math cimport INFINITY, pow, sqrt
 
 #: Resting voltage of one LiPo cell against state of charge (0..1), V: a typical published
@@ -451,8 +452,13 @@ cdef class ImuCore:
         cdef Py_ssize_t i = self._at_rates, j = self._at_force, m = self._at_rotors
         if i < 0:
             raise ValueError("step_state needs locate() first")
-        self._advance(state[i], state[i + 1], state[i + 2], state[j], state[j + 1], state[j + 2],
-                      state[m : m + 4] if self._vib else None)
+        if not PyTuple_Check(state) or PyTuple_GET_SIZE(state) < max(i + 3, j + 3, m + 4):
+            raise TypeError("step_state takes a tuple with the fields where locate() says (a VehicleState)")
+        # the tuple's own items (a named tuple's indexing from C goes through its Python-level slot)
+        self._advance(<double><object>PyTuple_GET_ITEM(state, i), <double><object>PyTuple_GET_ITEM(state, i + 1),
+                      <double><object>PyTuple_GET_ITEM(state, i + 2), <double><object>PyTuple_GET_ITEM(state, j),
+                      <double><object>PyTuple_GET_ITEM(state, j + 1), <double><object>PyTuple_GET_ITEM(state, j + 2),
+                      PyTuple_GetSlice(state, m, m + 4) if self._vib else None)
         if self._built_six != self.samples:
             self._built_six = self.samples
             self._six = (self._s[0], self._s[1], self._s[2], self._s[3], self._s[4], self._s[5])

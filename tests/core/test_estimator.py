@@ -165,3 +165,17 @@ def test_non_finite_input_is_refused_and_counted():
 def test_bad_gains_are_refused_naming_the_field():
     with pytest.raises(ValueError, match="w_acc_rad_s"):
         EstimatorConfig(w_acc_rad_s=-0.1)
+
+
+def test_a_six_value_sample_is_fused_as_its_two_halves():
+    cfg = EstimatorConfig()
+    a, b = AttitudeEstimator(cfg), AttitudeEstimator(cfg)
+    rng = np.random.default_rng(4)
+    for k in range(3000):
+        gyro = tuple(rng.normal(0.0, 0.3, 3).tolist())
+        acc = tuple((np.array([0.0, 0.0, -G_M_S2]) + rng.normal(0.0, 0.5, 3)).tolist())
+        acc_ned = tuple(rng.normal(0.0, 0.2, 3).tolist()) if k % 2 else None
+        if k == 1000:
+            gyro = (math.nan, 0.0, 0.0)  # refused by both, counted
+        assert b.update_sample(gyro + acc, 0.004, acc_ned) == a.update(gyro, acc, 0.004, None, acc_ned)
+    assert a.rejected == b.rejected == 1 and a.q == b.q and a.gyro_bias_rad_s == b.gyro_bias_rad_s

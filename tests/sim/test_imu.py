@@ -173,3 +173,27 @@ def test_vibration_needs_rotor_speeds():
     cfg = ImuConfig(**QUIET, accel_vibration_1x_per_rad2_s2=(1e-6, 0.0, 0.0))
     with pytest.raises(ValueError, match="rotor_rad_s"):
         ImuModel(cfg, 1000, np.random.default_rng(0)).step((0, 0, 0), HOVER_ACCEL)
+
+
+def test_a_state_sampled_in_one_call_gives_the_samples_of_step():
+    """``step_state`` (what the vehicle calls) and ``step`` are one model: the same draws, the same sums."""
+    from sitl_bridge.core.types import VehicleState
+
+    w = 528.7
+    cfg = ImuConfig(sample_rate_hz=250, gyro_vibration_1x_per_rad2_s2=ImuConfig.vibration_per_rad2_s2((0.02, 0.02, 0.01), w))
+    a, b = ImuModel(cfg, 1000, np.random.default_rng(5)), ImuModel(cfg, 1000, np.random.default_rng(5))
+    fields = VehicleState._fields
+    b.locate(fields.index("p_rad_s"), fields.index("ax_m_s2"), fields.index("motor1_rad_s"))
+    rng = np.random.default_rng(9)
+    for _ in range(2000):
+        v = dict(zip(fields, rng.normal(size=len(fields)).tolist()))
+        v.update(motor1_rad_s=w, motor2_rad_s=w + 1.0, motor3_rad_s=w - 2.0, motor4_rad_s=w)
+        s = VehicleState(**v)
+        gyro, acc = a.step((s.p_rad_s, s.q_rad_s, s.r_rad_s), (s.ax_m_s2, s.ay_m_s2, s.az_m_s2),
+                           (s.motor1_rad_s, s.motor2_rad_s, s.motor3_rad_s, s.motor4_rad_s))  # fmt: skip
+        assert b.step_state(s) == gyro + acc  # bit for bit, held samples included
+    assert a.samples == b.samples == 500
+    with pytest.raises(TypeError, match="VehicleState"):
+        b.step_state([0.0] * len(fields))
+    with pytest.raises(ValueError, match="locate"):
+        ImuModel(cfg, 1000, np.random.default_rng(5)).step_state(s)
