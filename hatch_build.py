@@ -44,7 +44,14 @@ class KernelsBuildHook(BuildHookInterface):
         cmd.inplace = True
         cmd.build_temp = str(root / "build" / "temp")
         cmd.ensure_finalized()
-        cmd.run()
+        try:
+            cmd.run()
+        except Exception as exc:  # noqa: BLE001 - setuptools' CompileError / LinkError / DistutilsExecError
+            raise RuntimeError(
+                f"compiling the Cython kernels failed ({type(exc).__name__}: {exc}). They need a C compiler, "
+                "the Python headers and OpenSSL's headers and libcrypto (Debian/Ubuntu: apt install build-essential "
+                "python3-dev libssl-dev; Fedora: gcc python3-devel openssl-devel); the compiler's own message is above"
+            ) from exc
         suffix = sysconfig.get_config_var("EXT_SUFFIX")
         built = [src.rsplit("/", 1)[0] + "/_kernels" + suffix for src in KERNELS.values()]
         build_data["pure_python"] = False
