@@ -274,18 +274,8 @@ cdef class ActuatorCore:
         return self._spin(v0, v1, v2, v3, False)
 
     def step_speed(self, speeds_rad_s):
-        """Advance one step with rotor-speed commands (rad/s) through the mixer's inverse.
-
-        Parameters
-        ----------
-        speeds_rad_s : sequence of 4 float
-            Wanted rotor speeds, rad/s, as the controller's mixer computes them.
-
-        Returns
-        -------
-        tuple of 4 float
-            Rotor speeds at the end of the step, rad/s.
-        """
+        """:meth:`step` with the 4 wanted rotor speeds (rad/s, as the controller's mixer computes
+        them) in place of commands, taken through the mixer's inverse."""
         v0, v1, v2, v3 = speeds_rad_s
         return self._spin(v0, v1, v2, v3, True)
 

@@ -85,6 +85,7 @@ DEF SIG_LEN = 13
 DEF FRAME_OVERHEAD = 12
 
 SIGNATURE_LEN = SIG_LEN
+SIGNED_FLAG = IFLAG_SIGNED
 #: :meth:`SignerCore.seal` raises its timestamps to the wall clock every this many calls (and
 #: on every :meth:`SignerCore.restamp`): between, one more per frame, so the timestamps only
 #: grow (a receiver that knows the stream needs no more).

@@ -196,13 +196,13 @@ class StreamState:
 
 #: MAVLink 2 incompatibility flag of a signed frame (header byte 2).
 IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
-#: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
-SIGNATURE_LEN = 13
 _kernels = load_kernels("sitl_bridge.transport._kernels")
+#: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
+SIGNATURE_LEN: int = _kernels.SIGNATURE_LEN
 #: :meth:`FrameSigner.seal` raises its timestamps to the wall clock every this many calls (and
 #: on every :meth:`FrameSigner.restamp`): between, one more per frame.
 CLOCK_EVERY: int = _kernels.CLOCK_EVERY
-assert SIGNATURE_LEN == _kernels.SIGNATURE_LEN
+assert IFLAG_SIGNED == _kernels.SIGNED_FLAG  # the kernel's compile-time flag is pymavlink's
 
 
 class FrameSigner(_kernels.SignerCore):
