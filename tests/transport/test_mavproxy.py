@@ -13,6 +13,7 @@ test_px4_mode_encoding.py). ``long DO_SET_MODE 1 MAIN SUB`` is the MAVProxy way 
 
 from __future__ import annotations
 
+import os
 import selectors
 import shutil
 import signal
@@ -41,22 +42,40 @@ class Console:
         self.proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={tmp_path}"], cwd=tmp_path,
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      bufsize=1)  # fmt: skip
-        self.sel = selectors.DefaultSelector()
         assert self.proc.stdout is not None
-        self.sel.register(self.proc.stdout, selectors.EVENT_READ)
-        self.lines: list[tuple[float, str]] = []
+        self.fd = self.proc.stdout.fileno()  # read raw: select() cannot see lines a buffered reader already holds
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.fd, selectors.EVENT_READ)
+        self.partial = b""
+        self.eof = False
+        self.lines: list[tuple[float, str]] = []  # every line read, time-stamped
+        self.seen = 0  # lines wait_for has already looked at
+
+    def _read(self, timeout_s: float) -> None:
+        """Append the complete lines that arrive within ``timeout_s`` (or at once, if any)."""
+        if self.eof or not self.sel.select(timeout_s):
+            return
+        chunk = os.read(self.fd, 1 << 16)
+        if not chunk:
+            self.eof = True
+            chunk = b"\n" if self.partial else b""
+        *complete, self.partial = (self.partial + chunk).split(b"\n")
+        now = time.monotonic()
+        self.lines += [(now, ln.decode(errors="replace").rstrip()) for ln in complete]
 
     def wait_for(self, text: str, timeout_s: float) -> float:
-        """Read lines until one contains ``text``; returns its time (monotonic)."""
+        """Read lines until one not looked at before contains ``text``; returns its time (monotonic)."""
         t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
-            if self.sel.select(0.1):
-                ln = self.proc.stdout.readline()
-                if not ln:
-                    break
-                self.lines.append((time.monotonic(), ln.rstrip()))
+        while True:
+            while self.seen < len(self.lines):
+                t, ln = self.lines[self.seen]
+                self.seen += 1
                 if text in ln:
-                    return self.lines[-1][0]
+                    return t
+            left = t_end - time.monotonic()
+            if left <= 0 or self.eof:
+                break
+            self._read(min(left, 0.1))
         raise AssertionError(f"MAVProxy did not print {text!r} within {timeout_s} s:\n" + "\n".join(ln for _, ln in self.lines))
 
     def do(self, command: str) -> None:
@@ -86,7 +105,7 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
         t_online = mp.wait_for("online system 1", 60)
         mp.do("param fetch")  # at once (MAVProxy's own periodic check may come seconds later)
         # Parameters: MAVFTP is answered with a NAK at once, the parameter protocol completes within 3 s.
-        mp.wait_for("Requested parameter list (ftp)", 5)
+        mp.wait_for("Requested parameter list", 5)  # "(ftp)", unless MAVProxy's own fetch came first
         t_params = mp.wait_for(f"Received {len(default_specs())} parameters", 10)
         assert t_params - t_online < 3.0, "\n".join(f"{t - t_online:6.2f} {ln}" for t, ln in mp.lines)
         # The mode name from the HEARTBEAT (PX4's custom mode), no "fence breach".
