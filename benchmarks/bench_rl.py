@@ -70,7 +70,7 @@ def bench_train(n_steps: int) -> dict:
 
 
 def bench_inference(policy_dir: str, n: int = 20000) -> dict[str, float]:
-    """Microseconds per control step for the 3-axis decision: numpy scheduler vs torch actor."""
+    """Microseconds per control step for the 3-axis decision: the compiled scheduler vs the torch actor."""
     import torch
     from stable_baselines3 import DDPG, TD3
 
@@ -95,23 +95,23 @@ def bench_inference(policy_dir: str, n: int = 20000) -> dict[str, float]:
     t0 = time.perf_counter()
     for _ in range(n):
         sched.gains(cmds, errs)
-    res[f"numpy_decision_every_step_{len(sched.axes)}_axes_us"] = (time.perf_counter() - t0) / n * 1e6
+    res[f"compiled_decision_every_step_{len(sched.axes)}_axes_us"] = (time.perf_counter() - t0) / n * 1e6
     sched3 = bound((0, 1, 2))  # the policy on all three axes, a decision every step (issue 11: < 10 us)
     sched3.repeat = 1
     t0 = time.perf_counter()
     for _ in range(n):
         sched3.gains(cmds, errs)
-    res["numpy_decision_every_step_3_axes_us"] = (time.perf_counter() - t0) / n * 1e6
+    res["compiled_decision_every_step_3_axes_us"] = (time.perf_counter() - t0) / n * 1e6
     sched4 = bound((0, 1, 2))  # all three axes at the actor's own action period (deployment)
     t0 = time.perf_counter()
     for _ in range(n):
         sched4.gains(cmds, errs)
-    res[f"numpy_held_{sched4.repeat}_steps_3_axes_us"] = (time.perf_counter() - t0) / n * 1e6
+    res[f"compiled_held_{sched4.repeat}_steps_3_axes_us"] = (time.perf_counter() - t0) / n * 1e6
     sched2 = bound()
     t0 = time.perf_counter()
     for _ in range(n):
         sched2.gains(cmds, errs)
-    res[f"numpy_held_{sched2.repeat}_steps_us"] = (time.perf_counter() - t0) / n * 1e6
+    res[f"compiled_held_{sched2.repeat}_steps_us"] = (time.perf_counter() - t0) / n * 1e6
     model = (TD3 if card.get("algo") == "td3" else DDPG).load(f"{policy_dir}/model.zip", device="cpu")
     obs = np.zeros((len(sched.axes), actor.n_obs), dtype=np.float32)
     with torch.no_grad():

@@ -1,4 +1,4 @@
-"""Trained gain policies: loading a policy folder and numpy inference (no torch).
+"""Trained gain policies: loading a policy folder and compiled inference (no torch).
 
 A policy folder (``policies/NAME/``) holds
 
@@ -23,10 +23,14 @@ axes it drives (``axes``: ``{"roll": "policy", "pitch": "policy", "yaw": "fixed"
 shipped policy: trained on pitch, shared by roll because Jxx = Jyy and the mixer is
 symmetric; yaw keeps the scenario's fixed gains).
 
-:class:`PolicyScheduler` implements :class:`sitl_bridge.core.controller.GainScheduler`. The
-axes it drives are batched into one matrix product per layer. A non-finite output (for
-example from a corrupted state) falls back to the axis's fixed gains for that step and is
-counted in :attr:`PolicyScheduler.fallback_count`.
+:class:`PolicyScheduler` implements :class:`sitl_bridge.core.controller.GainScheduler`. Its
+forward pass is compiled (:class:`sitl_bridge.core._kernels.PolicyCore`: the observation
+normalisation and every bias folded into the layer matrices, each output unit summed in a
+fixed order, no BLAS), so a policy flies the same bits on any CPU; :meth:`ActorNetwork.gains`
+is the readable numpy statement of the same function (equal to about 1e-15,
+``tests/rl/test_policy.py``). A non-finite output (for example from a corrupted state) falls
+back to the axis's fixed gains for that step and is counted in
+:attr:`PolicyScheduler.fallback_count`.
 """
 
 from __future__ import annotations
@@ -39,7 +43,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl_bridge.core.compiled import load_kernels
 from sitl_bridge.paths import policies_dir
+
+_k = load_kernels("sitl_bridge.core._kernels")
 
 log = logging.getLogger(__name__)
 
@@ -262,7 +269,7 @@ def load_card(policy_dir: str | Path) -> dict:
 
 
 class PolicyScheduler:
-    """GainScheduler running an exported actor in numpy, one batched pass per decision.
+    """GainScheduler running an exported actor, one compiled pass per driven axis and decision.
 
     Parameters
     ----------
@@ -311,32 +318,31 @@ class PolicyScheduler:
         self.decisions = 0
         # Normalisation folded into layer 0: clip(z) with z = (obs - mean) / std equals
         # z of the raw obs clipped to mean +- clip * std; the bias rides on a constant 1 input.
-        std = np.sqrt(actor.obs_var + actor.obs_epsilon)
-        self._obs_lo = [float(v) for v in actor.obs_mean - actor.obs_clip * std]
-        self._obs_hi = [float(v) for v in actor.obs_mean + actor.obs_clip * std]
-        self._bounds = tuple(zip(self._obs_lo, self._obs_hi))
-        w0 = actor.weights[0] / std[:, None]
-        b0 = actor.biases[0] - (actor.obs_mean / std) @ actor.weights[0]
-        self._w0 = np.vstack([w0, b0])
-        self._hidden = [(w.copy(), b.copy()) for w, b in zip(actor.weights[1:], actor.biases[1:])]
         # Every bias folded into its matrix: each hidden layer gets one more unit that is the
         # constant 1 (weights 0, bias 1; ReLU(1) = 1), so a layer is one product and one ReLU.
+        # Elementwise numpy only (no BLAS product): the folded weights are the same bits on any CPU.
+        std = np.sqrt(actor.obs_var + actor.obs_epsilon)
+        self._obs_lo = tuple(float(v) for v in actor.obs_mean - actor.obs_clip * std)
+        self._obs_hi = tuple(float(v) for v in actor.obs_mean + actor.obs_clip * std)
+        b0 = actor.biases[0].copy()
+        for i, row in enumerate(actor.weights[0]):
+            b0 -= (actor.obs_mean[i] / std[i]) * row
         n_layers = len(actor.weights)
         folded = []
-        m = self._w0
         for i in range(n_layers):
-            if i > 0:
-                w, bias = actor.weights[i], actor.biases[i]
-                m = np.vstack([w, bias])
+            if i == 0:
+                m = np.vstack([actor.weights[0] / std[:, None], b0])
+            else:
+                m = np.vstack([actor.weights[i], actor.biases[i]])
             if i < n_layers - 1:
                 one = np.zeros((m.shape[0], 1))
                 one[-1, 0] = 1.0
                 m = np.hstack([m, one])
-            folded.append(np.ascontiguousarray(m))
+            folded.append(np.ascontiguousarray(m, dtype=np.float64))
         self._folded = tuple(folded)
         span = 0.5 * (actor.action_high - actor.action_low)
-        self._span = (float(span[0]), float(span[1]))
-        self._mid = (float(actor.action_low[0] + span[0]), float(actor.action_low[1] + span[1]))
+        mid = (float(actor.action_low[0] + span[0]), float(actor.action_low[1] + span[1]))
+        self._core = _k.PolicyCore(self._folded, self._obs_lo, self._obs_hi, (float(span[0]), float(span[1])), mid)
         self.reset()
 
     def reset(self) -> None:
@@ -356,29 +362,9 @@ class PolicyScheduler:
         self._u_of = type(controller.axes[0]).u.fget  # the applied-control property's getter, once
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
-        """(b, w_c) for raw observations of shape (n, n_obs): shape (n, 2)."""
-        obs = np.minimum(np.maximum(np.asarray(obs, dtype=np.float64), self._obs_lo), self._obs_hi)
-        x = np.hstack([obs, np.ones((obs.shape[0], 1))]) @ self._w0
-        for w, b in self._hidden:
-            np.maximum(x, 0.0, out=x)
-            x = x @ w
-            x += b
-        np.tanh(x, out=x)
-        return x * np.array(self._span) + np.array(self._mid)
-
-    def _infer_rows(self, rows: list[list[float]]) -> list[list[float]]:
-        """Hot path of :meth:`infer` on Python lists (already clipped, with the 1 appended).
-
-        ``np.dot`` rather than ``@``: the same BLAS product for 2-D float64 arrays with less
-        dispatch (about 1 us less a decision).
-        """
-        dot, relu = np.dot, np.maximum
-        first, *rest = self._folded
-        x = dot(np.array(rows), first)
-        for w in rest:
-            relu(x, 0.0, out=x)
-            x = dot(x, w)
-        return x.tolist()
+        """(b, w_c) for raw observations of shape (n, n_obs): shape (n, 2) (NaN kept)."""
+        forward = self._core.forward
+        return np.array([forward(tuple(row)) for row in np.asarray(obs, dtype=np.float64).tolist()]).reshape(-1, 2)
 
     def gains(
         self, commands_rad: tuple[float, float, float], errors_rad: tuple[float, float, float]
@@ -421,17 +407,11 @@ class PolicyScheduler:
         steps since the last decision) of each axis, read from the bound controller exactly
         where :class:`sitl_bridge.rl.env.QuadAttitudeEnv` reads them in training.
         """
-        bounds = self._bounds
         ext, rate = self._extended, self._rate
-        if ext:
+        if ext or self._autopilot:
             c = self._controller
             if c is None:
-                raise RuntimeError("an 'extended' policy needs bind(controller) before use")
-            sat = (c.saturation_count - self._sat0) / self.repeat if k > 0 and self._sat0 is not None else 0.0
-            self._sat0 = c.saturation_count
-            caxes = c.axes
-        elif self._autopilot:
-            c = self._controller
+                raise RuntimeError(f"an {self.observation!r} policy needs bind(controller) before use")
             sat = (c.saturation_count - self._sat0) / self.repeat if k > 0 and self._sat0 is not None else 0.0
             self._sat0 = c.saturation_count
             caxes = c.axes
@@ -445,33 +425,24 @@ class PolicyScheduler:
                 g = self._held[ax]
                 g = g if g is not None else self.fixed_gains[ax]
                 # the applied control as _track_u read it this very step
-                o = autopilot_observation(commands_rad[ax], e, caxes[ax].observer, self._u_prev[ax], g, sat, du_rms)
+                rows.append(autopilot_observation(commands_rad[ax], e, caxes[ax].observer, self._u_prev[ax], g, sat, du_rms))
             elif ext:
                 a = caxes[ax]
                 z3 = a.z3
-                o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0, z3, z3 / a.b, a.u, sat)
+                rows.append((commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0, z3, z3 / a.b, a.u, sat))
             elif rate:
-                o = (commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0)
+                rows.append((commands_rad[ax], e, (e - prev[ax]) / dt if k > 0 else 0.0))
             else:
-                o = (commands_rad[ax], e)
-            # NaN passes through (comparisons are False) and is caught below.
-            row = [lo if v < lo else hi if v > hi else v for v, (lo, hi) in zip(o, bounds)]
-            row.append(1.0)
-            rows.append(row)
-        out = self._infer_rows(rows)
+                rows.append((commands_rad[ax], e))
+        # clip, forward pass, tanh and scaling compiled; None where the output is not finite and positive
+        out = self._core.decide(rows)
         self.decisions += 1
         held: list[tuple[float, float] | None] = [None, None, None]
-        sb, sw = self._span
-        mb, mw = self._mid
-        tanh, isfinite = math.tanh, math.isfinite
-        for ax, (xb, xw) in zip(self.axes, out):
-            b = mb + sb * tanh(xb)
-            wc = mw + sw * tanh(xw)
-            if b > 0.0 and wc > 0.0 and isfinite(b) and isfinite(wc):
-                held[ax] = (b, wc)
-            else:
+        for ax, g in zip(self.axes, out):
+            if g is None:
                 self.fallback_count += 1
-                held[ax] = self.fixed_gains[ax]
+                g = self.fixed_gains[ax]
+            held[ax] = g
         self._held = (held[0], held[1], held[2])
 
 

@@ -15,8 +15,12 @@ import json
 import sys
 from pathlib import Path
 
+# isort: off
+import sitl_bridge  # noqa: F401 - first, also as a script: it pins OpenBLAS's kernels before numpy loads (BLAS_PINNED)
 import numpy as np
 import pytest
+
+# isort: on
 
 from sitl_bridge.builders import resolve_controller
 from sitl_bridge.config import load_scenario

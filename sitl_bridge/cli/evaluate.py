@@ -49,9 +49,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import dataclasses
 
     from sitl_bridge.evaluation.report import write_report
-    from sitl_bridge.evaluation.suite import SUITES, run_suite, write_results
+    from sitl_bridge.evaluation.suite import run_suite, suite_spec, write_results
 
-    spec = SUITES[args.suite]
+    spec = suite_spec(args.suite)
     if args.scenarios:
         spec = dataclasses.replace(spec, scenarios=tuple(args.scenarios))
     if args.twin:
@@ -127,10 +127,12 @@ def register(subparsers) -> None:
     from sitl_bridge.evaluation.suite import SUITES
 
     e = subparsers.add_parser("evaluate", help="the paper's comparison: Tables 2-4 and Figs. 6-12 (report.md, results.json)")
-    e.add_argument("--suite", choices=tuple(SUITES), default="paper", help="paper (full) or quick (2.5 s runs, 2x2 search)")
+    e.add_argument("--suite", choices=tuple(SUITES), default="paper",
+                   help="paper (full, Tables 2-4), quick (2.5 s runs, 2x2 search) or realistic (realistic-step, "
+                        "realistic-gust and slow-rotors, with the realistic best constant and PID)")  # fmt: skip
     e.add_argument("--policy", default=None, help="policy folder or name for ddpg-adrc (default policies/ddpg-adrc)")
     e.add_argument(
-        "--scenarios", nargs="+", default=None, help="scenario names or files (default paper-step paper-gust paper-sweep)"
+        "--scenarios", nargs="+", default=None, help="scenario names or files (default: the suite's own)"
     )
     options.add_twin(e)
     options.add_out(e, "runs/evaluate-<suite>")

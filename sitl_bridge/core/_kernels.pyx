@@ -12,11 +12,19 @@ parameters and the equations).
 Numerics: C doubles, the same operations in the same order as the Python they replaced,
 built with ``-ffp-contract=off`` (no fused multiply-add) and without fast-math, calling the
 same libm for ``sqrt``, ``atan2``, ``asin`` and ``fmod``: the results are bit for bit those of
-the former Python (the reference traces in ``tests/`` check it). Cython, compiled at install
+the former Python (the reference traces in ``tests/`` check it). :class:`PolicyCore` is the
+forward pass of a trained gain policy (:class:`sitl_bridge.policy.PolicyScheduler`); its sums
+run in a fixed order (each output unit accumulates its inputs first to last), so a policy flies
+the same bits on every CPU, whatever BLAS numpy was built with. Cython, compiled at install
 (``pip install -e .`` or ``make``) by ``hatch_build.py``.
 """
 
-from libc.math cimport asin, atan2, fmod, isfinite, sqrt, M_PI
+from libc.math cimport asin, atan2, fmod, isfinite, sqrt, tanh, M_PI
+from libc.stdlib cimport free, malloc
+
+
+cdef extern from "_policy_kernel.h":
+    void policy_layer(const double* x, const double* w, double* y, int n_in, int n_out) noexcept nogil
 
 #: PX4's spin rate above which the magnetometer gain grows (50 deg/s), rad/s.
 MAG_SPIN_RATE_RAD_S = 0.873
@@ -266,3 +274,142 @@ cdef class EstimatorCore:
         _q2e(w / n, x / n, y / n, z / n, &roll, &pitch, &yaw)
         self._last = last = _tuple_new(self._estimate, (w, x, y, z, roll, pitch, yaw, p, qr, r))
         return last
+
+
+cdef class PolicyCore:
+    """The forward pass of an exported actor, folded: clip, products, ReLU, tanh, scaling.
+
+    Parameters
+    ----------
+    layers : sequence of ndarray
+        The folded layer matrices (:class:`sitl_bridge.policy.PolicyScheduler` builds them):
+        layer ``k`` has shape (n_in_k, n_out_k), float64; the first takes the clipped raw
+        observation with a constant 1 appended (the normalisation and every bias are folded
+        in), ``n_in_{k+1} = n_out_k``, and the last gives the two pre-tanh outputs.
+    obs_low, obs_high : sequence of float, length n_obs
+        Clip of the raw observation (``mean -+ clip * std`` of the training normalisation).
+    span, mid : (float, float)
+        Output scaling: gain = mid + span * tanh(output), for (b, w_c).
+
+    Notes
+    -----
+    Each output unit is ``sum_i x_i * W[i, j]`` accumulated from ``i = 0`` upwards in C doubles
+    (``-ffp-contract=off``, no fast-math); ReLU keeps NaN (as ``np.maximum``), clipping passes
+    NaN through, so a non-finite observation gives a non-finite output.
+    """
+
+    cdef double* _w
+    cdef int* _dims  # n_in, n_out per layer
+    cdef int _n_layers
+    cdef int _width
+    cdef double* _lo
+    cdef double* _hi
+    cdef double* _x
+    cdef double* _y
+    cdef readonly int n_obs
+    cdef double _span_b, _span_w, _mid_b, _mid_w
+
+    def __cinit__(self, layers, obs_low, obs_high, span, mid):
+        cdef int k, i, j, n_in, n_out, total = 0, off = 0
+        cdef double[:, ::1] m
+        mats = list(layers)  # C-contiguous float64 buffers (the memoryview below refuses others)
+        self._n_layers = len(mats)
+        if self._n_layers < 1:
+            raise ValueError("a policy needs at least one layer")
+        self.n_obs = len(obs_low)
+        if len(obs_high) != self.n_obs:
+            raise ValueError("obs_low and obs_high differ in length")
+        self._dims = <int*>malloc(2 * self._n_layers * sizeof(int))
+        if self._dims == NULL:
+            raise MemoryError()
+        self._width = self.n_obs + 1
+        for k in range(self._n_layers):
+            m = mats[k]
+            n_in, n_out = m.shape[0], m.shape[1]
+            expect = self.n_obs + 1 if k == 0 else self._dims[2 * k - 1]
+            if n_in != expect:
+                raise ValueError(f"layer {k} takes {n_in} inputs, expected {expect}")
+            self._dims[2 * k] = n_in
+            self._dims[2 * k + 1] = n_out
+            total += n_in * n_out
+            if n_out > self._width:
+                self._width = n_out
+        if self._dims[2 * self._n_layers - 1] != 2:
+            raise ValueError("the last layer must give 2 outputs (b, w_c)")
+        self._w = <double*>malloc(total * sizeof(double))
+        self._lo = <double*>malloc(self.n_obs * sizeof(double))
+        self._hi = <double*>malloc(self.n_obs * sizeof(double))
+        self._x = <double*>malloc(self._width * sizeof(double))
+        self._y = <double*>malloc(self._width * sizeof(double))
+        if self._w == NULL or self._lo == NULL or self._hi == NULL or self._x == NULL or self._y == NULL:
+            raise MemoryError()
+        for k in range(self._n_layers):
+            m = mats[k]
+            n_in, n_out = self._dims[2 * k], self._dims[2 * k + 1]
+            for i in range(n_in):
+                for j in range(n_out):
+                    self._w[off + i * n_out + j] = m[i, j]
+            off += n_in * n_out
+        for i in range(self.n_obs):
+            self._lo[i] = obs_low[i]
+            self._hi[i] = obs_high[i]
+        self._span_b, self._span_w = span
+        self._mid_b, self._mid_w = mid
+
+    def __dealloc__(self):
+        free(self._w)
+        free(self._dims)
+        free(self._lo)
+        free(self._hi)
+        free(self._x)
+        free(self._y)
+
+    cdef void _forward(self, tuple row, double* b, double* wc):
+        cdef int i, j, k, n_in, n_out, n = self.n_obs, off = 0, last = self._n_layers - 1
+        cdef double v
+        cdef double* x = self._x
+        cdef double* y = self._y
+        cdef double* t
+        for i in range(n):
+            v = <double>row[i]
+            # NaN passes through (comparisons are False)
+            x[i] = self._lo[i] if v < self._lo[i] else self._hi[i] if v > self._hi[i] else v
+        x[n] = 1.0
+        for k in range(self._n_layers):
+            n_in, n_out = self._dims[2 * k], self._dims[2 * k + 1]
+            policy_layer(x, self._w + off, y, n_in, n_out)
+            off += n_in * n_out
+            if k < last:
+                for j in range(n_out):
+                    if y[j] < 0.0:  # ReLU; NaN stays NaN
+                        y[j] = 0.0
+            t = x
+            x = y
+            y = t
+        b[0] = self._mid_b + self._span_b * tanh(x[0])
+        wc[0] = self._mid_w + self._span_w * tanh(x[1])
+
+    def forward(self, row):
+        """(b, w_c) for one raw observation (a sequence of n_obs floats), NaN kept."""
+        cdef double b, wc
+        if len(row) != self.n_obs:
+            raise ValueError(f"an observation of {len(row)} values, expected {self.n_obs}")
+        self._forward(tuple(row), &b, &wc)
+        return (b, wc)
+
+    def decide(self, list rows):
+        """Per observation (each a tuple of n_obs floats) the gains (b, w_c), or None where
+        either is not finite and positive (the caller's fallback)."""
+        cdef double b, wc
+        cdef list out = []
+        cdef tuple row
+        for obj in rows:
+            row = <tuple?>obj
+            if len(row) != self.n_obs:
+                raise ValueError(f"an observation of {len(row)} values, expected {self.n_obs}")
+            self._forward(row, &b, &wc)
+            if b > 0.0 and wc > 0.0 and isfinite(b) and isfinite(wc):
+                out.append((b, wc))
+            else:
+                out.append(None)
+        return out

@@ -39,6 +39,8 @@ def load_kernels(name: str) -> ModuleType:
         raise ImportError(f"{name} is not built (a Cython module): run {REBUILD}") from None
     if _IN_CHECKOUT and pyx.is_file():
         built = Path(module.__file__)
-        if built.suffix != ".py" and pyx.stat().st_mtime > built.stat().st_mtime:
-            raise ImportError(f"{built.name} is older than {pyx.name}, edited since the last build: run {REBUILD}")
+        # the .pyx and the C headers beside it (``_policy_kernel.h``) that it includes
+        for src in (pyx, *sorted(pyx.parent.glob("_*.h"))):
+            if built.suffix != ".py" and src.stat().st_mtime > built.stat().st_mtime:
+                raise ImportError(f"{built.name} is older than {src.name}, edited since the last build: run {REBUILD}")
     return module

@@ -1,4 +1,4 @@
-"""The paper suite: the controller matrix of Tables 2-4, the adrc-best search, results.json.
+"""The evaluation suites: the controller matrix of Tables 2-4, the adrc-best search, results.json.
 
 The matrix (Section 4): ``mpc-b12`` .. ``mpc-b15`` (MPC on y'' = b u), ``adrc-b12`` ..
 ``adrc-b15`` (fixed ADRC, w_c = 22.2 rad/s), ``adrc-best`` (see :mod:`.search`) and
@@ -6,8 +6,13 @@ The matrix (Section 4): ``mpc-b12`` .. ``mpc-b15`` (MPC on y'' = b u), ``adrc-b1
 and ``paper-sweep`` (4.3, Table 4). Every flight is a :class:`~.flight.FlightTask` given to
 an executor; results are keyed by task, so the numbers are the same for any number of jobs.
 
-:data:`SUITES` holds ``paper`` (the full runs) and ``quick`` (2.5 s runs, a 2 x 2 search
-grid: a smoke test of the whole pipeline in seconds).
+:data:`SUITES` holds ``paper`` (the full runs), ``quick`` (2.5 s runs, a 2 x 2 search
+grid: a smoke test of the whole pipeline in seconds) and ``realistic`` (issue 18: the same
+matrix on the shipped realistic scenarios, ``realistic-step``, ``realistic-gust`` and
+``slow-rotors``, plus the realistic best constant ``adrc-rbest``, the ``[adrc_rbest]`` of
+``scenarios/campaigns/realistic.toml``, and PID; :func:`suite_spec` reads the constant).
+Every flight's oscillation verdict and RMS du/dt go into results.json and the report beside
+the tracking figures: in the realistic world tracking alone hides a chattering controller.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from sitl_bridge.builders import with_duration
 from sitl_bridge.config import Scenario, load_scenario
 from sitl_bridge.core.controller import PAPER_WC_RAD_S
 from sitl_bridge.errors import UsageError
-from sitl_bridge.evaluation.controllers import BEST_KEY, ControllerChoice, adrc_key, parse_controller
+from sitl_bridge.evaluation.controllers import BEST_KEY, RBEST_KEY, ControllerChoice, adrc_key, parse_controller
 from sitl_bridge.evaluation.executors import LocalExecutor, RayExecutor, run_all
 from sitl_bridge.evaluation.flight import METRICS, FlightOutcome, FlightTask, fly
 from sitl_bridge.evaluation.paper import PAPER_TABLES
@@ -37,6 +42,10 @@ from sitl_bridge.twin import airframe_text, apply_twin, load_twin
 log = logging.getLogger(__name__)
 
 PAPER_SCENARIOS = ("paper-step", "paper-gust", "paper-sweep")
+#: The realistic suite's scenarios: realistic vehicles, and the paper's with slow rotors.
+REALISTIC_SCENARIOS = ("realistic-step", "realistic-gust", "slow-rotors")
+#: Where the realistic best constant (``adrc-rbest``) is defined, relative to ``scenarios/``.
+REALISTIC_CAMPAIGN = "campaigns/realistic.toml"
 REFERENCE_KEY = "adrc-b12"
 Progress = Callable[[int, int], None]
 
@@ -63,6 +72,10 @@ class SuiteSpec:
     twin : str or None
         A twin file (``identify``'s NAME.twin.json): every scenario flies that vehicle
         (:mod:`sitl_bridge.twin`); None: the scenarios' own airframe.
+    rbest : (float, float) or None
+        (b, w_c rad/s) of an ``adrc-rbest`` column (the realistic best constant); None: none.
+    pid : bool
+        Add a PID column.
     """
 
     name: str
@@ -75,17 +88,39 @@ class SuiteSpec:
     refine: bool = True
     duration_s: float | None = None
     twin: str | None = None
+    rbest: tuple[float, float] | None = None
+    pid: bool = False
 
     def matrix(self) -> tuple[ControllerChoice, ...]:
-        """The fixed columns (MPC, fixed ADRC, DDPG-ADRC); adrc-best comes from the search."""
+        """The fixed columns (MPC, fixed ADRC, [adrc-rbest, PID,] DDPG-ADRC); adrc-best comes from the search."""
         keys = [f"mpc-b{b:g}" for b in self.mpc_b] + [adrc_key(b, self.adrc_wc_rad_s) for b in self.adrc_b]
-        return tuple(parse_controller(k) for k in keys) + (parse_controller("ddpg-adrc"),)
+        if self.rbest is not None:
+            keys.append(RBEST_KEY)
+        if self.pid:
+            keys.append("pid")
+        return tuple(parse_controller(k, rbest=self.rbest) for k in keys) + (parse_controller("ddpg-adrc"),)
 
 
 SUITES = {
     "paper": SuiteSpec("paper"),
     "quick": SuiteSpec("quick", grid_b=2, grid_wc=2, refine=False, duration_s=2.5),
+    "realistic": SuiteSpec("realistic", scenarios=REALISTIC_SCENARIOS, pid=True),  # rbest: suite_spec()
 }
+
+
+def suite_spec(name: str) -> SuiteSpec:
+    """The suite ``name`` of :data:`SUITES`, the realistic one with its best constant read from
+    :data:`REALISTIC_CAMPAIGN` (UsageError for an unknown name; CampaignError for a bad file)."""
+    if name not in SUITES:
+        raise UsageError(f"unknown suite {name!r} (use {', '.join(SUITES)})")
+    spec = SUITES[name]
+    if name == "realistic":
+        from sitl_bridge.evaluation.campaign import load_campaign
+        from sitl_bridge.paths import scenarios_dir
+
+        rbest = load_campaign(scenarios_dir() / REALISTIC_CAMPAIGN).rbest
+        spec = dataclasses.replace(spec, rbest=rbest)
+    return spec
 
 
 @dataclass
@@ -137,14 +172,18 @@ class SuiteResult:
             "mpc": self.mpc,
             "airframe": self.airframe,
             "paper": {s: PAPER_TABLES[s] for s in self.scenarios if s in PAPER_TABLES},
+            "effort": {},
+            "oscillation": {},
         }
         for s in self.scenarios:
             doc["scenarios"][s] = {k: self.outcomes[s][k].figures() for k in self.controllers}
             doc["si"][s] = {k: dict(self.outcomes[s][k].si) for k in self.controllers}
             oc = self.outcomes[s]
             doc["runs"][s] = {k: {"steps": oc[k].steps, "reason": oc[k].reason} for k in self.controllers}
+            doc["effort"][s] = {k: dict(oc[k].effort) for k in self.controllers}
+            doc["oscillation"][s] = {k: dict(oc[k].oscillation) for k in self.controllers}
         for k in self.controllers:
-            c = parse_controller(k, (self.best["b"], self.best["wc_rad_s"]))
+            c = parse_controller(k, (self.best["b"], self.best["wc_rad_s"]), self.spec.rbest)
             doc["controllers"][k] = {"name": c.name, "b": c.b, "wc_rad_s": c.wc_rad_s}
         return doc
 

@@ -27,15 +27,17 @@ def test_a_module_never_built_names_the_build_command() -> None:
 
 
 @pytest.mark.skipif(not compiled._IN_CHECKOUT, reason="file times are checked only in a source checkout")
-def test_a_source_newer_than_its_build_is_refused(tmp_path) -> None:
-    st = PYX.stat()
+@pytest.mark.parametrize("source", ["_kernels.pyx", "_policy_kernel.h"])
+def test_a_source_newer_than_its_build_is_refused(source) -> None:
+    src = PYX.with_name(source)  # the .pyx, or a C header it includes
+    st = src.stat()
     try:
-        os.utime(PYX, (st.st_atime, st.st_mtime + 3600.0))
+        os.utime(src, (st.st_atime, st.st_mtime + 3600.0))
         out = subprocess.run(
             [sys.executable, "-c", "import sitl_bridge.core.frames"], capture_output=True, text=True, timeout=60
         )
     finally:
-        os.utime(PYX, (st.st_atime, st.st_mtime))
+        os.utime(src, (st.st_atime, st.st_mtime))
     assert out.returncode != 0
     last = out.stderr.strip().splitlines()[-1]
-    assert "older than _kernels.pyx" in last and "pip install -e ." in last, out.stderr
+    assert f"older than {source}" in last and "pip install -e ." in last, out.stderr

@@ -108,3 +108,45 @@ def test_progress_total_never_changes_during_a_run():
     assert len(totals) == 1, totals
     dones = [d for d, _ in seen]
     assert dones == sorted(dones) and dones[-1] == totals.pop()
+
+
+def test_the_realistic_suite_flies_the_realistic_scenarios_with_the_realistic_best_constant_and_pid():
+    from sitl_bridge.evaluation.campaign import load_campaign
+    from sitl_bridge.evaluation.suite import REALISTIC_CAMPAIGN, REALISTIC_SCENARIOS, suite_spec
+    from sitl_bridge.paths import scenarios_dir
+
+    spec = suite_spec("realistic")
+    assert spec.scenarios == REALISTIC_SCENARIOS == ("realistic-step", "realistic-gust", "slow-rotors")
+    assert spec.rbest == load_campaign(scenarios_dir() / REALISTIC_CAMPAIGN).rbest == (16.0, 6.0)
+    keys = [c.key for c in spec.matrix()]
+    assert keys[-3:] == ["adrc-rbest", "pid", "ddpg-adrc"] and keys[:8] == KEYS[:8]
+    rbest = next(c for c in spec.matrix() if c.key == "adrc-rbest")
+    assert (rbest.name, rbest.b, rbest.wc_rad_s) == ("adrc", 16.0, 6.0)
+    assert suite_spec("paper").rbest is None and not suite_spec("paper").pid
+    with pytest.raises(UsageError, match="unknown suite 'nope'"):
+        suite_spec("nope")
+
+
+@pytest.mark.slow
+def test_a_realistic_run_reports_oscillation_and_effort(tmp_path):
+    import dataclasses
+
+    from sitl_bridge.evaluation.report import write_report
+    from sitl_bridge.evaluation.suite import suite_spec
+
+    spec = dataclasses.replace(suite_spec("realistic"), scenarios=("realistic-step",), mpc_b=(12.0,), adrc_b=(12.0,),
+                               grid_b=2, grid_wc=2, refine=False)  # fmt: skip
+    res = run_suite(spec, LocalExecutor(1))
+    doc = res.results_json()
+    assert list(doc["scenarios"]["realistic-step"]) == ["mpc-b12", "adrc-b12", "adrc-rbest", "pid", "adrc-best", "ddpg-adrc"]
+    osc, eff = doc["oscillation"]["realistic-step"], doc["effort"]["realistic-step"]
+    # measured on the full run: the paper's fixed ADRC oscillates (3.4 deg at 7.3 Hz, 627 N/s), b 16 / w_c 6 does not (2.7 N/s)
+    assert osc["adrc-b12"]["detected"] and 5.0 < osc["adrc-b12"]["frequency_hz"] < 10.0
+    assert not osc["adrc-rbest"]["detected"]
+    assert eff["adrc-b12"]["du_dt_rms"] > 50 * eff["adrc-rbest"]["du_dt_rms"]
+    assert doc["controllers"]["adrc-rbest"] == {"name": "adrc", "b": 16.0, "wc_rad_s": 6.0}
+    text = write_report(res, tmp_path, figures=False).read_text()
+    assert text.startswith("# Evaluation (realistic suite)") and "| sustained oscillation | RMS du/dt (N/s) |" in text
+    row = next(ln for ln in text.splitlines() if ln.startswith("| adrc-b12 |"))
+    assert f"at {osc['adrc-b12']['frequency_hz']:.3g} Hz" in row and f"{eff['adrc-b12']['du_dt_rms']:.3g}" in row
+    assert "against the realistic best constant (adrc-rbest)" in text

@@ -116,3 +116,57 @@ def test_shipped_policy_gives_finite_in_bounds_actions():
             assert np.all(np.isfinite(g[ax])) and lo[0] <= g[ax][0] <= hi[0] and lo[1] <= g[ax][1] <= hi[1]
     assert sched.fallback_count == 0
     assert load_actor(d).n_obs in (2, 3, 7)
+
+
+def _python_forward(sched: PolicyScheduler, row: tuple[float, ...]) -> tuple[float, float]:
+    """The compiled pass's definition in Python floats (IEEE doubles): clip, then per output unit
+    sum_i x_i * W[i, j] from i = 0 upwards (a multiply, then an add), ReLU between layers."""
+    x = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(row, sched._obs_lo, sched._obs_hi)] + [1.0]
+    last = len(sched._folded) - 1
+    for k, m in enumerate(sched._folded):
+        w = m.tolist()
+        y = []
+        for j in range(len(w[0])):
+            acc = 0.0
+            for i, xi in enumerate(x):
+                acc = acc + xi * w[i][j]
+            y.append(0.0 if k < last and acc < 0.0 else acc)
+        x = y
+    span = 0.5 * (sched.actor.action_high - sched.actor.action_low)
+    lo = sched.actor.action_low
+    return (float(lo[0] + span[0]) + float(span[0]) * math.tanh(x[0]), float(lo[1] + span[1]) + float(span[1]) * math.tanh(x[1]))
+
+
+@pytest.mark.parametrize("hidden", [1, 7, 8, 15, 16, 64])
+def test_compiled_forward_is_the_fixed_order_sum_bit_for_bit(hidden):
+    # widths below, at and between the 8-output SIMD blocks: the block path and the tail path
+    # must both be the plain sequential sum (so a policy flies the same bits on any CPU and BLAS)
+    actor = make_actor(seed=hidden, n_obs=3, hidden=hidden, meta={"observation": "command_error_rate"})
+    sched = PolicyScheduler(actor, FIXED, 1e-3)
+    rng = np.random.default_rng(1)
+    for row in rng.normal(0.0, 2.0, (50, 3)).tolist():
+        row[0] = 40.0 if row[0] > 3.0 else row[0]  # some beyond the clip
+        got = sched._core.forward(tuple(row))
+        assert got == _python_forward(sched, tuple(row))
+        assert got == pytest.approx(tuple(actor.gains(np.array(row))), rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["ddpg-adrc", "ddpg-adrc-realistic"])
+def test_shipped_policies_compiled_pass_is_the_fixed_order_sum(name):
+    _, actor, _ = load_policy(name)
+    sched = PolicyScheduler(actor, FIXED, 1e-3)
+    rng = np.random.default_rng(2)
+    obs = rng.normal(size=(20, actor.n_obs)) * np.sqrt(actor.obs_var) + actor.obs_mean
+    for row in obs.tolist():
+        assert sched._core.forward(tuple(row)) == _python_forward(sched, tuple(row))
+
+
+def test_compiled_pass_keeps_nan_and_refuses_bad_input():
+    sched = PolicyScheduler(make_actor(), FIXED, 1e-3)
+    b, wc = sched._core.forward((math.nan, 0.0))
+    assert math.isnan(b) and math.isnan(wc)  # ReLU and clipping let NaN through: the fallback sees it
+    assert sched._core.decide([(math.nan, 0.0), (0.0, 0.01)])[0] is None
+    with pytest.raises(ValueError, match="expected 2"):
+        sched._core.forward((0.0, 0.0, 0.0))
+    with pytest.raises(TypeError):
+        sched._core.decide([[0.0, 0.0]])  # rows are tuples (what the scheduler builds)
