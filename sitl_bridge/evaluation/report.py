@@ -489,4 +489,15 @@ def write_figures(result: SuiteResult, out_dir: Path) -> list[tuple[Path, str]]:
                     ("(a) ADRC and DDPG-ADRC, sweep", "(b) MPC with different b, sweep"), "fig12_sweep.png",
                     "Fig. 12: sine sweep, ADRC and DDPG-ADRC; MPC with b = 12..15; below, the differences to "
                     f"{ref} and to {mpc_ref}")  # fmt: skip
+    # every other scenario (the realistic suite's): the main controllers' responses and the policy's gains
+    picks = [k for k in (ref, RBEST_KEY, "pid", mpc_ref, "ddpg-adrc") if k and k in result.controllers]
+    for s in result.scenarios:
+        if s in (step, gust, sweep) or not picks:
+            continue
+        fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
+        response(axs[0], s, picks, f"(a) {s}: pitch")
+        gains(axs[1], s)
+        shade_gusts(axs, s)
+        name = "".join(c if c.isalnum() or c in "-_" else "_" for c in s)
+        save(fig, f"response_{name}.png", f"{s}: pitch of {', '.join(picks)}; the policy's online b, w_c")
     return made

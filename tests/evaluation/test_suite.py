@@ -145,7 +145,8 @@ def test_a_realistic_run_reports_oscillation_and_effort(tmp_path):
     assert not osc["adrc-rbest"]["detected"]
     assert eff["adrc-b12"]["du_dt_rms"] > 50 * eff["adrc-rbest"]["du_dt_rms"]
     assert doc["controllers"]["adrc-rbest"] == {"name": "adrc", "b": 16.0, "wc_rad_s": 6.0}
-    text = write_report(res, tmp_path, figures=False).read_text()
+    text = write_report(res, tmp_path).read_text()
+    assert (tmp_path / "response_realistic-step.png").stat().st_size > 5000 and "](response_realistic-step.png)" in text
     assert text.startswith("# Evaluation (realistic suite)") and "| sustained oscillation | RMS du/dt (N/s) |" in text
     row = next(ln for ln in text.splitlines() if ln.startswith("| adrc-b12 |"))
     assert f"at {osc['adrc-b12']['frequency_hz']:.3g} Hz" in row and f"{eff['adrc-b12']['du_dt_rms']:.3g}" in row
