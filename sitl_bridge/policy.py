@@ -26,7 +26,7 @@ symmetric; yaw keeps the scenario's fixed gains).
 :class:`PolicyScheduler` implements :class:`sitl_bridge.core.controller.GainScheduler`. Its
 forward pass is compiled (:class:`sitl_bridge.core._kernels.PolicyCore`: the observation
 normalisation and every bias folded into the layer matrices, each output unit summed in a
-fixed order, no BLAS), so a policy flies the same bits on any CPU; :meth:`ActorNetwork.gains`
+fixed order, no BLAS), so its gains are the same bits on any CPU (for a given libm's tanh); :meth:`ActorNetwork.gains`
 is the readable numpy statement of the same function (equal to about 1e-15,
 ``tests/rl/test_policy.py``). A non-finite output (for example from a corrupted state) falls
 back to the axis's fixed gains for that step and is counted in

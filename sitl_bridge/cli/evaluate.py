@@ -124,10 +124,10 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add ``evaluate`` and ``campaign`` to the top-level subparsers."""
-    from sitl_bridge.evaluation.suite import SUITES
+    from sitl_bridge.evaluation.suite import SUITE_NAMES
 
     e = subparsers.add_parser("evaluate", help="the paper's comparison: Tables 2-4 and Figs. 6-12 (report.md, results.json)")
-    e.add_argument("--suite", choices=tuple(SUITES), default="paper",
+    e.add_argument("--suite", choices=SUITE_NAMES, default="paper",
                    help="paper (full, Tables 2-4), quick (2.5 s runs, 2x2 search) or realistic (realistic-step, "
                         "realistic-gust and slow-rotors, with the realistic best constant and PID)")  # fmt: skip
     e.add_argument("--policy", default=None, help="policy folder or name for ddpg-adrc (default policies/ddpg-adrc)")

@@ -185,7 +185,7 @@ def cmd_gates(args: argparse.Namespace) -> int:
     from sitl_bridge.evaluation.gates import campaign_gates, fly_scenarios, format_verdict, gate_verdict
     from sitl_bridge.output import json_safe
     from sitl_bridge.paths import scenarios_dir
-    from sitl_bridge.policy import CARD_JSON, load_policy
+    from sitl_bridge.policy import CARD_JSON, load_policy, resolve_policy_dir
 
     pdir, _actor, card = load_policy(args.policy)
     path = Path(args.campaign)
@@ -194,6 +194,10 @@ def cmd_gates(args: argparse.Namespace) -> int:
     spec = load_campaign(path)
     if spec.rbest is None or RBEST_KEY not in spec.controllers:
         raise UsageError(f"{path}: the gates compare with the best constant: the campaign needs {RBEST_KEY} and [adrc_rbest]")
+    flown = resolve_policy_dir(spec.policy).resolve()
+    if flown != pdir.resolve():
+        raise UsageError(f"{path} flies the policy {flown} but --policy is {pdir}: the campaign's rows and the card would "
+                         "belong to two policies (pass --policy the campaign's, or fly a campaign of this one)")  # fmt: skip
     folder = Path(args.dir) if args.dir else Path("runs") / f"campaign-{spec.name}"
     try:
         state = json.loads((folder / STATE_FILE).read_text(encoding="utf-8"))

@@ -15,7 +15,7 @@ same libm for ``sqrt``, ``atan2``, ``asin`` and ``fmod``: the results are bit fo
 the former Python (the reference traces in ``tests/`` check it). :class:`PolicyCore` is the
 forward pass of a trained gain policy (:class:`sitl_bridge.policy.PolicyScheduler`); its sums
 run in a fixed order (each output unit accumulates its inputs first to last), so a policy flies
-the same bits on every CPU, whatever BLAS numpy was built with. Cython, compiled at install
+the same bits on every CPU, whatever BLAS numpy was built with (for a given libm's ``tanh``). Cython, compiled at install
 (``pip install -e .`` or ``make``) by ``hatch_build.py``.
 """
 
@@ -295,7 +295,8 @@ cdef class PolicyCore:
     -----
     Each output unit is ``sum_i x_i * W[i, j]`` accumulated from ``i = 0`` upwards in C doubles
     (``-ffp-contract=off``, no fast-math); ReLU keeps NaN (as ``np.maximum``), clipping passes
-    NaN through, so a non-finite observation gives a non-finite output.
+    NaN through, so a NaN observation gives a NaN output (an infinite one is clipped like any
+    other value). ``tanh`` is the C library's: the bits are the same on any CPU for a given libm.
     """
 
     cdef double* _w
@@ -311,8 +312,8 @@ cdef class PolicyCore:
 
     def __cinit__(self, layers, obs_low, obs_high, span, mid):
         cdef int k, i, j, n_in, n_out, total = 0, off = 0
-        cdef double[:, ::1] m
-        mats = list(layers)  # C-contiguous float64 buffers (the memoryview below refuses others)
+        cdef const double[:, ::1] m
+        mats = list(layers)  # C-contiguous float64 buffers, read-only ones too (the memoryview refuses others)
         self._n_layers = len(mats)
         if self._n_layers < 1:
             raise ValueError("a policy needs at least one layer")

@@ -15,7 +15,7 @@ import numpy as np
 
 from sitl_bridge.evaluation.controllers import BEST_KEY, RBEST_KEY, is_fixed_adrc
 from sitl_bridge.evaluation.paper import PAPER_NOTES, PAPER_TABLES, TABLE_OF
-from sitl_bridge.evaluation.suite import SuiteResult
+from sitl_bridge.evaluation.suite import REALISTIC_CAMPAIGN, SuiteResult
 from sitl_bridge.fileio import save_figure, write_text
 
 log = logging.getLogger(__name__)
@@ -73,7 +73,7 @@ def _paper_table(result: SuiteResult, s: str) -> list[str]:
         osc = out.oscillation
         cells.append(f"{osc['amplitude_deg']:.2g} deg at {osc['frequency_hz']:.3g} Hz" if osc.get("detected") else "no")
         rate = out.effort.get("du_dt_rms")
-        cells.append(f"{rate:.3g}" if rate is not None else "")
+        cells.append("" if rate is None else f"{rate:.0f}" if rate >= 100.0 else f"{rate:.3g}")
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -131,9 +131,9 @@ def _observations(result: SuiteResult) -> list[str]:
             b = oc[RBEST_KEY].paper
             rel = ", ".join(f"{m.upper()} {100 * (d[m] - b[m]) / b[m]:+.1f} %" for m in ("itae", "itse", "iae"))
             rate_d, rate_b = oc["ddpg-adrc"].effort.get("du_dt_rms"), oc[RBEST_KEY].effort.get("du_dt_rms")
-            effort = f"; RMS du/dt {rate_d / rate_b:.3g} x its" if rate_d is not None and rate_b else ""
-            out.append(f"- {s}: DDPG-ADRC against the realistic best constant (adrc-rbest): {rel}{effort} "
-                       "(negative = the policy is better).")  # fmt: skip
+            effort = f"; its RMS du/dt {rate_d / rate_b:.3g} x the constant's" if rate_d is not None and rate_b else ""
+            out.append(f"- {s}: DDPG-ADRC against the realistic best constant (adrc-rbest): {rel} (negative = the "
+                       f"policy is better){effort}.")  # fmt: skip
         osc = [k for k in keys if oc[k].oscillation.get("detected")]
         if osc:
             out.append(f"- {s}: a sustained oscillation in {', '.join(osc)} ({len(osc)} of {len(keys)}).")
@@ -290,7 +290,7 @@ def write_report(result: SuiteResult, out_dir: Path, figures: bool = True) -> Pa
     if rbest is not None:
         rbest_lines.append(
             f"- adrc-rbest: the realistic best constant, b = {rbest[0]:g} (rad/s^2)/N, w_c = {rbest[1]:g} rad/s "
-            "(`[adrc_rbest]` of scenarios/campaigns/realistic.toml: tuned on the realistic validation campaign, "
+            f"(`[adrc_rbest]` of scenarios/{REALISTIC_CAMPAIGN}: tuned on the realistic validation campaign, "
             "never on these scenarios)."
         )
     lines = [

@@ -101,26 +101,28 @@ class SuiteSpec:
         return tuple(parse_controller(k, rbest=self.rbest) for k in keys) + (parse_controller("ddpg-adrc"),)
 
 
+#: The suites that need no file: paper and quick. :func:`suite_spec` gives every suite.
 SUITES = {
     "paper": SuiteSpec("paper"),
     "quick": SuiteSpec("quick", grid_b=2, grid_wc=2, refine=False, duration_s=2.5),
-    "realistic": SuiteSpec("realistic", scenarios=REALISTIC_SCENARIOS, pid=True),  # rbest: suite_spec()
 }
+#: Every suite name ``evaluate --suite`` takes.
+SUITE_NAMES = (*SUITES, "realistic")
 
 
 def suite_spec(name: str) -> SuiteSpec:
-    """The suite ``name`` of :data:`SUITES`, the realistic one with its best constant read from
-    :data:`REALISTIC_CAMPAIGN` (UsageError for an unknown name; CampaignError for a bad file)."""
-    if name not in SUITES:
-        raise UsageError(f"unknown suite {name!r} (use {', '.join(SUITES)})")
-    spec = SUITES[name]
+    """The suite ``name`` (:data:`SUITE_NAMES`); the realistic one reads its best constant from
+    :data:`REALISTIC_CAMPAIGN` (UsageError for an unknown name; CampaignError, a UsageError, for
+    a bad file)."""
     if name == "realistic":
         from sitl_bridge.evaluation.campaign import load_campaign
         from sitl_bridge.paths import scenarios_dir
 
         rbest = load_campaign(scenarios_dir() / REALISTIC_CAMPAIGN).rbest
-        spec = dataclasses.replace(spec, rbest=rbest)
-    return spec
+        return SuiteSpec("realistic", scenarios=REALISTIC_SCENARIOS, pid=True, rbest=rbest)
+    if name not in SUITES:
+        raise UsageError(f"unknown suite {name!r} (use {', '.join(SUITE_NAMES)})")
+    return SUITES[name]
 
 
 @dataclass
@@ -337,4 +339,16 @@ def write_results(result: SuiteResult, out_dir: Path) -> Path:
     return p
 
 
-__all__ = ["METRICS", "PAPER_SCENARIOS", "SUITES", "SuiteResult", "SuiteSpec", "run_suite", "write_results"]
+__all__ = [
+    "METRICS",
+    "PAPER_SCENARIOS",
+    "REALISTIC_CAMPAIGN",
+    "REALISTIC_SCENARIOS",
+    "SUITES",
+    "SUITE_NAMES",
+    "SuiteResult",
+    "SuiteSpec",
+    "run_suite",
+    "suite_spec",
+    "write_results",
+]

@@ -169,3 +169,17 @@ def test_run_says_which_controller_flew_and_why(tmp_path, capsys):
     head = rows[0].split(",")
     last = dict(zip(head, rows[-1].split(",")))
     assert float(last["b_pitch"]) == g["best_available"]["b"] and float(last["wc_roll"]) == g["best_available"]["wc"]
+
+
+def test_gates_refuse_a_campaign_of_another_policy(tmp_path, capsys):
+    from sitl_bridge.cli import main
+
+    # the campaign flies ddpg-adrc-realistic; without --policy the shipped card would get its verdict
+    rc = main(["gates", "--campaign", "campaigns/realistic-gates-realistic-policy.toml", "--dir", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "flies the policy" in err[-1] and "ddpg-adrc-realistic" in err[-1], err
+    assert "gates" in load_card(default_policy_dir())  # the card is untouched
+    # the matching policy passes the check and stops at the (empty) folder instead
+    rc = main(["gates", "--campaign", "campaigns/realistic-gates-realistic-policy.toml", "--dir", str(tmp_path),
+               "--policy", "ddpg-adrc-realistic"])  # fmt: skip
+    assert rc == 2 and "not a flown campaign folder" in capsys.readouterr().err

@@ -170,3 +170,20 @@ def test_compiled_pass_keeps_nan_and_refuses_bad_input():
         sched._core.forward((0.0, 0.0, 0.0))
     with pytest.raises(TypeError):
         sched._core.decide([[0.0, 0.0]])  # rows are tuples (what the scheduler builds)
+    b, wc = sched._core.forward((math.inf, 0.0))  # an infinite input is clipped like any other
+    assert math.isfinite(b) and math.isfinite(wc)
+
+
+def test_compiled_pass_takes_read_only_matrices():
+    from sitl_bridge.core._kernels import PolicyCore
+
+    sched = PolicyScheduler(make_actor(), FIXED, 1e-3)
+    layers = [m.copy() for m in sched._folded]
+    for m in layers:
+        m.flags.writeable = False  # e.g. arrays memory-mapped from a read-only actor.npz
+    span = 0.5 * (sched.actor.action_high - sched.actor.action_low)
+    mid = tuple(float(v) for v in sched.actor.action_low + span)
+    core = PolicyCore(layers, sched._obs_lo, sched._obs_hi, tuple(float(v) for v in span), mid)
+    assert core.forward((0.1, 0.02)) == sched._core.forward((0.1, 0.02))
+    with pytest.raises(ValueError, match="inputs"):
+        PolicyCore(layers[1:], sched._obs_lo, sched._obs_hi, (1.0, 1.0), (1.0, 1.0))

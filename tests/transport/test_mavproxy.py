@@ -104,8 +104,10 @@ def test_mavproxy_parameters_modes_and_mission(tmp_path) -> None:
     try:
         t_online = mp.wait_for("online system 1", 60)
         mp.do("param fetch")  # at once (MAVProxy's own periodic check may come seconds later)
-        # Parameters: MAVFTP is answered with a NAK at once, the parameter protocol completes within 3 s.
-        mp.wait_for("Requested parameter list", 5)  # "(ftp)", unless MAVProxy's own fetch came first
+        # Parameters: the parameter protocol completes within 3 s of the heartbeat (MAVProxy tries MAVFTP
+        # first, answered with a NAK at once; its line says "(ftp)" then, not when its own periodic fetch
+        # came first, so only the prefix is matched).
+        mp.wait_for("Requested parameter list", 5)
         t_params = mp.wait_for(f"Received {len(default_specs())} parameters", 10)
         assert t_params - t_online < 3.0, "\n".join(f"{t - t_online:6.2f} {ln}" for t, ln in mp.lines)
         # The mode name from the HEARTBEAT (PX4's custom mode), no "fence breach".
