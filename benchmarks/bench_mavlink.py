@@ -29,7 +29,10 @@ of every HIL frame, as ``run`` and ``up`` fly) and without (``authenticate=False
 difference is what the authentication costs a step. The two run in alternating order (the
 unauthenticated first in odd rounds, second in even ones): a flight's processes are still
 exiting while the next one starts, which slows the second of a pair, and a fixed order put
-that on the authenticated one (+4.1..5.4 us against +2.4 us alternated, measured).
+that on the authenticated one (+4.1..5.4 us against +2.4 us alternated, measured). With five
+rounds or more the rounds are also taken as pairs: the change of the median step with a paired
+bootstrap 95 % CI (``median_change``, the campaigns' statistic), which says whether a target
+such as issue 21's 5 % is met beyond the run-to-run spread.
 
 Other programs (training, evaluation) may load the CPUs: every figure is the best of
 ``--repeats`` interleaved rounds, and the lockstep's ratio to the floor is taken within each
@@ -51,6 +54,7 @@ import statistics
 import struct
 import time
 
+from sitl_bridge.evaluation.campaign_search import median_change
 from sitl_bridge.transport.addresses import free_udp_port
 from sitl_bridge.transport.link import Link
 
@@ -295,6 +299,10 @@ def main() -> None:
         cost, pct = min(figs[a]) - min(figs[b]), 100 * (min(figs[a]) / min(figs[b]) - 1)
         print(f"authentication, {label:<24} {cost:+7.1f} us a step best/best ({pct:+.1f} %); "
               f"per round, median {statistics.median(per_round):+.1f} us")  # fmt: skip
+        if len(figs[a]) >= 5:  # the rounds as pairs: the change of the median with a paired bootstrap CI
+            ch = median_change(figs[a], figs[b], 0.95, 2000, 0)
+            print(f"{'':16}{'':24} paired over {len(figs[a])} rounds: median {100 * ch['change']:+.1f} % "
+                  f"[{100 * ch['ci_low']:+.1f}, {100 * ch['ci_high']:+.1f}] (95 % bootstrap)")  # fmt: skip
     print("target (issue 12): full lockstep >= 15x real time (<= 66.7 us a step)")
     if not args.no_realism:
         per_round = [r / i - 1.0 for i, r in zip(figs["fi"], figs["fr"])]
