@@ -277,7 +277,11 @@ def test_two_vehicles_from_one_ground_station(tmp_path) -> None:
         assert math.hypot(n1, e1) < 0.5 and abs(a1 - 3.0) < 0.3  # vehicle 1 did not move
         assert gcs.command(1, mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
         gcs.wait(lambda: gcs.pos(1)[2] < 0.3 and not gcs.last[(1, "HEARTBEAT")].base_mode & 128, 30, "vehicle 1 landed")
-        assert gcs.last[(2, "HEARTBEAT")].base_mode & 128 and abs(gcs.pos(2)[2] - 6.0) < 0.3
+        # vehicle 2 still flies, armed, and holds its height (it may still be settling from its
+        # reposition when vehicle 1 touches down: measured once 5.699 m at that instant)
+        assert gcs.last[(2, "HEARTBEAT")].base_mode & 128
+        gcs.wait(lambda: gcs.last[(2, "HEARTBEAT")].base_mode & 128 and abs(gcs.pos(2)[2] - 6.0) < 0.3, 10,
+                 "vehicle 2 armed at its height")  # fmt: skip
     finally:
         gcs.close()
         for up in ups:
