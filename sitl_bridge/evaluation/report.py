@@ -121,19 +121,16 @@ def _observations(result: SuiteResult) -> list[str]:
                 f"- {s}: DDPG-ADRC beats every fixed ADRC (w_c 22.2) on {', '.join(beats) or 'no metric'}"
                 + (" (the paper: on all)." if paper else ".")
             )
-        if "ddpg-adrc" in oc and BEST_KEY in oc:
-            d = oc["ddpg-adrc"].paper
-            b = oc[BEST_KEY].paper
+        for key, what in ((BEST_KEY, "the best constant ADRC"), (RBEST_KEY, "the realistic best constant (adrc-rbest)")):
+            if "ddpg-adrc" not in oc or key not in oc:
+                continue
+            d, b = oc["ddpg-adrc"].paper, oc[key].paper
             rel = ", ".join(f"{m.upper()} {100 * (d[m] - b[m]) / b[m]:+.1f} %" for m in ("itae", "itse", "iae"))
-            out.append(f"- {s}: DDPG-ADRC against the best constant ADRC: {rel} (negative = the policy is better).")
-        if "ddpg-adrc" in oc and RBEST_KEY in oc:
-            d = oc["ddpg-adrc"].paper
-            b = oc[RBEST_KEY].paper
-            rel = ", ".join(f"{m.upper()} {100 * (d[m] - b[m]) / b[m]:+.1f} %" for m in ("itae", "itse", "iae"))
-            rate_d, rate_b = oc["ddpg-adrc"].effort.get("du_dt_rms"), oc[RBEST_KEY].effort.get("du_dt_rms")
-            effort = f"; its RMS du/dt {rate_d / rate_b:.3g} x the constant's" if rate_d is not None and rate_b else ""
-            out.append(f"- {s}: DDPG-ADRC against the realistic best constant (adrc-rbest): {rel} (negative = the "
-                       f"policy is better){effort}.")  # fmt: skip
+            effort = ""
+            if key == RBEST_KEY:  # in the realistic world the effort says whether the policy chatters
+                rate_d, rate_b = oc["ddpg-adrc"].effort.get("du_dt_rms"), oc[key].effort.get("du_dt_rms")
+                effort = f"; its RMS du/dt {rate_d / rate_b:.3g} x the constant's" if rate_d is not None and rate_b else ""
+            out.append(f"- {s}: DDPG-ADRC against {what}: {rel} (negative = the policy is better){effort}.")
         osc = [k for k in keys if oc[k].oscillation.get("detected")]
         if osc:
             out.append(f"- {s}: a sustained oscillation in {', '.join(osc)} ({len(osc)} of {len(keys)}).")
