@@ -45,7 +45,7 @@ def main() -> None:
     act = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1)
     apm.signing.stream_timestamps[(0, 1, 51)] = 1  # steady state: the streams known
     simm.signing.stream_timestamps[(0, 1, 1)] = 1
-    assert ap.verify(s_state) is not None and sim.verify(s_act) is not None
+    assert ap.verify(s_state) and sim.verify(s_act)
     assert hil_frames.decode_state_datagram(s_state, True) == hil_frames.decode_state_datagram(state)
     t = _best_us
     # one after the other in each round (a loaded machine moves every figure; the differences are the cost)

@@ -20,6 +20,8 @@ Cython, compiled at install by ``hatch_build.py`` (no fused multiply-add, no fas
 """
 
 from cpython.bytes cimport PyBytes_AS_STRING, PyBytes_FromStringAndSize, PyBytes_GET_SIZE
+from cpython.dict cimport PyDict_GetItem
+from cpython.object cimport PyObject
 from libc.stdint cimport uint64_t
 from libc.string cimport memcpy
 from posix.time cimport CLOCK_REALTIME, clock_gettime, timespec
@@ -117,14 +119,26 @@ cdef class SignerCore:
 
     cdef SHA256_CTX _keyed
     cdef object _signing
+    #: The link's pymavlink stream timestamps (``mav.signing.stream_timestamps``), held: one dict.
+    cdef readonly dict streams
     cdef unsigned char _link_id
     cdef int _calls
     cdef double _epoch_s
     cdef uint64_t _window
+    #: The last stream verified, (link id << 16 | system << 8 | component) or -1, and its key tuple.
+    cdef long _stream_code
+    cdef tuple _stream
+    #: What :meth:`verify` passed last and :meth:`commit` records (the last frame's timestamp).
+    cdef uint64_t _pending_ts
+    cdef bint _pending
 
     def __cinit__(self, mav, double epoch_s, double new_stream_window_s):
         cdef bytes key = bytes(mav.signing.secret_key)
         self._signing = mav.signing
+        self.streams = mav.signing.stream_timestamps
+        self._stream_code = -1
+        self._stream = None
+        self._pending = False
         # SHA-256 fed with the key: each signature is a copy of it fed with the frame.
         SHA256_Init(&self._keyed)
         SHA256_Update(&self._keyed, PyBytes_AS_STRING(key), PyBytes_GET_SIZE(key))
@@ -200,11 +214,11 @@ cdef class SignerCore:
         return self._seal(tuple(frames))
 
     def verify(self, data):
-        """``(stream, timestamp)`` of a datagram of validly signed fresh frames of one stream, else None.
+        """True if ``data`` is a datagram of validly signed fresh frames of one stream, else False.
 
-        ``stream`` is (link id, system, component), ``timestamp`` the last frame's: what
-        :meth:`commit` records. Only the signature blocks are read (the frames' own layout and
-        CRC are the decoder's); a datagram mixing streams is left to pymavlink (None).
+        Only the signature blocks are read (the frames' own layout and CRC are the decoder's);
+        a datagram mixing streams is left to pymavlink (False). What passed is kept for
+        :meth:`commit` (:attr:`pending`); nothing is recorded until then.
         """
         if type(data) is not bytes:
             data = bytes(data)
@@ -215,20 +229,23 @@ cdef class SignerCore:
         cdef unsigned char link_id = 0, sysid = 0, compid = 0
         cdef uint64_t ts = 0, first_ts = 0, now, signed_now
         cdef bint first = True
+        cdef long code
+        cdef PyObject* last
+        self._pending = False
         if n < FRAME_OVERHEAD + SIG_LEN:
-            return None
+            return False
         while i < n:
             if n - i < FRAME_OVERHEAD + SIG_LEN or d[i] != MAGIC_V2 or d[i + 2] != IFLAG_SIGNED:
-                return None
+                return False
             end = i + FRAME_OVERHEAD + d[i + 1]
             stop = end + SIG_LEN
             if stop > n:
-                return None
+                return False
             ctx = self._keyed
             SHA256_Update(&ctx, d + i, end + 7 - i)
             SHA256_Final(md, &ctx)
             if CRYPTO_memcmp(md, d + end + 7, 6) != 0:
-                return None
+                return False
             if first:
                 link_id, sysid, compid = d[end], d[i + 5], d[i + 6]
                 ts = first_ts = _read_ts(d + end + 1)
@@ -236,22 +253,41 @@ cdef class SignerCore:
             else:
                 now = _read_ts(d + end + 1)
                 if now <= ts or d[end] != link_id or d[i + 5] != sysid or d[i + 6] != compid:
-                    return None
+                    return False
                 ts = now
             i = stop
-        stream = (link_id, sysid, compid)
-        last = self._signing.stream_timestamps.get(stream)
-        if last is None:
+        code = (<long>link_id << 16) | (<long>sysid << 8) | compid
+        if code != self._stream_code:  # the key tuple made once a stream, not every step
+            self._stream = (link_id, sysid, compid)
+            self._stream_code = code
+        last = PyDict_GetItem(self.streams, self._stream)
+        if last is NULL:
             signed_now = self._signing.timestamp
             now = self._now()
             if now > signed_now:
                 signed_now = now
             if first_ts + self._window < signed_now:
-                return None
-        elif first_ts <= <uint64_t>last:
-            return None
-        return stream, ts
+                return False
+        elif first_ts <= <uint64_t><object>last:
+            return False
+        self._pending_ts = ts
+        self._pending = True
+        return True
 
-    def commit(self, tuple stream, ts):
-        """Record the timestamp :meth:`verify` gave: the frames were used (a later copy is a replay)."""
-        self._signing.stream_timestamps[stream] = ts
+    @property
+    def pending(self):
+        """``(stream, timestamp)`` that the last :meth:`verify` passed and :meth:`commit` would record, or None.
+
+        ``stream`` is (link id, system, component), ``timestamp`` the datagram's last frame's.
+        """
+        return (self._stream, self._pending_ts) if self._pending else None
+
+    def commit(self):
+        """Record what the last :meth:`verify` passed: the frames were used (a later copy is a replay).
+
+        Into the link's stream timestamps (:attr:`streams`, pymavlink's own dict); nothing
+        when the last :meth:`verify` failed or was already committed.
+        """
+        if self._pending:
+            self._pending = False
+            self.streams[self._stream] = self._pending_ts

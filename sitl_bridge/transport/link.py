@@ -545,10 +545,9 @@ class Link:
             if signer is None:
                 value = decode(data, False)
             else:
-                checked = signer.verify(data)
-                value = None if checked is None else decode(data, True)
+                value = decode(data, True) if signer.verify(data) else None
                 if value is not None:
-                    signer.commit(*checked)
+                    signer.commit()
             if value is not None:
                 self.stats.rx_messages += n_messages
                 self.last_rx_wall = time.monotonic()
@@ -662,10 +661,9 @@ class Link:
             if signer is None:
                 fast = hil_frames.parse_datagram(data)
             else:  # signed: the signatures checked first, as on the lean path
-                checked = signer.verify(data)
-                fast = None if checked is None else hil_frames.parse_datagram(data, True)
+                fast = hil_frames.parse_datagram(data, True) if signer.verify(data) else None
                 if fast is not None:
-                    signer.commit(*checked)
+                    signer.commit()
             if fast is not None:  # only valid lockstep frames: no pymavlink needed
                 stats.rx_messages += len(fast)
                 if self._tlog is not None:

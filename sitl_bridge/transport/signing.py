@@ -219,14 +219,17 @@ class FrameSigner(_kernels.SignerCore):
     again would be a replay). :meth:`verify` checks a received datagram of signed frames in
     place -- every signature (constant-time compare) and a timestamp newer than the last of
     its (link id, system, component) stream (a new stream: at most
-    :data:`~sitl_bridge.transport.wire.SIGNING_NEW_STREAM_WINDOW_S` old) -- and gives what
-    :meth:`commit` records once the datagram is used; the decoders then read the signed frames
-    as they are (``signed=True``). A datagram the caller hands to pymavlink instead is checked
-    there again, not refused as a replay of itself.
+    :data:`~sitl_bridge.transport.wire.SIGNING_NEW_STREAM_WINDOW_S` old) -- and keeps what
+    passed (:attr:`pending`) for :meth:`commit`, called once the datagram is used; the decoders
+    then read the signed frames as they are (``signed=True``). A datagram the caller hands to
+    pymavlink instead is checked there again, not refused as a replay of itself.
 
     The outgoing timestamp and the streams are the link's pymavlink signing state
     (``mav.signing``, set up by :func:`~sitl_bridge.transport.wire.install_signing`), so the
-    frames pymavlink packs on the same link (HEARTBEAT, STATUSTEXT) and these are one stream.
+    frames pymavlink packs on the same link (HEARTBEAT, STATUSTEXT) and these are one stream:
+    :attr:`streams` is pymavlink's own ``stream_timestamps`` dict, held (``install_signing``
+    makes it; it is changed in place, never replaced), and the key tuple of the paired stream is
+    made once, so a step's check and commit are one dict lookup and one store in C.
 
     The work is compiled (:mod:`sitl_bridge.transport._kernels`): the hash is OpenSSL's
     SHA-256 called from C (the CPU's SHA extensions where it has them), the block parsing and

@@ -98,15 +98,17 @@ def test_the_check_passes_fresh_signed_frames_once_and_refuses_everything_else()
     plain = hil_frames.pack_state(STATE, 7, 1, 51)
     signed = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
     rx = FrameSigner(_signed_mav(KEY, 1, 1))
-    checked = rx.verify(signed)
-    assert checked is not None and checked[0] == (0, 1, 51)
+    assert rx.verify(signed) is True and rx.pending[0] == (0, 1, 51)
     assert hil_frames.decode_state_datagram(signed, True) == hil_frames.decode_state_datagram(plain)
     # each decoder reads only the kind of frame it is asked for
     assert hil_frames.decode_state_datagram(signed) is None and hil_frames.decode_state_datagram(plain, True) is None
-    assert rx.verify(signed) is not None  # not used yet: checking commits nothing
-    rx.commit(*checked)
-    assert rx.verify(signed) is None  # used: the same bytes again are a replay
-    assert rx.verify(signer.restamp(signed)) is not None  # a re-sent state is signed anew
+    assert rx.verify(signed) and rx.streams == {}  # not used yet: checking commits nothing
+    passed = rx.pending
+    rx.commit()
+    assert rx.streams == {passed[0]: passed[1]} and rx.pending is None
+    assert rx.verify(signed) is False and rx.pending is None  # used: the same bytes again are a replay
+    rx.commit()  # after a failed check: records nothing
+    assert rx.verify(signer.restamp(signed))  # a re-sent state is signed anew
     wrong = hil_frames.pack_state(STATE, 7, 1, 51, seal=FrameSigner(_signed_mav(b"\x01" * 32, 1, 51)).seal)
     flipped = bytearray(signer.restamp(signed))
     flipped[20] ^= 1
@@ -123,24 +125,29 @@ def test_the_check_passes_fresh_signed_frames_once_and_refuses_everything_else()
     mixed = signer.restamp(signed)[:cut] + hil_frames.pack_state(STATE, 7, 1, 53, seal=other.seal)[cut:]  # two streams
     bad = (plain, wrong, bytes(flipped), bytes(second_flipped), stale, signer.restamp(signed)[:-1], mixed, b"", b"\xfd" * 40)
     for data in bad:
-        assert rx.verify(data) is None
-    assert rx.verify(recent) is not None
+        assert rx.verify(data) is False
+    assert rx.verify(recent)
 
 
 def test_the_frames_of_a_datagram_must_be_one_stream_in_time_order() -> None:
     signer = FrameSigner(_signed_mav(KEY, 1, 51))
-    rx = FrameSigner(_signed_mav(KEY, 1, 1))
+    rx_mav = _signed_mav(KEY, 1, 1)
+    rx = FrameSigner(rx_mav)
+    assert rx.streams is rx_mav.signing.stream_timestamps  # pymavlink's dict itself: one record of the streams
     a = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
     cut = 12 + a[1] + 13
     first, second = a[:cut], a[cut:]
     ts1 = int.from_bytes(first[-12:-6], "little")
     assert int.from_bytes(second[-12:-6], "little") == ts1 + 1
-    assert rx.verify(first + second) == ((0, 1, 51), ts1 + 1)  # the stream and the last frame's timestamp
-    assert rx.verify(second + first) is None  # each validly signed, but the second is older
-    assert rx.verify(first + first) is None  # the same timestamp twice
-    rx.commit((0, 1, 51), ts1)
-    assert rx.verify(first + second) is None  # its first frame is no newer than what was used
-    assert rx.verify(second) == ((0, 1, 51), ts1 + 1)
+    assert rx.verify(first + second) and rx.pending == ((0, 1, 51), ts1 + 1)  # the stream, the last frame's timestamp
+    assert rx.verify(second + first) is False  # each validly signed, but the second is older
+    assert rx.verify(first + first) is False  # the same timestamp twice
+    rx_mav.signing.stream_timestamps[(0, 1, 51)] = ts1  # pymavlink's path used the first frame
+    assert rx.verify(first + second) is False  # its first frame is no newer than what was used
+    assert rx.verify(second) and rx.pending == ((0, 1, 51), ts1 + 1)
+    rx.commit()
+    assert rx_mav.signing.stream_timestamps == {(0, 1, 51): ts1 + 1}
+    assert rx.verify(second) is False
     with pytest.raises(TypeError):
         signer.seal(bytearray(first[: 12 + first[1]]))
 
