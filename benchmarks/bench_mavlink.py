@@ -142,7 +142,8 @@ def _autopilot_echo(port: int, n: int, key: bytes | None) -> None:
             link.take_backlog()
             continue
         t_us, st = got
-        link.send_packed(hil_frames.pack_actuators(t_us, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1, seal=link.seal))
+        packed = hil_frames.pack_actuators(t_us, (st.qw * 500.0,) * 4, True, link.next_seq(), 1, 1, signer=link.frame_signer)
+        link.send_packed(packed)
         answered += 1
     link.close()
 
@@ -170,7 +171,7 @@ def transport_lockstep(n: int, signed: bool = False) -> float:
         for k in range(n):
             st = base._replace(t_s=k * 1e-3)
             t_us = codec.s_to_us(st.t_s)
-            link.send_packed(hil_frames.pack_state(st, link.next_seq(2), 1, 51, seal=link.seal), 2)
+            link.send_packed(hil_frames.pack_state(st, link.next_seq(2), 1, 51, signer=link.frame_signer), 2)
             while True:
                 act = link.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1)
                 if act is not None and act[0] == t_us:

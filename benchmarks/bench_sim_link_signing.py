@@ -39,8 +39,8 @@ def _best_us(f, n: int = 200) -> float:
 def main() -> None:
     sim, simm = _signer(1, 51)
     ap, apm = _signer(1, 1)
-    s_state = hil_frames.pack_state(ST, 7, 1, 51, seal=sim.seal)
-    s_act = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1, seal=ap.seal)
+    s_state = hil_frames.pack_state(ST, 7, 1, 51, signer=sim)
+    s_act = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1, signer=ap)
     state = hil_frames.pack_state(ST, 7, 1, 51)
     act = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1)
     apm.signing.stream_timestamps[(0, 1, 51)] = 1  # steady state: the streams known
@@ -50,9 +50,9 @@ def main() -> None:
     t = _best_us
     # one after the other in each round (a loaded machine moves every figure; the differences are the cost)
     signed = {
-        "pack state, signed (sim)": t(lambda: hil_frames.pack_state(ST, 7, 1, 51, seal=sim.seal)),
+        "pack state, signed (sim)": t(lambda: hil_frames.pack_state(ST, 7, 1, 51, signer=sim)),
         "check + decode state (autopilot)": t(lambda: ap.verify(s_state) and hil_frames.decode_state_datagram(s_state, True)),
-        "pack actuators, signed (autopilot)": t(lambda: hil_frames.pack_actuators(1000, MOTORS, True, 3, 1, 1, seal=ap.seal)),
+        "pack actuators, signed (autopilot)": t(lambda: hil_frames.pack_actuators(1000, MOTORS, True, 3, 1, 1, signer=ap)),
         "check + decode actuators (sim)": t(lambda: sim.verify(s_act) and hil_frames.decode_actuators_datagram(s_act, True)),
     }
     plain = {

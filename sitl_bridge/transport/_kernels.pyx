@@ -1,11 +1,15 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
-"""Compiled kernels of the transport: the simulator link's MAVLink 2 signatures, and the wire's roundings.
+"""Compiled kernels of the transport: the lockstep frames' CRCs and MAVLink 2 signatures, and the wire's roundings.
 
-This module owns the work of :class:`~sitl_bridge.transport.signing.FrameSigner`
-(:class:`SignerCore`, which it extends; its docstring says what the signatures are and which
-state they share): it puts the 13-byte
-MAVLink 2 signature block on frames packed by :mod:`~sitl_bridge.transport.hil_frames` and
-checks the blocks of a received datagram in place, six SHA-256 signatures a lockstep step.
+:func:`finish` completes the frames :mod:`~sitl_bridge.transport.hil_frames` packs (header and
+payload): each one's CRC and, on an authenticated link, its 13-byte MAVLink 2 signature block,
+in one call and one new bytes object; :func:`frame_crc` is the same CRC for the decoders'
+checks (MAVLink's ``crc_accumulate``, X.25/MCRF4XX, with the message's CRC extra; tested
+against pymavlink's ``x25crc``). This module also owns the work of
+:class:`~sitl_bridge.transport.signing.FrameSigner` (:class:`SignerCore`, which it extends;
+its docstring says what the signatures are and which state they share): the signing that
+:func:`finish` does, and the check of a received datagram's blocks in place, six SHA-256
+signatures a lockstep step.
 
 The hash is OpenSSL's SHA-256 (``libcrypto``, the library CPython's :mod:`hashlib` uses), called
 from C: its block function uses the CPU's SHA extensions where there are some, and no
@@ -20,6 +24,7 @@ Cython, compiled at install by ``hatch_build.py`` (no fused multiply-add, no fas
 """
 
 from cpython.bytes cimport PyBytes_AS_STRING, PyBytes_FromStringAndSize, PyBytes_GET_SIZE
+from cpython.bytearray cimport PyByteArray_AS_STRING, PyByteArray_GET_SIZE
 from cpython.dict cimport PyDict_GetItem
 from cpython.object cimport PyObject
 from libc.stdint cimport uint64_t
@@ -88,7 +93,7 @@ DEF FRAME_OVERHEAD = 12
 
 SIGNATURE_LEN = SIG_LEN
 SIGNED_FLAG = IFLAG_SIGNED
-#: :meth:`SignerCore.seal` raises its timestamps to the wall clock every this many calls (and
+#: :func:`finish` raises a signer's timestamps to the wall clock every this many calls (and
 #: on every :meth:`SignerCore.restamp`): between, one more per frame, so the timestamps only
 #: grow (a receiver that knows the stream needs no more).
 CLOCK_EVERY = 64
@@ -153,19 +158,9 @@ cdef class SignerCore:
         clock_gettime(CLOCK_REALTIME, &t)
         return <uint64_t>(((<double>t.tv_sec + <double>t.tv_nsec * 1e-9) - self._epoch_s) * 1e5)
 
-    cdef bytes _seal(self, tuple frames):
-        cdef Py_ssize_t total = 0, pos = 0, length
-        cdef object f
-        cdef bytes fb
-        cdef SHA256_CTX ctx
-        cdef unsigned char md[32]
-        cdef uint64_t ts, now
-        cdef int k
-        for f in frames:
-            if type(f) is not bytes:
-                raise TypeError("seal takes bytes frames")
-            total += PyBytes_GET_SIZE(f) + SIG_LEN
-        ts = self._signing.timestamp
+    cdef uint64_t _take_ts(self, int n):
+        """The first of ``n`` timestamps for frames about to be signed (the link's, advanced by ``n``)."""
+        cdef uint64_t ts = self._signing.timestamp, now
         if self._calls:
             self._calls -= 1
         else:
@@ -173,45 +168,45 @@ cdef class SignerCore:
             now = self._now()
             if now > ts:
                 ts = now
-        out = PyBytes_FromStringAndSize(NULL, total)
-        cdef unsigned char* o = <unsigned char*>PyBytes_AS_STRING(out)
-        for f in frames:
-            fb = <bytes>f
-            length = PyBytes_GET_SIZE(fb)
-            memcpy(o + pos, PyBytes_AS_STRING(fb), length)
-            pos += length
-            o[pos] = self._link_id
-            for k in range(6):
-                o[pos + 1 + k] = (ts >> (8 * k)) & 0xFF
-            ctx = self._keyed
-            SHA256_Update(&ctx, o + pos - length, length + 7)
-            SHA256_Final(md, &ctx)
-            memcpy(o + pos + 7, md, 6)
-            pos += SIG_LEN
-            ts += 1
-        self._signing.timestamp = ts
-        return out
+        self._signing.timestamp = ts + n
+        return ts
 
-    def seal(self, *frames):
-        """Whole MAVLink 2 frames (signed flag set, CRC over it) with their signature blocks, one datagram.
-
-        One timestamp per frame, in order.
-        """
-        return self._seal(frames)
+    cdef void _sign(self, unsigned char* f, Py_ssize_t length, uint64_t ts) noexcept:
+        """Write the signature block after the frame of ``length`` bytes (CRC included) at ``f``."""
+        cdef SHA256_CTX ctx
+        cdef unsigned char md[32]
+        cdef int k
+        f[length] = self._link_id
+        for k in range(6):
+            f[length + 1 + k] = (ts >> (8 * k)) & 0xFF
+        ctx = self._keyed
+        SHA256_Update(&ctx, f, length + 7)
+        SHA256_Final(md, &ctx)
+        memcpy(f + length + 7, md, 6)
 
     def restamp(self, bytes data):
-        """``data`` (frames :meth:`seal` gave) sealed again with new timestamps."""
-        cdef list frames = []
-        cdef Py_ssize_t i = 0, end, n = PyBytes_GET_SIZE(data)
+        """``data`` (frames signed here) signed again with new timestamps, one more per frame, in place of the old blocks."""
+        cdef Py_ssize_t i = 0, end, n = PyBytes_GET_SIZE(data), count = 0
         cdef const unsigned char* d = <const unsigned char*>PyBytes_AS_STRING(data)
         while i + 1 < n:
             end = i + FRAME_OVERHEAD + d[i + 1]
-            if end > n:
-                raise ValueError("restamp takes what seal gave")
-            frames.append(data[i:end])
+            if end + SIG_LEN > n or d[i] != MAGIC_V2 or d[i + 2] != IFLAG_SIGNED:
+                raise ValueError("restamp takes signed frames packed here")
+            count += 1
             i = end + SIG_LEN
+        if i != n:
+            raise ValueError("restamp takes signed frames packed here")
         self._calls = 0  # a re-send: the clock read (a receiver restarted meanwhile sees a fresh stream)
-        return self._seal(tuple(frames))
+        cdef uint64_t ts = self._take_ts(count)
+        out = PyBytes_FromStringAndSize(PyBytes_AS_STRING(data), n)
+        cdef unsigned char* o = <unsigned char*>PyBytes_AS_STRING(out)
+        i = 0
+        while i < n:
+            end = i + FRAME_OVERHEAD + o[i + 1]
+            self._sign(o + i, end - i, ts)
+            ts += 1
+            i = end + SIG_LEN
+        return out
 
     def verify(self, data):
         """True if ``data`` is a datagram of validly signed fresh frames of one stream, else False.
@@ -291,3 +286,101 @@ cdef class SignerCore:
         if self._pending:
             self._pending = False
             self.streams[self._stream] = self._pending_ts
+
+
+cdef inline unsigned int _crc_accumulate(unsigned char b, unsigned int crc) noexcept nogil:
+    """One byte into the X.25 (MCRF4XX) CRC, MAVLink's ``crc_accumulate`` (``checksum.h``)."""
+    cdef unsigned char tmp = b ^ <unsigned char>(crc & 0xFF)
+    tmp ^= <unsigned char>(tmp << 4)
+    return ((crc >> 8) ^ (<unsigned int>tmp << 8) ^ (<unsigned int>tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+#: Slicing-by-8 tables of :func:`_crc_accumulate`: ``_CRC_T[k][i]`` is byte ``i`` followed by
+#: ``k`` zero bytes, from a zero register (built once at import from ``_crc_accumulate``).
+cdef unsigned short _CRC_T[8][256]
+
+
+cdef void _crc_tables() noexcept:
+    cdef int i, k
+    for i in range(256):
+        _CRC_T[0][i] = _crc_accumulate(<unsigned char>i, 0)
+    for k in range(1, 8):
+        for i in range(256):
+            _CRC_T[k][i] = (_CRC_T[k - 1][i] >> 8) ^ _CRC_T[0][_CRC_T[k - 1][i] & 0xFF]
+
+
+_crc_tables()
+
+
+cdef inline unsigned int _crc(const unsigned char* p, Py_ssize_t n, unsigned char extra) noexcept nogil:
+    """MAVLink's CRC of ``n`` bytes at ``p`` (a frame after its magic byte), then the message's CRC extra.
+
+    Eight bytes a table step (the register into the first two), then byte by byte: the
+    same value as :func:`_crc_accumulate` over every byte (tested against pymavlink).
+    """
+    cdef unsigned int crc = 0xFFFF, c
+    while n >= 8:
+        c = crc ^ (p[0] | (<unsigned int>p[1] << 8))
+        crc = (_CRC_T[7][c & 0xFF] ^ _CRC_T[6][c >> 8] ^ _CRC_T[5][p[2]] ^ _CRC_T[4][p[3]]
+               ^ _CRC_T[3][p[4]] ^ _CRC_T[2][p[5]] ^ _CRC_T[1][p[6]] ^ _CRC_T[0][p[7]])
+        p += 8
+        n -= 8
+    while n > 0:
+        crc = _crc_accumulate(p[0], crc)
+        p += 1
+        n -= 1
+    return _crc_accumulate(extra, crc)
+
+
+def frame_crc(data, Py_ssize_t start, Py_ssize_t stop, int crc_extra):
+    """MAVLink's CRC of ``data[start:stop]`` followed by ``crc_extra`` (a frame's CRC: from after the magic byte to the payload's end).
+
+    ``data``: bytes, a bytearray or anything ``bytes()`` takes. ``start``/``stop`` out of range raise ValueError.
+    """
+    cdef const unsigned char* p
+    cdef Py_ssize_t n
+    if type(data) is bytes:
+        p, n = <const unsigned char*>PyBytes_AS_STRING(data), PyBytes_GET_SIZE(data)
+    elif type(data) is bytearray:
+        p, n = <const unsigned char*>PyByteArray_AS_STRING(data), PyByteArray_GET_SIZE(data)
+    else:
+        data = bytes(data)
+        p, n = <const unsigned char*>PyBytes_AS_STRING(data), PyBytes_GET_SIZE(data)
+    if not 0 <= start <= stop <= n:
+        raise ValueError("frame_crc: start/stop out of range")
+    return _crc(p + start, stop - start, <unsigned char>crc_extra)
+
+
+def finish(SignerCore signer, bytes f1, int extra1, bytes f2=None, int extra2=0):
+    """One or two MAVLink 2 frames (header and payload) completed: each one's CRC, and with ``signer`` its signature block.
+
+    The frames' signed flag must say whether ``signer`` is given (the packers write it); the
+    CRC is over the frame after its magic byte and the message's CRC extra (``extra1``,
+    ``extra2``). Returns the datagram: the frames one after the other.
+    """
+    cdef Py_ssize_t n1 = PyBytes_GET_SIZE(f1), n2 = 0, tail = 0 if signer is None else SIG_LEN
+    cdef unsigned int crc
+    cdef uint64_t ts = 0
+    if f2 is not None:
+        n2 = PyBytes_GET_SIZE(f2)
+    if n1 < 10 or (f2 is not None and n2 < 10):
+        raise ValueError("finish takes frames of a header and a payload")
+    out = PyBytes_FromStringAndSize(NULL, n1 + 2 + tail + (0 if f2 is None else n2 + 2 + tail))
+    cdef unsigned char* o = <unsigned char*>PyBytes_AS_STRING(out)
+    if signer is not None:
+        ts = signer._take_ts(1 if f2 is None else 2)
+    memcpy(o, PyBytes_AS_STRING(f1), n1)
+    crc = _crc(o + 1, n1 - 1, <unsigned char>extra1)
+    o[n1] = crc & 0xFF
+    o[n1 + 1] = crc >> 8
+    if signer is not None:
+        signer._sign(o, n1 + 2, ts)
+    if f2 is not None:
+        o += n1 + 2 + tail
+        memcpy(o, PyBytes_AS_STRING(f2), n2)
+        crc = _crc(o + 1, n2 - 1, <unsigned char>extra2)
+        o[n2] = crc & 0xFF
+        o[n2 + 1] = crc >> 8
+        if signer is not None:
+            signer._sign(o, n2 + 2, ts + 1)
+    return out

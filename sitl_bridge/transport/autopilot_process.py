@@ -227,7 +227,8 @@ class AutopilotProcess:
             return
         out = ap.on_state(t_us, observed, imu)
         link = self.sim_link
-        answer = hil_frames.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1, seal=link.seal)
+        answer = hil_frames.pack_actuators(t_us, out.motor_rad_s, ap.armed, link.next_seq(), self.opts.sysid, 1,
+                                           signer=link.frame_signer)
         self.cached_answer = answer
         link.send_packed(answer)
         self.report.answers += 1

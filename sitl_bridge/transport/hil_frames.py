@@ -11,9 +11,14 @@ and :func:`decode_actuators_datagram`). Anything else -- another message, MAVLin
 CRC, garbage -- makes them return None and the caller hands the datagram to pymavlink, which
 counts and drops what is bad.
 
+The packers write each frame's header and payload and hand them to the compiled
+:func:`~sitl_bridge.transport._kernels.finish`, which appends the CRCs (and the signature
+blocks) in one call; the decoders check CRCs with its :func:`~sitl_bridge.transport._kernels.frame_crc`
+(MAVLink's X.25 CRC with the message's CRC extra, tested against pymavlink's).
+
 On an authenticated link the frames are MAVLink 2 signed: the packers take the link's
-``seal`` (:meth:`~sitl_bridge.transport.signing.FrameSigner.seal`), write the signed flag and
-the CRC over it and let it append the signature blocks; the decoders take ``signed=True`` and
+``signer`` (:class:`~sitl_bridge.transport.signing.FrameSigner`), write the signed flag, and
+``finish`` puts the CRC over it and the signature blocks after it; the decoders take ``signed=True`` and
 read the frames with their blocks in place, after the link has checked the signatures
 (:meth:`~sitl_bridge.transport.signing.FrameSigner.verify`). A decoder accepts only the kind
 it is asked for: a signed frame is never read as unsigned, nor the reverse.
@@ -28,12 +33,12 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable
 from operator import attrgetter
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_bridge.core.compiled import load_kernels
 from sitl_bridge.core.params import G_M_S2
 from sitl_bridge.core.types import VehicleState
 from sitl_bridge.sim.sensors import (
@@ -47,21 +52,13 @@ from sitl_bridge.sim.sensors import (
     Home,
 )
 from sitl_bridge.transport import codec
-from sitl_bridge.transport.signing import IFLAG_SIGNED, SIGNATURE_LEN
+from sitl_bridge.transport.signing import IFLAG_SIGNED, SIGNATURE_LEN, FrameSigner
 
 _MAGIC_V2 = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8
 _CRC = struct.Struct("<H")
-_x25crc = mavlink.x25crc
-try:  # what pymavlink's x25crc uses when it is there (C)
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - pymavlink's pure Python CRC
-
-    def _mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
-        c = _x25crc()
-        c.crc = crc
-        c.accumulate(bytes(data))
-        return int(c.crc)
+_kernels = load_kernels("sitl_bridge.transport._kernels")
+_finish, _frame_crc = _kernels.finish, _kernels.frame_crc
 
 
 class WireMessage:
@@ -116,7 +113,7 @@ class _Spec:
         self.cls = cls
         self.name: str = cls.msgname
         self.msgid: int = cls.id
-        self.crc_extra = bytes((cls.crc_extra,))
+        self.crc_extra: int = int(cls.crc_extra)
         self.unpacker: struct.Struct = cls.unpacker
         self.size: int = cls.unpacker.size
         self.ordered: list[str] = list(cls.ordered_fieldnames)
@@ -189,7 +186,6 @@ _rotor_to_control = codec.rotor_to_control
 _FLAG_LOCKSTEP = codec.FLAG_LOCKSTEP
 _MODE_DISARMED = codec.MODE_FLAG_CUSTOM_MODE_ENABLED | codec.MODE_FLAG_HIL_ENABLED
 _MODE_ARMED = _MODE_DISARMED | codec.MODE_FLAG_SAFETY_ARMED
-_CRC_PACK = _CRC.pack
 # Whole frames (header + payload, CRC apart) in one struct where the payload length is known:
 # HIL_ACTUATOR_CONTROLS ends in ``mode``, never 0 (MAVLink 2 cuts trailing zero bytes only);
 # HIL_SENSOR ends in fields_updated (0x1FFF: its two high bytes and ``id`` are cut);
@@ -218,10 +214,7 @@ def frame(spec: _Spec, flat_values: tuple | list, seq: int, src_system: int, src
         plen -= 1
     msgid = spec.msgid
     head = _HEADER.pack(_MAGIC_V2, plen, 0, 0, seq & 0xFF, src_system, src_component, msgid & 0xFFFF, msgid >> 16)
-    body = head + payload[:plen]
-    crc = _x25crc(body[1:])
-    crc.accumulate(spec.crc_extra)
-    return body + _CRC.pack(crc.crc)
+    return _finish(None, head + payload[:plen], spec.crc_extra)
 
 
 def parse_datagram(data: bytes, signed: bool = False) -> list[WireMessage] | None:
@@ -243,9 +236,7 @@ def parse_datagram(data: bytes, signed: bool = False) -> list[WireMessage] | Non
         spec = SPECS.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
         if spec is None or plen > spec.size:
             return None
-        crc = _x25crc(data[i + 1 : i + 10 + plen])
-        crc.accumulate(spec.crc_extra)
-        if crc.crc != data[end - 2] | (data[end - 1] << 8):
+        if _frame_crc(data, i + 1, i + 10 + plen, spec.crc_extra) != data[end - 2] | (data[end - 1] << 8):
             return None
         payload = data[i + 10 : i + 10 + plen]
         if plen < spec.size:
@@ -287,9 +278,9 @@ def decode_state_datagram(data: bytes, signed: bool = False, home: Home = HOME) 
     if p2 > _SENSOR_SIZE or n != c2 + 2 + tail:
         return None
     if not signed:  # a signature covers its frame's CRC: checked, the frame is as its sender made it
-        if _mcrf4xx(data[1:c1] + _EXTRA_HSQ, 0xFFFF) != _CRC_UNPACK(data, c1)[0]:
+        if _frame_crc(data, 1, c1, _EXTRA_HSQ) != _CRC_UNPACK(data, c1)[0]:
             return None
-        if _mcrf4xx(data[e1 + 1 : c2] + _EXTRA_SENSOR, 0xFFFF) != _CRC_UNPACK(data, c2)[0]:
+        if _frame_crc(data, e1 + 1, c2, _EXTRA_SENSOR) != _CRC_UNPACK(data, c2)[0]:
             return None
     if p1 >= _HSQ_HEAD_SIZE:
         t_us, qw, qx, qy, qz, p, q, r, lat_e7, lon_e7, alt_mm, vx, vy, vz = _HSQ_HEAD_UNPACK(data, 10)
@@ -361,7 +352,7 @@ def decode_actuators_datagram(data: bytes, signed: bool = False) -> tuple[int, t
     crc_at = 10 + plen
     if plen > _ACT_SIZE or n != crc_at + 2 + tail:
         return None
-    if not signed and _mcrf4xx(data[1:crc_at] + _EXTRA_ACT, 0xFFFF) != _CRC_UNPACK(data, crc_at)[0]:
+    if not signed and _frame_crc(data, 1, crc_at, _EXTRA_ACT) != _CRC_UNPACK(data, crc_at)[0]:
         return None  # (a signature covers the CRC)
     if plen == _ACT_SIZE:
         t_us, c1, c2, c3, c4 = _ACT_CONTROLS_UNPACK(data, 10)
@@ -387,7 +378,7 @@ def pack_state(
     home: Home = HOME,
     imu: tuple[float, ...] | None = None,
     imu_new: bool = True,
-    seal: Callable[..., bytes] | None = None,
+    signer: FrameSigner | None = None,
 ) -> bytes:
     """VehicleState -> the bytes of HIL_STATE_QUATERNION + HIL_SENSOR (two frames, seq, seq+1).
 
@@ -405,8 +396,9 @@ def pack_state(
     when ``imu_new`` and :data:`~sitl_bridge.transport.codec.HIL_SENSOR_FIELDS_IMU_HELD`
     when the sample is the last one again. None (the ideal vehicle): the truth, all fields new.
 
-    ``seal``: an authenticated link's :meth:`~sitl_bridge.transport.signing.FrameSigner.seal`;
-    the frames are then signed (the flag, the CRC over it, the signature blocks).
+    ``signer``: an authenticated link's :class:`~sitl_bridge.transport.signing.FrameSigner`
+    (:attr:`Link.frame_signer <sitl_bridge.transport.link.Link.frame_signer>`); the frames are
+    then signed (the flag, the CRC over it, the signature blocks).
     """
     t_s, north_m, east_m, vn, ve, vd, w, x, y, z, p, q, r, ax, ay, az, alt_m = _PACK_FIELDS(state)
     alt_amsl_m = home.alt_m + alt_m
@@ -440,7 +432,7 @@ def pack_state(
     pres = ISA_P0_HPA * (1.0 - ISA_P_COEF_PER_M * alt_amsl_m) ** ISA_P_EXP
     temp = ISA_T0_C - ISA_LAPSE_K_PER_M * alt_amsl_m
     seq1 = seq & 0xFF
-    flag = 0 if seal is None else IFLAG_SIGNED
+    flag = 0 if signer is None else IFLAG_SIGNED
     if not 0 <= gz <= 255:
         # The payload's last byte (zacc's high byte) is not zero: the whole payload goes out, and
         # both frames are one struct each (HIL_SENSOR always ends in fields_updated's 0x1F).
@@ -463,9 +455,7 @@ def pack_state(
             t_us, imu[3], imu[4], imu[5], imu[0], imu[1], imu[2], mx, my, mz, pres, 0.0, alt_amsl_m, temp,
             _SENSOR_FIELDS if imu_new else _SENSOR_FIELDS_IMU_HELD,
         )  # fmt: skip
-    f1 += _CRC_PACK(_mcrf4xx(f1[1:] + _EXTRA_HSQ, 0xFFFF))
-    f2 += _CRC_PACK(_mcrf4xx(f2[1:] + _EXTRA_SENSOR, 0xFFFF))
-    return f1 + f2 if seal is None else seal(f1, f2)
+    return _finish(signer, f1, _EXTRA_HSQ, f2, _EXTRA_SENSOR)
 
 
 #: The fields of a VehicleState that :func:`pack_state` sends, by name.
@@ -483,22 +473,21 @@ def pack_actuators(
     src_system: int,
     src_component: int,
     lockstep: bool = True,
-    seal: Callable[..., bytes] | None = None,
+    signer: FrameSigner | None = None,
 ) -> bytes:
     """The bytes of :func:`encode_actuators`'s message, packed directly (tested equal).
 
     The fields of :func:`~sitl_bridge.transport.codec.actuator_fields` packed straight into
     one frame (:func:`~sitl_bridge.transport.codec.rotor_to_control` per rotor, the float32
-    rounding done by the payload's struct): this runs every step. ``seal`` as for
+    rounding done by the payload's struct): this runs every step. ``signer`` as for
     :func:`pack_state`.
     """
     w1, w2, w3, w4 = motor_rad_s[:4]
     to_control = _rotor_to_control
     body = _ACT_FRAME_PACK(
-        _MAGIC_V2, _ACT_SIZE, 0 if seal is None else IFLAG_SIGNED, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0,
+        _MAGIC_V2, _ACT_SIZE, 0 if signer is None else IFLAG_SIGNED, 0, seq & 0xFF, src_system, src_component, _ID_ACT, 0,
         time_usec, _FLAG_LOCKSTEP if lockstep else 0, to_control(w1), to_control(w2), to_control(w3), to_control(w4),
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         _MODE_ARMED if armed else _MODE_DISARMED,
     )  # fmt: skip
-    body += _CRC_PACK(_mcrf4xx(body[1:] + _EXTRA_ACT, 0xFFFF))
-    return body if seal is None else seal(body)
+    return _finish(signer, body, _EXTRA_ACT)

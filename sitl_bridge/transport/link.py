@@ -47,7 +47,7 @@ rule alone accepts frames up to a minute old), and a ground station whose signin
 behind ours is not locked out.
 
 On a ``fast_hil`` link (the simulator link) a key signs the hand-packed lockstep frames too
-(the packers take :attr:`Link.seal`, :class:`~sitl_bridge.transport.signing.FrameSigner`) and
+(the packers take :attr:`Link.frame_signer`, a :class:`~sitl_bridge.transport.signing.FrameSigner`) and
 the lean receive (:meth:`Link.recv_hil`) checks their signatures before it decodes them: with a
 key, a paired ``udpin`` link pairs only with a validly signed HEARTBEAT, so a datagram from
 a process without the key is dropped and counted, never paired, never flown.
@@ -197,7 +197,7 @@ class Link:
         Drop MAVLink 1 frames (counted in ``mavlink1``).
     signing_key : SigningKey, optional
         Sign every frame sent; accept only validly signed frames with fresh timestamps
-        (with ``fast_hil`` the frames packed with :attr:`seal` and read by :meth:`recv_hil`
+        (with ``fast_hil`` the frames packed with :attr:`frame_signer` and read by :meth:`recv_hil`
         too).
     pair : bool
         ``udpin`` only: talk to the first address that sends a good HEARTBEAT (the hello of
@@ -274,16 +274,14 @@ class Link:
         self._client_seen: dict[tuple[str, int], float] = {}
         self._next_expiry = 0.0
         self._streams: StreamState | None = None
-        #: Signs the hand-packed frames and checks the lean path's (a keyed fast-HIL link), else None.
-        self._frame_signer: FrameSigner | None = None
-        #: What the hand packers of :mod:`~sitl_bridge.transport.hil_frames` take as ``seal``: the
-        #: frame signer's on a keyed fast-HIL link, else None (unsigned frames).
-        self.seal: Callable[..., bytes] | None = None
+        #: Signs the hand-packed frames and checks the lean path's on a keyed fast-HIL link, else
+        #: None (unsigned frames): what the packers of :mod:`~sitl_bridge.transport.hil_frames`
+        #: take as ``signer``.
+        self.frame_signer: FrameSigner | None = None
         if signing_key is not None:
             wire.install_signing(self.mav, signing_key.secret)
             if fast_hil:
-                self._frame_signer = FrameSigner(self.mav)
-                self.seal = self._frame_signer.seal
+                self.frame_signer = FrameSigner(self.mav)
             if signing_key.state_path is not None:
                 self._streams = StreamState(signing_key.state_path)
                 self._streams.load_into(self.mav.signing.stream_timestamps)
@@ -384,12 +382,12 @@ class Link:
         return seq
 
     def send_packed(self, buf: bytes, n_messages: int = 1) -> None:
-        """Send frames packed elsewhere (with :attr:`seal`) as one datagram (loss injection applies; not logged)."""
+        """Send frames packed elsewhere (with :attr:`frame_signer`) as one datagram (loss injection applies; not logged)."""
         self._send_datagram(buf, n_messages)
 
     def resend_packed(self, buf: bytes, n_messages: int = 1) -> None:
         """:meth:`send_packed` again: on a keyed ``fast_hil`` link with new timestamps (the same bytes would be a replay)."""
-        signer = self._frame_signer
+        signer = self.frame_signer
         self._send_datagram(buf if signer is None else signer.restamp(buf), n_messages)
 
     def _send_datagram(self, buf: bytes, n_messages: int) -> None:
@@ -541,7 +539,7 @@ class Link:
             log.debug("recv failed on %s: %s", self.url, exc)
             return None
         if (addr is None or not self.pair or addr == self.peer) and self._tlog is None:
-            signer = self._frame_signer
+            signer = self.frame_signer
             if signer is None:
                 value = decode(data, False)
             else:
@@ -657,7 +655,7 @@ class Link:
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
             mav.have_prefix_error = False
         if self.fast_hil:
-            signer = self._frame_signer
+            signer = self.frame_signer
             if signer is None:
                 fast = hil_frames.parse_datagram(data)
             else:  # signed: the signatures checked first, as on the lean path

@@ -199,8 +199,8 @@ IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _kernels = load_kernels("sitl_bridge.transport._kernels")
 #: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
 SIGNATURE_LEN: int = _kernels.SIGNATURE_LEN
-#: :meth:`FrameSigner.seal` raises its timestamps to the wall clock every this many calls (and
-#: on every :meth:`FrameSigner.restamp`): between, one more per frame.
+#: A :class:`FrameSigner` raises its timestamps to the wall clock every this many frames signed
+#: (and on every :meth:`FrameSigner.restamp`): between, one more per frame.
 CLOCK_EVERY: int = _kernels.CLOCK_EVERY
 assert IFLAG_SIGNED == _kernels.SIGNED_FLAG  # the kernel's compile-time flag is pymavlink's
 
@@ -209,13 +209,13 @@ class FrameSigner(_kernels.SignerCore):
     """MAVLink 2 signatures on frames packed by hand (the simulator link's fast path), and their check.
 
     The packers of :mod:`~sitl_bridge.transport.hil_frames` write a keyed link's frames with the
-    signed flag set and their CRC over it, and hand them to :meth:`seal`, which appends each
-    frame's 13-byte signature block (link id, timestamp, the first 6 bytes of SHA-256 over key,
-    frame and the block's first 7 bytes): byte for byte what pymavlink sends (tested). The
+    signed flag set and hand them with it to :func:`~sitl_bridge.transport._kernels.finish`,
+    which puts the CRC over each and appends its 13-byte signature block (link id, timestamp,
+    the first 6 bytes of SHA-256 over key, frame and the block's first 7 bytes): byte for byte what pymavlink sends (tested). The
     timestamp is the link's, one more per frame, raised to the wall clock every
-    :data:`CLOCK_EVERY` calls (a lockstep step takes longer than the 10 us a frame adds, so it
-    stays behind the clock by at most those calls' time). :meth:`restamp`
-    seals frames already sealed again with new timestamps (a re-sent state: the same bytes
+    :data:`CLOCK_EVERY` datagrams (a lockstep step takes longer than the 10 us a frame adds, so it
+    stays behind the clock by at most those steps' time). :meth:`restamp`
+    signs frames already signed again with new timestamps (a re-sent state: the same bytes
     again would be a replay). :meth:`verify` checks a received datagram of signed frames in
     place -- every signature (constant-time compare) and a timestamp newer than the last of
     its (link id, system, component) stream (a new stream: at most

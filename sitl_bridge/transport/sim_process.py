@@ -269,7 +269,7 @@ def _fly(
     samples_sent = 0  # IMU samples sent so far (a new one: fields_updated says so)
     battery = vehicle.actuators.battery if vehicle is not None and vehicle.actuators is not None else None
     battery_every = max(1, scenario.sim.control_rate_hz // telemetry.SIM_BATTERY_RATE_HZ)
-    seal = link.seal
+    signer = link.frame_signer
     for k in steps:
         if stop.requested:
             report.reason = "stopped by signal"
@@ -280,10 +280,11 @@ def _fly(
             link.send(telemetry.battery_status(battery_reading(battery)))
         if imu_on:
             n = vehicle.samples
-            packed = pack_state(state, link.next_seq(2), sysid, compid, imu=vehicle.sensor, imu_new=n != samples_sent, seal=seal)
+            packed = pack_state(state, link.next_seq(2), sysid, compid, imu=vehicle.sensor, imu_new=n != samples_sent,
+                                signer=signer)
             samples_sent = n
         else:
-            packed = pack_state(state, link.next_seq(2), sysid, compid, seal=seal)
+            packed = pack_state(state, link.next_seq(2), sysid, compid, signer=signer)
         link.send_packed(packed, 2)
         if lockstep:
             answer = receive_lockstep(link, packed, t_us, t_s, opts, report, watch, stop)

@@ -53,7 +53,7 @@ def test_signed_hand_packed_frames_are_pymavlinks_signed_frames() -> None:
     tx = _signed_mav(KEY, 1, 51)
     signer = FrameSigner(tx)
     plain = hil_frames.pack_state(STATE, 7, 1, 51)
-    signed = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
+    signed = hil_frames.pack_state(STATE, 7, 1, 51, signer=signer)
     assert len(signed) == len(plain) + 2 * 13
     ts = int.from_bytes(signed[12 + signed[1] + 1 : 12 + signed[1] + 7], "little")
     ref = mavlink.MAVLink(None, 1, 51)
@@ -72,7 +72,7 @@ def test_signed_hand_packed_frames_are_pymavlinks_signed_frames() -> None:
     ref.seq = 8
     assert again == first + sensor.pack(ref)
     act_signer = FrameSigner(_signed_mav(KEY, 1, 1))
-    signed_act = hil_frames.pack_actuators(250_000, (510.0, 520.0, 530.0, 540.0), True, 9, 1, 1, seal=act_signer.seal)
+    signed_act = hil_frames.pack_actuators(250_000, (510.0, 520.0, 530.0, 540.0), True, 9, 1, 1, signer=act_signer)
     ts = int.from_bytes(signed_act[-12:-6], "little")
     ref = mavlink.MAVLink(None, 1, 1)
     ref.signing.secret_key, ref.signing.sign_outgoing, ref.signing.link_id, ref.signing.timestamp = KEY, True, 0, ts
@@ -96,7 +96,7 @@ def test_signed_hand_packed_frames_are_pymavlinks_signed_frames() -> None:
 def test_the_check_passes_fresh_signed_frames_once_and_refuses_everything_else() -> None:
     signer = FrameSigner(_signed_mav(KEY, 1, 51))
     plain = hil_frames.pack_state(STATE, 7, 1, 51)
-    signed = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
+    signed = hil_frames.pack_state(STATE, 7, 1, 51, signer=signer)
     rx = FrameSigner(_signed_mav(KEY, 1, 1))
     assert rx.verify(signed) is True and rx.pending[0] == (0, 1, 51)
     assert hil_frames.decode_state_datagram(signed, True) == hil_frames.decode_state_datagram(plain)
@@ -109,7 +109,7 @@ def test_the_check_passes_fresh_signed_frames_once_and_refuses_everything_else()
     assert rx.verify(signed) is False and rx.pending is None  # used: the same bytes again are a replay
     rx.commit()  # after a failed check: records nothing
     assert rx.verify(signer.restamp(signed))  # a re-sent state is signed anew
-    wrong = hil_frames.pack_state(STATE, 7, 1, 51, seal=FrameSigner(_signed_mav(b"\x01" * 32, 1, 51)).seal)
+    wrong = hil_frames.pack_state(STATE, 7, 1, 51, signer=FrameSigner(_signed_mav(b"\x01" * 32, 1, 51)))
     flipped = bytearray(signer.restamp(signed))
     flipped[20] ^= 1
     second_flipped = bytearray(signer.restamp(signed))
@@ -122,7 +122,7 @@ def test_the_check_passes_fresh_signed_frames_once_and_refuses_everything_else()
     recent = b"".join(m.pack(old) for m in wire.encode_state(STATE))
     other = FrameSigner(_signed_mav(KEY, 1, 53))
     cut = 12 + signed[1] + 13  # the second frame
-    mixed = signer.restamp(signed)[:cut] + hil_frames.pack_state(STATE, 7, 1, 53, seal=other.seal)[cut:]  # two streams
+    mixed = signer.restamp(signed)[:cut] + hil_frames.pack_state(STATE, 7, 1, 53, signer=other)[cut:]  # two streams
     bad = (plain, wrong, bytes(flipped), bytes(second_flipped), stale, signer.restamp(signed)[:-1], mixed, b"", b"\xfd" * 40)
     for data in bad:
         assert rx.verify(data) is False
@@ -134,7 +134,7 @@ def test_the_frames_of_a_datagram_must_be_one_stream_in_time_order() -> None:
     rx_mav = _signed_mav(KEY, 1, 1)
     rx = FrameSigner(rx_mav)
     assert rx.streams is rx_mav.signing.stream_timestamps  # pymavlink's dict itself: one record of the streams
-    a = hil_frames.pack_state(STATE, 7, 1, 51, seal=signer.seal)
+    a = hil_frames.pack_state(STATE, 7, 1, 51, signer=signer)
     cut = 12 + a[1] + 13
     first, second = a[:cut], a[cut:]
     ts1 = int.from_bytes(first[-12:-6], "little")
@@ -149,7 +149,11 @@ def test_the_frames_of_a_datagram_must_be_one_stream_in_time_order() -> None:
     assert rx_mav.signing.stream_timestamps == {(0, 1, 51): ts1 + 1}
     assert rx.verify(second) is False
     with pytest.raises(TypeError):
-        signer.seal(bytearray(first[: 12 + first[1]]))
+        hil_frames._finish(signer, bytearray(first[: 10 + first[1]]), 0)  # bytes only
+    with pytest.raises(ValueError):
+        signer.restamp(hil_frames.pack_state(STATE, 7, 1, 51))  # restamp takes signed frames only
+    with pytest.raises(ValueError):
+        signer.restamp(a[:-1])
 
 
 # ---------------------------------------------------------------- the sockets
@@ -185,10 +189,10 @@ def test_a_keyed_link_pairs_only_with_a_signed_hello_and_counts_the_rest() -> No
         assert sim.stats.unsigned >= 2 and sim.stats.bad_signature == 1
         ap.send(hb)
         assert [m.get_type() for m in sim.poll(1.0)] == ["HEARTBEAT"] and sim.peer == ap.local_address()
-        sim.send_packed(hil_frames.pack_state(STATE, sim.next_seq(2), 1, 51, seal=sim.seal), 2)
+        sim.send_packed(hil_frames.pack_state(STATE, sim.next_seq(2), 1, 51, signer=sim.frame_signer), 2)
         got = ap.recv_hil(1.0, hil_frames.decode_state_datagram, 2)
         assert got is not None and got[0] == 250_000
-        ap.send_packed(hil_frames.pack_actuators(got[0], (500.0,) * 4, True, ap.next_seq(), 1, 1, seal=ap.seal))
+        ap.send_packed(hil_frames.pack_actuators(got[0], (500.0,) * 4, True, ap.next_seq(), 1, 1, signer=ap.frame_signer))
         assert sim.recv_hil(1.0, hil_frames.decode_actuators_datagram, 1) == (250_000, (500.0,) * 4)
         ap.send_packed(hil_frames.pack_actuators(got[0], (400.0,) * 4, True, ap.next_seq(), 1, 1))  # unsigned: refused
         assert sim.recv_hil(0.2, hil_frames.decode_actuators_datagram, 1) is None and sim.stats.unsigned >= 3

@@ -87,3 +87,32 @@ def test_anything_else_falls_back_to_pymavlink() -> None:
         assert hil_frames.parse_datagram(data) is None or data == b""
     assert hil_frames.parse_datagram(b"") == []
     assert [m.get_type() for m in hil_frames.parse_datagram(good + good)] == ["HIL_ACTUATOR_CONTROLS"] * 2
+
+
+def test_the_frame_crc_is_pymavlinks_x25_over_any_length_and_extra() -> None:
+    # the compiled CRC (eight bytes a table step, then byte by byte) against pymavlink's x25crc
+    rng = random.Random(21)
+    for n in [*range(0, 41), 64, 93, 255, 1000]:
+        data = bytes(rng.randrange(256) for _ in range(n + 5))
+        for extra in (0, 1, 104, 255):
+            ref = mavlink.x25crc(data[2 : n + 2])
+            ref.accumulate(bytes((extra,)))
+            assert hil_frames._frame_crc(data, 2, n + 2, extra) == ref.crc
+            assert hil_frames._frame_crc(bytearray(data), 2, n + 2, extra) == ref.crc
+            assert hil_frames._frame_crc(memoryview(data), 2, n + 2, extra) == ref.crc
+    for start, stop in ((-1, 3), (3, 2), (0, 6)):
+        with pytest.raises(ValueError):
+            hil_frames._frame_crc(b"\x01\x02\x03\x04\x05", start, stop, 0)
+
+
+def test_finish_appends_each_frames_crc_as_pymavlink_does() -> None:
+    # frame() is finish() of one frame: its CRC is the one pymavlink writes
+    msg = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    ref = msg.pack(mavlink.MAVLink(None, 1, 1))
+    spec = hil_frames.SPECS.get(0) or hil_frames._Spec(mavlink.MAVLink_heartbeat_message)
+    body = ref[:-2]
+    assert hil_frames._finish(None, body, spec.crc_extra) == ref
+    two = hil_frames._finish(None, body, spec.crc_extra, body, spec.crc_extra)
+    assert two == ref + ref
+    with pytest.raises(ValueError):
+        hil_frames._finish(None, body[:9], spec.crc_extra)  # shorter than a header
