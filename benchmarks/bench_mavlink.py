@@ -40,8 +40,11 @@ round too (its median is printed beside the ratio of the bests). Also the cost p
 record to disk as the run goes (rows to a RowLog every 0.25 s, tlog flushed every 0.25 s)
 against recording in memory only.
 
+``--auth-only``: only 5, authenticated and not, ``--repeats`` pairs: the many rounds a paired
+CI of a few percent needs on a shared machine (each flight's mean step moves by +-10 %).
+
 Usage: ``python benchmarks/bench_mavlink.py [--steps N] [--repeats R] [--scenario NAME]
-[--controller NAME] [--flush-only] [--no-recording] [--realistic NAME | --no-realism]``.
+[--controller NAME] [--flush-only] [--no-recording] [--realistic NAME | --no-realism] [--auth-only]``.
 """
 
 from __future__ import annotations
@@ -249,6 +252,26 @@ def _row(name: str, us: list[float], extra: str = "") -> str:
     return f"{name:<40} {best:7.1f} us  (median {statistics.median(us):7.1f})  x{1000.0 / best:6.1f} real time{extra}"
 
 
+def auth_only(scenario: str, controller: str | None, n: int, rounds: int) -> None:
+    """The full lockstep with the simulator link authenticated and not, ``rounds`` pairs in alternating order."""
+    fl: list[float] = []
+    fl0: list[float] = []
+    for r in range(rounds):
+        for auth in (False, True) if r % 2 == 0 else (True, False):
+            (fl if auth else fl0).append(full_lockstep(scenario, controller, n, authenticate=auth))
+    print(f"{rounds} rounds of a pair (alternating order), {n} steps each; CPUs {_cpus()}")
+    print(_row("full lockstep, unauthenticated", fl0))
+    print(_row(f"full lockstep ({scenario}, {controller or 'default'})", fl))
+    cost, pct = min(fl) - min(fl0), 100 * (min(fl) / min(fl0) - 1)
+    print(f"authentication {cost:+7.1f} us a step best/best ({pct:+.1f} %); medians "
+          f"{100 * (statistics.median(fl) / statistics.median(fl0) - 1):+.1f} %")  # fmt: skip
+    if rounds >= 5:
+        ch = median_change(fl, fl0, 0.95, 2000, 0)
+        print(f"paired over {rounds} rounds: median {100 * ch['change']:+.1f} % "
+              f"[{100 * ch['ci_low']:+.1f}, {100 * ch['ci_high']:+.1f}] (95 % bootstrap)")  # fmt: skip
+    print("target (issue 21): authenticated within 5 % of unauthenticated")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
@@ -260,7 +283,12 @@ def main() -> None:
     ap.add_argument("--realistic", default="realistic-step", help="the realistic scenario measured against paper-step")
     ap.add_argument("--realistic-controller", default="adrc", help="controller of both runs of that comparison")
     ap.add_argument("--no-realism", action="store_true", help="skip the realism comparison")
+    ap.add_argument("--auth-only", action="store_true",
+                    help="only the full lockstep authenticated and not (R rounds of a pair): issue 21's 5 %%, with a tight CI")
     args = ap.parse_args()
+    if args.auth_only:
+        auth_only(args.scenario, args.controller, args.steps, args.repeats)
+        return
     n = args.steps
     if not args.no_recording:
         rec = recording_cost(max(n, 100_000))

@@ -31,8 +31,9 @@ def test_a_module_never_built_names_the_build_command() -> None:
 def test_a_source_newer_than_its_build_is_refused(source) -> None:
     src = PYX.with_name(source)  # the .pyx, or a C header it includes
     st = src.stat()
+    built = Path(load_kernels("sitl_bridge.core._kernels").__file__).stat().st_mtime
     try:
-        os.utime(src, (st.st_atime, st.st_mtime + 3600.0))
+        os.utime(src, (st.st_atime, max(st.st_mtime, built) + 3600.0))  # an hour newer than the build
         out = subprocess.run(
             [sys.executable, "-c", "import sitl_bridge.core.frames"], capture_output=True, text=True, timeout=60
         )
