@@ -184,7 +184,7 @@ cdef class SignerCore:
         SHA256_Final(md, &ctx)
         memcpy(f + length + 7, md, 6)
 
-    def restamp(self, bytes data):
+    def restamp(self, bytes data not None):
         """``data`` (frames signed here) signed again with new timestamps, one more per frame, in place of the old blocks."""
         cdef Py_ssize_t i = 0, end, n = PyBytes_GET_SIZE(data), count = 0
         cdef const unsigned char* d = <const unsigned char*>PyBytes_AS_STRING(data)
@@ -215,6 +215,7 @@ cdef class SignerCore:
         a datagram mixing streams is left to pymavlink (False). What passed is kept for
         :meth:`commit` (:attr:`pending`); nothing is recorded until then.
         """
+        self._pending = False  # before anything can fail: a refused datagram leaves nothing to commit
         if type(data) is not bytes:
             data = bytes(data)
         cdef Py_ssize_t n = PyBytes_GET_SIZE(data), i = 0, end, stop
@@ -281,11 +282,15 @@ cdef class SignerCore:
         """Record what the last :meth:`verify` passed: the frames were used (a later copy is a replay).
 
         Into the link's stream timestamps (:attr:`streams`, pymavlink's own dict); nothing
-        when the last :meth:`verify` failed or was already committed.
+        when the last :meth:`verify` failed or was already committed, and never a timestamp
+        older than the one recorded (pymavlink's path may have recorded a newer frame since).
         """
+        cdef PyObject* last
         if self._pending:
             self._pending = False
-            self.streams[self._stream] = self._pending_ts
+            last = PyDict_GetItem(self.streams, self._stream)
+            if last is NULL or <uint64_t><object>last < self._pending_ts:
+                self.streams[self._stream] = self._pending_ts
 
 
 cdef inline unsigned int _crc_accumulate(unsigned char b, unsigned int crc) noexcept nogil:
@@ -351,7 +356,7 @@ def frame_crc(data, Py_ssize_t start, Py_ssize_t stop, int crc_extra):
     return _crc(p + start, stop - start, <unsigned char>crc_extra)
 
 
-def finish(SignerCore signer, bytes f1, int extra1, bytes f2=None, int extra2=0):
+def finish(SignerCore signer, bytes f1 not None, int extra1, bytes f2=None, int extra2=0):
     """One or two MAVLink 2 frames (header and payload) completed: each one's CRC, and with ``signer`` its signature block.
 
     The frames' signed flag must say whether ``signer`` is given (the packers write it); the
@@ -365,6 +370,9 @@ def finish(SignerCore signer, bytes f1, int extra1, bytes f2=None, int extra2=0)
         n2 = PyBytes_GET_SIZE(f2)
     if n1 < 10 or (f2 is not None and n2 < 10):
         raise ValueError("finish takes frames of a header and a payload")
+    if (PyBytes_AS_STRING(f1)[2] != 0) != (signer is not None) or (
+            f2 is not None and (PyBytes_AS_STRING(f2)[2] != 0) != (signer is not None)):
+        raise ValueError("finish: a frame's signed flag must say whether a signer is given")
     out = PyBytes_FromStringAndSize(NULL, n1 + 2 + tail + (0 if f2 is None else n2 + 2 + tail))
     cdef unsigned char* o = <unsigned char*>PyBytes_AS_STRING(out)
     if signer is not None:

@@ -199,8 +199,8 @@ IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _kernels = load_kernels("sitl_bridge.transport._kernels")
 #: Bytes of the signature block after the CRC: link id, 48-bit timestamp, 48-bit signature.
 SIGNATURE_LEN: int = _kernels.SIGNATURE_LEN
-#: A :class:`FrameSigner` raises its timestamps to the wall clock every this many frames signed
-#: (and on every :meth:`FrameSigner.restamp`): between, one more per frame.
+#: A :class:`FrameSigner` raises its timestamps to the wall clock every this many datagrams
+#: signed (and on every :meth:`FrameSigner.restamp`): between, one more per frame.
 CLOCK_EVERY: int = _kernels.CLOCK_EVERY
 assert IFLAG_SIGNED == _kernels.SIGNED_FLAG  # the kernel's compile-time flag is pymavlink's
 
@@ -228,7 +228,8 @@ class FrameSigner(_kernels.SignerCore):
     (``mav.signing``, set up by :func:`~sitl_bridge.transport.wire.install_signing`), so the
     frames pymavlink packs on the same link (HEARTBEAT, STATUSTEXT) and these are one stream:
     :attr:`streams` is pymavlink's own ``stream_timestamps`` dict, held (``install_signing``
-    makes it; it is changed in place, never replaced), and the key tuple of the paired stream is
+    makes it once a codec and empties it in place when it installs a key again; the state
+    file loads into it in place: never replaced), and the key tuple of the paired stream is
     made once, so a step's check and commit are one dict lookup and one store in C.
 
     The work is compiled (:mod:`sitl_bridge.transport._kernels`): the hash is OpenSSL's

@@ -242,7 +242,10 @@ def install_signing(mav: Any, secret: bytes, link_id: int = 0) -> None:
     sig.allow_unsigned_callback = None
     sig.link_id = link_id & 0xFF
     sig.timestamp = signing_timestamp_now()
-    sig.stream_timestamps = {}
+    if isinstance(sig.stream_timestamps, dict):  # emptied in place: a FrameSigner holds this dict
+        sig.stream_timestamps.clear()
+    else:
+        sig.stream_timestamps = {}
     mav.sitl_sig_verdict = ""
 
     def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:

@@ -156,6 +156,40 @@ def test_the_frames_of_a_datagram_must_be_one_stream_in_time_order() -> None:
         signer.restamp(a[:-1])
 
 
+
+def test_commit_never_rolls_a_stream_back_and_a_new_key_keeps_the_signers_dict() -> None:
+    signer = FrameSigner(_signed_mav(KEY, 1, 51))
+    rx_mav = _signed_mav(KEY, 1, 1)
+    rx = FrameSigner(rx_mav)
+    older = hil_frames.pack_state(STATE, 7, 1, 51, signer=signer)
+    newer = hil_frames.pack_state(STATE, 9, 1, 51, signer=signer)
+    assert rx.verify(older)
+    rx_mav.signing.stream_timestamps[(0, 1, 51)] = int.from_bytes(newer[-12:-6], "little")  # pymavlink's path used newer
+    rx.commit()  # what verify passed is older than what is recorded now: nothing goes back
+    assert rx.streams[(0, 1, 51)] == int.from_bytes(newer[-12:-6], "little")
+    assert rx.verify(newer) is False  # still a replay
+    with pytest.raises(TypeError):
+        rx.verify(None)
+    assert rx.pending is None  # a check that failed (even by raising) leaves nothing to commit
+    # a key installed again on the same codec empties the dict the signer holds, in place
+    wire.install_signing(rx_mav, KEY)
+    assert rx.streams is rx_mav.signing.stream_timestamps and rx.streams == {}
+
+
+def test_finish_and_restamp_refuse_what_they_cannot_sign() -> None:
+    signer = FrameSigner(_signed_mav(KEY, 1, 51))
+    plain = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1)
+    signed = hil_frames.pack_actuators(1000, (500.0,) * 4, True, 3, 1, 1, signer=signer)
+    with pytest.raises(TypeError):
+        hil_frames._finish(None, None, 0)
+    with pytest.raises(TypeError):
+        signer.restamp(None)
+    with pytest.raises(ValueError, match="signed flag"):
+        hil_frames._finish(signer, plain[:-2], 0)  # an unsigned frame handed to a signer
+    with pytest.raises(ValueError, match="signed flag"):
+        hil_frames._finish(None, signed[: -2 - 13], 0)  # a signed frame without one
+
+
 # ---------------------------------------------------------------- the sockets
 
 
