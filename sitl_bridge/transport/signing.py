@@ -146,7 +146,11 @@ class StreamState:
         """The streams in the file (empty when there is none or it is unreadable)."""
         try:
             doc = json.loads(read_regular(self.path, MAX_STATE_BYTES).decode("utf-8"))
-            return {(int(a), int(b), int(c)): int(ts) for a, b, c, ts in doc["streams"]}
+            streams = {(int(a), int(b), int(c)): int(ts) for a, b, c, ts in doc["streams"]}
+            for (a, b, c), ts in streams.items():  # ids are bytes, timestamps 48 bits (MAVLink's)
+                if not (0 <= a <= 255 and 0 <= b <= 255 and 0 <= c <= 255 and 0 <= ts < 1 << 48):
+                    raise ValueError(f"stream {[a, b, c, ts]} out of range")
+            return streams
         except FileNotFoundError:
             return {}
         except (OSError, FileRefusedError, ValueError, KeyError, TypeError) as exc:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import json
 import os
 import signal
 import socket
@@ -510,3 +511,20 @@ def test_the_flight_key_reaches_the_children_through_the_spawn_pipe_only(tmp_pat
     for text in seen.values():
         for form in (secret, secret.hex().encode(), secret.hex().upper().encode()):
             assert form not in text
+
+
+@pytest.mark.parametrize("entry", [[0, 1, 51, 1 << 64], [0, 1, 51, -1], [256, 1, 51, 5], [0, 1, 51, 1 << 48]])
+def test_a_state_file_out_of_range_is_ignored_not_fatal(tmp_path, entry, caplog) -> None:
+    # a tampered streams file must not reach the compiled check (a uint64 conversion would raise mid-flight)
+    from sitl_bridge.transport.signing import StreamState
+
+    path = tmp_path / "k.streams.json"
+    path.write_text(json.dumps({"streams": [entry]}))
+    streams: dict = {}
+    StreamState(path).load_into(streams)
+    assert streams == {}
+    assert "out of range" in caplog.text
+    rx_mav = _signed_mav(KEY, 1, 1)
+    rx = FrameSigner(rx_mav)
+    StreamState(path).load_into(rx_mav.signing.stream_timestamps)
+    assert rx.verify(hil_frames.pack_state(STATE, 7, 1, 51, signer=FrameSigner(_signed_mav(KEY, 1, 51))))
