@@ -227,7 +227,6 @@ cdef class SignerCore:
         cdef bint first = True
         cdef long code
         cdef PyObject* last
-        self._pending = False
         if n < FRAME_OVERHEAD + SIG_LEN:
             return False
         while i < n:
@@ -356,6 +355,20 @@ def frame_crc(data, Py_ssize_t start, Py_ssize_t stop, int crc_extra):
     return _crc(p + start, stop - start, <unsigned char>crc_extra)
 
 
+cdef inline Py_ssize_t _complete(unsigned char* o, bytes f, unsigned char extra, SignerCore signer, uint64_t ts):
+    """Frame ``f`` (header and payload) copied to ``o`` with its CRC and, with ``signer``, its signature block; its length."""
+    cdef Py_ssize_t n = PyBytes_GET_SIZE(f)
+    cdef unsigned int crc
+    memcpy(o, PyBytes_AS_STRING(f), n)
+    crc = _crc(o + 1, n - 1, extra)
+    o[n] = crc & 0xFF
+    o[n + 1] = crc >> 8
+    if signer is None:
+        return n + 2
+    signer._sign(o, n + 2, ts)
+    return n + 2 + SIG_LEN
+
+
 def finish(SignerCore signer, bytes f1 not None, int extra1, bytes f2=None, int extra2=0):
     """One or two MAVLink 2 frames (header and payload) completed: each one's CRC, and with ``signer`` its signature block.
 
@@ -364,7 +377,6 @@ def finish(SignerCore signer, bytes f1 not None, int extra1, bytes f2=None, int 
     ``extra2``). Returns the datagram: the frames one after the other.
     """
     cdef Py_ssize_t n1 = PyBytes_GET_SIZE(f1), n2 = 0, tail = 0 if signer is None else SIG_LEN
-    cdef unsigned int crc
     cdef uint64_t ts = 0
     if f2 is not None:
         n2 = PyBytes_GET_SIZE(f2)
@@ -377,18 +389,7 @@ def finish(SignerCore signer, bytes f1 not None, int extra1, bytes f2=None, int 
     cdef unsigned char* o = <unsigned char*>PyBytes_AS_STRING(out)
     if signer is not None:
         ts = signer._take_ts(1 if f2 is None else 2)
-    memcpy(o, PyBytes_AS_STRING(f1), n1)
-    crc = _crc(o + 1, n1 - 1, <unsigned char>extra1)
-    o[n1] = crc & 0xFF
-    o[n1 + 1] = crc >> 8
-    if signer is not None:
-        signer._sign(o, n1 + 2, ts)
+    o += _complete(o, f1, <unsigned char>extra1, signer, ts)
     if f2 is not None:
-        o += n1 + 2 + tail
-        memcpy(o, PyBytes_AS_STRING(f2), n2)
-        crc = _crc(o + 1, n2 - 1, <unsigned char>extra2)
-        o[n2] = crc & 0xFF
-        o[n2 + 1] = crc >> 8
-        if signer is not None:
-            signer._sign(o, n2 + 2, ts + 1)
+        _complete(o, f2, <unsigned char>extra2, signer, ts + 1)
     return out
